@@ -1,0 +1,5 @@
+import sys
+
+from robustcalib.cli import main
+
+sys.exit(main())

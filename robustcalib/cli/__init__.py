@@ -1,0 +1,51 @@
+"""The ``robustcalib`` command. Each sub-command lives in its own module ``robustcalib.cli.<name>`` with
+``add_arguments(parser)`` and ``run(args) -> int``; modules are imported only when their command runs, so
+``robustcalib --help`` stays fast and a missing optional dependency only affects its own command.
+
+Errors in user input (:class:`~robustcalib.errors.RobustCalibError`) print one line
+``robustcalib: error: <file>: <problem>`` and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from robustcalib.errors import RobustCalibError
+
+#: command -> (module, one-line help). Keep alphabetical.
+COMMANDS = {
+    "convert": ("robustcalib.cli.convert", "convert KITTI / nuScenes data into the rig format"),
+    "overlay": ("robustcalib.cli.overlay", "draw a frame's LiDAR points on its image with a given extrinsic"),
+}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="robustcalib", description="Targetless single-shot LiDAR-camera calibration.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == command:
+            importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    command = command if command in COMMANDS else None
+    parser = build_parser(command)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 1
+    try:
+        return int(importlib.import_module(COMMANDS[args.command][0]).run(args) or 0)
+    except RobustCalibError as exc:
+        print(f"robustcalib: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

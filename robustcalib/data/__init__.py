@@ -1,0 +1,1 @@
+"""Data: the frame interface, readers for every source, the rig format and training samples."""

@@ -1,0 +1,1 @@
+"""robustcalib.evaluation"""

@@ -1,0 +1,1 @@
+"""Geometry: rigid transforms and the Euler convention, projection and pseudo-image, decalibration."""
