@@ -18,6 +18,7 @@ from robustcalib.errors import RobustCalibError
 COMMANDS = {
     "convert": ("robustcalib.cli.convert", "convert KITTI / nuScenes data into the rig format"),
     "overlay": ("robustcalib.cli.overlay", "draw a frame's LiDAR points on its image with a given extrinsic"),
+    "simulate": ("robustcalib.cli.simulate", "render a synthetic street sequence (camera + LiDAR) in the rig format"),
 }
 
 
