@@ -19,6 +19,7 @@ COMMANDS = {
     "convert": ("robustcalib.cli.convert", "convert KITTI / nuScenes data into the rig format"),
     "overlay": ("robustcalib.cli.overlay", "draw a frame's LiDAR points on its image with a given extrinsic"),
     "simulate": ("robustcalib.cli.simulate", "render a synthetic street sequence (camera + LiDAR) in the rig format"),
+    "train": ("robustcalib.cli.train", "train PoseNet, IntensityNet and DepthNet from a YAML config (torchrun for DDP)"),
 }
 
 
