@@ -16,8 +16,12 @@ from robustcalib.errors import RobustCalibError
 
 #: command -> (module, one-line help). Keep alphabetical.
 COMMANDS = {
+    "calibrate": ("robustcalib.cli.calibrate", "correct the extrinsics of every camera of a rig (writes result.yaml)"),
     "convert": ("robustcalib.cli.convert", "convert KITTI / nuScenes data into the rig format"),
+    "evaluate": ("robustcalib.cli.evaluate", "measure a checkpoint on a test split with fixed perturbations (paper Table 1)"),
+    "export": ("robustcalib.cli.export", "export PoseNet of a checkpoint to ONNX"),
     "overlay": ("robustcalib.cli.overlay", "draw a frame's LiDAR points on its image with a given extrinsic"),
+    "report": ("robustcalib.cli.report", "write a self-contained HTML report (overlays, error histograms, intensities)"),
     "simulate": ("robustcalib.cli.simulate", "render a synthetic street sequence (camera + LiDAR) in the rig format"),
     "train": ("robustcalib.cli.train", "train PoseNet, IntensityNet and DepthNet from a YAML config (torchrun for DDP)"),
 }
