@@ -1,0 +1,216 @@
+"""The project's own rig format (``rig.yaml``): any LiDAR with any number of cameras.
+
+::
+
+    lidar: {intensity_scale: 1.0}          # raw intensity x scale -> [0, 1]; optional point_size (default 4)
+    cameras:
+      cam_front:
+        width: 1242
+        height: 375
+        K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]
+        distortion: [k1, k2, p1, p2, k3]    # OpenCV; omit or [] for none
+        T_cam_lidar: [[...], [...], [...], [0, 0, 0, 1]]   # LiDAR -> camera, 4x4
+    frames:
+      - lidar: frames/000000.bin            # .bin (float32 x point_size), .npy (N x 4), .pcd
+        images: {cam_front: frames/000000_cam_front.png}   # paths relative to rig.yaml
+        ego_pose: [[...]]                   # optional: world <- LiDAR 4x4
+        name: "..."                         # optional: id used in reports
+
+Optional keys: ``lidar.point_size`` (float32 values per point in ``.bin``; 4), per frame ``ego_pose`` and
+``name``; any other top-level key (e.g. ``source``) is kept as metadata in :attr:`RigSource.extra`.
+A frame may list images for only some cameras. Every field is validated with a one-line error naming
+``rig.yaml`` and the key.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import yaml
+
+from robustcalib.data.frame import Camera
+from robustcalib.data.io import FileFrameSource, write_bin, write_png
+from robustcalib.errors import fail
+from robustcalib.geometry.transforms import check_rigid
+
+RIG_FILE = "rig.yaml"
+
+
+class RigSource(FileFrameSource):
+    """Frames of a ``rig.yaml`` (see the module docstring). ``extra`` holds unknown top-level keys."""
+
+    def __init__(self, path: Path, records, cameras: dict, point_size, intensity_scale, extra, nonfinite):
+        super().__init__(records, list(cameras), point_size, intensity_scale, nonfinite, where=str(path))
+        self.path, self.extra, self._cameras = path, extra, cameras
+
+    @property
+    def cameras(self) -> dict:
+        return dict(self._cameras)
+
+
+def _matrix(value, shape, where):
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise fail(where, f"must be a numeric {shape[0]}x{shape[1]} matrix") from None
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        raise fail(where, f"must be a finite {shape[0]}x{shape[1]} matrix, got {value!r}"[:300])
+    return arr
+
+
+def _parse_camera(rig: Path, name: str, spec) -> Camera:
+    key = f"{rig}: cameras.{name}"
+    if not isinstance(spec, dict):
+        raise fail(key, "must be a mapping with width, height, K, T_cam_lidar")
+    for k in ("width", "height", "K", "T_cam_lidar"):
+        if k not in spec:
+            raise fail(key, f"missing key '{k}'")
+    for k in ("width", "height"):
+        if not isinstance(spec[k], int) or isinstance(spec[k], bool) or spec[k] <= 0:
+            raise fail(f"{key}.{k}", f"must be a positive integer, got {spec[k]!r}")
+    K = _matrix(spec["K"], (3, 3), f"{key}.K")
+    dist = spec.get("distortion") or []
+    try:
+        dist = np.asarray(dist, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise fail(f"{key}.distortion", "must be a list of numbers") from None
+    if dist.size not in (0, 4, 5):
+        raise fail(f"{key}.distortion", f"must be [] or OpenCV [k1, k2, p1, p2(, k3)], got {dist.size} values")
+    T = check_rigid(_matrix(spec["T_cam_lidar"], (4, 4), f"{key}.T_cam_lidar"), f"{key}.T_cam_lidar")
+    try:
+        return Camera(name, spec["width"], spec["height"], K, T, dist)
+    except ValueError as exc:
+        raise fail(key, str(exc)) from None
+
+
+def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True) -> RigSource:
+    """Parse and validate ``rig.yaml`` (or a folder holding one) -> a lazily loading :class:`RigSource`.
+
+    Checks every key, every calibration (rigid ``T_cam_lidar``, positive focal lengths, distortion size),
+    camera names used by frames and, with ``check_files``, that every referenced file exists.
+    """
+    path = Path(path_or_dir)
+    if path.is_dir():
+        path = path / RIG_FILE
+    if not path.is_file():
+        raise fail(path, "rig file not found")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise fail(path, f"not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise fail(path, "must be a mapping with keys lidar, cameras, frames")
+    lidar = doc.get("lidar") or {}
+    if not isinstance(lidar, dict):
+        raise fail(f"{path}: lidar", "must be a mapping, e.g. {intensity_scale: 1.0}")
+    scale = lidar.get("intensity_scale", 1.0)
+    if not isinstance(scale, (int, float)) or isinstance(scale, bool) or not np.isfinite(scale) or scale <= 0:
+        raise fail(f"{path}: lidar.intensity_scale", f"must be a positive number, got {scale!r}")
+    point_size = lidar.get("point_size", 4)
+    if not isinstance(point_size, int) or point_size < 4:
+        raise fail(f"{path}: lidar.point_size", f"must be an integer >= 4, got {point_size!r}")
+    cams = doc.get("cameras")
+    if not isinstance(cams, dict) or not cams:
+        raise fail(f"{path}: cameras", "must be a non-empty mapping of camera name -> calibration")
+    cameras = {str(n): _parse_camera(path, str(n), s) for n, s in cams.items()}
+    frames = doc.get("frames")
+    if not isinstance(frames, list) or not frames:
+        raise fail(f"{path}: frames", "must be a non-empty list of {lidar: ..., images: {...}}")
+    root = path.parent
+    records = []
+    for i, fr in enumerate(frames):
+        key = f"{path}: frames[{i}]"
+        if not isinstance(fr, dict) or not isinstance(fr.get("lidar"), str):
+            raise fail(key, "must be a mapping with a 'lidar' file path")
+        images = fr.get("images") or {}
+        if not isinstance(images, dict):
+            raise fail(f"{key}.images", "must be a mapping camera name -> image path")
+        for cam in images:
+            if cam not in cameras:
+                raise fail(f"{key}.images", f"unknown camera '{cam}' (cameras: {sorted(cameras)})")
+        rec = {"lidar": root / fr["lidar"], "images": {c: root / p for c, p in images.items()},
+               "cameras": cameras, "name": str(fr.get("name", fr["lidar"]))}
+        if fr.get("ego_pose") is not None:
+            rec["ego_pose"] = check_rigid(_matrix(fr["ego_pose"], (4, 4), f"{key}.ego_pose"), f"{key}.ego_pose")
+        if check_files:
+            for f in [rec["lidar"], *rec["images"].values()]:
+                if not f.is_file():
+                    raise fail(key, f"file not found: {f}")
+        records.append(rec)
+    extra = {k: v for k, v in doc.items() if k not in ("lidar", "cameras", "frames")}
+    return RigSource(path, records, cameras, point_size, float(scale), extra, nonfinite)
+
+
+def camera_to_yaml(cam: Camera) -> dict:
+    """A :class:`Camera` as the ``cameras.<name>`` mapping of rig.yaml."""
+    return {"width": int(cam.width), "height": int(cam.height), "K": np.asarray(cam.K).tolist(),
+            "distortion": np.asarray(cam.distortion).tolist(), "T_cam_lidar": np.asarray(cam.T_cam_lidar).tolist()}
+
+
+def write_rig(out_dir, cameras: dict, frames: list, intensity_scale: float = 1.0, extra: dict | None = None,
+              point_size: int = 4) -> Path:
+    """Write ``out_dir/rig.yaml``; ``frames`` are dicts ``{"lidar": rel_path, "images": {cam: rel_path}}``
+    (plus optional ``ego_pose``, ``name``), paths relative to ``out_dir``. Returns the rig.yaml path."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lidar = {"intensity_scale": float(intensity_scale)}
+    if point_size != 4:
+        lidar["point_size"] = int(point_size)
+    doc = {"lidar": lidar, "cameras": {n: camera_to_yaml(c) for n, c in cameras.items()}, "frames": []}
+    for fr in frames:
+        out = {"lidar": str(fr["lidar"]), "images": {c: str(p) for c, p in fr.get("images", {}).items()}}
+        for k, v in fr.items():
+            if k not in out:
+                out[k] = np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
+        doc["frames"].append(out)
+    doc.update(extra or {})
+    path = out_dir / RIG_FILE
+    tmp = path.with_suffix(".yaml.tmp")
+    tmp.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=200))
+    tmp.replace(path)
+    return path
+
+
+def _same_camera(a: Camera, b: Camera) -> bool:
+    return (a.image_size == b.image_size and np.allclose(a.K, b.K) and np.allclose(a.T_cam_lidar, b.T_cam_lidar)
+            and a.distortion.shape == b.distortion.shape and np.allclose(a.distortion, b.distortion))
+
+
+def write_rig_dataset(out_dir, frames: Iterable, cameras: dict | None = None) -> Path:
+    """Write in-memory frames as a rig: ``frames/NNNNNN.bin`` (float32 x 4, intensity already in [0, 1]),
+    ``frames/NNNNNN_<cam>.png`` and ``rig.yaml`` (with each frame's ``ego_pose`` when it has one).
+
+    Args:
+        out_dir: output folder (created).
+        frames: iterable of :class:`~robustcalib.data.frame.Frame`, all with the same calibrations.
+        cameras: camera name -> :class:`Camera`; default: the first frame's.
+
+    Returns:
+        Path of the written ``rig.yaml``.
+    """
+    out_dir = Path(out_dir)
+    entries = []
+    for i, frame in enumerate(frames):
+        frame.check()
+        if cameras is None:
+            cameras = dict(frame.cameras)
+        for name, img in frame.images.items():
+            if name not in cameras:
+                raise fail(frame.name, f"image for camera '{name}' not in the rig's cameras {sorted(cameras)}")
+            if not _same_camera(frame.cameras[name], cameras[name]):
+                raise fail(frame.name, f"calibration of camera {name} differs from the rig's; write one rig per calibration")
+        stem = f"frames/{i:06d}"
+        write_bin(out_dir / f"{stem}.bin", frame.points)
+        entry = {"lidar": f"{stem}.bin", "images": {}}
+        for name, img in frame.images.items():
+            write_png(out_dir / f"{stem}_{name}.png", img)
+            entry["images"][name] = f"{stem}_{name}.png"
+        if frame.ego_pose is not None:
+            entry["ego_pose"] = np.asarray(frame.ego_pose, dtype=np.float64).tolist()
+        entry["name"] = str(frame.name)
+        entries.append(entry)
+    if not entries:
+        raise fail(out_dir, "no frames to write")
+    return write_rig(out_dir, cameras, entries)
