@@ -1,0 +1,100 @@
+"""The simulated camera: pinhole (+ optional OpenCV distortion) rays, shading with sun, sky and shadows, and
+sensor noise.
+
+Ray directions are the exact inverse of :func:`robustcalib.geometry.projection.project_points`: pixel
+``(u, v)`` (pixel-centre convention, top-left pixel centre at ``(0, 0)``) is un-distorted by iterating the
+project's one distortion model (:func:`~robustcalib.geometry.projection.distort_normalized`) until it
+reprojects to within 1e-6 px, so the ground-truth projection of a LiDAR point lands on the pixel that saw it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from robustcalib.data.frame import Camera
+from robustcalib.geometry.projection import distort_normalized
+from robustcalib.sim.materials import surface_at
+from robustcalib.sim.raycast import RayCaster
+
+
+def camera_rays(camera: Camera, iterations: int = 30) -> np.ndarray:
+    """Camera-frame ray directions ``(H * W, 3)`` float64 with ``z = 1`` for every pixel centre, row-major.
+
+    ``project_points(rays * depth)`` returns the pixel each ray came from (to ~1e-6 px).
+    """
+    H, W = camera.height, camera.width
+    v, u = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
+    K = camera.K
+    y_d = (v.ravel() - K[1, 2]) / K[1, 1]
+    x_d = (u.ravel() - K[0, 2] - K[0, 1] * y_d) / K[0, 0]
+    target = torch.from_numpy(np.stack([x_d, y_d], 1))[None]
+    xy = target.clone()
+    if camera.distortion.size:
+        dist = torch.from_numpy(camera.distortion)[None]
+        for _ in range(iterations):  # fixed-point iteration x <- x - (distort(x) - x_d)
+            xy = xy - (distort_normalized(xy, dist)[0] - target)
+    xy = xy[0].numpy()
+    return np.column_stack([xy, np.ones(len(xy))])
+
+
+def sky_colour(directions_world: np.ndarray, light: dict) -> np.ndarray:
+    """Sky radiance for unit world directions ``(N, 3)``: zenith blue to a pale horizon, a sun glow."""
+    up = np.clip(directions_world[:, 2], 0, 1)[:, None]
+    zenith = np.asarray(light["sky_tint"], np.float32)
+    horizon = np.array([0.85, 0.88, 0.92], np.float32)
+    sky = horizon + (zenith - horizon) * np.sqrt(up)
+    glow = np.clip(directions_world @ light["sun_dir"], 0, 1) ** 32
+    return (sky + glow[:, None] * 0.6).astype(np.float32) * 1.1
+
+
+def render_image(caster: RayCaster, scene, tints_mats, camera: Camera, world_T_cam: np.ndarray,
+                 rng: np.random.Generator, rays: np.ndarray | None = None, shadows: bool = True) -> dict:
+    """Render one camera image.
+
+    Args:
+        caster: ray caster of the frame's triangles; tints_mats: ``(mats (T,), tints (T, 3))`` of those triangles.
+        scene: the :class:`~robustcalib.sim.scene.Scene` (lighting, road layout, seed).
+        camera: intrinsics and size; world_T_cam: ``(4, 4)`` camera -> world pose.
+        rng: generator for the sensor noise; rays: cached :func:`camera_rays` of ``camera``.
+
+    Returns:
+        ``{"image" (H, W, 3) uint8, "depth" (H, W) float32 (camera z, m; inf for sky)}``.
+    """
+    H, W = camera.height, camera.width
+    mats, tints = tints_mats
+    rays = camera_rays(camera) if rays is None else rays
+    R, t = world_T_cam[:3, :3], world_T_cam[:3, 3]
+    d_world = (rays @ R.T).astype(np.float32)
+    res = caster.intersect(np.broadcast_to(t.astype(np.float32), d_world.shape), d_world)
+    hit = res["hit"]
+    light = scene.light
+    unit = d_world / np.linalg.norm(d_world, axis=1, keepdims=True)
+    radiance = np.empty((len(rays), 3), np.float32)
+    radiance[~hit] = sky_colour(unit[~hit], light)
+    idx = np.nonzero(hit)[0]
+    if len(idx):
+        tri = res["triangle"][idx]
+        p = t + d_world[idx] * res["t"][idx, None]
+        n = res["normal"][idx]
+        surf = surface_at(mats[tri], p, tints[tri], scene.road, scene.seed)
+        sun_dir = np.asarray(light["sun_dir"], np.float32)
+        lambert = np.clip(n @ sun_dir, 0, None)
+        if shadows:
+            lit = lambert > 0
+            origin = p[lit] + n[lit] * 0.02
+            blocked = caster.occluded(origin, np.broadcast_to(sun_dir, origin.shape))
+            lambert[np.nonzero(lit)[0][blocked]] = 0.0
+        ambient = light["ambient"] * (0.65 + 0.35 * n[:, 2])  # sky light comes mostly from above
+        shade = ambient + light["sun"] * lambert
+        colour = surf["albedo"] * shade[:, None]
+        # glossy glass and paint mirror a bit of sky
+        radiance[idx] = colour
+    depth = np.where(hit, res["t"], np.inf).astype(np.float32)  # rays have z = 1: t is the camera depth
+    img = radiance * light["exposure"] * np.asarray(light["white_balance"], np.float32)
+    img = img.reshape(H, W, 3)
+    # sensor: shot + read noise, gamma, 8 bits
+    img = np.clip(img, 0, None)
+    img = img + rng.normal(0, 1, img.shape).astype(np.float32) * (0.004 + 0.012 * np.sqrt(img))
+    img = np.clip(img, 0, 1) ** (1 / 2.2)
+    return {"image": (img * 255 + 0.5).astype(np.uint8), "depth": depth.reshape(H, W)}

@@ -1,0 +1,98 @@
+"""The simulated spinning multi-beam LiDAR.
+
+LiDAR frame: x forward, y left, z up (metres). One sweep casts every beam (ring) at every azimuth step;
+points are returned **in scan order, ring by ring**: ring 0 (the highest beam) first, and within a ring
+along the sweep, starting behind the sensor (azimuth +180 deg) and turning clockwise seen from above
+(azimuth decreasing), like a Velodyne. The ring index of each point is returned alongside.
+
+Intensity (in [0, 1]) = surface reflectivity x incidence term (Lambertian ``cos^0.8``; retro-reflective
+paint and signs barely depend on it) x a mild range fall-off, plus noise. Returns drop out with a
+probability that grows on dark, far, grazing and glass-like hits; the sky returns nothing. Range noise is
+Gaussian along the beam (sigma 2 cm by default). No motion distortion within a sweep.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from robustcalib.sim.materials import surface_at
+from robustcalib.sim.raycast import RayCaster
+
+
+@dataclass
+class LidarModel:
+    """A spinning LiDAR. ``elevations_deg``: per ring, top first; ``azimuth_step_deg``; ranges in metres."""
+
+    name: str
+    elevations_deg: np.ndarray
+    azimuth_step_deg: float
+    max_range: float
+    min_range: float = 0.9
+    range_noise: float = 0.02
+    mount_height: float = 1.73
+
+    @property
+    def n_rings(self) -> int:
+        return len(self.elevations_deg)
+
+    def directions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Unit LiDAR-frame directions ``(rings * steps, 3)`` in scan order, and the ring of each."""
+        az = np.radians(180.0 - np.arange(0.0, 360.0, self.azimuth_step_deg))
+        el = np.radians(np.asarray(self.elevations_deg, np.float64))
+        E, A = np.meshgrid(el, az, indexing="ij")
+        d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], -1).reshape(-1, 3)
+        ring = np.repeat(np.arange(len(el)), len(az))
+        return d, ring
+
+
+def hdl64(azimuth_step_deg: float = 0.16) -> LidarModel:
+    """Velodyne HDL-64E-like (KITTI): 64 rings from +2 deg to -24.9 deg (upper block 1/3 deg apart,
+    lower block 1/2 deg apart), 120 m, mounted 1.73 m high."""
+    el = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.87, -24.9, 32)])
+    return LidarModel("hdl64", el, azimuth_step_deg, 120.0, mount_height=1.73)
+
+
+def hdl32(azimuth_step_deg: float = 0.33) -> LidarModel:
+    """Velodyne HDL-32E-like (nuScenes): 32 rings from +10.67 deg to -30.67 deg, 70 m, mounted 1.84 m high."""
+    return LidarModel("hdl32", np.linspace(10.67, -30.67, 32), azimuth_step_deg, 70.0, mount_height=1.84)
+
+
+MODELS = {"hdl64": hdl64, "hdl32": hdl32}
+
+
+def scan(caster: RayCaster, scene, tints_mats, model: LidarModel, world_T_lidar: np.ndarray,
+         rng: np.random.Generator, directions=None) -> dict:
+    """One sweep.
+
+    Returns ``{"points" (N, 4) float32 (x, y, z LiDAR frame, intensity [0, 1]), "ring" (N,) int16}`` in scan
+    order (see module doc).
+    """
+    mats, tints = tints_mats
+    d_lidar, ring = model.directions() if directions is None else directions
+    R, t = world_T_lidar[:3, :3], world_T_lidar[:3, 3]
+    d_world = (d_lidar @ R.T).astype(np.float32)
+    res = caster.intersect(np.broadcast_to(t.astype(np.float32), d_world.shape), d_world)
+    rng_ = res["t"]
+    keep = res["hit"] & (rng_ < model.max_range) & (rng_ > model.min_range)
+    idx = np.nonzero(keep)[0]
+    tri = res["triangle"][idx]
+    r = rng_[idx]
+    p = t + d_world[idx] * r[:, None]
+    surf = surface_at(mats[tri], p, tints[tri], scene.road, scene.seed)
+    cos_inc = np.abs(np.einsum("ij,ij->i", res["normal"][idx], d_world[idx]))
+    refl = surf["reflectivity"]
+    incidence = np.where(surf["retro"], 0.85 + 0.15 * cos_inc, cos_inc ** 0.8)
+    falloff = 1.0 - 0.3 * (r / model.max_range)
+    intensity = refl * incidence * falloff
+    intensity = intensity * (1 + rng.normal(0, 0.08, len(idx))) + rng.normal(0, 0.01, len(idx))
+    # dropout: weak returns (dark / far / grazing) and glass
+    energy = refl * np.maximum(cos_inc, 0.02) / (1 + (r / 40.0) ** 2)
+    p_drop = 0.02 + 0.6 * np.exp(-energy / 0.01) + surf["glass_dropout"] + 0.5 * (cos_inc < 0.06)
+    p_drop += 0.6 * np.clip((r - 0.75 * model.max_range) / (0.25 * model.max_range), 0, 1)
+    survive = rng.random(len(idx)) >= p_drop
+    r_noisy = r + rng.normal(0, model.range_noise, len(idx)).astype(np.float32)
+    pts = d_lidar[idx] * r_noisy[:, None]
+    out = np.column_stack([pts, np.clip(intensity, 0, 1)]).astype(np.float32)[survive]
+    return {"points": out, "ring": ring[idx][survive].astype(np.int16)}

@@ -1,0 +1,162 @@
+"""Materials: what a surface looks like to the camera (albedo + procedural texture) and to the LiDAR
+(reflectivity, retro-reflection, dropout), related realistically but deliberately not identically.
+
+Every material is one row of a small table (:data:`MATERIALS`). A hit point's appearance is computed from
+its material and its **world** position (procedural value noise), so the camera and the LiDAR, looking at the
+same point from different places, see the same surface. The two channels use *different* noise fields and
+*different* base values: lane paint and signs are bright in both, asphalt is dark in both, foliage is
+middling and noisy in both, but bright car paint and posters are bright in the image and dark to the LiDAR,
+and glass is dark-ish in the image and mostly returns nothing.
+
+Reflectivity is in [0, 1], the scale of KITTI's (calibrated) remission; see ``docs/simulator.md`` for the
+resulting intensity histogram and the recommended binary-label threshold (:data:`INTENSITY_THRESHOLD`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Recommended threshold on simulated intensity in [0, 1] for the paper's binary intensity label
+#: (the paper uses 30 on KITTI's 0-255 scale = 0.118). Measured by ``benchmarks/bench_sim.py --histogram``.
+INTENSITY_THRESHOLD = 0.12
+
+# texture kinds
+PLAIN, ROAD, BRICK, TILES, FOLIAGE, STRIPES = range(6)
+
+# name: (albedo rgb, texture kind, texture scale [1/m], texture amplitude, reflectivity, reflectivity noise,
+#        retro-reflective, glass-like dropout probability)
+_TABLE = {
+    "asphalt":      ((0.22, 0.22, 0.23), ROAD, 2.0, 0.25, 0.06, 0.30, False, 0.05),
+    "lane_paint":   ((0.85, 0.85, 0.80), PLAIN, 6.0, 0.10, 0.70, 0.15, True, 0.0),
+    "curb":         ((0.60, 0.58, 0.55), PLAIN, 4.0, 0.20, 0.30, 0.20, False, 0.0),
+    "sidewalk":     ((0.55, 0.52, 0.50), TILES, 2.0, 0.15, 0.24, 0.25, False, 0.0),
+    "grass":        ((0.25, 0.38, 0.15), FOLIAGE, 3.0, 0.40, 0.35, 0.50, False, 0.05),
+    "plaster":      ((0.75, 0.70, 0.62), PLAIN, 1.5, 0.15, 0.32, 0.20, False, 0.0),
+    "brick":        ((0.55, 0.27, 0.20), BRICK, 1.0, 0.25, 0.22, 0.25, False, 0.0),
+    "concrete":     ((0.58, 0.58, 0.56), PLAIN, 1.0, 0.20, 0.28, 0.20, False, 0.0),
+    "dark_panel":   ((0.18, 0.18, 0.20), PLAIN, 1.0, 0.10, 0.30, 0.20, False, 0.0),   # dark yet reflective
+    "glass":        ((0.20, 0.25, 0.30), PLAIN, 0.5, 0.30, 0.05, 0.30, False, 0.75),
+    "window_frame": ((0.90, 0.90, 0.88), PLAIN, 2.0, 0.05, 0.40, 0.10, False, 0.0),
+    "wood_door":    ((0.40, 0.25, 0.12), STRIPES, 8.0, 0.20, 0.18, 0.20, False, 0.0),
+    "poster":       ((0.90, 0.20, 0.15), STRIPES, 1.5, 0.60, 0.07, 0.30, False, 0.0),  # bright colour, low refl.
+    "metal_pole":   ((0.45, 0.46, 0.48), PLAIN, 3.0, 0.10, 0.35, 0.20, False, 0.0),
+    "sign_face":    ((0.85, 0.85, 0.85), PLAIN, 4.0, 0.05, 0.95, 0.05, True, 0.0),
+    "sign_red":     ((0.80, 0.08, 0.08), PLAIN, 4.0, 0.05, 0.85, 0.05, True, 0.0),
+    "sign_blue":    ((0.10, 0.25, 0.70), PLAIN, 4.0, 0.05, 0.80, 0.05, True, 0.0),
+    "bark":         ((0.30, 0.22, 0.15), STRIPES, 10.0, 0.30, 0.20, 0.30, False, 0.0),
+    "foliage":      ((0.20, 0.36, 0.12), FOLIAGE, 4.0, 0.55, 0.30, 0.60, False, 0.25),
+    "car_paint":    ((0.50, 0.50, 0.50), PLAIN, 2.0, 0.04, 0.12, 0.30, False, 0.05),   # colour per car
+    "tyre":         ((0.06, 0.06, 0.06), PLAIN, 4.0, 0.10, 0.04, 0.30, False, 0.30),
+    "plate":        ((0.92, 0.92, 0.85), PLAIN, 8.0, 0.05, 0.90, 0.05, True, 0.0),
+}
+NAMES = list(_TABLE)
+INDEX = {name: i for i, name in enumerate(NAMES)}
+
+
+def material_arrays() -> dict:
+    """The material table as arrays indexed by material id (``albedo (M, 3)``, ``reflectivity (M,)`` ...)."""
+    rows = list(_TABLE.values())
+    return {
+        "albedo": np.array([r[0] for r in rows], np.float32),
+        "texture": np.array([r[1] for r in rows], np.int32),
+        "tex_scale": np.array([r[2] for r in rows], np.float32),
+        "tex_amp": np.array([r[3] for r in rows], np.float32),
+        "reflectivity": np.array([r[4] for r in rows], np.float32),
+        "refl_noise": np.array([r[5] for r in rows], np.float32),
+        "retro": np.array([r[6] for r in rows], bool),
+        "glass_dropout": np.array([r[7] for r in rows], np.float32),
+    }
+
+
+def value_noise(p: np.ndarray, scale, seed: int) -> np.ndarray:
+    """Smooth 3-D value noise in [0, 1] at world points ``p (N, 3)``; ``scale`` in cells per metre (N,) or scalar.
+
+    Deterministic in ``(p, scale, seed)``; trilinear interpolation of hashed lattice values.
+
+    >>> n = value_noise(np.zeros((2, 3)) + 0.3, 1.0, 7)
+    >>> bool(n[0] == n[1]) and 0.0 <= float(n[0]) <= 1.0
+    True
+    """
+    q = p.astype(np.float64) * np.asarray(scale, np.float64).reshape(-1, 1)
+    base = np.floor(q)
+    f = q - base
+    f = f * f * (3 - 2 * f)
+    b = base.astype(np.int64)
+    out = np.zeros(len(p))
+    for dx in (0, 1):
+        wx = f[:, 0] if dx else 1 - f[:, 0]
+        for dy in (0, 1):
+            wy = f[:, 1] if dy else 1 - f[:, 1]
+            for dz in (0, 1):
+                wz = f[:, 2] if dz else 1 - f[:, 2]
+                out += wx * wy * wz * _hash(b[:, 0] + dx, b[:, 1] + dy, b[:, 2] + dz, seed)
+    return out.astype(np.float32)
+
+
+def _hash(x, y, z, seed):
+    """Integer lattice -> uniform [0, 1) (a cheap, well-mixed 64-bit hash)."""
+    h = (x * 73856093) ^ (y * 19349663) ^ (z * 83492791) ^ (seed * 2654435761)
+    h = (h ^ (h >> 13)) * 1274126177
+    h = h ^ (h >> 16)
+    return (h & 0xFFFFFF).astype(np.float64) / float(0x1000000)
+
+
+def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, seed: int) -> dict:
+    """Appearance of hit points for both sensors.
+
+    Args:
+        mat: ``(N,)`` material ids; p: ``(N, 3)`` world hit points (m, x along the road, z up).
+        tint: ``(N, 3)`` per-object colour multiplier (car colours, facade variations).
+        road: lane-marking layout ``{"half_width", "lane_width", "dash", "gap"}`` (m).
+        seed: scene seed for the noise fields.
+
+    Returns:
+        ``{"albedo" (N, 3) in [0, 1], "reflectivity" (N,) in [0, 1], "retro" (N,) bool,
+        "glass_dropout" (N,)}``. Lane paint on the road surface is resolved here from ``p``.
+    """
+    t = material_arrays()
+    mat = mat.copy()
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    on_road = t["texture"][mat] == ROAD
+    if on_road.any():
+        hw, lw = road["half_width"], road["lane_width"]
+        dashed = (np.abs(y) < 0.075) & (np.mod(x, road["dash"] + road["gap"]) < road["dash"])
+        edge = np.abs(np.abs(y) - (hw - 0.35)) < 0.09
+        lanes = np.zeros_like(dashed)
+        for k in range(1, int(hw // lw)):  # extra dashed lane dividers on wide roads
+            lanes |= (np.abs(np.abs(y) - k * lw) < 0.07) & (np.mod(x + 3.0, 12.0) < 3.0)
+        worn = value_noise(p, 3.0, seed + 11) > 0.25  # paint wears off in places
+        paint = on_road & (dashed | edge | lanes) & worn & (np.abs(y) < hw)
+        mat[paint] = INDEX["lane_paint"]
+        tint = tint.copy()
+        tint[paint] = 1.0
+    kind = t["texture"][mat]
+    scale = t["tex_scale"][mat]
+    n1 = value_noise(p, scale, seed + 1)
+    n2 = value_noise(p, scale * 4.0, seed + 2)
+    tex = 0.65 * n1 + 0.35 * n2 - 0.5
+    pattern = np.ones(len(p), np.float32)
+    brick = kind == BRICK
+    if brick.any():  # mortar lines every 0.075 m in height and 0.25 m along the wall (either wall axis)
+        row = np.floor(z / 0.075)
+        along = (x + y) + 0.125 * np.mod(row, 2)
+        mortar = (np.mod(z, 0.075) < 0.012) | (np.mod(along, 0.25) < 0.015)
+        pattern[brick & mortar] = 1.5
+    tiles = kind == TILES
+    if tiles.any():
+        joint = (np.mod(x, 0.5) < 0.02) | (np.mod(y, 0.5) < 0.02)
+        pattern[tiles & joint] = 0.75
+    stripes = kind == STRIPES
+    if stripes.any():
+        pattern[stripes] *= 1.0 + 0.4 * np.sin((x + y + z)[stripes] * scale[stripes] * 3.0)
+    albedo = t["albedo"][mat] * tint * pattern[:, None] * (1.0 + 2.0 * t["tex_amp"][mat] * tex)[:, None]
+    # The LiDAR sees a different noise field of the same surface: related to, not a copy of, the image.
+    r_noise = value_noise(p, scale * 2.0, seed + 3) - 0.5
+    refl = t["reflectivity"][mat] * (1.0 + 2.0 * t["refl_noise"][mat] * r_noise)
+    refl = refl * np.where(brick & (pattern > 1.0), 1.3, 1.0)
+    return {
+        "albedo": np.clip(albedo, 0.0, 1.0).astype(np.float32),
+        "reflectivity": np.clip(refl, 0.0, 1.0).astype(np.float32),
+        "retro": t["retro"][mat],
+        "glass_dropout": t["glass_dropout"][mat],
+    }

@@ -1,0 +1,334 @@
+"""Street scenes from a seed: road with lane markings, curbs, sidewalks, facades with windows and doors,
+poles, traffic signs, trees, parked and moving cars, and the lighting.
+
+World frame: x along the road (the ego drives towards +x), y to the left, z up, ground at z = 0; metres.
+Everything is a triangle mesh (boxes, cylinders, jittered ellipsoids for foliage) with one material id and
+one colour tint per triangle. Moving cars are kept apart and placed at the frame's time
+(:meth:`Scene.triangles_at`). Same seed -> same scene, bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robustcalib.sim.materials import INDEX
+
+
+class MeshBuilder:
+    """Accumulates triangles ``(T, 3, 3)`` with a material id and an RGB tint each."""
+
+    def __init__(self):
+        self.tris, self.mats, self.tints = [], [], []
+
+    def add(self, tris, material: str, tint=(1.0, 1.0, 1.0)):
+        tris = np.asarray(tris, np.float32).reshape(-1, 3, 3)
+        self.tris.append(tris)
+        self.mats.append(np.full(len(tris), INDEX[material], np.int32))
+        self.tints.append(np.tile(np.asarray(tint, np.float32), (len(tris), 1)))
+
+    def arrays(self):
+        if not self.tris:
+            return np.zeros((0, 3, 3), np.float32), np.zeros(0, np.int32), np.zeros((0, 3), np.float32)
+        return np.concatenate(self.tris), np.concatenate(self.mats), np.concatenate(self.tints)
+
+    # --------------------------------------------------------------------------- primitives
+    def box(self, lo, hi, material, tint=(1, 1, 1), yaw=0.0, centre=None):
+        """Box with corners ``lo``, ``hi`` (m); rotated by ``yaw`` about z through ``centre`` (default its centre)."""
+        self.add(_transform(box_triangles(lo, hi), yaw, centre if centre is not None else
+                            (np.asarray(lo) + np.asarray(hi)) / 2), material, tint)
+
+    def cylinder(self, base, radius, height, material, tint=(1, 1, 1), sides=10):
+        """Vertical cylinder standing on ``base (x, y, z)``."""
+        self.add(cylinder_triangles(base, radius, height, sides), material, tint)
+
+    def blob(self, centre, radii, material, rng, tint=(1, 1, 1), jitter=0.25):
+        """Ellipsoid with radially jittered vertices: a cluttered foliage clump."""
+        self.add(blob_triangles(centre, radii, rng, jitter), material, tint)
+
+
+def box_triangles(lo, hi) -> np.ndarray:
+    """12 triangles of an axis-aligned box, outward winding."""
+    lo, hi = np.asarray(lo, np.float32), np.asarray(hi, np.float32)
+    c = np.array([[lo[0] if i & 1 == 0 else hi[0], lo[1] if i & 2 == 0 else hi[1], lo[2] if i & 4 == 0 else hi[2]]
+                  for i in range(8)], np.float32)
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    return np.array([[c[a], c[b], c[cc]] for q in quads for a, b, cc in ((q[0], q[1], q[2]), (q[0], q[2], q[3]))])
+
+
+def cylinder_triangles(base, radius, height, sides=10) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, sides + 1)
+    ring = np.stack([np.cos(a), np.sin(a)], 1) * radius
+    b = np.asarray(base, np.float32)
+    lo = np.column_stack([ring + b[:2], np.full(sides + 1, b[2])])
+    hi = lo + [0, 0, height]
+    tris = []
+    for i in range(sides):
+        tris += [[lo[i], lo[i + 1], hi[i + 1]], [lo[i], hi[i + 1], hi[i]], [hi[i], hi[i + 1], b + [0, 0, height]]]
+    return np.array(tris, np.float32)
+
+
+_ICO = None
+
+
+def _icosphere():
+    """Unit icosphere, one subdivision (80 faces)."""
+    global _ICO
+    if _ICO is None:
+        t = (1 + 5 ** 0.5) / 2
+        v = [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
+             [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]
+        f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
+             [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11],
+             [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+        v = [np.array(p, float) / np.linalg.norm(p) for p in v]
+        faces, cache = [], {}
+
+        def mid(i, j):
+            key = (min(i, j), max(i, j))
+            if key not in cache:
+                m = v[i] + v[j]
+                v.append(m / np.linalg.norm(m))
+                cache[key] = len(v) - 1
+            return cache[key]
+        for a, b, c in f:
+            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+            faces += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
+        _ICO = (np.array(v), np.array(faces))
+    return _ICO
+
+
+def blob_triangles(centre, radii, rng, jitter=0.25) -> np.ndarray:
+    v, f = _icosphere()
+    v = v * (1 + jitter * (rng.random(len(v)) - 0.5))[:, None] * np.asarray(radii) + np.asarray(centre)
+    return v[f].astype(np.float32)
+
+
+def _transform(tris, yaw, centre):
+    if yaw == 0.0:
+        return tris
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)
+    ctr = np.asarray(centre, np.float32)
+    return (tris - ctr) @ R.T + ctr
+
+
+# ------------------------------------------------------------------------------------------------ scene
+@dataclass
+class Mover:
+    """A car driving along x: local-frame triangles placed at ``(x0 + speed * t, y)`` with ``heading``."""
+
+    tris: np.ndarray
+    mats: np.ndarray
+    tints: np.ndarray
+    x0: float
+    y: float
+    heading: float
+    speed: float
+
+
+@dataclass
+class Scene:
+    """A generated street. ``light``: sun direction (unit, world, towards the sun), intensities, exposure."""
+
+    seed: int
+    tris: np.ndarray
+    mats: np.ndarray
+    tints: np.ndarray
+    movers: list
+    road: dict
+    light: dict
+    ego: dict = field(default_factory=dict)
+
+    def triangles_at(self, time: float):
+        """All triangles, with the moving cars placed at ``time`` (s): ``(tris, mats, tints)``."""
+        parts = [(self.tris, self.mats, self.tints)]
+        for m in self.movers:
+            c, s = np.cos(m.heading), np.sin(m.heading)
+            R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)
+            pos = np.array([m.x0 + m.speed * np.cos(m.heading) * time, m.y, 0.0], np.float32)
+            parts.append((m.tris @ R.T + pos, m.mats, m.tints))
+        return tuple(np.concatenate(x) for x in zip(*parts))
+
+    def ego_pose(self, time: float, height: float) -> np.ndarray:
+        """``world <- LiDAR`` pose (4, 4) of the ego's LiDAR at ``time`` (drives +x in the right lane)."""
+        e = self.ego
+        T = np.eye(4)
+        yaw = e["yaw_amp"] * np.sin(e["yaw_freq"] * time)
+        c, s = np.cos(yaw), np.sin(yaw)
+        T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+        T[:3, 3] = [e["x0"] + e["speed"] * time, e["y"] + e["y_amp"] * np.sin(e["yaw_freq"] * time), height]
+        return T
+
+
+def _car(rng, colour):
+    """A car in its local frame (x forward, centre of the footprint at the origin)."""
+    mb = MeshBuilder()
+    L, W = rng.uniform(3.9, 4.9), rng.uniform(1.7, 1.95)
+    h_body, h_cab = rng.uniform(0.55, 0.8), rng.uniform(0.45, 0.65)
+    clearance = 0.3
+    mb.box((-L / 2, -W / 2, clearance), (L / 2, W / 2, clearance + h_body), "car_paint", colour)
+    cab_l = L * rng.uniform(0.45, 0.6)
+    off = rng.uniform(-0.4, 0.0)
+    top = clearance + h_body
+    mb.box((-cab_l / 2 + off, -W / 2 + 0.08, top), (cab_l / 2 + off, W / 2 - 0.08, top + h_cab), "glass")
+    mb.box((-cab_l / 2 + off + 0.1, -W / 2 + 0.12, top + h_cab - 0.02),
+           (cab_l / 2 + off - 0.1, W / 2 - 0.12, top + h_cab + 0.05), "car_paint", colour)  # roof
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            mb.box((sx * L * 0.32 - 0.33, sy * W / 2 - 0.12, 0.0), (sx * L * 0.32 + 0.33, sy * W / 2 + 0.02 * sy, 0.62),
+                   "tyre")
+        mb.box((sx * L / 2 - 0.02, -0.26, clearance + 0.15), (sx * L / 2 + 0.02 * sx, 0.26, clearance + 0.27), "plate")
+    return mb.arrays()
+
+
+def generate_scene(seed: int, length: float = 260.0) -> Scene:
+    """Build the street of ``seed``: a straight road along x from ``-60`` to ``length`` m (see module doc)."""
+    rng = np.random.default_rng([int(seed), 0x5C3E])
+    mb = MeshBuilder()
+    lane_w = rng.uniform(3.0, 3.7)
+    n_lanes = int(rng.choice([1, 1, 2]))  # lanes per direction
+    hw = lane_w * n_lanes + rng.uniform(0.3, 1.2)
+    side_w = rng.uniform(2.0, 5.0)
+    curb_h = rng.uniform(0.10, 0.18)
+    x_lo, x_hi = -80.0, length + 80.0
+    road = {"half_width": hw, "lane_width": lane_w, "dash": rng.uniform(2.5, 4.0), "gap": rng.uniform(5.0, 9.0)}
+
+    asphalt_tint = rng.uniform(0.7, 1.3) * np.ones(3)
+    big = 2000.0
+    mb.add([[[-big, -big, 0], [big, -big, 0], [big, big, 0]], [[-big, -big, 0], [big, big, 0], [-big, big, 0]]],
+           "asphalt", asphalt_tint)
+    ground_kind = str(rng.choice(["grass", "concrete"]))
+    build_line = hw + side_w
+    for sgn in (-1, 1):
+        y0, y1 = sorted((sgn * hw, sgn * (hw + 0.2)))
+        mb.box((x_lo, y0, 0), (x_hi, y1, curb_h), "curb")
+        y0, y1 = sorted((sgn * (hw + 0.2), sgn * build_line))
+        mb.box((x_lo, y0, 0), (x_hi, y1, curb_h), "sidewalk", rng.uniform(0.85, 1.15, 3))
+        y0, y1 = sorted((sgn * build_line, sgn * (build_line + 40)))
+        mb.box((x_lo, y0, -0.5), (x_hi, y1, 0.02), ground_kind, rng.uniform(0.8, 1.2, 3))
+
+        # facades
+        x = x_lo + rng.uniform(0, 10)
+        while x < x_hi:
+            w = rng.uniform(8, 30)
+            if rng.random() < 0.18:  # a gap between buildings
+                x += rng.uniform(4, 15)
+                continue
+            _building(mb, rng, x, x + w, sgn, build_line + rng.uniform(0, 2.5))
+            x += w + rng.uniform(0, 1.5)
+
+        # poles, signs, trees, along the sidewalk
+        x = x_lo + rng.uniform(0, 8)
+        while x < x_hi:
+            y_side = sgn * (hw + rng.uniform(0.6, max(0.7, side_w - 0.6)))
+            kind = rng.choice(["tree", "tree", "lamp", "sign", "none"], p=[0.3, 0.15, 0.25, 0.2, 0.1])
+            if kind == "tree":
+                _tree(mb, rng, (x, y_side))
+            elif kind == "lamp":
+                h = rng.uniform(5, 8)
+                mb.cylinder((x, y_side, curb_h), rng.uniform(0.07, 0.13), h, "metal_pole")
+                arm_y = y_side - sgn * 1.2
+                mb.box((x - 0.05, min(arm_y, y_side), curb_h + h - 0.1), (x + 0.05, max(arm_y, y_side), curb_h + h),
+                       "metal_pole")
+                mb.box((x - 0.25, arm_y - 0.15, curb_h + h - 0.25), (x + 0.25, arm_y + 0.15, curb_h + h - 0.1),
+                       "metal_pole")
+            elif kind == "sign":
+                h = rng.uniform(2.0, 3.0)
+                mb.cylinder((x, y_side, curb_h), 0.04, h, "metal_pole", sides=8)
+                face = str(rng.choice(["sign_face", "sign_red", "sign_blue"]))
+                s = rng.uniform(0.3, 0.45)
+                # plates face -x (the oncoming ego) on the right side, +x on the left
+                mb.box((x - 0.06, y_side - s, curb_h + h - 2 * s), (x - 0.03, y_side + s, curb_h + h + 0.05), face)
+                mb.box((x - 0.03, y_side - s, curb_h + h - 2 * s), (x, y_side + s, curb_h + h + 0.05), "metal_pole")
+            x += rng.uniform(6, 18)
+
+        # parked cars along the curb
+        x = x_lo + rng.uniform(0, 10)
+        while x < x_hi:
+            if rng.random() < 0.55:
+                tris, mats, tints = _car(rng, _car_colour(rng))
+                yaw = (0 if rng.random() < 0.8 else np.pi) + rng.normal(0, 0.03)
+                c, s = np.cos(yaw), np.sin(yaw)
+                R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)
+                pos = np.array([x, sgn * (hw - 1.15 - rng.uniform(0, 0.2)), 0], np.float32)
+                mb.add(tris @ R.T + pos, "car_paint")  # placeholder material, replaced below
+                mb.mats[-1], mb.tints[-1] = mats, tints
+            x += rng.uniform(5.5, 9)
+
+    # moving cars: oncoming (left lanes, heading -x) and ahead in the ego's direction
+    movers = []
+    ego_speed = rng.uniform(6, 12)
+    for _ in range(int(rng.integers(3, 9))):
+        tris, mats, tints = _car(rng, _car_colour(rng))
+        oncoming = rng.random() < 0.6
+        lane = int(rng.integers(0, n_lanes))
+        y = (lane + 0.5) * lane_w * (1 if oncoming else -1)
+        speed = rng.uniform(5, 14)
+        movers.append(Mover(tris, mats, tints, float(rng.uniform(0, length + 60)), float(y),
+                            float(np.pi if oncoming else 0.0), float(speed)))
+
+    sun_az, sun_el = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(15, 65))
+    light = {
+        "sun_dir": np.array([np.cos(sun_el) * np.cos(sun_az), np.cos(sun_el) * np.sin(sun_az), np.sin(sun_el)]),
+        "sun": float(rng.uniform(0.6, 1.3)),
+        "ambient": float(rng.uniform(0.25, 0.5)),
+        "sky_tint": rng.uniform([0.45, 0.6, 0.8], [0.75, 0.8, 0.95]),
+        "exposure": float(rng.uniform(0.8, 1.3)),
+        "white_balance": rng.uniform(0.93, 1.07, 3),
+    }
+    ego = {"x0": 0.0, "y": -lane_w / 2 + rng.uniform(-0.2, 0.2), "speed": ego_speed,
+           "yaw_amp": rng.uniform(0, 0.02), "yaw_freq": rng.uniform(0.1, 0.4), "y_amp": rng.uniform(0, 0.2)}
+    tris, mats, tints = mb.arrays()
+    return Scene(int(seed), tris, mats, tints, movers, road, light, ego)
+
+
+def _car_colour(rng):
+    palette = np.array([[0.9, 0.9, 0.9], [0.1, 0.1, 0.1], [0.5, 0.5, 0.52], [0.7, 0.1, 0.1], [0.1, 0.2, 0.55],
+                        [0.95, 0.8, 0.1], [0.2, 0.4, 0.2], [0.75, 0.75, 0.8]])
+    return palette[rng.integers(len(palette))] / 0.5 * rng.uniform(0.85, 1.1)
+
+
+def _building(mb, rng, x0, x1, sgn, y_front):
+    height = rng.uniform(5, 24)
+    depth = rng.uniform(8, 15)
+    y0, y1 = sorted((sgn * y_front, sgn * (y_front + depth)))
+    wall = str(rng.choice(["plaster", "brick", "concrete", "dark_panel"], p=[0.4, 0.3, 0.2, 0.1]))
+    tint = rng.uniform(0.7, 1.3, 3) if wall == "plaster" else rng.uniform(0.9, 1.1, 3)
+    mb.box((x0, y0, 0), (x1, y1, height), wall, tint)
+    face_y = sgn * y_front  # the facade plane facing the road
+    out = -sgn * 0.06       # windows stick out slightly towards the road
+    floor_h = rng.uniform(2.8, 3.6)
+    win_w, win_h = rng.uniform(0.8, 1.6), rng.uniform(1.0, 1.8)
+    spacing = win_w + rng.uniform(0.8, 2.5)
+    n_floors = int((height - 1.0) // floor_h)
+    xs = np.arange(x0 + spacing / 2 + 0.5, x1 - win_w, spacing)
+    for f in range(n_floors):
+        z = f * floor_h + (floor_h - win_h) / 2 + (0.3 if f == 0 else 0.0)
+        for xw in xs:
+            if f == 0 and rng.random() < 0.2:
+                # a door
+                ya, yb = sorted((face_y, face_y + 2 * out))
+                mb.box((xw, ya, 0), (xw + min(win_w, 1.2), yb, 2.2), "wood_door", rng.uniform(0.7, 1.3, 3))
+                continue
+            ya, yb = sorted((face_y, face_y + out))
+            mb.box((xw - 0.08, ya, z - 0.08), (xw + win_w + 0.08, yb, z + win_h + 0.08), "window_frame")
+            ya, yb = sorted((face_y + out, face_y + 1.4 * out))
+            mb.box((xw, ya, z), (xw + win_w, yb, z + win_h), "glass", rng.uniform(0.8, 1.3, 3))
+    if rng.random() < 0.35 and x1 - x0 > 6:  # a bright poster / shop banner: vivid colour, low reflectivity
+        px = rng.uniform(x0 + 0.5, x1 - 4)
+        ya, yb = sorted((face_y + 1.5 * out, face_y + 2 * out))
+        colour = rng.uniform(0.3, 1.2, 3)
+        mb.box((px, ya, 2.4), (px + rng.uniform(2, 4), yb, 3.0 + rng.uniform(0, 0.6)), "poster", colour)
+
+
+def _tree(mb, rng, xy):
+    h = rng.uniform(2.0, 4.0)
+    mb.cylinder((xy[0], xy[1], 0.1), rng.uniform(0.1, 0.22), h + 0.5, "bark", sides=8)
+    crown_r = rng.uniform(1.2, 2.8)
+    tint = rng.uniform([0.7, 0.8, 0.6], [1.3, 1.3, 1.2])
+    for _ in range(int(rng.integers(5, 12))):
+        c = np.array([xy[0], xy[1], h + crown_r]) + rng.normal(0, 1, 3) * [crown_r * 0.6, crown_r * 0.6, crown_r * 0.5]
+        r = crown_r * rng.uniform(0.35, 0.7) * rng.uniform(0.8, 1.2, 3)
+        mb.blob(c, r, "foliage", rng, tint * rng.uniform(0.85, 1.15))

@@ -1,0 +1,110 @@
+""":class:`SimulatedSource`: simulated frames through the same :class:`~robustcalib.data.frame.FrameSource`
+interface as the real loaders, generated on the fly and deterministic in ``(seed, index)``.
+
+Frames come in sequences: frame ``i`` belongs to scene ``i // frames_per_scene`` (a new street every
+``frames_per_scene`` frames, so a long training set does not repeat one street) and is taken
+``(i % frames_per_scene) * dt`` seconds after the ego started driving down it; ``Frame.ego_pose`` is the
+world <- LiDAR pose of that scene's world frame. Construction is cheap; scenes are built lazily and the
+last few are cached per process, so the source can be handed to DataLoader workers (the Embree scenes are
+never pickled).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+from robustcalib.data.frame import Frame
+from robustcalib.errors import fail
+from robustcalib.geometry.transforms import invert_np
+from robustcalib.sim.camera import camera_rays, render_image
+from robustcalib.sim.lidar import scan
+from robustcalib.sim.raycast import RayCaster
+from robustcalib.sim.rigs import load_rig
+from robustcalib.sim.scene import generate_scene
+
+
+def render_frame(scene, rig, time: float, rng: np.random.Generator, name: str = "sim", cache: dict | None = None,
+                 shadows: bool = True) -> Frame:
+    """Render every camera of ``rig`` and one LiDAR sweep of ``scene`` at ``time`` (s) -> :class:`Frame`.
+
+    ``Frame.extras``: ``"ring"`` (N,) int16 ring per point (0 = top beam), ``"depth"`` camera name ->
+    (H, W) float32 ray-cast depth (m, inf = sky), ``"scene_seed"``, ``"time"``.
+    """
+    cache = {} if cache is None else cache
+    tris, mats, tints = scene.triangles_at(time)
+    caster = RayCaster(tris)
+    world_T_lidar = scene.ego_pose(time, rig.lidar.mount_height)
+    if "lidar_dirs" not in cache:
+        cache["lidar_dirs"] = rig.lidar.directions()
+    sweep = scan(caster, scene, (mats, tints), rig.lidar, world_T_lidar, rng, cache["lidar_dirs"])
+    images, depths = {}, {}
+    for cam_name, cam in rig.cameras.items():
+        key = ("rays", cam_name)
+        if key not in cache:
+            cache[key] = camera_rays(cam)
+        world_T_cam = world_T_lidar @ invert_np(cam.T_cam_lidar)
+        out = render_image(caster, scene, (mats, tints), cam, world_T_cam, rng, cache[key], shadows)
+        images[cam_name], depths[cam_name] = out["image"], out["depth"]
+    return Frame(sweep["points"], images, dict(rig.cameras), name=name, ego_pose=world_T_lidar,
+                 extras={"ring": sweep["ring"], "depth": depths, "scene_seed": scene.seed, "time": time})
+
+
+class SimulatedSource:
+    """Simulated frames, generated on demand.
+
+    Args:
+        seed: base seed; frame ``i`` depends only on ``(seed, i)`` and the options below.
+        n_frames: number of frames.
+        rig: ``"kitti"`` (default), ``"nuscenes"``, a ``rig.yaml`` path or a :class:`~robustcalib.sim.rigs.Rig`.
+        render_scale: camera resolution factor (e.g. 0.34 for training at ~128 x 416); K is scaled to match.
+        frames_per_scene: frames per street before a new one starts.
+        dt: seconds between consecutive frames (10 Hz like KITTI).
+        shadows: cast shadow rays (costs ~20 % of the render time).
+
+    >>> src = SimulatedSource(seed=3, n_frames=2, render_scale=0.1)
+    >>> len(src), src.camera_names
+    (2, ['cam_front'])
+    """
+
+    def __init__(self, seed: int = 0, n_frames: int = 100, rig="kitti", render_scale: float = 1.0,
+                 frames_per_scene: int = 50, dt: float = 0.1, shadows: bool = True):
+        if n_frames < 1 or frames_per_scene < 1:
+            raise fail("SimulatedSource", f"n_frames and frames_per_scene must be >= 1, got {n_frames}, {frames_per_scene}")
+        if not 0 < render_scale <= 4:
+            raise fail("SimulatedSource", f"render_scale must be in (0, 4], got {render_scale}")
+        self.seed, self.n_frames, self.frames_per_scene, self.dt = int(seed), int(n_frames), int(frames_per_scene), dt
+        self.render_scale, self.shadows = float(render_scale), bool(shadows)
+        self.rig = load_rig(rig).scaled(self.render_scale)
+        self.camera_names = self.rig.camera_names
+        self._scenes, self._cache = OrderedDict(), {}
+
+    @property
+    def cameras(self) -> dict:
+        return dict(self.rig.cameras)
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def __getstate__(self):  # DataLoader workers: ship the recipe, not the caches
+        state = dict(self.__dict__)
+        state["_scenes"], state["_cache"] = OrderedDict(), {}
+        return state
+
+    def scene(self, scene_index: int):
+        if scene_index not in self._scenes:
+            length = self.frames_per_scene * self.dt * 16.0 + 140.0  # covers the drive at the top ego speed
+            self._scenes[scene_index] = generate_scene(int(np.random.default_rng([self.seed, scene_index]).integers(2**31)), length)
+            while len(self._scenes) > 2:
+                self._scenes.popitem(last=False)
+        return self._scenes[scene_index]
+
+    def __getitem__(self, index: int) -> Frame:
+        if not -self.n_frames <= index < self.n_frames:
+            raise IndexError(f"frame {index} out of range for {self.n_frames} simulated frames")
+        index %= self.n_frames
+        scene_index, step = divmod(index, self.frames_per_scene)
+        rng = np.random.default_rng([self.seed, index, 0x51])
+        return render_frame(self.scene(scene_index), self.rig, step * self.dt, rng,
+                            name=f"sim/seed{self.seed}/{index:06d}", cache=self._cache, shadows=self.shadows)
