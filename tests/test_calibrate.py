@@ -1,0 +1,135 @@
+"""calibrate: per-camera single-shot estimates, SE(3) median over frames, miscalibration check, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from robustcalib.data.frame import Camera, Frame
+from robustcalib.errors import RobustCalibError
+from robustcalib.evaluation.aggregate import aggregate_transforms
+from robustcalib.evaluation.calibrate import (MethodContext, calibrate_camera, calibrate_rig, format_summary,
+                                              method_estimator, read_result, resolve_checkpoint, write_result)
+from robustcalib.geometry.transforms import invert_np, pose_to_matrix, pose_to_matrix_np
+
+# LiDAR (x fwd, y left, z up) -> camera (x right, y down, z fwd), camera 0.3 m behind and 0.1 m above.
+T_BASE = np.array([[0, -1, 0, 0.0], [0, 0, -1, 0.1], [1, 0, 0, 0.3], [0, 0, 0, 1.0]])
+SIZE = (48, 64)
+
+
+def make_camera(name, T=T_BASE):
+    return Camera(name, SIZE[1], SIZE[0], [[40.0, 0, 31.5], [0, 40.0, 23.5], [0, 0, 1]], T)
+
+
+def make_frame(i, cameras, images_for=None):
+    rng = np.random.default_rng(i)
+    pts = np.stack([rng.uniform(5, 20, 3000), rng.uniform(-6, 6, 3000), rng.uniform(-2, 2, 3000),
+                    rng.uniform(0, 1, 3000)], 1).astype(np.float32)
+    names = list(cameras) if images_for is None else images_for
+    images = {c: rng.integers(0, 255, SIZE + (3,), dtype=np.uint8) for c in names}
+    return Frame(pts, images, dict(cameras), name=f"f{i}")
+
+
+class ShiftNet(torch.nn.Module):
+    """A stand-in PoseNet that always predicts the same correction ``D`` (same output contract)."""
+
+    def __init__(self, pose):
+        super().__init__()
+        self.pose = torch.tensor(pose, dtype=torch.float32)
+
+    def forward(self, pseudo_image, T_init):
+        assert pseudo_image.shape[1:] == (7,) + SIZE
+        pose = self.pose.expand(len(T_init), 6)
+        D = pose_to_matrix(pose)
+        return {"pose": pose, "T_delta": D, "T_pred": D @ T_init}
+
+
+class ListSource:
+    def __init__(self, frames):
+        self.frames, self.camera_names = frames, list(frames[0].cameras)
+
+    def __len__(self):
+        return len(self.frames)
+
+    def __getitem__(self, i):
+        return self.frames[i]
+
+
+def ctx_for(net):
+    return MethodContext(posenet=net, cfg={"data": {"image_size": list(SIZE), "max_points": 2000, "max_depth": 80.0}})
+
+
+def test_learned_recovers_known_correction_and_flags_it():
+    truth = np.array([0.04, -0.03, 0.02, 0.0, np.radians(0.5), 0.0])     # the network "knows" the fix
+    T_wrong = invert_np(pose_to_matrix_np(truth)) @ T_BASE
+    frames = [make_frame(i, {"cam": make_camera("cam", T_wrong)}) for i in range(3)]
+    entry = calibrate_camera(frames, "cam", "learned", ctx_for(ShiftNet(truth)))
+    assert entry["frames_used"] == 3 and entry["status"] == "ok"
+    np.testing.assert_allclose(entry["T_cam_lidar"], T_BASE, atol=1e-5)
+    np.testing.assert_allclose(entry["correction"]["translation_cm"], truth[:3] * 100, atol=1e-3)
+    np.testing.assert_allclose(entry["correction"]["rotation_deg"], np.degrees(truth[3:]), atol=1e-4)
+    assert entry["spread"]["translation_cm"] < 1e-3 and entry["miscalibrated"]
+
+
+def test_zero_correction_is_not_flagged():
+    frames = [make_frame(i, {"cam": make_camera("cam")}) for i in range(2)]
+    entry = calibrate_camera(frames, "cam", "learned", ctx_for(ShiftNet([0.0] * 6)))
+    assert not entry["miscalibrated"]
+    np.testing.assert_allclose(entry["T_cam_lidar"], T_BASE, atol=1e-6)
+
+
+def test_median_ignores_an_outlier_frame():
+    good = pose_to_matrix_np(np.array([[0.01, 0, 0, 0, 0, 0.001]] * 4))
+    bad = pose_to_matrix_np([0.5, 0.2, 0, 0.3, 0, 0])
+    agg = aggregate_transforms(np.concatenate([good, bad[None]]))
+    np.testing.assert_allclose(agg["T"], good[0], atol=1e-6)
+    assert agg["residual_translation_cm"][-1] > 50
+
+
+def test_missing_image_skips_frame_for_that_camera_only():
+    cams = {"a": make_camera("a"), "b": make_camera("b")}
+    frames = [make_frame(0, cams), make_frame(1, cams, images_for=["a"]), make_frame(2, cams)]
+    result = calibrate_rig(ListSource(frames), "learned", ctx_for(ShiftNet([0.0] * 6)))
+    assert result["cameras"]["a"]["frames_used"] == 3
+    assert result["cameras"]["b"]["frames_used"] == 2 and result["cameras"]["b"]["skipped"] == {"f1": "no image"}
+
+
+def test_failures_are_per_camera(tmp_path):
+    cams = {"good": make_camera("good"), "bad": make_camera("bad"), "blind": make_camera("blind")}
+    frames = [make_frame(i, cams) for i in range(2)]
+    for f in frames:
+        f.cameras = dict(f.cameras)
+        bad = make_camera("bad")
+        bad.T_cam_lidar = np.diag([2.0, 1, 1, 1])          # a source that did not validate its extrinsic
+        f.cameras["bad"] = bad
+        # a camera looking backwards: no LiDAR point in front of it
+        f.cameras["blind"] = make_camera("blind", pose_to_matrix_np([0, 0, 0, 0, np.pi, 0]) @ T_BASE)
+    result = calibrate_rig(ListSource(frames), "learned", ctx_for(ShiftNet([0.0] * 6)))
+    cams_out = result["cameras"]
+    assert cams_out["good"]["status"] == "ok"
+    assert cams_out["bad"]["status"] == "failed" and "not orthonormal" in cams_out["bad"]["error"]
+    assert cams_out["blind"]["status"] == "failed" and "LiDAR points project" in cams_out["blind"]["error"]
+    assert "\n" not in cams_out["blind"]["error"]
+    text = format_summary(result)
+    assert "bad: FAILED" in text and "good:" in text
+    path = write_result(tmp_path / "result.yaml", result)
+    back = read_result(path)
+    assert back["cameras"]["bad"]["status"] == "failed"
+    np.testing.assert_allclose(back["cameras"]["good"]["T_cam_lidar"], T_BASE, atol=1e-6)
+    assert set(back["cameras"]["good"]) >= {"T_cam_lidar", "T_cam_lidar_initial", "correction", "frames_used", "spread"}
+    assert set(back["cameras"]["good"]["correction"]) == {"translation_cm", "rotation_deg"}
+
+
+def test_unknown_method_and_missing_checkpoint(tmp_path):
+    with pytest.raises(RobustCalibError, match="unknown method"):
+        method_estimator("magic")
+    with pytest.raises(RobustCalibError, match="checkpoint not found"):
+        resolve_checkpoint(tmp_path / "nope.pt")
+
+
+def test_malformed_result_file(tmp_path):
+    p = tmp_path / "r.yaml"
+    p.write_text("cameras: {c: {T_cam_lidar: [[1, 0], [0, 1]], T_cam_lidar_initial: [[1]]}}")
+    with pytest.raises(RobustCalibError, match="cameras.c.T_cam_lidar"):
+        read_result(p)
