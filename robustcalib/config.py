@@ -1,0 +1,212 @@
+"""Training configs: YAML files merged over :data:`DEFAULTS`, ``key=value`` dotted overrides, validation.
+
+A config is a plain nested ``dict`` (so it can be stored in checkpoints and read back with
+``weights_only=True``). Every key a file or an override sets must exist in :data:`DEFAULTS` -- a typo is an
+error naming the file and the key -- except inside the free-form ``data.train`` / ``data.val`` sections,
+whose keys depend on the data source (see :func:`robustcalib.data.build.build_source`).
+
+Overrides: ``model.posenet.backbone=resnet18 train.lr=0.005 data.image_size=[96,320]``; values are parsed
+as YAML (so ``null``, ``true``, numbers and ``[a, b]`` lists work) and must match the default's type (an
+int is accepted for a float).
+
+>>> cfg = load_config(None, ["train.lr=0.02", "model.posenet.num_layers=2"])
+>>> cfg["train"]["lr"], cfg["model"]["posenet"]["num_layers"], cfg["train"]["momentum"]
+(0.02, 2, 0.9)
+>>> load_config(None, ["train.lrr=1"])
+Traceback (most recent call last):
+...
+robustcalib.errors.RobustCalibError: override 'train.lrr=1': unknown key 'train.lrr' (did you mean 'train.lr'?)
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+from pathlib import Path
+
+import yaml
+
+from robustcalib.errors import fail
+
+DEFAULTS = {
+    "seed": 0,
+    "data": {
+        "source": "simulator",       # simulator | rig | kitti_odometry | nuscenes
+        "root": None,                # dataset folder (kitti_odometry, nuscenes, rig)
+        "train": {},                 # source-specific split settings (free-form)
+        "val": {},
+        "cameras": None,             # camera names to use (null: all of the source)
+        "image_size": [256, 512],    # network input (H, W); multiples of 32
+        "max_points": 8192,          # points kept per sample (random subset)
+        "max_translation": 0.10,     # decalibration range (m) ...
+        "max_rotation_deg": 1.0,     # ... and degrees, per axis
+        "max_depth": 80.0,           # m, the LCCNet / paper range
+        "intensity_threshold": 0.118,  # binary intensity label on the [0, 1] scale (KITTI: 30/255)
+        "val_frames": None,          # cap on validation samples (null: all)
+        "val_perturbations": None,   # CSV of fixed validation perturbations (null: drawn from seed)
+        "num_workers": 2,
+    },
+    "model": {
+        "coord_scale": 10.0,         # metres per unit for the pseudo-image x, y, z channels inside the nets
+        "depth_scale": 10.0,         # DepthNet output = depth_scale * softplus(x), in metres
+        "posenet": {
+            "backbone": "resnet50", "pretrained": None, "d_model": 256, "nhead": 8, "num_queries": 16,
+            "num_layers": 3, "dim_feedforward": 1024, "dropout": 0.1,
+        },
+        "dense": {
+            "backbone": "resnet18", "pretrained": None, "decoder_channels": [256, 128, 64, 32, 16],
+            "input_channels": "pseudo_image",  # pseudo_image (paper) | rgb
+        },
+    },
+    "loss": {
+        "intensity": 1.0,            # w_I (0 = the paper's "without appearance-consistency" ablation)
+        "depth": 1.0,                # w_D (0 = "without geometric-consistency")
+        "pose": 0.0,                 # optional direct pose term (the paper uses none)
+        "detach_dense_in_pred_branch": True,
+        "pyramid_levels": 1,         # >1: also sample 2x, 4x ... average-pooled maps (wider basin)
+    },
+    "train": {
+        "iterations": 240000,
+        "batch_size": 16,            # GLOBAL batch; each of the W DDP ranks takes batch_size / W
+        "lr": 0.01, "momentum": 0.9, "weight_decay": 1e-4,
+        "scheduler": "cosine",       # cosine | constant
+        "warmup_iterations": 0,
+        "grad_clip": 0.0,            # max grad norm (0: off)
+        "amp": True,                 # mixed precision on CUDA (ignored on CPU)
+        "max_bad_steps": 10,         # abort after this many non-finite losses in a row
+        "log_every": 20,
+        "image_every": 500,
+        "val_every": 2000,
+        "ckpt_every": 1000,
+        "device": "auto",            # auto | cpu | cuda
+        "progress": True,
+    },
+}
+
+#: sections whose content is free-form (validated by their consumer).
+FREE_SECTIONS = {"data.train", "data.val"}
+
+
+def _merge(base: dict, new: dict, where: str, prefix: str = "") -> dict:
+    for key, value in new.items():
+        dotted = f"{prefix}{key}"
+        if key not in base:
+            close = difflib.get_close_matches(dotted, list(_all_keys(DEFAULTS)), n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise fail(where, f"unknown key '{dotted}'{hint}")
+        if dotted in FREE_SECTIONS:
+            if value is not None and not isinstance(value, dict):
+                raise fail(where, f"'{dotted}' must be a mapping, got {type(value).__name__}")
+            base[key] = copy.deepcopy(value or {})
+        elif isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise fail(where, f"'{dotted}' must be a mapping, got {type(value).__name__}")
+            _merge(base[key], value, where, dotted + ".")
+        else:
+            base[key] = _check_type(base[key], value, where, dotted)
+    return base
+
+
+def _all_keys(d: dict, prefix: str = ""):
+    for k, v in d.items():
+        yield prefix + k
+        if isinstance(v, dict):
+            yield from _all_keys(v, prefix + k + ".")
+
+
+def _check_type(default, value, where: str, key: str):
+    if default is None or value is None:
+        return value
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, type(default))
+    if not ok:
+        raise fail(where, f"'{key}' must be {type(default).__name__}, got {value!r}")
+    return value
+
+
+def parse_override(text: str):
+    """``"a.b=1"`` -> ``(["a", "b"], 1)`` (value parsed as YAML)."""
+    if "=" not in text:
+        raise fail(f"override '{text}'", "expected key=value")
+    key, raw = text.split("=", 1)
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    return key.strip().split("."), value
+
+
+def load_config(path=None, overrides=()) -> dict:
+    """Read ``path`` (YAML, or ``None`` for the defaults), apply ``key=value`` overrides, validate."""
+    cfg = copy.deepcopy(DEFAULTS)
+    where = str(path) if path is not None else "defaults"
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise fail(path, "config file not found")
+        try:
+            raw = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise fail(path, f"invalid YAML ({' '.join(str(exc).split())})") from None
+        if not isinstance(raw, dict):
+            raise fail(path, "top level must be a mapping")
+        _merge(cfg, raw, where)
+    for text in overrides:
+        keys, value = parse_override(text)
+        nested = value
+        for k in reversed(keys):
+            nested = {k: nested}
+        _merge(cfg, nested, f"override '{text}'")
+    validate_config(cfg, where)
+    return cfg
+
+
+def from_checkpoint_config(stored: dict, where: str) -> dict:
+    """Rebuild a config stored in a checkpoint (defaults fill keys added since it was written)."""
+    if not isinstance(stored, dict):
+        raise fail(where, "checkpoint holds no config")
+    cfg = _merge(copy.deepcopy(DEFAULTS), stored, where)
+    validate_config(cfg, where)
+    return cfg
+
+
+def validate_config(cfg: dict, where: str) -> None:
+    """Cross-field checks with one-line errors naming the config and key."""
+    d, m, t, lo = cfg["data"], cfg["model"], cfg["train"], cfg["loss"]
+    size = d["image_size"]
+    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(s, int) and s > 0 and s % 32 == 0 for s in size)):
+        raise fail(where, f"'data.image_size' must be [H, W] with positive multiples of 32, got {size!r}")
+    if d["source"] not in ("simulator", "rig", "kitti_odometry", "nuscenes"):
+        raise fail(where, f"'data.source' must be simulator, rig, kitti_odometry or nuscenes, got {d['source']!r}")
+    for key, value in (("train.iterations", t["iterations"]), ("train.batch_size", t["batch_size"]),
+                       ("model.posenet.num_queries", m["posenet"]["num_queries"]),
+                       ("model.posenet.num_layers", m["posenet"]["num_layers"]),
+                       ("loss.pyramid_levels", lo["pyramid_levels"])):
+        if value < 1:
+            raise fail(where, f"'{key}' must be >= 1, got {value}")
+    if m["posenet"]["d_model"] % 4:
+        raise fail(where, f"'model.posenet.d_model' must be divisible by 4, got {m['posenet']['d_model']}")
+    if m["posenet"]["d_model"] % m["posenet"]["nhead"]:
+        raise fail(where, "'model.posenet.d_model' must be divisible by 'model.posenet.nhead'")
+    if t["scheduler"] not in ("cosine", "constant"):
+        raise fail(where, f"'train.scheduler' must be cosine or constant, got {t['scheduler']!r}")
+    if t["device"] not in ("auto", "cpu", "cuda"):
+        raise fail(where, f"'train.device' must be auto, cpu or cuda, got {t['device']!r}")
+    if min(lo["intensity"], lo["depth"], lo["pose"]) < 0 or lo["intensity"] + lo["depth"] + lo["pose"] <= 0:
+        raise fail(where, "loss weights must be >= 0 and not all zero")
+    if m["dense"]["input_channels"] not in ("pseudo_image", "rgb"):
+        raise fail(where, f"'model.dense.input_channels' must be pseudo_image or rgb, got {m['dense']['input_channels']!r}")
+    if not 0.0 <= d["intensity_threshold"] <= 1.0:
+        raise fail(where, f"'data.intensity_threshold' is on the [0, 1] intensity scale, got {d['intensity_threshold']}")
+
+
+def dump_config(cfg: dict) -> str:
+    """YAML text of a config (written next to checkpoints for humans)."""
+    return yaml.safe_dump(cfg, sort_keys=False)
