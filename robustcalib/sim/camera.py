@@ -45,7 +45,7 @@ def sky_colour(directions_world: np.ndarray, light: dict) -> np.ndarray:
     horizon = np.array([0.85, 0.88, 0.92], np.float32)
     sky = horizon + (zenith - horizon) * np.sqrt(up)
     glow = np.clip(directions_world @ light["sun_dir"], 0, 1) ** 32
-    return (sky + glow[:, None] * 0.6).astype(np.float32) * 1.1
+    return ((sky + glow[:, None] * 0.6) * 1.1).astype(np.float32)
 
 
 def render_image(caster: RayCaster, scene, tints_mats, camera: Camera, world_T_cam: np.ndarray,
@@ -65,19 +65,19 @@ def render_image(caster: RayCaster, scene, tints_mats, camera: Camera, world_T_c
     mats, tints = tints_mats
     rays = camera_rays(camera) if rays is None else rays
     R, t = world_T_cam[:3, :3], world_T_cam[:3, 3]
-    d_world = (rays @ R.T).astype(np.float32)
+    d_world = rays.astype(np.float32) @ R.T.astype(np.float32)
     res = caster.intersect(np.broadcast_to(t.astype(np.float32), d_world.shape), d_world)
     hit = res["hit"]
     light = scene.light
-    unit = d_world / np.linalg.norm(d_world, axis=1, keepdims=True)
     radiance = np.empty((len(rays), 3), np.float32)
-    radiance[~hit] = sky_colour(unit[~hit], light)
+    sky = d_world[~hit]
+    radiance[~hit] = sky_colour(sky / np.linalg.norm(sky, axis=1, keepdims=True), light)
     idx = np.nonzero(hit)[0]
     if len(idx):
         tri = res["triangle"][idx]
         p = t + d_world[idx] * res["t"][idx, None]
         n = res["normal"][idx]
-        surf = surface_at(mats[tri], p, tints[tri], scene.road, scene.seed)
+        surf = surface_at(mats[tri], p, tints[tri], scene.road, scene.seed, "camera")
         sun_dir = np.asarray(light["sun_dir"], np.float32)
         lambert = np.clip(n @ sun_dir, 0, None)
         if shadows:
@@ -95,6 +95,6 @@ def render_image(caster: RayCaster, scene, tints_mats, camera: Camera, world_T_c
     img = img.reshape(H, W, 3)
     # sensor: shot + read noise, gamma, 8 bits
     img = np.clip(img, 0, None)
-    img = img + rng.normal(0, 1, img.shape).astype(np.float32) * (0.004 + 0.012 * np.sqrt(img))
-    img = np.clip(img, 0, 1) ** (1 / 2.2)
+    img += rng.standard_normal(img.shape, dtype=np.float32) * (0.004 + 0.012 * np.sqrt(img))
+    img = np.sqrt(np.clip(img, 0, 1))  # gamma 1/2
     return {"image": (img * 255 + 0.5).astype(np.uint8), "depth": depth.reshape(H, W)}

@@ -80,7 +80,7 @@ def scan(caster: RayCaster, scene, tints_mats, model: LidarModel, world_T_lidar:
     tri = res["triangle"][idx]
     r = rng_[idx]
     p = t + d_world[idx] * r[:, None]
-    surf = surface_at(mats[tri], p, tints[tri], scene.road, scene.seed)
+    surf = surface_at(mats[tri], p, tints[tri], scene.road, scene.seed, "lidar")
     cos_inc = np.abs(np.einsum("ij,ij->i", res["normal"][idx], d_world[idx]))
     refl = surf["reflectivity"]
     incidence = np.where(surf["retro"], 0.85 + 0.15 * cos_inc, cos_inc ** 0.8)

@@ -14,6 +14,8 @@ resulting intensity histogram and the recommended binary-label threshold (:data:
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 #: Recommended threshold on simulated intensity in [0, 1] for the paper's binary intensity label
@@ -53,6 +55,7 @@ NAMES = list(_TABLE)
 INDEX = {name: i for i, name in enumerate(NAMES)}
 
 
+@lru_cache(maxsize=1)
 def material_arrays() -> dict:
     """The material table as arrays indexed by material id (``albedo (M, 3)``, ``reflectivity (M,)`` ...)."""
     rows = list(_TABLE.values())
@@ -71,37 +74,50 @@ def material_arrays() -> dict:
 def value_noise(p: np.ndarray, scale, seed: int) -> np.ndarray:
     """Smooth 3-D value noise in [0, 1] at world points ``p (N, 3)``; ``scale`` in cells per metre (N,) or scalar.
 
-    Deterministic in ``(p, scale, seed)``; trilinear interpolation of hashed lattice values.
+    Deterministic in ``(p, scale, seed)``: trilinear interpolation of lattice values drawn from a seeded
+    permutation table (Perlin's hashing), float32.
 
     >>> n = value_noise(np.zeros((2, 3)) + 0.3, 1.0, 7)
     >>> bool(n[0] == n[1]) and 0.0 <= float(n[0]) <= 1.0
     True
     """
-    q = p.astype(np.float64) * np.asarray(scale, np.float64).reshape(-1, 1)
+    perm, values = _lattice(int(seed))
+    q = p.astype(np.float32) * np.asarray(scale, np.float32).reshape(-1, 1)
     base = np.floor(q)
     f = q - base
     f = f * f * (3 - 2 * f)
-    b = base.astype(np.int64)
-    out = np.zeros(len(p))
+    b = base.astype(np.int64) & 255
+    x0, y0, z0 = b[:, 0], b[:, 1], b[:, 2]
+    px = (perm[x0], perm[x0 + 1])
+    corners = {}
     for dx in (0, 1):
-        wx = f[:, 0] if dx else 1 - f[:, 0]
         for dy in (0, 1):
-            wy = f[:, 1] if dy else 1 - f[:, 1]
-            for dz in (0, 1):
-                wz = f[:, 2] if dz else 1 - f[:, 2]
-                out += wx * wy * wz * _hash(b[:, 0] + dx, b[:, 1] + dy, b[:, 2] + dz, seed)
+            pxy = perm[px[dx] + y0 + dy]
+            corners[dx, dy] = (values[perm[pxy + z0]], values[perm[pxy + z0 + 1]])
+    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+
+    def lerp(a, c, t):
+        return a + (c - a) * t
+    out = 0.0
+    yz = []
+    for dx in (0, 1):
+        lo = lerp(corners[dx, 0][0], corners[dx, 0][1], fz)
+        hi = lerp(corners[dx, 1][0], corners[dx, 1][1], fz)
+        yz.append(lerp(lo, hi, fy))
+    out = lerp(yz[0], yz[1], fx)
     return out.astype(np.float32)
 
 
-def _hash(x, y, z, seed):
-    """Integer lattice -> uniform [0, 1) (a cheap, well-mixed 64-bit hash)."""
-    h = (x * 73856093) ^ (y * 19349663) ^ (z * 83492791) ^ (seed * 2654435761)
-    h = (h ^ (h >> 13)) * 1274126177
-    h = h ^ (h >> 16)
-    return (h & 0xFFFFFF).astype(np.float64) / float(0x1000000)
+@lru_cache(maxsize=64)
+def _lattice(seed: int):
+    """Seeded permutation table (doubled, 1024 entries so sums of two indices need no wrap) and values."""
+    rng = np.random.default_rng([seed, 0x901])
+    perm = rng.permutation(256)
+    return np.tile(perm, 4).astype(np.int64), rng.random(256).astype(np.float32)
 
 
-def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, seed: int) -> dict:
+def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, seed: int,
+               sensor: str = "both") -> dict:
     """Appearance of hit points for both sensors.
 
     Args:
@@ -109,6 +125,7 @@ def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, see
         tint: ``(N, 3)`` per-object colour multiplier (car colours, facade variations).
         road: lane-marking layout ``{"half_width", "lane_width", "dash", "gap"}`` (m).
         seed: scene seed for the noise fields.
+        sensor: ``"camera"`` (albedo only), ``"lidar"`` (reflectivity only) or ``"both"``.
 
     Returns:
         ``{"albedo" (N, 3) in [0, 1], "reflectivity" (N,) in [0, 1], "retro" (N,) bool,
@@ -125,38 +142,37 @@ def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, see
         lanes = np.zeros_like(dashed)
         for k in range(1, int(hw // lw)):  # extra dashed lane dividers on wide roads
             lanes |= (np.abs(np.abs(y) - k * lw) < 0.07) & (np.mod(x + 3.0, 12.0) < 3.0)
-        worn = value_noise(p, 3.0, seed + 11) > 0.25  # paint wears off in places
-        paint = on_road & (dashed | edge | lanes) & worn & (np.abs(y) < hw)
+        paint = on_road & (dashed | edge | lanes) & (np.abs(y) < hw)
+        paint[paint] = value_noise(p[paint], 3.0, seed + 11) > 0.25  # paint wears off in places
         mat[paint] = INDEX["lane_paint"]
         tint = tint.copy()
         tint[paint] = 1.0
     kind = t["texture"][mat]
     scale = t["tex_scale"][mat]
-    n1 = value_noise(p, scale, seed + 1)
-    n2 = value_noise(p, scale * 4.0, seed + 2)
-    tex = 0.65 * n1 + 0.35 * n2 - 0.5
-    pattern = np.ones(len(p), np.float32)
+    out = {"retro": t["retro"][mat], "glass_dropout": t["glass_dropout"][mat]}
     brick = kind == BRICK
+    mortar = np.zeros(len(p), bool)
     if brick.any():  # mortar lines every 0.075 m in height and 0.25 m along the wall (either wall axis)
         row = np.floor(z / 0.075)
         along = (x + y) + 0.125 * np.mod(row, 2)
-        mortar = (np.mod(z, 0.075) < 0.012) | (np.mod(along, 0.25) < 0.015)
-        pattern[brick & mortar] = 1.5
-    tiles = kind == TILES
-    if tiles.any():
-        joint = (np.mod(x, 0.5) < 0.02) | (np.mod(y, 0.5) < 0.02)
-        pattern[tiles & joint] = 0.75
-    stripes = kind == STRIPES
-    if stripes.any():
-        pattern[stripes] *= 1.0 + 0.4 * np.sin((x + y + z)[stripes] * scale[stripes] * 3.0)
-    albedo = t["albedo"][mat] * tint * pattern[:, None] * (1.0 + 2.0 * t["tex_amp"][mat] * tex)[:, None]
-    # The LiDAR sees a different noise field of the same surface: related to, not a copy of, the image.
-    r_noise = value_noise(p, scale * 2.0, seed + 3) - 0.5
-    refl = t["reflectivity"][mat] * (1.0 + 2.0 * t["refl_noise"][mat] * r_noise)
-    refl = refl * np.where(brick & (pattern > 1.0), 1.3, 1.0)
-    return {
-        "albedo": np.clip(albedo, 0.0, 1.0).astype(np.float32),
-        "reflectivity": np.clip(refl, 0.0, 1.0).astype(np.float32),
-        "retro": t["retro"][mat],
-        "glass_dropout": t["glass_dropout"][mat],
-    }
+        mortar = brick & ((np.mod(z, 0.075) < 0.012) | (np.mod(along, 0.25) < 0.015))
+    if sensor in ("camera", "both"):
+        tex = 0.65 * value_noise(p, scale, seed + 1) + 0.35 * value_noise(p, scale * 4.0, seed + 2) - 0.5
+        pattern = np.ones(len(p), np.float32)
+        pattern[mortar] = 1.5
+        tiles = kind == TILES
+        if tiles.any():
+            joint = (np.mod(x, 0.5) < 0.02) | (np.mod(y, 0.5) < 0.02)
+            pattern[tiles & joint] = 0.75
+        stripes = kind == STRIPES
+        if stripes.any():
+            pattern[stripes] *= 1.0 + 0.4 * np.sin((x + y + z)[stripes] * scale[stripes] * 3.0)
+        albedo = t["albedo"][mat] * tint * (pattern * (1.0 + 2.0 * t["tex_amp"][mat] * tex))[:, None]
+        out["albedo"] = np.clip(albedo, 0.0, 1.0).astype(np.float32)
+    if sensor in ("lidar", "both"):
+        # The LiDAR sees a different noise field of the same surface: related to, not a copy of, the image.
+        r_noise = value_noise(p, scale * 2.0, seed + 3) - 0.5
+        refl = t["reflectivity"][mat] * (1.0 + 2.0 * t["refl_noise"][mat] * r_noise)
+        refl = refl * np.where(mortar, 1.3, 1.0)
+        out["reflectivity"] = np.clip(refl, 0.0, 1.0).astype(np.float32)
+    return out

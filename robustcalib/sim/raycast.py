@@ -33,17 +33,48 @@ class RayCaster:
         o = np.ascontiguousarray(np.broadcast_to(origins, directions.shape), dtype=np.float32)
         d = np.ascontiguousarray(directions, dtype=np.float32)
         res = self._scene.run(o, d, output=1)
-        tri = res["primID"].astype(np.int64)
         hit = res["geomID"] >= 0
-        tri[~hit] = -1
-        n = res["Ng"].astype(np.float32)
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-        flip = np.einsum("ij,ij->i", n, d) > 0
-        n[flip] *= -1
-        return {"hit": hit, "t": res["tfar"].astype(np.float32), "triangle": tri, "normal": n}
+        tri = np.where(hit, res["primID"], -1).astype(np.int64)
+        n = res["Ng"]
+        nh, dh = n[hit], d[hit]
+        nh /= np.maximum(np.sqrt(np.einsum("ij,ij->i", nh, nh)), 1e-12)[:, None]
+        nh *= -np.sign(np.einsum("ij,ij->i", nh, dh))[:, None]  # face the ray origin
+        n = np.zeros_like(n)
+        n[hit] = nh
+        return {"hit": hit, "t": res["tfar"], "triangle": tri, "normal": n}
 
     def occluded(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """``(N,)`` bool: whether anything lies along each ray (shadow rays towards the sun)."""
         o = np.ascontiguousarray(origins, dtype=np.float32)
         d = np.ascontiguousarray(directions, dtype=np.float32)
         return self._scene.run(o, d, query="OCCLUDED") >= 0
+
+
+class LayeredCaster:
+    """Several :class:`RayCaster` layers queried as one (closest hit wins): a static street built once per
+    scene plus the frame's moving cars, so the big BVH is not rebuilt every frame. Triangle ids are offset
+    by the sizes of the preceding layers (the order of :meth:`Scene.triangles_at`)."""
+
+    def __init__(self, layers: list):
+        self.layers = [layer for layer in layers if layer.n_triangles]
+        self.offsets = np.cumsum([0] + [layer.n_triangles for layer in self.layers])[:-1]
+        self.n_triangles = int(sum(layer.n_triangles for layer in self.layers))
+
+    def intersect(self, origins, directions) -> dict:
+        best = None
+        for layer, off in zip(self.layers, self.offsets):
+            res = layer.intersect(origins, directions)
+            res["triangle"] = np.where(res["hit"], res["triangle"] + off, -1)
+            if best is None:
+                best = res
+                continue
+            closer = res["hit"] & (~best["hit"] | (res["t"] < best["t"]))
+            for key in best:
+                best[key][closer] = res[key][closer]
+        return best
+
+    def occluded(self, origins, directions) -> np.ndarray:
+        out = np.zeros(len(origins), bool)
+        for layer in self.layers:
+            out |= layer.occluded(origins, directions)
+        return out

@@ -141,9 +141,12 @@ class Scene:
     light: dict
     ego: dict = field(default_factory=dict)
 
-    def triangles_at(self, time: float):
-        """All triangles, with the moving cars placed at ``time`` (s): ``(tris, mats, tints)``."""
-        parts = [(self.tris, self.mats, self.tints)]
+    def triangles_at(self, time: float, static: bool = True):
+        """All triangles (static street first, then the moving cars placed at ``time`` s): ``(tris, mats, tints)``.
+
+        ``static=False``: only the moving cars.
+        """
+        parts = [(self.tris, self.mats, self.tints)] if static else [(self.tris[:0], self.mats[:0], self.tints[:0])]
         for m in self.movers:
             c, s = np.cos(m.heading), np.sin(m.heading)
             R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)

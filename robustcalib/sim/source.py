@@ -20,7 +20,7 @@ from robustcalib.errors import fail
 from robustcalib.geometry.transforms import invert_np
 from robustcalib.sim.camera import camera_rays, render_image
 from robustcalib.sim.lidar import scan
-from robustcalib.sim.raycast import RayCaster
+from robustcalib.sim.raycast import LayeredCaster, RayCaster
 from robustcalib.sim.rigs import load_rig
 from robustcalib.sim.scene import generate_scene
 
@@ -33,8 +33,10 @@ def render_frame(scene, rig, time: float, rng: np.random.Generator, name: str = 
     (H, W) float32 ray-cast depth (m, inf = sky), ``"scene_seed"``, ``"time"``.
     """
     cache = {} if cache is None else cache
-    tris, mats, tints = scene.triangles_at(time)
-    caster = RayCaster(tris)
+    _, mats, tints = scene.triangles_at(time)
+    if cache.get("static_seed") != scene.seed:  # the street's BVH is built once per scene
+        cache["static"], cache["static_seed"] = RayCaster(scene.tris), scene.seed
+    caster = LayeredCaster([cache["static"], RayCaster(scene.triangles_at(time, static=False)[0])])
     world_T_lidar = scene.ego_pose(time, rig.lidar.mount_height)
     if "lidar_dirs" not in cache:
         cache["lidar_dirs"] = rig.lidar.directions()

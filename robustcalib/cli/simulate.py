@@ -1,0 +1,36 @@
+"""``robustcalib simulate --out DIR --seed S --frames N [--rig kitti|nuscenes|RIG.yaml]``: render a simulated
+street sequence and write it in the rig format (``DIR/rig.yaml`` with the true ``T_cam_lidar``, the scans as
+``frames/NNNNNN.bin`` and the images as PNG; ego poses in each frame entry)."""
+
+from __future__ import annotations
+
+import time
+
+
+def add_arguments(parser):
+    parser.add_argument("--out", required=True, help="output folder (gets rig.yaml and frames/)")
+    parser.add_argument("--seed", type=int, default=0, help="scene seed (same seed, same bytes)")
+    parser.add_argument("--frames", type=int, default=10, help="number of consecutive frames")
+    parser.add_argument("--rig", default="kitti", help="kitti (default), nuscenes, or a rig.yaml whose cameras to use")
+    parser.add_argument("--render-scale", type=float, default=1.0,
+                        help="camera resolution factor, K scaled to match (e.g. 0.34 for training at ~128x416)")
+    parser.add_argument("--frames-per-scene", type=int, default=50, help="frames before a new street starts")
+    parser.add_argument("--no-shadows", action="store_true", help="skip shadow rays (faster)")
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    from robustcalib.data.rig import write_rig_dataset
+    from robustcalib.errors import fail
+    from robustcalib.sim.source import SimulatedSource
+
+    if args.frames < 1:
+        raise fail("--frames", f"must be >= 1, got {args.frames}")
+    src = SimulatedSource(args.seed, args.frames, rig=args.rig, render_scale=args.render_scale,
+                          frames_per_scene=args.frames_per_scene, shadows=not args.no_shadows)
+    start = time.perf_counter()
+    frames = (src[i] for i in tqdm(range(len(src)), desc="simulate", unit="frame"))
+    path = write_rig_dataset(args.out, frames, cameras=src.cameras)
+    print(f"wrote {len(src)} frames ({', '.join(src.camera_names)}) to {path} in {time.perf_counter() - start:.1f} s")
+    return 0
