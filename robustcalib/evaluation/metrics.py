@@ -10,6 +10,7 @@ reported as roll = x, pitch = y, yaw = z about the **camera** axes (x right, y d
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from robustcalib.geometry.transforms import invert_np, matrix_to_euler_np
 
@@ -34,12 +35,14 @@ def calibration_errors(T_pred, T_gt) -> dict:
     E = T_pred @ invert_np(T_gt)
     t = E[:, :3, 3] * 100.0
     r = np.degrees(matrix_to_euler_np(E[:, :3, :3]))
-    cos = np.clip((np.trace(E[:, :3, :3], axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    # The rotation angle via scipy (quaternion-based): arccos((trace - 1) / 2) loses precision near 0
+    # (a 1e-8 orthonormality error of a float32-stored extrinsic read as ~0.01 deg).
+    angle = Rotation.from_matrix(E[:, :3, :3]).magnitude()
     return {
         "t_cm": np.abs(t),
         "r_deg": np.abs(r),
         "t_norm_cm": np.linalg.norm(t, axis=1),
-        "geodesic_deg": np.degrees(np.arccos(cos)),
+        "geodesic_deg": np.degrees(angle),
     }
 
 
