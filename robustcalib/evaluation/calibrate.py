@@ -71,12 +71,16 @@ def resolve_checkpoint(checkpoint) -> Path:
     return path
 
 
-def load_context(checkpoint=None, device: str = "cpu", **kwargs) -> MethodContext:
-    """Load PoseNet (and its config) from ``checkpoint`` or the default model into a :class:`MethodContext`."""
+def load_context(checkpoint=None, device: str = "cpu", expect: dict | None = None, **kwargs) -> MethodContext:
+    """Load PoseNet (and its config) from ``checkpoint`` or the default model into a :class:`MethodContext`.
+
+    ``expect`` (e.g. ``{"image_size": [256, 512]}``) is checked against the checkpoint; the 7-channel
+    pseudo-image is always required, so a checkpoint for another channel count is a one-line error.
+    """
     from robustcalib.engine.checkpoint import load_posenet
 
     path = resolve_checkpoint(checkpoint)
-    posenet, cfg = load_posenet(path, device)
+    posenet, cfg = load_posenet(path, device, expect={"in_channels": 7, **(expect or {})})
     posenet.eval()
     return MethodContext(posenet=posenet, cfg=cfg, device=device, checkpoint=str(path), **kwargs)
 
@@ -101,11 +105,11 @@ def predict_batch(posenet, batch: dict, device: str = "cpu", iterations: int = 1
 
     rgb, pts = batch["rgb"].to(device), batch["points"].to(device)
     K, dist, mask = batch["K"].to(device), batch["distortion"].to(device), batch["point_mask"].to(device)
-    T = batch["T_init"].to(device).float()
+    T = batch["T_init"].to(device).double()  # composed in float64: an untrained net returns T_init exactly
     for _ in range(iterations):
-        pseudo = build_pseudo_image(rgb, pts, T, K, dist, mask, max_depth=max_depth)
-        T = posenet(pseudo, T)["T_pred"].float()
-    return T.double().cpu().numpy()
+        pseudo = build_pseudo_image(rgb, pts, T.float(), K, dist, mask, max_depth=max_depth)
+        T = posenet(pseudo, T.float())["T_delta"].double() @ T
+    return T.cpu().numpy()
 
 
 def estimate_frame_learned(frame, camera: str, T_init: np.ndarray, ctx: MethodContext) -> np.ndarray:
@@ -296,7 +300,7 @@ def write_result(path, result: dict) -> Path:
                         for cam, entry in result["cameras"].items()}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(yaml.safe_dump(_plain(clean), sort_keys=False, width=200))
+    tmp.write_text(yaml.safe_dump(_plain(clean), sort_keys=False, width=200, default_flow_style=None))
     tmp.replace(path)
     return path
 

@@ -15,6 +15,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from robustcalib.errors import RobustCalibError, fail
 from robustcalib.evaluation.metrics import calibration_errors, format_table, summarize_errors
@@ -44,6 +45,7 @@ def evaluate_model(posenet, source, image_size, perturbations, cameras=None, max
     """
     from robustcalib.data.samples import collate_samples, make_sample
     from robustcalib.evaluation.calibrate import predict_batch
+    from robustcalib.geometry.perturbation import apply_perturbation
 
     names = list(cameras) if cameras else list(source.camera_names)
     n_pairs = len(source) * len(names)
@@ -76,7 +78,8 @@ def evaluate_model(posenet, source, image_size, perturbations, cameras=None, max
             out["camera"].append(cam)
             out["perturbation"].append(perturbations[index])
             out["T_gt"].append(np.asarray(frame.cameras[cam].T_cam_lidar, dtype=np.float64))
-            out["T_init"].append(sample["T_init"].double().numpy())
+            sample["T_init"] = torch.from_numpy(apply_perturbation(out["T_gt"][-1], perturbations[index]))
+            out["T_init"].append(sample["T_init"].numpy())
             pending.append(sample)
             if len(pending) >= batch_size:
                 flush()
@@ -85,9 +88,6 @@ def evaluate_model(posenet, source, image_size, perturbations, cameras=None, max
         raise fail("evaluate", f"no usable (frame, camera) pair in the test split ({len(out['skipped'])} skipped)")
     for key in ("perturbation", "T_gt", "T_init", "T_pred"):
         out[key] = np.stack(out[key])
-    # T_init was built in float32 by make_sample; recompute it in float64 for exact initial errors.
-    from robustcalib.geometry.perturbation import apply_perturbation
-    out["T_init"] = np.stack([apply_perturbation(T, p) for T, p in zip(out["T_gt"], out["perturbation"])])
     return out
 
 
