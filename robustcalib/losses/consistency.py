@@ -1,0 +1,149 @@
+"""LiDAR-camera consistency losses (paper Sec. 3.3), in one criterion object with a weight dict (DETR style).
+
+For every LiDAR point ``P_i`` (LiDAR frame) of a sample:
+
+* project it with ``T_gt`` -> pixel ``p_i^gt`` and depth ``D_gt,i`` (the depth label), and with the
+  predicted ``T_pred`` -> pixel ``p_i^pred`` (differentiably in ``T_pred``);
+* sample the predicted maps bilinearly (``grid_sample``) at both pixels;
+* appearance:  ``L_I = CE(I_s^pred, I_gt) + CE(I_s^gt, I_gt)`` with ``I_gt = intensity > threshold``;
+* geometry:    ``L_D = L1(D_s^pred, D_gt) + L1(D_s^gt, D_gt)`` (metres);
+* optional direct pose term (weight 0 by default, the paper has none):
+  ``L_P = mean |pose(T_pred @ inv(T_gt))|`` over the 6-vector (m and rad).
+
+Total: ``w_I L_I + w_D L_D + w_P L_P``.
+
+Design decisions the paper leaves open (see ``docs/training.md``):
+
+* **Which points count.** The ``T_gt`` term uses the points visible under ``T_gt`` (inside the image, in the
+  depth range): the labels exist only there. The ``T_pred`` term uses the points valid under **both**
+  projections, averaged over their number. A point pushed out of the image by ``T_pred`` would read
+  ``grid_sample``'s zero padding -- a constant with no useful gradient, and a fake "label" near the
+  border -- so it is left out of that term (neither rewarded nor punished).
+* **Detaching.** In the ``T_pred`` term the maps are detached by default
+  (``detach_dense_in_pred_branch``): the dense nets are trained only to be right at ``T_gt``, and PoseNet is
+  trained to move the samples to where the (fixed) maps agree with the labels. Without it the dense nets
+  receive a gradient that makes them agree with the labels at the *wrong* positions too, which blurs them
+  and flattens the very signal PoseNet learns from.
+* **Pyramid.** ``pyramid_levels > 1`` also samples 2x, 4x, ... average-pooled maps in the ``T_pred`` term: a
+  bilinear sample only "sees" its 4 neighbouring pixels, the coarser levels widen the basin of useful
+  gradient for decalibrations of several pixels. Level 1 = the paper.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from robustcalib.geometry.projection import project_lidar, sample_at_pixels
+from robustcalib.geometry.transforms import invert, matrix_to_pose
+
+LOSS_NAMES = ("intensity", "depth", "pose")
+
+
+class ConsistencyCriterion(nn.Module):
+    """``criterion(outputs, batch) -> dict`` of losses.
+
+    Args:
+        weight_dict: ``{"intensity": w_I, "depth": w_D, "pose": w_P}``; a weight of 0 switches a term off
+            (``intensity=0``: the paper's "without appearance-consistency", ``depth=0``: "without geometric").
+        intensity_threshold: label threshold on the [0, 1] intensity scale (KITTI: 30/255).
+        detach_dense_in_pred_branch: see the module docstring.
+        pyramid_levels: see the module docstring.
+        max_depth, min_depth: depth range of the points used (m).
+
+    ``outputs``: ``"T_pred" (B, 4, 4)``; ``"intensity_logits" (B, 2, H, W)`` and ``"depth" (B, 1, H, W)`` (m)
+    when their weight is > 0. ``batch``: ``"points" (B, N, 4)``, ``"point_mask" (B, N)``, ``"K" (B, 3, 3)``,
+    ``"distortion" (B, 5)``, ``"T_gt" (B, 4, 4)``; the map size gives the image size.
+
+    Returns: ``"loss"`` (weighted total, scalar), the unweighted terms ``"loss_intensity"``,
+    ``"loss_depth"`` (each the sum of its pred and gt parts), ``"loss_pose"``, and the parts
+    ``"loss_intensity_pred"``, ``"loss_intensity_gt"``, ``"loss_depth_pred"``, ``"loss_depth_gt"``
+    and ``"n_points_pred"`` (mean number of points in the ``T_pred`` term, for logging).
+    """
+
+    def __init__(self, weight_dict: dict, intensity_threshold: float = 30 / 255, detach_dense_in_pred_branch: bool = True,
+                 pyramid_levels: int = 1, max_depth: float = 80.0, min_depth: float = 0.1):
+        super().__init__()
+        unknown = set(weight_dict) - set(LOSS_NAMES)
+        if unknown:
+            raise ValueError(f"unknown loss names {sorted(unknown)} (known: {LOSS_NAMES})")
+        self.weight_dict = {k: float(weight_dict.get(k, 0.0)) for k in LOSS_NAMES}
+        self.intensity_threshold = float(intensity_threshold)
+        self.detach = bool(detach_dense_in_pred_branch)
+        self.pyramid_levels = int(pyramid_levels)
+        self.max_depth, self.min_depth = float(max_depth), float(min_depth)
+
+    def _sample_pred(self, dense: torch.Tensor, uv: torch.Tensor) -> list:
+        """Samples of ``dense`` at ``uv`` on each pyramid level (level l: ``2^l`` average pooling)."""
+        dense = dense.detach() if self.detach else dense
+        out = []
+        for level in range(self.pyramid_levels):
+            f = 2 ** level
+            m = F.avg_pool2d(dense, f, f, ceil_mode=True) if f > 1 else dense
+            out.append(sample_at_pixels(m, (uv + 0.5) / f - 0.5))
+        return out
+
+    def forward(self, outputs: dict, batch: dict) -> dict:
+        w = self.weight_dict
+        T_pred = _full(outputs["T_pred"])
+        ref = outputs.get("intensity_logits", outputs.get("depth"))
+        if ref is None and w["intensity"] + w["depth"] > 0:
+            raise KeyError("outputs need 'intensity_logits' and/or 'depth' for the consistency terms")
+        zero = T_pred.sum() * 0.0
+        losses = {f"loss_{k}": zero for k in ("intensity", "depth", "pose", "intensity_pred", "intensity_gt",
+                                              "depth_pred", "depth_gt")}
+        if ref is not None:
+            size = tuple(ref.shape[-2:])
+            points = _full(batch["points"])
+            common = dict(K=batch["K"], distortion=batch.get("distortion"), image_size=size,
+                          max_depth=self.max_depth, min_depth=self.min_depth, point_mask=batch.get("point_mask"))
+            gt = project_lidar(points, batch["T_gt"], **common)
+            pred = project_lidar(points, T_pred, **common)
+            m_gt = gt["valid"].float()
+            m_pred = (gt["valid"] & pred["valid"]).float()
+            n_gt, n_pred = m_gt.sum().clamp_min(1.0), m_pred.sum().clamp_min(1.0)
+            losses["n_points_pred"] = m_pred.sum(1).mean().detach()
+
+            def masked_mean(values, mask, n):
+                return (values * mask).sum() / n
+
+            if w["intensity"] > 0:
+                logits = _full(outputs["intensity_logits"])
+                label = (points[..., 3] > self.intensity_threshold).long()
+
+                def ce(sampled):  # sampled (B, N, 2)
+                    return F.cross_entropy(sampled.reshape(-1, 2), label.reshape(-1), reduction="none").view_as(m_gt)
+
+                l_gt = masked_mean(ce(sample_at_pixels(logits, gt["uv"].detach())), m_gt, n_gt)
+                l_pred = sum(masked_mean(ce(s), m_pred, n_pred) for s in self._sample_pred(logits, pred["uv"]))
+                l_pred = l_pred / self.pyramid_levels
+                losses.update(loss_intensity=l_pred + l_gt, loss_intensity_pred=l_pred, loss_intensity_gt=l_gt)
+            if w["depth"] > 0:
+                depth = _full(outputs["depth"])
+                d_gt = gt["depth"].detach()
+
+                def l1(sampled):  # sampled (B, N, 1)
+                    return (sampled[..., 0] - d_gt).abs()
+
+                l_gt = masked_mean(l1(sample_at_pixels(depth, gt["uv"].detach())), m_gt, n_gt)
+                l_pred = sum(masked_mean(l1(s), m_pred, n_pred) for s in self._sample_pred(depth, pred["uv"]))
+                l_pred = l_pred / self.pyramid_levels
+                losses.update(loss_depth=l_pred + l_gt, loss_depth_pred=l_pred, loss_depth_gt=l_gt)
+        if w["pose"] > 0:
+            residual = matrix_to_pose(T_pred @ invert(batch["T_gt"].to(T_pred.dtype)))
+            losses["loss_pose"] = residual.abs().mean()
+        losses["loss"] = sum(w[k] * losses[f"loss_{k}"] for k in LOSS_NAMES if w[k] > 0)
+        return losses
+
+
+def _full(x: torch.Tensor) -> torch.Tensor:
+    """Half-precision (AMP) tensors are promoted: geometry and losses always run in float32 or float64."""
+    return x.float() if x.dtype in (torch.float16, torch.bfloat16) else x
+
+
+def build_criterion(cfg: dict) -> ConsistencyCriterion:
+    """From a full config (``loss`` section, ``data.intensity_threshold``, ``data.max_depth``)."""
+    lo = cfg["loss"]
+    return ConsistencyCriterion({k: lo[k] for k in LOSS_NAMES}, cfg["data"]["intensity_threshold"],
+                                lo["detach_dense_in_pred_branch"], lo["pyramid_levels"], cfg["data"]["max_depth"])

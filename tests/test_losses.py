@@ -1,0 +1,152 @@
+"""Consistency losses: the gradient w.r.t. the pose flows through the sampling positions and points to T_gt."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from robustcalib.geometry.projection import project_lidar
+from robustcalib.geometry.transforms import invert, matrix_to_pose, pose_to_matrix, transform_points
+from robustcalib.losses.consistency import ConsistencyCriterion
+
+H, W = 64, 96
+K = torch.tensor([[[120.0, 0, 47.5], [0, 120.0, 31.5], [0, 0, 1]]], dtype=torch.float64)
+# LiDAR x forward, y left, z up -> camera x right, y down, z forward, plus a small offset
+T_GT = (pose_to_matrix(torch.tensor([[0.05, -0.1, 0.2, 0.0, 0.0, 0.0]], dtype=torch.float64))
+        @ torch.tensor([[[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]]], dtype=torch.float64))
+
+
+def ideal_maps():
+    """Sharp-enough, spatially informative maps: a depth ramp and a smooth intensity-logit pattern."""
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    logit = 4.0 * torch.sin(2 * math.pi * u / 32) * torch.cos(2 * math.pi * v / 28)
+    depth = 4.0 + 3.0 * u / W + 1.0 * v / H  # metres, a slanted surface seen by the camera
+    return torch.stack([-logit, logit])[None], depth[None, None]
+
+
+def scene(seed=0, n=600):
+    """Points on the surface of :func:`ideal_maps` (back-projected at T_gt), with matching labels."""
+    g = torch.Generator().manual_seed(seed)
+    logits, depth = ideal_maps()
+    u = torch.rand(n, generator=g, dtype=torch.float64) * (W - 1)
+    v = torch.rand(n, generator=g, dtype=torch.float64) * (H - 1)
+    from robustcalib.geometry.projection import sample_at_pixels
+
+    uv = torch.stack([u, v], -1)[None]
+    z = sample_at_pixels(depth, uv)[0, :, 0]
+    lab = sample_at_pixels(logits, uv)[0, :, 1] > 0
+    cam = torch.stack([(u - K[0, 0, 2]) / K[0, 0, 0] * z, (v - K[0, 1, 2]) / K[0, 1, 1] * z, z], -1)
+    lidar = transform_points(invert(T_GT)[0], cam)
+    points = torch.cat([lidar, torch.where(lab, 0.8, 0.05)[:, None]], -1)[None]
+    batch = {"points": points, "point_mask": torch.ones(1, n, dtype=torch.bool), "K": K,
+             "distortion": torch.zeros(1, 5, dtype=torch.float64), "T_gt": T_GT}
+    return batch, logits, depth
+
+
+DELTA = torch.tensor([[0.06, -0.05, 0.03, math.radians(0.6), math.radians(-0.5), math.radians(0.4)]],
+                     dtype=torch.float64)
+
+
+def loss_and_grad(weights, pose):
+    batch, logits, depth = scene()
+    crit = ConsistencyCriterion(weights, intensity_threshold=0.5)
+    T_init = pose_to_matrix(DELTA) @ T_GT
+    pose = pose.clone().requires_grad_(True)
+    out = crit({"T_pred": pose_to_matrix(pose) @ T_init, "intensity_logits": logits, "depth": depth}, batch)
+    out["loss"].backward()
+    return out, pose.grad
+
+
+def true_correction():
+    """The 6-vector p with pose_to_matrix(p) @ T_init == T_gt."""
+    return matrix_to_pose(invert(pose_to_matrix(DELTA)))
+
+
+@pytest.mark.parametrize("weights", [{"intensity": 1.0, "depth": 0.0}, {"intensity": 0.0, "depth": 1.0},
+                                     {"intensity": 1.0, "depth": 1.0}])
+def test_pose_gradient_is_nonzero_and_points_to_gt(weights):
+    out, grad = loss_and_grad(weights, torch.zeros(1, 6, dtype=torch.float64))
+    assert grad.abs().sum() > 0
+    to_gt = true_correction()
+    cos = -(grad * to_gt).sum() / (grad.norm() * to_gt.norm())
+    # a small step along -grad shortens the distance to the true correction (6-vector, m and rad)
+    assert cos > 0.1, f"descent direction is not toward T_gt (cos = {cos:.3f})"
+
+
+def test_gradient_descent_on_pose_reaches_gt():
+    pose = torch.zeros(1, 6, dtype=torch.float64)
+    scale = torch.tensor([[1.0, 1.0, 1.0, 0.05, 0.05, 0.05]], dtype=torch.float64)  # rad steps smaller
+    err0 = (pose - true_correction()).abs()
+    for _ in range(150):
+        _, grad = loss_and_grad({"intensity": 1.0, "depth": 0.2}, pose)
+        pose = pose - 0.02 * scale * grad / (grad.norm() + 1e-12)
+    err = (pose - true_correction()).abs()
+    # tz is weakly observable on one slanted surface; the other axes converge
+    assert err[0, :3].sum() < 0.6 * err0[0, :3].sum() and err[0, 3:].sum() < 0.6 * err0[0, 3:].sum(), (err0, err)
+
+
+def test_loss_is_minimal_at_gt():
+    out_gt, _ = loss_and_grad({"intensity": 1.0, "depth": 1.0}, true_correction())
+    out_init, _ = loss_and_grad({"intensity": 1.0, "depth": 1.0}, torch.zeros(1, 6, dtype=torch.float64))
+    assert out_gt["loss_depth_pred"] < 0.05 * out_init["loss_depth_pred"]
+    assert out_gt["loss_intensity_pred"] < out_init["loss_intensity_pred"]
+    assert torch.allclose(out_gt["loss_depth_pred"], out_gt["loss_depth_gt"], atol=1e-6)
+
+
+def test_points_leaving_the_image_under_T_pred_are_left_out():
+    batch, logits, depth = scene(n=50)
+    crit = ConsistencyCriterion({"intensity": 1.0, "depth": 0.0}, intensity_threshold=0.5)
+    # shift right by many pixels: points near the right border leave the image under T_pred
+    T_pred = pose_to_matrix(torch.tensor([[0.5, 0, 0, 0, 0, 0]], dtype=torch.float64)) @ T_GT
+    proj = project_lidar(batch["points"], T_pred, K, image_size=(H, W))
+    leaving = ~proj["valid"][0]
+    assert 0 < int(leaving.sum()) < 50
+    out = crit({"T_pred": T_pred, "intensity_logits": logits}, batch)
+    flipped = {**batch, "points": batch["points"].clone()}
+    flipped["points"][0, leaving, 3] = 0.85 - flipped["points"][0, leaving, 3]  # flip their labels
+    out2 = crit({"T_pred": T_pred, "intensity_logits": logits}, flipped)
+    assert torch.allclose(out["loss_intensity_pred"], out2["loss_intensity_pred"])  # not in the T_pred term
+    assert not torch.allclose(out["loss_intensity_gt"], out2["loss_intensity_gt"])  # still in the T_gt term
+    assert out["n_points_pred"] == 50 - int(leaving.sum())
+
+
+@pytest.mark.parametrize("detach", [True, False])
+def test_detach_controls_the_map_gradient_of_the_pred_term(detach):
+    batch, logits, depth = scene(n=100)
+    logits = logits.clone().requires_grad_(True)
+    crit = ConsistencyCriterion({"intensity": 1.0, "depth": 0.0}, 0.5, detach_dense_in_pred_branch=detach)
+    T_pred = (pose_to_matrix(DELTA) @ T_GT).requires_grad_(True)
+    crit({"T_pred": T_pred, "intensity_logits": logits}, batch)["loss_intensity_pred"].backward()
+    assert T_pred.grad.abs().sum() > 0
+    assert (logits.grad is None or logits.grad.abs().sum() == 0) == detach
+
+
+def test_pose_term_and_ablation_switches():
+    batch, logits, depth = scene(n=100)
+    crit = ConsistencyCriterion({"intensity": 0.0, "depth": 0.0, "pose": 1.0})
+    out_gt = crit({"T_pred": T_GT.clone()}, batch)  # no dense maps needed
+    assert out_gt["loss"].abs() < 1e-6
+    T = (pose_to_matrix(DELTA) @ T_GT).requires_grad_(True)
+    out = crit({"T_pred": T}, batch)
+    assert torch.allclose(out["loss"], DELTA.abs().mean(), rtol=1e-3)
+    out["loss"].backward()
+    assert T.grad.abs().sum() > 0
+    no_app = ConsistencyCriterion({"intensity": 0.0, "depth": 1.0})({"T_pred": T_GT, "depth": depth}, batch)
+    assert no_app["loss_intensity"] == 0 and no_app["loss"] > 0 or no_app["loss"] == no_app["loss_depth"]
+    with pytest.raises(ValueError, match="unknown loss"):
+        ConsistencyCriterion({"appearance": 1.0})
+
+
+def test_pyramid_widens_the_basin():
+    """With a shift of several pixels, the coarse levels still give a gradient toward T_gt."""
+    batch, logits, depth = scene()
+    big = torch.tensor([[0.15, -0.12, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    T_init = pose_to_matrix(big) @ T_GT
+    to_gt = matrix_to_pose(invert(pose_to_matrix(big)))
+    pose = torch.zeros(1, 6, dtype=torch.float64, requires_grad=True)
+    crit = ConsistencyCriterion({"intensity": 0.0, "depth": 1.0}, pyramid_levels=3)
+    crit({"T_pred": pose_to_matrix(pose) @ T_init, "depth": depth}, batch)["loss"].backward()
+    g = pose.grad[0, :2]
+    assert -(g * to_gt[0, :2]).sum() > 0
