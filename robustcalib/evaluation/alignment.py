@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
-from robustcalib.geometry.projection import project_lidar, zbuffer_splat
+from robustcalib.geometry.projection import project_lidar
 
 
 def image_gradient(image: np.ndarray, sigma: float = 2.0) -> np.ndarray:
@@ -20,27 +21,24 @@ def image_gradient(image: np.ndarray, sigma: float = 2.0) -> np.ndarray:
     return ndimage.gaussian_gradient_magnitude(gray, sigma=sigma).astype(np.float32)
 
 
-def depth_edge_mask(uv: np.ndarray, depth: np.ndarray, image_size: tuple[int, int], cell: int = 2,
+def depth_edge_mask(uv: np.ndarray, depth: np.ndarray, neighbours: int = 8, max_pixels: float = 40.0,
                     jump_ratio: float = 0.3, min_jump: float = 1.0) -> np.ndarray:
     """``(M,)`` bool: projected points that lie in front of a depth discontinuity (foreground silhouettes).
 
-    Image-space neighbours, so the order of the points does not matter: the nearest depth per
-    ``cell x cell`` pixel block is z-buffered into a coarse depth map; a point is an edge point when some
-    block among its 3x3 neighbours holds a depth larger than its own by ``max(min_jump, jump_ratio * depth)``.
+    Image-space neighbours, so neither the order of the points nor the LiDAR's density matters: a point is an
+    edge point when one of its ``neighbours`` nearest projected points (within ``max_pixels``) is farther
+    than itself by more than ``max(min_jump, jump_ratio * depth)`` metres.
 
     Args:
-        uv: ``(M, 2)`` pixel coordinates inside the image; depth: ``(M,)`` positive depths (m).
+        uv: ``(M, 2)`` pixel coordinates; depth: ``(M,)`` positive depths (m).
     """
-    H, W = image_size
-    h, w = (H + cell - 1) // cell, (W + cell - 1) // cell
-    cuv = torch.as_tensor(np.floor(uv / cell), dtype=torch.float32)[None]
-    d = torch.as_tensor(depth, dtype=torch.float32)[None]
-    coarse, hit = zbuffer_splat(cuv, d, d[..., None], torch.ones_like(d, dtype=torch.bool), (h, w))
-    coarse = coarse[0, 0].numpy()  # empty blocks hold 0 and so never count as "background"
-    far = ndimage.maximum_filter(coarse, size=3, mode="constant", cval=0.0)
-    iy = np.clip(cuv[0, :, 1].long().numpy(), 0, h - 1)
-    ix = np.clip(cuv[0, :, 0].long().numpy(), 0, w - 1)
-    return far[iy, ix] - depth > np.maximum(min_jump, jump_ratio * depth)
+    if len(uv) < 2:
+        return np.zeros(len(uv), dtype=bool)
+    k = min(neighbours + 1, len(uv))
+    dist, idx = cKDTree(uv).query(uv, k=k, distance_upper_bound=max_pixels)
+    found = np.isfinite(dist)
+    neigh_depth = np.where(found, depth[np.minimum(idx, len(uv) - 1)], 0.0)
+    return (neigh_depth.max(axis=1) - depth) > np.maximum(min_jump, jump_ratio * depth)
 
 
 def edge_alignment_score(image: np.ndarray, points: np.ndarray, camera, T_cam_lidar: np.ndarray,
@@ -86,7 +84,7 @@ def edge_alignment_score(image: np.ndarray, points: np.ndarray, camera, T_cam_li
     grad = image_gradient(image, sigma)
     px = np.clip(np.rint(uv).astype(np.int64), 0, [W - 1, H - 1])
     g = grad[px[:, 1], px[:, 0]]
-    edges = depth_edge_mask(uv, depth, (H, W))
+    edges = depth_edge_mask(uv, depth)
     mean_all = float(g.mean())
     if not edges.any() or mean_all <= 0:
         return 0.0
