@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from robustcalib.data.frame import Frame
+from robustcalib.errors import fail
 from robustcalib.geometry.perturbation import apply_perturbation, sample_perturbations
 from robustcalib.geometry.projection import project_lidar, resize_image, resize_intrinsics
 
@@ -66,6 +67,8 @@ def make_sample(frame: Frame, camera_name: str, perturbation, image_size: tuple[
     mu, mv = margin * W, margin * H
     keep = proj["valid"][0] & (uv[:, 0] >= -mu) & (uv[:, 0] < W + mu) & (uv[:, 1] >= -mv) & (uv[:, 1] < H + mv)
     idx = keep.nonzero(as_tuple=True)[0]
+    if len(idx) == 0:
+        raise fail(frame.name, f"no point in front of camera {camera_name} (within {max_depth:g} m, near its image)")
     if max_points is not None and len(idx) > max_points:
         gen = np.random.default_rng(rng)
         idx = idx[torch.from_numpy(np.sort(gen.choice(len(idx), max_points, replace=False)))]
