@@ -61,6 +61,8 @@ def draw_overlay(image: np.ndarray, points: np.ndarray, camera, T_cam_lidar=None
     proj = project_lidar(torch.as_tensor(np.asarray(points)[None, :, :3], dtype=torch.float64),
                          torch.as_tensor(T)[None], torch.as_tensor(camera.K)[None], dist, (H, W), max_depth=max_depth)
     valid = proj["valid"][0].numpy()
+    if not valid.any():
+        raise fail(f"camera {camera.name}", f"no point in front of the camera inside its {W}x{H} image")
     uv = np.rint(proj["uv"][0].numpy()[valid]).astype(np.int64)
     depth = proj["depth"][0].numpy()[valid]
     if color_by == "depth":

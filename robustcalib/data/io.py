@@ -129,7 +129,7 @@ def read_image(path) -> np.ndarray:
     try:
         with Image.open(path) as im:
             im.load()
-            return np.asarray(im.convert("RGB"), dtype=np.uint8)
+            return np.array(im.convert("RGB"), dtype=np.uint8)  # writable copy
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
         raise fail(path, f"cannot decode image ({exc})") from None
 

@@ -29,6 +29,8 @@ def open_source(spec, format: str | None = None, **kwargs):
     if format is None and ":" in spec and spec.split(":", 1)[0] in FORMATS:
         format, spec = spec.split(":", 1)
     path = Path(spec)
+    if not path.exists():
+        raise fail(path, "data path not found")
     if format is None:
         if path.suffix in (".yaml", ".yml") or (path / "rig.yaml").is_file():
             format = "rig"
@@ -36,6 +38,4 @@ def open_source(spec, format: str | None = None, **kwargs):
             raise fail(path, f"no rig.yaml here; name the format as '<format>:{spec}' ({', '.join(FORMATS)})")
     if format not in FORMATS:
         raise fail(spec, f"unknown data format '{format}' (known: {', '.join(FORMATS)})")
-    if not path.exists():
-        raise fail(path, "data path not found")
     return _readers()[format](path, **kwargs)
