@@ -41,7 +41,8 @@ def image_data_uri(image: np.ndarray, width: int | None = None, quality: int = 8
 
 
 def svg_histogram(series: dict, bins: int = 30, xlabel: str = "", threshold: float | None = None,
-                  width: int = 420, height: int = 200, value_range=None, log_y: bool = False) -> str:
+                  width: int = 420, height: int = 200, value_range=None, log_y: bool = False,
+                  threshold_label: str = "threshold") -> str:
     """Inline SVG of overlaid histograms. ``series``: label -> 1-D values; ``threshold`` draws a dashed line.
 
     >>> svg = svg_histogram({"corrected": [0.1, 0.2, 0.2]}, bins=4, xlabel="cm", threshold=0.15)
@@ -84,8 +85,10 @@ def svg_histogram(series: dict, bins: int = 30, xlabel: str = "", threshold: flo
                      f'<text x="{ml + 22 + 110 * i}" y="15">{html.escape(label)} (n={len(data[label])})</text>')
     if threshold is not None:
         x = sx(threshold)
+        left = x > ml + pw / 2  # keep the label inside the plot
         parts.append(f'<line x1="{x:.1f}" y1="{mt}" x2="{x:.1f}" y2="{mt + ph}" stroke="#000" stroke-width="1.5" '
-                     f'stroke-dasharray="5,3"/><text x="{x + 3:.1f}" y="{mt + 12}">threshold {threshold:.3g}</text>')
+                     f'stroke-dasharray="5,3"/><text x="{x - 3 if left else x + 3:.1f}" y="{mt + 12}" '
+                     f'text-anchor="{"end" if left else "start"}">{html.escape(threshold_label)} {threshold:.3g}</text>')
     for t in np.linspace(lo, hi, 5):
         parts.append(f'<text x="{sx(t):.1f}" y="{mt + ph + 14}" text-anchor="middle">{t:.3g}</text>')
     parts.append(f'<text x="{ml + pw / 2}" y="{height - 4}" text-anchor="middle">{html.escape(xlabel)}</text>')
@@ -123,8 +126,9 @@ def _dots(image, points, cam, T) -> np.ndarray:
     rgb = (np.stack([1 - hue, 1 - np.abs(2 * hue - 1), hue], 1) * 255).astype(np.uint8)
     img = Image.fromarray(np.ascontiguousarray(image))
     draw = ImageDraw.Draw(img)
-    r = max(1, round(img.width / 600))
-    for (u, v), c in zip(uv[np.argsort(-d)], rgb[np.argsort(-d)]):
+    r = round(img.width / 800)  # 1-pixel dots on small images, discs on large ones
+    order = np.argsort(-d)  # far first, so near points stay on top
+    for (u, v), c in zip(uv[order], rgb[order]):
         draw.ellipse([u - r, v - r, u + r, v + r], fill=tuple(int(x) for x in c))
     return np.asarray(img)
 
@@ -139,6 +143,12 @@ def frame_estimates(entry: dict) -> np.ndarray:
     return pose_to_matrix_np(poses) @ T_init
 
 
+def _from_zero(values, *more) -> tuple[float, float]:
+    """A histogram range from 0 that holds ``values`` and ``more`` (errors are non-negative)."""
+    top = max([float(np.max(values)) if len(values) else 0.0, *more])
+    return (0.0, top * 1.1 if top > 0 else 1.0)
+
+
 def _error_section(cam: str, entry: dict, gt) -> str:
     from robustcalib.evaluation.aggregate import aggregate_transforms
     from robustcalib.evaluation.metrics import calibration_errors
@@ -150,16 +160,20 @@ def _error_section(cam: str, entry: dict, gt) -> str:
         e_f = calibration_errors(T, gt)
         e_i = calibration_errors(entry["T_cam_lidar_initial"], gt)
         e_a = calibration_errors(entry["T_cam_lidar"], gt)
+        t0, r0 = float(e_i["t_norm_cm"][0]), float(e_i["geodesic_deg"][0])
         t = svg_histogram({"corrected": e_f["t_norm_cm"]}, xlabel="single-frame translation error vs truth (cm)",
-                          threshold=float(e_i["t_norm_cm"][0]))
+                          threshold=t0, threshold_label="initial", value_range=_from_zero(e_f["t_norm_cm"], t0))
         r = svg_histogram({"corrected": e_f["geodesic_deg"]}, xlabel="single-frame rotation error vs truth (deg)",
-                          threshold=float(e_i["geodesic_deg"][0]))
+                          threshold=r0, threshold_label="initial", value_range=_from_zero(e_f["geodesic_deg"], r0))
         note = (f"dashed line: error of the initial extrinsic; multi-frame median: "
                 f"{e_a['t_norm_cm'][0]:.2f} cm, {e_a['geodesic_deg'][0]:.3f} deg")
     else:
         agg = aggregate_transforms(T)
-        t = svg_histogram({"corrected": agg["residual_translation_cm"]}, xlabel="distance of single-frame estimates to the median (cm)")
-        r = svg_histogram({"corrected": agg["residual_rotation_deg"]}, xlabel="angle of single-frame estimates to the median (deg)")
+        rt, rr = agg["residual_translation_cm"], agg["residual_rotation_deg"]
+        t = svg_histogram({"corrected": rt}, xlabel="distance of single-frame estimates to the median (cm)",
+                          value_range=_from_zero(rt))
+        r = svg_histogram({"corrected": rr}, xlabel="angle of single-frame estimates to the median (deg)",
+                          value_range=_from_zero(rr))
         note = "no ground truth: the scatter of the single-frame estimates around their median (the spread)"
     return f'<h3>{html.escape(cam)}: single-frame errors</h3><div class="row">{t}{r}</div><p class="note">{note}</p>'
 
