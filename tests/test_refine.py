@@ -1,0 +1,101 @@
+"""Test-time consistency refinement: the cost falls on a tiny model; exact maps pull the extrinsic to GT."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import torch.nn as nn
+from scipy import ndimage
+
+from robustcalib.errors import RobustCalibError
+from robustcalib.evaluation.metrics import calibration_errors
+from robustcalib.geometry.perturbation import apply_perturbation
+from robustcalib.geometry.projection import project_lidar, resize_intrinsics, zbuffer_splat
+from robustcalib.methods.refine import refine_with_consistency
+
+def _load_sibling(name):
+    """Tests run with ``--import-mode=importlib``: load the toy scene helpers of test_classical.py by path."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(f"_rc_{name}", Path(__file__).with_name(f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_classical_tests = _load_sibling("test_classical")
+T_GT, toy_frame = _classical_tests.T_GT, _classical_tests.toy_frame
+
+CFG = {"data": {"image_size": [64, 96], "max_points": 4000, "intensity_threshold": 0.5, "max_depth": 80.0},
+       "loss": {"intensity": 1.0, "depth": 1.0, "pyramid_levels": 1}}
+
+
+class FixedMap(nn.Module):
+    """A "network" that returns a given dense map whatever the input (exact predictions for the toy)."""
+
+    def __init__(self, value: torch.Tensor):
+        super().__init__()
+        self.register_buffer("value", value)
+
+    def forward(self, pseudo_image):
+        return self.value.expand(pseudo_image.shape[0], -1, -1, -1)
+
+
+def exact_maps(frame, cam: str, size, threshold: float) -> dict:
+    """Intensity logits and depth at ``size`` built from the GT projection of all points (holes filled by the
+    nearest pixel, lightly blurred so that bilinear sampling has slope)."""
+    c = frame.camera(cam)
+    K = resize_intrinsics(torch.as_tensor(c.K), c.image_size, size)[None]
+    pts = torch.as_tensor(frame.points, dtype=torch.float64)[None]
+    proj = project_lidar(pts, torch.as_tensor(c.T_cam_lidar)[None], K, None, size)
+    label = (pts[..., 3:4] > threshold).double() * 2 - 1
+    values = torch.cat([label, proj["depth"][..., None]], -1)
+    img, hit = zbuffer_splat(proj["uv"], proj["depth"], values, proj["valid"], size)
+    img, hit = img[0].numpy(), hit[0].numpy()
+    idx = ndimage.distance_transform_edt(~hit, return_distances=False, return_indices=True)
+    filled = img[:, idx[0], idx[1]]
+    lab = ndimage.gaussian_filter(filled[0], 1.0)
+    depth = ndimage.gaussian_filter(filled[1], 0.7)
+    logits = np.stack([-3 * lab, 3 * lab])
+    return {"intensitynet": FixedMap(torch.as_tensor(logits, dtype=torch.float32)[None]),
+            "depthnet": FixedMap(torch.as_tensor(depth, dtype=torch.float32)[None, None])}
+
+
+def test_exact_maps_pull_extrinsic_to_ground_truth():
+    frame = toy_frame(0, n_points=12000)
+    nets = exact_maps(frame, "cam", tuple(CFG["data"]["image_size"]), CFG["data"]["intensity_threshold"])
+    T_start = apply_perturbation(T_GT, [0.03, -0.04, 0.05, np.radians(0.4), -np.radians(0.3), np.radians(0.5)])
+    out = refine_with_consistency(nets, [frame], "cam", T_start, CFG, steps=80, lr=0.3)
+    before, after = calibration_errors(T_start, T_GT), calibration_errors(out["T"], T_GT)
+    assert min(out["losses"]) < 0.7 * out["initial_loss"]
+    assert after["t_norm_cm"][0] < 0.5 * before["t_norm_cm"][0]
+    assert after["geodesic_deg"][0] < 0.5 * before["geodesic_deg"][0]
+
+
+def test_refinement_decreases_loss_of_tiny_model():
+    from robustcalib.config import load_config
+    from robustcalib.models import build_dense_from_config
+
+    cfg = load_config(None, ["model.dense.decoder_channels=[32,16,16,8,8]", "data.image_size=[64,96]",
+                             "data.max_points=2000"])
+    torch.manual_seed(0)
+    nets = {k: v.eval() for k, v in build_dense_from_config(cfg).items()}
+    frame = toy_frame(1, n_points=4000)
+    T_start = apply_perturbation(T_GT, [0.02, 0.0, -0.03, 0.0, np.radians(0.3), 0.0])
+    out = refine_with_consistency(nets, [frame], "cam", T_start, cfg, steps=15, lr=0.3)
+    assert len(out["losses"]) == 16 and np.all(np.isfinite(out["losses"]))
+    assert min(out["losses"][1:]) < out["losses"][0]
+    assert out["T"].shape == (4, 4) and not np.allclose(out["T"], T_start)
+
+
+def test_bad_inputs():
+    frame = toy_frame(0, n_points=500)
+    nets = {"depthnet": FixedMap(torch.ones(1, 1, 64, 96))}
+    with pytest.raises(RobustCalibError, match="IntensityNet"):
+        refine_with_consistency({}, [frame], "cam", T_GT, CFG)
+    with pytest.raises(RobustCalibError, match="not orthonormal"):
+        refine_with_consistency(nets, [frame], "cam", np.diag([2.0, 1, 1, 1]), CFG)
+    with pytest.raises(RobustCalibError, match="unknown camera"):
+        refine_with_consistency(nets, [frame], "nope", T_GT, CFG)
