@@ -101,36 +101,13 @@ def svg_histogram(series: dict, bins: int = 30, xlabel: str = "", threshold: flo
 
 
 def overlay(frame, camera: str, T_cam_lidar) -> np.ndarray:
-    """The frame's image of ``camera`` with the LiDAR points drawn by the project's overlay function
-    (:func:`robustcalib.visualize.draw_overlay`; a plain depth-coloured dot plot where it is absent)."""
-    image, cam, T = frame.image(camera), frame.camera(camera), np.asarray(T_cam_lidar, dtype=np.float64)
-    try:
-        from robustcalib.visualize import draw_overlay
-    except ImportError:
-        return _dots(image, frame.points, cam, T)
-    return np.asarray(draw_overlay(image, frame.points, cam, T, color_by="depth"))
+    """The frame's image of ``camera`` with its LiDAR points drawn (:func:`robustcalib.visualize.draw_overlay`)."""
+    from robustcalib.visualize import draw_overlay
 
-
-def _dots(image, points, cam, T) -> np.ndarray:
-    import torch
-    from PIL import ImageDraw
-
-    from robustcalib.geometry.projection import project_lidar
-
-    dist = torch.as_tensor(cam.distortion)[None] if cam.distortion.size else None
-    proj = project_lidar(torch.as_tensor(np.asarray(points)[:, :3], dtype=torch.float64)[None], torch.as_tensor(T)[None],
-                         torch.as_tensor(cam.K)[None], dist, cam.image_size)
-    ok = proj["valid"][0].numpy()
-    uv, d = proj["uv"][0].numpy()[ok], proj["depth"][0].numpy()[ok]
-    hue = np.clip(np.log(d / 2.0) / np.log(40.0), 0, 1)  # near red -> far blue
-    rgb = (np.stack([1 - hue, 1 - np.abs(2 * hue - 1), hue], 1) * 255).astype(np.uint8)
-    img = Image.fromarray(np.ascontiguousarray(image))
-    draw = ImageDraw.Draw(img)
-    r = round(img.width / 800)  # 1-pixel dots on small images, discs on large ones
-    order = np.argsort(-d)  # far first, so near points stay on top
-    for (u, v), c in zip(uv[order], rgb[order]):
-        draw.ellipse([u - r, v - r, u + r, v + r], fill=tuple(int(x) for x in c))
-    return np.asarray(img)
+    image = frame.image(camera)
+    radius = 0 if image.shape[1] < 900 else 1  # single pixels on small images, or dense clouds hide the image
+    return np.asarray(draw_overlay(image, frame.points, frame.camera(camera), np.asarray(T_cam_lidar, dtype=np.float64),
+                                   color_by="depth", point_radius=radius))
 
 
 def frame_estimates(entry: dict) -> np.ndarray:
