@@ -2,9 +2,9 @@
 sensor noise.
 
 Ray directions are the exact inverse of :func:`robustcalib.geometry.projection.project_points`: pixel
-``(u, v)`` (pixel-centre convention, top-left pixel centre at ``(0, 0)``) is un-distorted by iterating the
+``(u, v)`` (pixel-centre convention, top-left pixel centre at ``(0, 0)``) is un-distorted by Newton's method on the
 project's one distortion model (:func:`~robustcalib.geometry.projection.distort_normalized`) until it
-reprojects to within 1e-6 px, so the ground-truth projection of a LiDAR point lands on the pixel that saw it.
+reprojects to within ~1e-9 px, so the ground-truth projection of a LiDAR point lands on the pixel that saw it.
 """
 
 from __future__ import annotations
@@ -18,10 +18,11 @@ from robustcalib.sim.materials import surface_at
 from robustcalib.sim.raycast import RayCaster
 
 
-def camera_rays(camera: Camera, iterations: int = 30) -> np.ndarray:
+def camera_rays(camera: Camera, iterations: int = 20) -> np.ndarray:
     """Camera-frame ray directions ``(H * W, 3)`` float64 with ``z = 1`` for every pixel centre, row-major.
 
-    ``project_points(rays * depth)`` returns the pixel each ray came from (to ~1e-6 px).
+    ``project_points(rays * depth)`` returns the pixel each ray came from (to ~1e-8 px). Pixels that no
+    direction maps to (beyond the fold of a strong radial distortion) get NaN rays; they render black.
     """
     H, W = camera.height, camera.width
     v, u = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
@@ -32,8 +33,21 @@ def camera_rays(camera: Camera, iterations: int = 30) -> np.ndarray:
     xy = target.clone()
     if camera.distortion.size:
         dist = torch.from_numpy(camera.distortion)[None]
-        for _ in range(iterations):  # fixed-point iteration x <- x - (distort(x) - x_d)
-            xy = xy - (distort_normalized(xy, dist)[0] - target)
+        h = 1e-6
+        for _ in range(iterations):  # Newton on distort(xy) = target, Jacobian by central differences
+            f = distort_normalized(xy, dist)[0] - target
+            if f.abs().max() < 1e-11:  # ~1e-8 px
+                break
+            ex, ey = torch.tensor([h, 0.0], dtype=xy.dtype), torch.tensor([0.0, h], dtype=xy.dtype)
+            jx = (distort_normalized(xy + ex, dist)[0] - distort_normalized(xy - ex, dist)[0]) / (2 * h)
+            jy = (distort_normalized(xy + ey, dist)[0] - distort_normalized(xy - ey, dist)[0]) / (2 * h)
+            a, b, c, d = jx[..., 0], jy[..., 0], jx[..., 1], jy[..., 1]
+            det = a * d - b * c
+            step = torch.stack([(d * f[..., 0] - b * f[..., 1]) / det, (a * f[..., 1] - c * f[..., 0]) / det], -1)
+            xy = xy - step
+        back, monotonic = distort_normalized(xy, dist)
+        bad = ~monotonic[0] | ((back - target).abs().amax(-1)[0] > 1e-9) | ~torch.isfinite(xy[0]).all(-1)
+        xy[0, bad] = float("nan")  # beyond the distortion model's range: this pixel sees nothing
     xy = xy[0].numpy()
     return np.column_stack([xy, np.ones(len(xy))])
 
@@ -65,19 +79,23 @@ def render_image(caster: RayCaster, scene, tints_mats, camera: Camera, world_T_c
     mats, tints = tints_mats
     rays = camera_rays(camera) if rays is None else rays
     R, t = world_T_cam[:3, :3], world_T_cam[:3, 3]
-    d_world = rays.astype(np.float32) @ R.T.astype(np.float32)
+    seen = np.isfinite(rays[:, 0])
+    d_world = np.where(seen[:, None], rays, [0.0, 0.0, 1.0]).astype(np.float32) @ R.T.astype(np.float32)
     res = caster.intersect(np.broadcast_to(t.astype(np.float32), d_world.shape), d_world)
-    hit = res["hit"]
+    hit = res["hit"] & seen
     light = scene.light
     radiance = np.empty((len(rays), 3), np.float32)
     sky = d_world[~hit]
     radiance[~hit] = sky_colour(sky / np.linalg.norm(sky, axis=1, keepdims=True), light)
+    radiance[~seen] = 0.0
     idx = np.nonzero(hit)[0]
     if len(idx):
         tri = res["triangle"][idx]
         p = t + d_world[idx] * res["t"][idx, None]
         n = res["normal"][idx]
-        surf = surface_at(mats[tri], p, tints[tri], scene.road, scene.seed, "camera")
+        footprint = res["t"][idx] * np.linalg.norm(d_world[idx], axis=1) / camera.K[0, 0]
+        footprint /= np.maximum(np.abs(np.einsum("ij,ij->i", n, d_world[idx])) / np.linalg.norm(d_world[idx], axis=1), 0.2)
+        surf = surface_at(mats[tri], p, tints[tri], scene.road, scene.seed, "camera", footprint)
         sun_dir = np.asarray(light["sun_dir"], np.float32)
         lambert = np.clip(n @ sun_dir, 0, None)
         if shadows:
@@ -95,6 +113,6 @@ def render_image(caster: RayCaster, scene, tints_mats, camera: Camera, world_T_c
     img = img.reshape(H, W, 3)
     # sensor: shot + read noise, gamma, 8 bits
     img = np.clip(img, 0, None)
-    img += rng.standard_normal(img.shape, dtype=np.float32) * (0.004 + 0.012 * np.sqrt(img))
+    img += rng.standard_normal(img.shape, dtype=np.float32) * (0.003 + 0.008 * np.sqrt(img))
     img = np.sqrt(np.clip(img, 0, 1))  # gamma 1/2
     return {"image": (img * 255 + 0.5).astype(np.uint8), "depth": depth.reshape(H, W)}

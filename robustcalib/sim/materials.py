@@ -38,6 +38,7 @@ _TABLE = {
     "concrete":     ((0.58, 0.58, 0.56), PLAIN, 1.0, 0.20, 0.28, 0.20, False, 0.0),
     "dark_panel":   ((0.18, 0.18, 0.20), PLAIN, 1.0, 0.10, 0.30, 0.20, False, 0.0),   # dark yet reflective
     "glass":        ((0.20, 0.25, 0.30), PLAIN, 0.5, 0.30, 0.05, 0.30, False, 0.75),
+    "car_glass":    ((0.16, 0.19, 0.22), PLAIN, 0.5, 0.30, 0.10, 0.30, False, 0.20),   # returns from the cabin
     "window_frame": ((0.90, 0.90, 0.88), PLAIN, 2.0, 0.05, 0.40, 0.10, False, 0.0),
     "wood_door":    ((0.40, 0.25, 0.12), STRIPES, 8.0, 0.20, 0.18, 0.20, False, 0.0),
     "poster":       ((0.90, 0.20, 0.15), STRIPES, 1.5, 0.60, 0.07, 0.30, False, 0.0),  # bright colour, low refl.
@@ -117,7 +118,7 @@ def _lattice(seed: int):
 
 
 def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, seed: int,
-               sensor: str = "both") -> dict:
+               sensor: str = "both", footprint: np.ndarray | None = None) -> dict:
     """Appearance of hit points for both sensors.
 
     Args:
@@ -126,6 +127,8 @@ def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, see
         road: lane-marking layout ``{"half_width", "lane_width", "dash", "gap"}`` (m).
         seed: scene seed for the noise fields.
         sensor: ``"camera"`` (albedo only), ``"lidar"`` (reflectivity only) or ``"both"``.
+        footprint: ``(N,)`` size of the camera pixel on the surface (m); texture detail smaller than a few
+            pixels fades to its mean (a cheap mip-map) so that distant brick and tile patterns do not alias.
 
     Returns:
         ``{"albedo" (N, 3) in [0, 1], "reflectivity" (N,) in [0, 1], "retro" (N,) bool,
@@ -157,16 +160,26 @@ def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, see
         along = (x + y) + 0.125 * np.mod(row, 2)
         mortar = brick & ((np.mod(z, 0.075) < 0.012) | (np.mod(along, 0.25) < 0.015))
     if sensor in ("camera", "both"):
-        tex = 0.65 * value_noise(p, scale, seed + 1) + 0.35 * value_noise(p, scale * 4.0, seed + 2) - 0.5
+        fp = np.full(len(p), 1e-4, np.float32) if footprint is None else np.maximum(footprint, 1e-6)
+
+        def detail(period):  # 1 when a pattern period spans >= 4 pixels, 0 at <= 1 pixel
+            return np.clip((period / fp - 1.0) / 3.0, 0.0, 1.0)
+        n1 = value_noise(p, scale, seed + 1) - 0.5
+        n2 = value_noise(p, scale * 4.0, seed + 2) - 0.5
+        tex = 0.65 * n1 * detail(1.0 / scale) + 0.35 * n2 * detail(0.25 / scale)
         pattern = np.ones(len(p), np.float32)
-        pattern[mortar] = 1.5
+        if mortar.any():
+            w = detail(0.075)
+            pattern[brick] = 1.0 + 0.08 * (1 - w[brick])       # far: the mean of brick and mortar
+            pattern[mortar] = 1.0 + 0.5 * w[mortar] + 0.08 * (1 - w[mortar])
         tiles = kind == TILES
         if tiles.any():
-            joint = (np.mod(x, 0.5) < 0.02) | (np.mod(y, 0.5) < 0.02)
-            pattern[tiles & joint] = 0.75
+            joint = tiles & ((np.mod(x, 0.5) < 0.02) | (np.mod(y, 0.5) < 0.02))
+            pattern[joint] = 1.0 - 0.25 * detail(0.5)[joint]
         stripes = kind == STRIPES
         if stripes.any():
-            pattern[stripes] *= 1.0 + 0.4 * np.sin((x + y + z)[stripes] * scale[stripes] * 3.0)
+            w = detail(2 * np.pi / (scale * 3.0))[stripes]
+            pattern[stripes] *= 1.0 + 0.4 * w * np.sin((x + y + z)[stripes] * scale[stripes] * 3.0)
         albedo = t["albedo"][mat] * tint * (pattern * (1.0 + 2.0 * t["tex_amp"][mat] * tex))[:, None]
         out["albedo"] = np.clip(albedo, 0.0, 1.0).astype(np.float32)
     if sensor in ("lidar", "both"):

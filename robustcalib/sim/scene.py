@@ -175,7 +175,7 @@ def _car(rng, colour):
     cab_l = L * rng.uniform(0.45, 0.6)
     off = rng.uniform(-0.4, 0.0)
     top = clearance + h_body
-    mb.box((-cab_l / 2 + off, -W / 2 + 0.08, top), (cab_l / 2 + off, W / 2 - 0.08, top + h_cab), "glass")
+    mb.box((-cab_l / 2 + off, -W / 2 + 0.08, top), (cab_l / 2 + off, W / 2 - 0.08, top + h_cab), "car_glass")
     mb.box((-cab_l / 2 + off + 0.1, -W / 2 + 0.12, top + h_cab - 0.02),
            (cab_l / 2 + off - 0.1, W / 2 - 0.12, top + h_cab + 0.05), "car_paint", colour)  # roof
     for sx in (-1, 1):
