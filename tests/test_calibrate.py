@@ -134,3 +134,97 @@ def test_malformed_result_file(tmp_path):
     p.write_text("cameras: {c: {T_cam_lidar: [[1, 0], [0, 1]], T_cam_lidar_initial: [[1]]}}")
     with pytest.raises(RobustCalibError, match="cameras.c.T_cam_lidar"):
         read_result(p)
+
+
+# ----------------------------------------------------------------------------- command line, on a simulated rig
+@pytest.fixture(scope="module")
+def sim_rig(tmp_path_factory):
+    """A simulated rig written to disk twice: with the true extrinsic and decalibrated by 6 cm / 0.8 deg."""
+    from robustcalib.data.rig import write_rig_dataset
+    from robustcalib.geometry.perturbation import apply_perturbation
+    from robustcalib.sim.source import SimulatedSource
+
+    root = tmp_path_factory.mktemp("sim")
+    frames = [SimulatedSource(seed=11, n_frames=2, render_scale=0.2)[i] for i in range(2)]
+    truth = write_rig_dataset(root / "truth", frames)
+    cam = frames[0].cameras["cam_front"]
+    wrong = Camera(cam.name, cam.width, cam.height, cam.K,
+                   apply_perturbation(cam.T_cam_lidar, [0.06, 0, 0, 0, np.radians(0.8), 0]), cam.distortion)
+    import dataclasses
+    decal = write_rig_dataset(root / "decal", [dataclasses.replace(f, cameras={"cam_front": wrong}) for f in frames])
+    return truth, decal
+
+
+@pytest.fixture(scope="module")
+def small_ckpt(tmp_path_factory):
+    from robustcalib.config import load_config
+    from robustcalib.engine.checkpoint import save_checkpoint
+    from robustcalib.models import build_posenet_from_config
+
+    cfg = load_config(None, ["model.posenet.backbone=resnet18", "model.posenet.d_model=32", "model.posenet.num_layers=1",
+                             "model.posenet.dim_feedforward=64", "model.posenet.nhead=2", "model.posenet.num_queries=4",
+                             "data.image_size=[64,192]"])
+    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
+    save_checkpoint(path, {"posenet": build_posenet_from_config(cfg).state_dict()}, cfg)
+    return path
+
+
+def test_cli_calibrate_untrained_keeps_extrinsic(sim_rig, small_ckpt, tmp_path, capsys):
+    from robustcalib.cli import main
+
+    truth, decal = sim_rig
+    out = tmp_path / "result.yaml"
+    assert main(["calibrate", "--checkpoint", str(small_ckpt), str(decal), "--out", str(out),
+                 "--ground-truth", str(truth)]) == 0
+    entry = read_result(out)["cameras"]["cam_front"]
+    # An untrained PoseNet predicts no correction: the result is the initial extrinsic, error unchanged (6 cm, 0.8 deg).
+    np.testing.assert_allclose(entry["T_cam_lidar"], entry["T_cam_lidar_initial"], atol=1e-6)
+    assert entry["frames_used"] == 2 and not entry["miscalibrated"]
+    assert entry["error"]["initial"]["translation_norm_cm"] == pytest.approx(6.0, abs=1e-3)
+    assert "cam_front" in capsys.readouterr().out
+
+
+def test_cli_every_camera_failed_exits_2(sim_rig, small_ckpt, tmp_path, capsys):
+    from robustcalib.cli import main
+
+    _, decal = sim_rig
+    assert main(["calibrate", "--checkpoint", str(small_ckpt), str(decal), "--cameras", "nope",
+                 "--out", str(tmp_path / "r.yaml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "every camera failed" in err
+    assert read_result(tmp_path / "r.yaml")["cameras"]["nope"]["status"] == "failed"
+
+
+def test_cli_checkpoint_for_other_input_size(sim_rig, small_ckpt, tmp_path, capsys):
+    from robustcalib.cli import main
+
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text("data: {source: rig, root: %s, image_size: [128, 384]}\n" % sim_rig[1].parent)
+    assert main(["evaluate", "--checkpoint", str(small_ckpt), str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert "trained for input size [64, 192]" in err and str(small_ckpt) in err
+
+
+def test_cli_missing_default_model(sim_rig, monkeypatch, tmp_path, capsys):
+    import robustcalib.evaluation.calibrate as calib
+    from robustcalib.cli import main
+
+    monkeypatch.setattr(calib, "DEFAULT_CHECKPOINT", tmp_path / "weights" / "default.pt")
+    assert main(["calibrate", str(sim_rig[1]), "--out", str(tmp_path / "r.yaml")]) == 2
+    assert "no built-in default model" in capsys.readouterr().err
+
+
+def test_cli_evaluate_and_report(sim_rig, small_ckpt, tmp_path, capsys):
+    from robustcalib.cli import main
+
+    truth, decal = sim_rig
+    pert = tmp_path / "p.csv"
+    args = ["evaluate", "--checkpoint", str(small_ckpt), str(truth), "--perturbations", str(pert),
+            "--json", str(tmp_path / "s.json"), "--csv", str(tmp_path / "f.csv")]
+    assert main(args) == 0 and pert.is_file()
+    first = pert.read_text()
+    assert main(args) == 0 and pert.read_text() == first                  # reused, not redrawn
+    assert "| corrected (ours) |" in capsys.readouterr().out
+    assert main(["report", str(decal), "--checkpoint", str(small_ckpt), "--ground-truth", str(truth),
+                 "--out", str(tmp_path / "r.html"), "--frames", "1"]) == 0
+    assert (tmp_path / "r.html").read_text().count("data:image/jpeg;base64,") == 3
