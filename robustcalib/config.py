@@ -52,6 +52,8 @@ DEFAULTS = {
         "posenet": {
             "backbone": "resnet50", "pretrained": None, "d_model": 256, "nhead": 8, "num_queries": 16,
             "num_layers": 3, "dim_feedforward": 1024, "dropout": 0.1,
+            "translation_scale": 0.1,    # m per unit of the translation head output
+            "rotation_scale": 0.0174533,  # rad per unit of the rotation head output (1 deg)
         },
         "dense": {
             "backbone": "resnet18", "pretrained": None, "decoder_channels": [256, 128, 64, 32, 16],
@@ -79,6 +81,7 @@ DEFAULTS = {
         "val_every": 2000,
         "ckpt_every": 1000,
         "device": "auto",            # auto | cpu | cuda
+        "threads": None,             # torch CPU threads (null: torch's default; 1 is best on a busy CPU)
         "progress": True,
     },
 }

@@ -51,11 +51,13 @@ class PoseNet(nn.Module):
         d_model, nhead, dim_feedforward, dropout: transformer sizes.
         num_queries: ``N2``; num_layers: number of (feature self-attention + decoder) blocks.
         coord_scale: metres per unit for the camera x, y, z channels (see :class:`PseudoImageNorm`).
+        translation_scale, rotation_scale: metres / radians per unit of the head outputs.
     """
 
     def __init__(self, backbone: str = "resnet50", d_model: int = 256, nhead: int = 8, num_queries: int = 16,
                  num_layers: int = 3, dim_feedforward: int = 1024, dropout: float = 0.1,
-                 coord_scale: float = 10.0, pretrained: str | None = None):
+                 coord_scale: float = 10.0, pretrained: str | None = None, translation_scale: float = 0.1,
+                 rotation_scale: float = 0.0174533):
         super().__init__()
         self.norm = PseudoImageNorm(coord_scale, "pseudo_image")
         self.encoder = ResNetEncoder(backbone, self.norm.out_channels, pretrained)
@@ -74,6 +76,9 @@ class PoseNet(nn.Module):
             nn.init.zeros_(head.weight)
             nn.init.zeros_(head.bias)
         self.d_model = d_model
+        # heads work in units of the expected decalibration (default 10 cm, 1 deg): O(1) outputs, and the
+        # SGD step on the pose has the same scale for metres and radians
+        self.translation_scale, self.rotation_scale = float(translation_scale), float(rotation_scale)
 
     def forward(self, pseudo_image: torch.Tensor, T_init: torch.Tensor) -> dict:
         """Args:
@@ -95,7 +100,8 @@ class PoseNet(nn.Module):
             memory = feature_layer(memory)
             query = query_layer(query, memory)
         pooled = self.out_norm(query).mean(dim=1)
-        pose = torch.cat([self.translation_head(pooled), self.rotation_head(pooled)], dim=-1).float()
+        pose = torch.cat([self.translation_scale * self.translation_head(pooled),
+                          self.rotation_scale * self.rotation_head(pooled)], dim=-1).float()
         T_delta = pose_to_matrix(pose)
         return {"pose": pose, "T_delta": T_delta, "T_pred": T_delta @ T_init.to(T_delta.dtype)}
 
@@ -103,5 +109,5 @@ class PoseNet(nn.Module):
 def build_posenet(cfg: dict) -> PoseNet:
     """``cfg`` = the config's ``model.posenet`` section plus ``coord_scale`` (see ``configs/*.yaml``)."""
     keys = ("backbone", "d_model", "nhead", "num_queries", "num_layers", "dim_feedforward", "dropout",
-            "coord_scale", "pretrained")
+            "coord_scale", "pretrained", "translation_scale", "rotation_scale")
     return PoseNet(**{k: cfg[k] for k in keys if k in cfg})

@@ -1,0 +1,156 @@
+"""Config -> frame sources and datasets for training and validation.
+
+``cfg["data"]`` (see :mod:`robustcalib.config`) names the source; its ``train`` / ``val`` sections hold the
+split-specific keys, which override the shared ones:
+
+==================  ===================================================================================
+source              split keys
+==================  ===================================================================================
+``simulator``       ``seed``, ``n_frames``, ``rig`` (kitti | nuscenes | rig.yaml), ``render_scale``,
+                    ``frames_per_scene``, ``shadows``
+``rig``             ``path`` (rig.yaml or its folder; default ``data.root``)
+``kitti_odometry``  ``sequences`` (e.g. ``["01", ..., "21"]``) or ``split`` (train | test); ``root``
+``nuscenes``        ``version`` (v1.0-trainval | v1.0-mini), ``scenes`` (names), ``root``
+every source        ``stride`` (take every n-th frame), ``limit`` (at most this many frames),
+                    ``cache`` (keep loaded frames in memory: small sets, e.g. the simulator on a CPU)
+==================  ===================================================================================
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+from robustcalib.data.samples import CalibrationDataset
+from robustcalib.errors import fail
+
+COMMON_KEYS = {"stride", "limit", "cache", "root"}
+SOURCE_KEYS = {
+    "simulator": {"seed", "n_frames", "rig", "render_scale", "frames_per_scene", "shadows"},
+    "rig": {"path"},
+    "kitti_odometry": {"sequences", "split"},
+    "nuscenes": {"version", "scenes"},
+}
+
+
+class SubsetSource:
+    """Frames ``indices`` of another source (same interface)."""
+
+    def __init__(self, source, indices):
+        self.source, self.indices = source, list(indices)
+        self.camera_names = list(source.camera_names)
+
+    def __len__(self):
+        return len(self.indices)
+
+    def __getitem__(self, i):
+        return self.source[self.indices[i]]
+
+
+class CachedSource:
+    """Keeps up to ``max_frames`` loaded frames in memory (per process; DataLoader workers each hold theirs)."""
+
+    def __init__(self, source, max_frames: int = 100000):
+        self.source, self.max_frames, self._cache = source, max_frames, OrderedDict()
+        self.camera_names = list(source.camera_names)
+
+    def __len__(self):
+        return len(self.source)
+
+    def __getitem__(self, i):
+        if i not in self._cache:
+            self._cache[i] = self.source[i]
+            while len(self._cache) > self.max_frames:
+                self._cache.popitem(last=False)
+        return self._cache[i]
+
+
+def split_spec(data_cfg: dict, split: str) -> dict:
+    """The settings of one split: the split section merged over ``data.root``; unknown keys are errors."""
+    if split not in ("train", "val"):
+        raise ValueError(f"split must be 'train' or 'val', got {split!r}")
+    source = data_cfg["source"]
+    spec = {"root": data_cfg.get("root"), **(data_cfg.get(split) or {})}
+    allowed = SOURCE_KEYS[source] | COMMON_KEYS
+    unknown = sorted(set(spec) - allowed)
+    if unknown:
+        raise fail(f"config data.{split}", f"unknown key(s) {unknown} for source '{source}' (allowed: {sorted(allowed)})")
+    return spec
+
+
+def build_source(data_cfg: dict, split: str):
+    """A :class:`~robustcalib.data.frame.FrameSource` for ``split`` ("train" or "val")."""
+    spec = split_spec(data_cfg, split)
+    source = data_cfg["source"]
+    where = f"config data.{split}"
+    if source == "simulator":
+        from robustcalib.sim.source import SimulatedSource
+
+        kw = {k: spec[k] for k in SOURCE_KEYS["simulator"] if k in spec}
+        kw.setdefault("seed", 0 if split == "train" else 1)
+        kw.setdefault("n_frames", 100)
+        src = SimulatedSource(**kw)
+    elif source == "rig":
+        from robustcalib.data.rig import read_rig
+
+        path = spec.get("path") or spec.get("root")
+        if not path:
+            raise fail(where, "source 'rig' needs 'path' (rig.yaml) or data.root")
+        src = read_rig(path)
+    elif source == "kitti_odometry":
+        from robustcalib.data.kitti import read_kitti_odometry
+
+        if not spec.get("root"):
+            raise fail(where, "source 'kitti_odometry' needs data.root (the folder holding sequences/)")
+        seqs = spec.get("sequences")
+        seqs = [f"{int(s):02d}" if isinstance(s, int) else str(s) for s in seqs] if seqs else None
+        src = read_kitti_odometry(spec["root"], sequences=seqs, split=spec.get("split"))
+    elif source == "nuscenes":
+        from robustcalib.data.nuscenes import read_nuscenes
+
+        if not spec.get("root"):
+            raise fail(where, "source 'nuscenes' needs data.root (the nuScenes dataroot)")
+        src = read_nuscenes(spec["root"], version=spec.get("version", "v1.0-trainval"),
+                            cameras=data_cfg.get("cameras"), scenes=spec.get("scenes"))
+    else:  # validated by the config already
+        raise fail(where, f"unknown source '{source}'")
+    stride, limit = int(spec.get("stride") or 1), spec.get("limit")
+    if stride > 1 or limit:
+        idx = list(range(0, len(src), stride))[: int(limit) if limit else None]
+        src = SubsetSource(src, idx)
+    if spec.get("cache"):
+        src = CachedSource(src)
+    return src
+
+
+def build_dataset(cfg: dict, split: str, source=None) -> CalibrationDataset:
+    """Training samples (fresh decalibrations every epoch) or validation samples (a fixed table).
+
+    Validation perturbations come from ``data.val_perturbations`` (a CSV, created on first use) or are
+    drawn from ``seed + 1`` so every validation of a run sees the same ones.
+    """
+    from robustcalib.geometry.perturbation import load_or_create_perturbations, sample_perturbations
+
+    d = cfg["data"]
+    source = build_source(d, split) if source is None else source
+    kw = dict(image_size=d["image_size"], cameras=d["cameras"], max_points=d["max_points"],
+              max_translation=d["max_translation"], max_rotation_deg=d["max_rotation_deg"], max_depth=d["max_depth"])
+    if split == "train":
+        return CalibrationDataset(source, seed=cfg["seed"], **kw)
+    n = len(CalibrationDataset(source, **kw))
+    if d["val_perturbations"]:
+        table = load_or_create_perturbations(d["val_perturbations"], n, d["max_translation"], d["max_rotation_deg"],
+                                             cfg["seed"] + 1)
+        if len(table) < n:
+            raise fail(d["val_perturbations"], f"has {len(table)} perturbations, validation needs {n}")
+    else:
+        table = sample_perturbations(n, d["max_translation"], d["max_rotation_deg"], rng=cfg["seed"] + 1)
+    return CalibrationDataset(source, perturbations=table, seed=cfg["seed"] + 1, **kw)
+
+
+def validation_indices(n: int, limit: int | None) -> np.ndarray:
+    """Evenly spread ``limit`` of ``n`` validation samples (all when ``limit`` is None)."""
+    if not limit or limit >= n:
+        return np.arange(n)
+    return np.linspace(0, n - 1, int(limit)).round().astype(int)

@@ -1,0 +1,64 @@
+"""A tiny, fast frame source for engine tests: textured slanted planes seen by one camera.
+
+Each frame: a depth map made of a ground ramp and 2-3 fronto-parallel boxes at random depths; a smooth
+random texture in pixel space gives the image colour, and the LiDAR points (random pixels back-projected
+with the ground-truth extrinsic) take their intensity from the same texture, so appearance and geometry
+are both consistent between the image and the cloud at ``T_gt`` only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from robustcalib.data.frame import Camera, Frame
+from robustcalib.geometry.transforms import invert_np, pose_to_matrix_np, transform_points_np
+
+H, W = 64, 96
+K = np.array([[70.0, 0.0, 47.5], [0.0, 70.0, 31.5], [0.0, 0.0, 1.0]])
+# LiDAR (x fwd, y left, z up) -> camera (x right, y down, z fwd), with a small lever arm
+T_GT = pose_to_matrix_np([0.05, -0.2, 0.1, 0.0, 0.0, 0.0]) @ np.array(
+    [[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
+
+
+def _smooth_noise(rng, h, w, cells):
+    g = torch.from_numpy(rng.standard_normal((1, 1, cells[0], cells[1])))
+    return F.interpolate(g, size=(h, w), mode="bicubic", align_corners=False)[0, 0].numpy()
+
+
+class ToyPlanes:
+    """``ToyPlanes(seed, n_frames, n_points)``: ``len``, ``[i] -> Frame``, ``camera_names = ["cam"]``."""
+
+    def __init__(self, seed: int = 0, n_frames: int = 8, n_points: int = 1500):
+        self.seed, self.n_frames, self.n_points = seed, n_frames, n_points
+        self.camera_names = ["cam"]
+
+    def __len__(self):
+        return self.n_frames
+
+    def __getitem__(self, i: int) -> Frame:
+        if not 0 <= i < self.n_frames:
+            raise IndexError(i)
+        rng = np.random.default_rng([self.seed, i])
+        v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+        depth = np.where(v > H * 0.45, 3.0 + 40.0 / np.maximum(v - H * 0.45, 1.0), 25.0)
+        for _ in range(rng.integers(2, 4)):
+            u0, v0 = rng.uniform(0, W * 0.8), rng.uniform(0, H * 0.5)
+            box = (u >= u0) & (u < u0 + rng.uniform(12, 30)) & (v >= v0) & (v < v0 + rng.uniform(15, 35))
+            depth = np.where(box, np.minimum(depth, rng.uniform(4.0, 12.0)), depth)
+        tex = _smooth_noise(rng, H, W, (6, 9))
+        bright = tex > 0.3
+        colour = rng.uniform(0.2, 0.9, size=3)
+        image = np.clip((0.25 + 0.6 * bright[..., None]) * colour + 0.1 * tex[..., None], 0, 1)
+        image = (image * 255).astype(np.uint8)
+        pu = rng.uniform(-0.5, W - 0.5, self.n_points)
+        pv = rng.uniform(-0.5, H - 0.5, self.n_points)
+        iu, iv = np.clip(np.round(pu).astype(int), 0, W - 1), np.clip(np.round(pv).astype(int), 0, H - 1)
+        z = depth[iv, iu]
+        cam = np.stack([(pu - K[0, 2]) / K[0, 0] * z, (pv - K[1, 2]) / K[1, 1] * z, z], axis=1)
+        lidar = transform_points_np(invert_np(T_GT), cam)
+        intensity = np.where(bright[iv, iu], 0.6, 0.05) + rng.uniform(0, 0.05, self.n_points)
+        points = np.concatenate([lidar, intensity[:, None]], axis=1).astype(np.float32)
+        cams = {"cam": Camera("cam", W, H, K, T_GT)}
+        return Frame(points, {"cam": image}, cams, name=f"toy/{self.seed}/{i}")
