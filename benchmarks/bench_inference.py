@@ -3,8 +3,9 @@ single-shot vs the same network applied 5 times iteratively (LCCNet-style: the p
 the current estimate before each pass).
 
 Default: the KITTI config (``configs/kitti_paper.yaml`` when present, else the built-in defaults: ResNet-50
-PoseNet at 256 x 512) with random weights (speed does not depend on them), on one simulated KITTI-like frame.
-Medians over ``--repeats`` after one warm-up.
+PoseNet at 256 x 512) with random weights (speed does not depend on them; the zero-initialised output heads are
+randomised too, so that the iterations and the ONNX parity check see non-trivial outputs), on one simulated KITTI-like frame.
+Medians over ``--repeats`` after one warm-up, the measurements interleaved round-robin.
 
     .venv/bin/python benchmarks/bench_inference.py [--checkpoint CKPT] [--repeats 3] [--threads 2]
 """
@@ -22,14 +23,18 @@ import numpy as np
 import torch
 
 
-def median_time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
+def interleaved_medians(fns: dict, repeats: int) -> dict:
+    """Median seconds per function, the functions run round-robin (one warm-up each) so that a change of
+    machine load during the run affects all of them alike and the ratios stay fair."""
+    for fn in fns.values():
         fn()
-        times.append(time.perf_counter() - t)
-    return float(np.median(times))
+    times = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t)
+    return {k: float(np.median(v)) for k, v in times.items()}
 
 
 def main(argv=None):
@@ -58,6 +63,8 @@ def main(argv=None):
         cfg = load_config(args.config if Path(args.config).is_file() else None, [])
         torch.manual_seed(0)
         net = build_posenet_from_config(cfg).eval()
+        for head in (net.rotation_head, net.translation_head):  # zero-initialised heads would make T_pred = T_init
+            torch.nn.init.normal_(head.weight, std=0.01)
         what = f"{args.config if Path(args.config).is_file() else 'default config'} (random weights)"
     size = tuple(cfg["data"]["image_size"])
     frame = SimulatedSource(seed=4242, n_frames=1, rig="kitti")[0]
@@ -70,20 +77,22 @@ def main(argv=None):
         return build_pseudo_image(batch["rgb"], batch["points"], T_init, batch["K"], batch["distortion"], batch["point_mask"])
 
     x = pseudo()
-    with torch.no_grad():
-        t_build = median_time(pseudo, args.repeats)
-        t_eager = median_time(lambda: net(x, T_init), args.repeats)
-        t_single = median_time(lambda: predict_batch(net, batch), args.repeats)
-        t_iter = median_time(lambda: predict_batch(net, batch, iterations=args.iterations), args.repeats)
+    with tempfile.TemporaryDirectory() as tmp, torch.no_grad():
         ref = net(x, T_init)
-    with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         path = export_onnx(net, os.path.join(tmp, "posenet.onnx"), size)
         t_export = time.perf_counter() - t0
         ort = OnnxPoseNet(path, threads=args.threads)
         xn, Tn = x.numpy(), T_init.numpy()
-        t_ort = median_time(lambda: ort(xn, Tn), args.repeats)
         diff = float(np.abs(ort(xn, Tn)["T_pred"] - ref["T_pred"].numpy()).max())
+        t = interleaved_medians({
+            "build": pseudo,
+            "eager": lambda: net(x, T_init),
+            "ort": lambda: ort(xn, Tn),
+            "single": lambda: predict_batch(net, batch),
+            "iter": lambda: predict_batch(net, batch, iterations=args.iterations),
+        }, args.repeats)
+    t_build, t_eager, t_ort, t_single, t_iter = (t[k] for k in ("build", "eager", "ort", "single", "iter"))
     print(f"PoseNet {cfg['model']['posenet']['backbone']} at {size[0]}x{size[1]}, {what}; batch 1; "
           f"{args.threads} threads; {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"torch {torch.__version__}; median of {args.repeats}; {time.strftime('%Y-%m-%d')}")

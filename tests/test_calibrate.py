@@ -219,12 +219,12 @@ def test_cli_evaluate_and_report(sim_rig, small_ckpt, tmp_path, capsys):
 
     truth, decal = sim_rig
     pert = tmp_path / "p.csv"
-    args = ["evaluate", "--checkpoint", str(small_ckpt), str(truth), "--perturbations", str(pert),
+    args = ["evaluate", "--checkpoint", str(small_ckpt), str(truth), "--perturbations", str(pert), "--frames", "1",
             "--json", str(tmp_path / "s.json"), "--csv", str(tmp_path / "f.csv")]
     assert main(args) == 0 and pert.is_file()
     first = pert.read_text()
     assert main(args) == 0 and pert.read_text() == first                  # reused, not redrawn
     assert "| corrected (ours) |" in capsys.readouterr().out
     assert main(["report", str(decal), "--checkpoint", str(small_ckpt), "--ground-truth", str(truth),
-                 "--out", str(tmp_path / "r.html"), "--frames", "1"]) == 0
+                 "--out", str(tmp_path / "r.html"), "--frames", "1", "--calibrate-frames", "1"]) == 0
     assert (tmp_path / "r.html").read_text().count("data:image/jpeg;base64,") == 3

@@ -184,93 +184,125 @@ def miscalibration_check(correction: dict, spread: dict, frames_used: int, thres
             "limit": {"translation_cm": float(limit_t), "rotation_deg": float(limit_r)}}
 
 
-def calibrate_camera(frames: list, camera: str, method: str = "learned", ctx: MethodContext | None = None,
+class CameraCalibration:
+    """Collects one camera's per-frame estimates (:meth:`add`) and aggregates them (:meth:`result`).
+
+    Frames are consumed one at a time, so a long sequence of a 6-camera rig never sits in memory.
+    ``T_init`` defaults to the camera's calibration in the first frame that has it.
+    """
+
+    def __init__(self, camera: str, method: str = "learned", ctx: MethodContext | None = None, T_init=None):
+        self.camera, self.method, self.ctx = camera, method, ctx or MethodContext()
+        self.estimator = method_estimator(method)
+        self.T_init = None if T_init is None else check_rigid(T_init, f"camera {camera} T_cam_lidar")
+        self.estimates, self.names, self.skipped, self.seen = [], [], {}, 0
+
+    def add(self, frame) -> None:
+        """Estimate from one frame; a frame that cannot be used is recorded in ``skipped`` with the reason.
+        A non-rigid extrinsic raises (the camera cannot be calibrated at all)."""
+        if self.camera not in frame.cameras:
+            return
+        self.seen += 1
+        if self.T_init is None:
+            self.T_init = check_rigid(frame.cameras[self.camera].T_cam_lidar, f"camera {self.camera} T_cam_lidar")
+        if self.camera not in frame.images:
+            self.skipped[frame.name] = "no image"
+            return
+        try:
+            T = self.estimator(frame, self.camera, self.T_init, self.ctx)
+            self.estimates.append(check_rigid(T, f"{frame.name} estimate"))
+            self.names.append(frame.name)
+        except RobustCalibError as exc:
+            self.skipped[frame.name] = str(exc)
+
+    def result(self, check: dict | None = None) -> dict:
+        """The camera's ``result.yaml`` entry (plain lists) plus ``"T_per_frame" (n, 4, 4)`` and ``"frame_names"``;
+        raises :class:`RobustCalibError` when no frame was usable."""
+        camera, T_init = self.camera, self.T_init
+        if T_init is None:
+            raise fail(f"camera {camera}", "is in no frame of the rig")
+        if not self.estimates:
+            reasons = "; ".join(sorted(set(self.skipped.values())))[:300]
+            raise fail(f"camera {camera}", f"no usable frame out of {self.seen} ({reasons})")
+        estimates = np.stack(self.estimates)
+        agg = aggregate_transforms(estimates)
+        spread = {"translation_cm": agg["spread_translation_cm"], "rotation_deg": agg["spread_rotation_deg"]}
+        correction = correction_of(agg["T"], T_init)
+        verdict = miscalibration_check(correction, spread, len(estimates), **(check or {}))
+        return {
+            "T_cam_lidar": agg["T"].tolist(),
+            "T_cam_lidar_initial": T_init.tolist(),
+            "correction": correction,
+            "frames_used": len(estimates),
+            "spread": spread,
+            "status": "ok",
+            "method": self.method,
+            "miscalibrated": verdict["miscalibrated"],
+            "check": {"correction_norm": verdict["correction_norm"], "limit": verdict["limit"]},
+            "frames_skipped": len(self.skipped),
+            "skipped": dict(self.skipped),
+            "per_frame": [dict(frame=n, **correction_of(T, T_init)) for n, T in zip(self.names, estimates)],
+            "T_per_frame": estimates,
+            "frame_names": list(self.names),
+        }
+
+
+def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodContext | None = None,
                      T_init=None, check: dict | None = None) -> dict:
-    """Estimate one camera's extrinsic from ``frames``; the one place where ``method`` is dispatched.
+    """Estimate one camera's extrinsic from ``frames``; ``method`` is dispatched in :func:`method_estimator`.
 
     Args:
-        frames: :class:`~robustcalib.data.frame.Frame` list of one rig.
+        frames: iterable of :class:`~robustcalib.data.frame.Frame` of one rig.
         camera: camera name; T_init: ``(4, 4)`` current extrinsic (default: the first frame's calibration).
         method: ``learned`` | ``learned+refine`` | ``classical``; ctx: model, config, device.
         check: keyword overrides of :func:`miscalibration_check`.
 
     Returns:
-        the camera's ``result.yaml`` entry (lists, not arrays) plus ``"T_per_frame" (n, 4, 4)`` and
-        ``"frame_names"``; raises :class:`RobustCalibError` when the camera cannot be calibrated.
+        :meth:`CameraCalibration.result`; raises :class:`RobustCalibError` when the camera cannot be calibrated.
     """
-    ctx = ctx or MethodContext()
-    estimator = method_estimator(method)
-    if T_init is None:
-        T_init = next((f.cameras[camera].T_cam_lidar for f in frames if camera in f.cameras), None)
-        if T_init is None:
-            raise fail(f"camera {camera}", "is in no frame of the rig")
-    T_init = check_rigid(T_init, f"camera {camera} T_cam_lidar")
-    estimates, names, skipped = [], [], {}
+    calib = CameraCalibration(camera, method, ctx, T_init)
     for frame in frames:
-        if camera not in frame.images:
-            skipped[frame.name] = "no image"
-            continue
-        try:
-            estimates.append(check_rigid(estimator(frame, camera, T_init, ctx), f"{frame.name} estimate"))
-            names.append(frame.name)
-        except RobustCalibError as exc:
-            skipped[frame.name] = str(exc)
-    if not estimates:
-        reasons = sorted(set(skipped.values()))
-        raise fail(f"camera {camera}", f"no usable frame out of {len(frames)} ({'; '.join(reasons)[:300]})")
-    agg = aggregate_transforms(np.stack(estimates))
-    spread = {"translation_cm": agg["spread_translation_cm"], "rotation_deg": agg["spread_rotation_deg"]}
-    correction = correction_of(agg["T"], T_init)
-    verdict = miscalibration_check(correction, spread, len(estimates), **(check or {}))
-    return {
-        "T_cam_lidar": agg["T"].tolist(),
-        "T_cam_lidar_initial": T_init.tolist(),
-        "correction": correction,
-        "frames_used": len(estimates),
-        "spread": spread,
-        "status": "ok",
-        "method": method,
-        "miscalibrated": verdict["miscalibrated"],
-        "check": {"correction_norm": verdict["correction_norm"], "limit": verdict["limit"]},
-        "frames_skipped": len(skipped),
-        "skipped": skipped,
-        "per_frame": [dict(frame=n, **correction_of(T, T_init)) for n, T in zip(names, estimates)],
-        "T_per_frame": np.stack(estimates),
-        "frame_names": names,
-    }
+        calib.add(frame)
+    return calib.result(check)
 
 
 # ----------------------------------------------------------------------------------- the rig
-def load_frames(source, frames: int | None = None) -> tuple[list, dict]:
-    """The first ``frames`` frames of ``source`` (all when ``None``); frames that fail to load are skipped."""
-    n = len(source) if frames is None else min(int(frames), len(source))
-    loaded, failed = [], {}
-    for i in range(n):
-        try:
-            loaded.append(source[i])
-        except RobustCalibError as exc:
-            failed[str(i)] = str(exc)
-    return loaded, failed
-
-
 def calibrate_rig(source, method: str = "learned", ctx: MethodContext | None = None, frames: int | None = None,
                   cameras=None, check: dict | None = None) -> dict:
-    """Calibrate every camera of ``source``; failures are recorded per camera, never raised.
+    """Calibrate every camera of ``source`` from its first ``frames`` frames (all when ``None``), reading each
+    frame once; failures are recorded per camera, never raised (frames that fail to load are listed).
 
-    Returns ``{"cameras": {name: entry}, "method", "frames_total", "frames_failed_to_load"}`` where ``entry``
-    is :func:`calibrate_camera`'s dict, or ``{"status": "failed", "error": msg, "T_cam_lidar_initial"}``.
+    Returns ``{"method", "frames_total", "frames_failed_to_load", "cameras": {name: entry}}`` where ``entry``
+    is :meth:`CameraCalibration.result`, or ``{"status": "failed", "error": msg, "frames_used": 0,
+    "T_cam_lidar_initial"}``.
     """
-    loaded, failed = load_frames(source, frames)
     names = list(cameras) if cameras else list(source.camera_names)
-    result = {"method": method, "frames_total": len(loaded) + len(failed), "frames_failed_to_load": failed,
-              "cameras": {}}
-    for cam in names:
+    method_estimator(method)  # an unknown or missing method is an error for the whole run
+    calibs = {cam: CameraCalibration(cam, method, ctx) for cam in names}
+    errors, failed = {}, {}
+    n = len(source) if frames is None else min(int(frames), len(source))
+    for i in range(n):
         try:
-            result["cameras"][cam] = calibrate_camera(loaded, cam, method, ctx, check=check)
+            frame = source[i]
         except RobustCalibError as exc:
-            initial = next((f.cameras[cam].T_cam_lidar for f in loaded if cam in f.cameras), None)
+            failed[str(i)] = str(exc)
+            continue
+        for cam, calib in calibs.items():
+            if cam not in errors:
+                try:
+                    calib.add(frame)
+                except RobustCalibError as exc:
+                    errors[cam] = str(exc)
+    result = {"method": method, "frames_total": n, "frames_failed_to_load": failed, "cameras": {}}
+    for cam, calib in calibs.items():
+        try:
+            if cam in errors:
+                raise RobustCalibError(errors[cam])
+            result["cameras"][cam] = calib.result(check)
+        except RobustCalibError as exc:
+            T0 = calib.T_init
             result["cameras"][cam] = {"status": "failed", "error": str(exc), "frames_used": 0,
-                                      "T_cam_lidar_initial": None if initial is None else np.asarray(initial).tolist()}
+                                      "T_cam_lidar_initial": None if T0 is None else np.asarray(T0).tolist()}
     if ctx is not None and ctx.checkpoint:
         result["checkpoint"] = ctx.checkpoint
     return result
