@@ -50,10 +50,17 @@ def export_onnx(posenet: torch.nn.Module, path, image_size: tuple[int, int], ops
     H, W = image_size
     example = (torch.zeros(2, 7, H, W), torch.eye(4).expand(2, 4, 4).contiguous())
     dynamic = {name: {0: "batch"} for name in INPUT_NAMES + OUTPUT_NAMES}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the legacy exporter's deprecation and tracer warnings
-        torch.onnx.export(model, example, str(path), dynamo=False, input_names=INPUT_NAMES,
-                          output_names=OUTPUT_NAMES, dynamic_axes=dynamic, opset_version=opset)
+    # The fused inference kernel of nn.TransformerEncoderLayer (taken under no_grad in eval mode) has no ONNX
+    # symbolic: trace the plain ops instead, whatever the caller's grad mode.
+    fastpath = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the legacy exporter's deprecation and tracer warnings
+            torch.onnx.export(model, example, str(path), dynamo=False, input_names=INPUT_NAMES,
+                              output_names=OUTPUT_NAMES, dynamic_axes=dynamic, opset_version=opset)
+    finally:
+        torch.backends.mha.set_fastpath_enabled(fastpath)
     proto = onnx.load(str(path))
     onnx.checker.check_model(proto)
     for key, value in {"image_size": f"{H},{W}", "channels": "7", **(metadata or {})}.items():

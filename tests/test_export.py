@@ -37,7 +37,8 @@ def test_onnx_parity_dynamic_batch(tmp_path):
     from robustcalib.export import OnnxPoseNet
 
     ckpt = small_checkpoint(tmp_path / "m.pt")
-    assert main(["export", str(ckpt), str(tmp_path / "m.onnx")]) == 0
+    with torch.no_grad():  # under no_grad the transformer layers take a fused kernel that ONNX lacks
+        assert main(["export", str(ckpt), str(tmp_path / "m.onnx")]) == 0
     net, _ = load_posenet(ckpt)
     g = torch.Generator().manual_seed(1)
     x = torch.randn(3, 7, 64, 128, generator=g)

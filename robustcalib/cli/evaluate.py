@@ -1,6 +1,7 @@
 """``robustcalib evaluate --checkpoint CKPT CONFIG_OR_RIG``: the paper's protocol on a test split.
 
-CONFIG_OR_RIG is a training config (its ``data`` section's test split is used) or a rig (all its frames
+CONFIG_OR_RIG is a training config (its held-out ``data.val`` split is used: KITTI odometry 00 in
+``configs/kitti_paper.yaml``; the perturbation file defaults to ``data.val_perturbations`` when set) or a rig (all its frames
 and cameras, with their ``T_cam_lidar`` as the ground truth). The perturbation file is created from
 ``--seed`` when missing and reused afterwards.
 """
@@ -66,7 +67,7 @@ def run(args) -> int:
 
         data_cfg = load_config(args.target, [])["data"]
         ctx = load_context(args.checkpoint, args.device, expect={"image_size": data_cfg["image_size"]})
-        source = build_source(data_cfg, "test")
+        source = build_source(data_cfg, "val")  # the configs' held-out split (KITTI odometry 00 in kitti_paper)
     else:
         from robustcalib.cli.calibrate import open_rig
 
@@ -79,7 +80,7 @@ def run(args) -> int:
     max_t = args.max_translation if args.max_translation is not None else data_cfg.get("max_translation", 0.10)
     max_r = args.max_rotation_deg if args.max_rotation_deg is not None else data_cfg.get("max_rotation_deg", 1.0)
     n_pairs = len(source) * len(cameras)
-    pert_path = args.perturbations
+    pert_path = args.perturbations or (data_cfg.get("val_perturbations") if is_config(args.target) else None)
     if not pert_path:
         folder = Path(args.json or args.csv or "x").parent
         pert_path = folder / f"perturbations_{Path(args.target).stem}_{max_t * 100:g}cm_{max_r:g}deg_seed{args.seed}.csv"
