@@ -155,33 +155,45 @@ def zbuffer_splat(uv: torch.Tensor, depth: torch.Tensor, values: torch.Tensor, v
     >>> img[0, 0].tolist(), hit[0].tolist()
     ([[3.0, 2.0]], [[True, True]])
     """
-    B, N = depth.shape
+    B = depth.shape[0]
     H, W = image_size
     C = values.shape[-1]
-    b_idx, n_idx = valid.nonzero(as_tuple=True)
-    px = torch.round(uv[b_idx, n_idx]).long()
-    flat = (b_idx * H + px[:, 1].clamp(0, H - 1)) * W + px[:, 0].clamp(0, W - 1)
+    b_idx, pix, n_idx = zbuffer_winners(uv, depth, valid, image_size)
+    img = torch.zeros(B, H * W, C, dtype=values.dtype, device=values.device)
+    img[b_idx, pix] = values[b_idx, n_idx]
+    hit = torch.zeros(B, H * W, dtype=torch.bool, device=uv.device)
+    hit[b_idx, pix] = True
+    return img.view(B, H, W, C).permute(0, 3, 1, 2), hit.view(B, H, W)
+
+
+def zbuffer_winners(uv: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor, image_size: tuple[int, int]):
+    """The nearest point per pixel: ``(batch index, flat pixel index v * W + u, point index)``, each ``(M,)``
+    int64, one entry per hit pixel (ties in depth go to the lower point index). See :func:`zbuffer_splat`."""
+    B = depth.shape[0]
+    H, W = image_size
+    N = depth.shape[1]
+    idx = valid.reshape(-1).nonzero(as_tuple=True)[0]  # flat b * N + n: index_select beats 2-D fancy indexing
+    b_idx, n_idx = idx // N, idx % N
+    px = torch.round(uv.detach().reshape(-1, 2).index_select(0, idx)).long()
+    flat = (b_idx * H + px[:, 1].clamp_(0, H - 1)) * W + px[:, 0].clamp_(0, W - 1)
     # One int64 key per point: the float32 bit pattern of a positive depth orders like the depth itself,
     # so (depth bits << 32 | point index) reduced with amin picks the nearest point (then the lowest index).
-    depth_bits = depth[b_idx, n_idx].detach().float().clamp_min(0).view(torch.int32).long()
+    depth_bits = depth.detach().reshape(-1).index_select(0, idx).float().clamp_min(0).view(torch.int32).long()
     key = (depth_bits << 32) | n_idx
     sentinel = torch.iinfo(torch.int64).max
     best = torch.full((B * H * W,), sentinel, dtype=torch.int64, device=uv.device)
     best.scatter_reduce_(0, flat, key, reduce="amin", include_self=True)
-    hit_flat = (best != sentinel).nonzero(as_tuple=True)[0]
-    winner = best[hit_flat] & 0xFFFFFFFF
-    img = torch.zeros(B * H * W, C, dtype=values.dtype, device=values.device)
-    img[hit_flat] = values[hit_flat // (H * W), winner]
-    hit = torch.zeros(B * H * W, dtype=torch.bool, device=uv.device)
-    hit[hit_flat] = True
-    return img.view(B, H, W, C).permute(0, 3, 1, 2), hit.view(B, H, W)
+    won = (best.index_select(0, flat) == key).nonzero(as_tuple=True)[0]  # keys are unique: one winner per pixel
+    return b_idx[won], flat[won] % (H * W), n_idx[won]
 
 
-def normalize_rgb(rgb: torch.Tensor) -> torch.Tensor:
-    """``(B, 3, H, W)`` RGB in [0, 1] -> ImageNet-normalised."""
+def normalize_rgb(rgb: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+    """``(B, 3, H, W)`` RGB in [0, 1] -> ImageNet-normalised (written into ``out`` when given)."""
     mean = torch.tensor(RGB_MEAN, dtype=rgb.dtype, device=rgb.device).view(1, 3, 1, 1)
     std = torch.tensor(RGB_STD, dtype=rgb.dtype, device=rgb.device).view(1, 3, 1, 1)
-    return (rgb - mean) / std
+    if out is None:
+        return (rgb - mean) / std
+    return out.copy_(rgb).sub_(mean).div_(std)  # in place: no temporary full-size tensors
 
 
 def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Tensor,
@@ -202,11 +214,16 @@ def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: tor
     Returns:
         ``(B, 7, H, W)`` with channels :data:`PSEUDO_IMAGE_CHANNELS` (x, y, z in metres, intensity in [0, 1]).
     """
-    H, W = rgb.shape[-2:]
+    B, _, H, W = rgb.shape
     proj = project_lidar(points, T_cam_lidar, K, distortion, (H, W), max_depth, min_depth, point_mask)
-    values = torch.cat([proj["points_cam"], points[..., 3:4]], dim=-1).to(rgb.dtype)
-    lidar, _ = zbuffer_splat(proj["uv"], proj["depth"], values, proj["valid"], (H, W))
-    return torch.cat([normalize_rgb(rgb), lidar], dim=1)
+    out = torch.empty(B, 7, H, W, dtype=rgb.dtype, device=rgb.device)
+    normalize_rgb(rgb, out=out[:, :3])
+    out[:, 3:] = 0
+    b_idx, pix, n_idx = zbuffer_winners(proj["uv"], proj["depth"], proj["valid"], (H, W))
+    # Gather only the winners' values (camera-frame x, y, z and intensity) and write them in place.
+    values = torch.cat([proj["points_cam"][b_idx, n_idx], points[b_idx, n_idx, 3:4]], dim=-1).to(rgb.dtype)
+    out.view(B, 7, H * W)[b_idx, 3:, pix] = values
+    return out
 
 
 def resize_intrinsics(K: torch.Tensor, src_size: tuple[int, int], dst_size: tuple[int, int]) -> torch.Tensor:
