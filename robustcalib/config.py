@@ -66,6 +66,7 @@ DEFAULTS = {
         "pose": 0.0,                 # optional direct pose term (the paper uses none)
         "detach_dense_in_pred_branch": True,
         "pyramid_levels": 1,         # >1: also sample 2x, 4x ... average-pooled maps (wider basin)
+        "pred_branch_start": 0,      # steps during which only the T_gt terms train the dense nets
     },
     "train": {
         "iterations": 240000,

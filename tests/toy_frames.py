@@ -15,6 +15,13 @@ import torch.nn.functional as F
 from robustcalib.data.frame import Camera, Frame
 from robustcalib.geometry.transforms import invert_np, pose_to_matrix_np, transform_points_np
 
+#: config overrides of a tiny network for these frames (engine and DDP tests)
+TINY = ["model.posenet.backbone=resnet18", "model.posenet.d_model=32", "model.posenet.nhead=4",
+        "model.posenet.dim_feedforward=64", "model.posenet.num_layers=1", "model.posenet.num_queries=4",
+        "model.dense.decoder_channels=[16,16,8,8,8]", "data.image_size=[32,64]", "data.num_workers=0",
+        "data.max_points=600", "data.intensity_threshold=0.3", "train.progress=false", "train.log_every=1",
+        "train.image_every=2", "train.amp=true"]  # amp=true exercises the autocast/GradScaler path (off on CPU)
+
 H, W = 64, 96
 K = np.array([[70.0, 0.0, 47.5], [0.0, 70.0, 31.5], [0.0, 0.0, 1.0]])
 # LiDAR (x fwd, y left, z up) -> camera (x right, y down, z fwd), with a small lever arm

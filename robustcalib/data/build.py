@@ -10,7 +10,8 @@ source              split keys
                     ``frames_per_scene``, ``shadows``
 ``rig``             ``path`` (rig.yaml or its folder; default ``data.root``)
 ``kitti_odometry``  ``sequences`` (e.g. ``["01", ..., "21"]``) or ``split`` (train | test); ``root``
-``nuscenes``        ``version`` (v1.0-trainval | v1.0-mini), ``scenes`` (names), ``root``
+``nuscenes``        ``version`` (v1.0-trainval | v1.0-mini), ``scenes`` (names) or ``split`` (a devkit
+                    split name: train | val | mini_train | mini_val), ``root``
 every source        ``stride`` (take every n-th frame), ``limit`` (at most this many frames),
                     ``cache`` (keep loaded frames in memory: small sets, e.g. the simulator on a CPU)
 ==================  ===================================================================================
@@ -30,7 +31,7 @@ SOURCE_KEYS = {
     "simulator": {"seed", "n_frames", "rig", "render_scale", "frames_per_scene", "shadows"},
     "rig": {"path"},
     "kitti_odometry": {"sequences", "split"},
-    "nuscenes": {"version", "scenes"},
+    "nuscenes": {"version", "scenes", "split"},
 }
 
 
@@ -111,8 +112,18 @@ def build_source(data_cfg: dict, split: str):
 
         if not spec.get("root"):
             raise fail(where, "source 'nuscenes' needs data.root (the nuScenes dataroot)")
+        scenes = spec.get("scenes")
+        if spec.get("split"):
+            try:
+                from nuscenes.utils.splits import create_splits_scenes
+            except ImportError:
+                raise fail(where, "nuScenes splits need nuscenes-devkit (pip install robustcalib[nuscenes])") from None
+            splits = create_splits_scenes()
+            if spec["split"] not in splits:
+                raise fail(where, f"unknown nuScenes split '{spec['split']}' (known: {sorted(splits)})")
+            scenes = splits[spec["split"]]
         src = read_nuscenes(spec["root"], version=spec.get("version", "v1.0-trainval"),
-                            cameras=data_cfg.get("cameras"), scenes=spec.get("scenes"))
+                            cameras=data_cfg.get("cameras"), scenes=scenes)
     else:  # validated by the config already
         raise fail(where, f"unknown source '{source}'")
     stride, limit = int(spec.get("stride") or 1), spec.get("limit")

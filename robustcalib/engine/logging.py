@@ -56,9 +56,12 @@ class TrainLogger:
         try:
             image = (rgb.permute(1, 2, 0).numpy() * 255).astype(np.uint8)
             pts = batch["points"][0][batch["point_mask"][0]].cpu().numpy()
-            K = batch["K"][0].cpu().numpy().astype(np.float64)
+            from robustcalib.data.frame import Camera
+
+            camera = Camera("panel", image.shape[1], image.shape[0], batch["K"][0].cpu().numpy().astype(np.float64),
+                            np.eye(4), batch["distortion"][0].cpu().numpy().astype(np.float64))
             for tag, T in (("before", batch["T_init"][0]), ("after", out["T_pred"][0])):
-                img = draw_overlay(image, pts, T.detach().cpu().numpy().astype(np.float64), K)
+                img = draw_overlay(image, pts, camera, T.detach().cpu().numpy().astype(np.float64))
                 self.writer.add_image(f"panels/overlay_{tag}", np.asarray(img), step, dataformats="HWC")
         except Exception as exc:  # a visualisation problem must never stop training
             warnings.warn(f"overlay panel skipped: {type(exc).__name__}: {exc}")

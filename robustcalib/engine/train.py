@@ -160,6 +160,7 @@ class Trainer:
             self.ddp = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
         self.logger = TrainLogger(self.out_dir / "tb", enabled=self.main)
         self.seen = []  # (step, frame names) of this rank, for tests of the data split
+        self.loss_history = []  # (step, losses of that step) every log_every steps
 
     # ------------------------------------------------------------------ state
     def state_dicts(self) -> dict:
@@ -196,6 +197,7 @@ class Trainer:
     def train_step(self, batch: dict) -> dict:
         t, dcfg = self.cfg["train"], self.cfg["data"]
         batch = to_device(batch, self.device)
+        self.criterion.pred_branch_factor = float(self.step >= self.cfg["loss"]["pred_branch_start"])
         pseudo = make_pseudo_image(batch, dcfg["max_depth"])
         with torch.autocast(self.device.type, enabled=self.amp):
             out = self.ddp(pseudo, batch["T_init"])
@@ -214,7 +216,7 @@ class Trainer:
         else:
             self.optimizer.zero_grad(set_to_none=True)
             self.bad_steps += 1
-            warnings.warn(f"step {self.step}: non-finite loss or gradient ({float(loss):.4g}); step skipped "
+            warnings.warn(f"step {self.step}: non-finite loss or gradient ({float(loss.detach()):.4g}); step skipped "
                           f"({self.bad_steps} in a row, abort at {t['max_bad_steps']})")
             if self.bad_steps >= t["max_bad_steps"]:
                 raise fail(self.config_name, f"{self.bad_steps} non-finite losses in a row at step {self.step}; "
@@ -250,8 +252,11 @@ class Trainer:
                           prefetch_factor=4 if nw > 0 else None)
 
     # ------------------------------------------------------------------ loop
-    def run(self) -> dict:
+    def run(self, stop_at: int | None = None) -> dict:
+        """Train until ``train.iterations`` (or, for tests and time-boxed jobs, until step ``stop_at``, saving
+        ``last.pt`` there so that ``--resume`` continues)."""
         cfg, t = self.cfg, self.cfg["train"]
+        end = t["iterations"] if stop_at is None else min(stop_at, t["iterations"])
         if self.main:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             (self.out_dir / "config.yaml").write_text(dump_config(cfg))
@@ -265,13 +270,15 @@ class Trainer:
         last_val, t0, log_acc = None, time.time(), []
         self.model.train()
         try:
-            while self.step < t["iterations"]:
+            while self.step < end:
                 epoch, start = divmod(self.step, steps_per_epoch)
                 for batch in self._loader(epoch, start):
                     self.seen.append((self.step, list(batch["frame"]), list(batch["camera"])))
                     res = self.train_step(batch)
                     self.step += 1
                     log_acc.append(res["stats"])
+                    if self.step % t["log_every"] == 0 or self.step == end:  # a sync, so not every step
+                        self.loss_history.append((self.step, {k: float(v) for k, v in res["stats"].items()}))
                     if progress is not None:
                         progress.update(1)
                         progress.set_postfix(loss=f"{float(res['stats']['loss']):.4f}",
@@ -292,9 +299,9 @@ class Trainer:
                             if score < self.best:
                                 self.best = score
                                 self.save("best.pt", val["corrected"])
-                    if self.main and (self.step % t["ckpt_every"] == 0 or self.step == t["iterations"]):
+                    if self.main and (self.step % t["ckpt_every"] == 0 or self.step in (t["iterations"], end)):
                         self.save("last.pt", last_val["corrected"] if last_val else None)
-                    if self.step >= t["iterations"]:
+                    if self.step >= end:
                         break
         finally:
             if progress is not None:
@@ -316,11 +323,11 @@ class Trainer:
 
 
 def train(cfg: dict, out_dir, resume: bool = False, train_source=None, val_source=None,
-          config_name: str = "config") -> dict:
+          config_name: str = "config", stop_at: int | None = None) -> dict:
     """Run (or resume) a training; returns ``{"step", "val", "history", "seconds"}`` (``val`` on rank 0)."""
     trainer = Trainer(cfg, out_dir, resume, train_source, val_source, config_name)
     try:
-        result = trainer.run()
+        result = trainer.run(stop_at)
         result["trainer"] = trainer
         return result
     finally:

@@ -73,6 +73,8 @@ class ConsistencyCriterion(nn.Module):
         self.detach = bool(detach_dense_in_pred_branch)
         self.pyramid_levels = int(pyramid_levels)
         self.max_depth, self.min_depth = float(max_depth), float(min_depth)
+        #: factor on the T_pred terms; the trainer sets it to 0 during ``loss.pred_branch_start`` steps
+        self.pred_branch_factor = 1.0
 
     def _sample_pred(self, dense: torch.Tensor, uv: torch.Tensor) -> list:
         """Samples of ``dense`` at ``uv`` on each pyramid level (level l: ``2^l`` average pooling)."""
@@ -117,7 +119,7 @@ class ConsistencyCriterion(nn.Module):
 
                 l_gt = masked_mean(ce(sample_at_pixels(logits, gt["uv"].detach())), m_gt, n_gt)
                 l_pred = sum(masked_mean(ce(s), m_pred, n_pred) for s in self._sample_pred(logits, pred["uv"]))
-                l_pred = l_pred / self.pyramid_levels
+                l_pred = l_pred * (self.pred_branch_factor / self.pyramid_levels)
                 losses.update(loss_intensity=l_pred + l_gt, loss_intensity_pred=l_pred, loss_intensity_gt=l_gt)
             if w["depth"] > 0:
                 depth = _full(outputs["depth"])
@@ -128,7 +130,7 @@ class ConsistencyCriterion(nn.Module):
 
                 l_gt = masked_mean(l1(sample_at_pixels(depth, gt["uv"].detach())), m_gt, n_gt)
                 l_pred = sum(masked_mean(l1(s), m_pred, n_pred) for s in self._sample_pred(depth, pred["uv"]))
-                l_pred = l_pred / self.pyramid_levels
+                l_pred = l_pred * (self.pred_branch_factor / self.pyramid_levels)
                 losses.update(loss_depth=l_pred + l_gt, loss_depth_pred=l_pred, loss_depth_gt=l_gt)
         if w["pose"] > 0:
             residual = matrix_to_pose(T_pred @ invert(batch["T_gt"].to(T_pred.dtype)))

@@ -1,0 +1,59 @@
+# CPU-sized RobustCalib on the simulator: learns visibly within minutes on a laptop CPU.
+#   robustcalib train configs/synthetic_small.yaml --out runs/synthetic_small
+# Same code as the paper configs, only smaller: ResNet-18 PoseNet, a small transformer, 96 x 320 input.
+seed: 0
+data:
+  source: simulator
+  train:
+    seed: 0
+    n_frames: 48
+    rig: kitti
+    render_scale: 0.26          # 1242 x 375 KITTI-like camera rendered at ~323 x 98
+    frames_per_scene: 6         # 8 streets
+    cache: true                 # render each frame once per process
+  val:
+    seed: 1
+    n_frames: 12
+    rig: kitti
+    render_scale: 0.26
+    frames_per_scene: 6
+    cache: true
+  image_size: [96, 320]
+  max_points: 3000
+  max_translation: 0.10
+  max_rotation_deg: 1.0
+  intensity_threshold: 0.12     # robustcalib.sim.materials.INTENSITY_THRESHOLD
+  num_workers: 0
+model:
+  coord_scale: 10.0
+  depth_scale: 10.0
+  posenet:
+    backbone: resnet18
+    d_model: 64
+    nhead: 4
+    num_queries: 8
+    num_layers: 2
+    dim_feedforward: 128
+    dropout: 0.0
+  dense:
+    backbone: resnet18
+    decoder_channels: [64, 32, 32, 16, 16]
+    input_channels: rgb
+loss:
+  intensity: 1.0
+  depth: 1.0
+  pose: 0.0
+  pred_branch_start: 50
+train:
+  iterations: 300
+  batch_size: 4
+  lr: 0.01
+  momentum: 0.9
+  weight_decay: 0.0001
+  scheduler: cosine
+  grad_clip: 10.0
+  threads: 1
+  log_every: 10
+  image_every: 100
+  val_every: 100
+  ckpt_every: 100

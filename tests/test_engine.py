@@ -1,0 +1,166 @@
+"""Training engine: exact resume, NaN guard, config errors, the train CLI, and a tiny model that learns."""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from toy_frames import TINY, ToyPlanes  # noqa: E402
+
+from robustcalib.cli import main as cli_main  # noqa: E402
+from robustcalib.config import load_config  # noqa: E402
+from robustcalib.engine.checkpoint import load_checkpoint, load_posenet  # noqa: E402
+from robustcalib.engine.train import Trainer, train  # noqa: E402
+from robustcalib.errors import RobustCalibError  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """A busy 2-core machine runs these small nets fastest on one thread."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def cfg_with(*overrides):
+    return load_config(None, TINY + list(overrides))
+
+
+def weights(result):
+    return {k: v.clone() for k, v in result["trainer"].model.state_dict().items()}
+
+
+def test_resume_matches_uninterrupted(tmp_path):
+    # 5 frames, batch 2 -> 2 steps per epoch: the interruption at step 3 is mid-epoch
+    cfg = cfg_with("train.batch_size=2", "train.iterations=5", "train.val_every=2", "train.ckpt_every=100",
+                   "model.posenet.dropout=0.1", "train.warmup_iterations=2")
+    src = ToyPlanes(0, 5, 600)
+    full = train(cfg, tmp_path / "full", train_source=src, val_source=ToyPlanes(1, 2, 600))
+    part = train(cfg, tmp_path / "part", train_source=src, val_source=ToyPlanes(1, 2, 600), stop_at=3)
+    assert part["step"] == 3 and load_checkpoint(tmp_path / "part" / "last.pt")["step"] == 3
+    resumed = train(cfg, tmp_path / "part", resume=True, train_source=src, val_source=ToyPlanes(1, 2, 600))
+    assert resumed["step"] == 5
+    a, b = weights(full), weights(resumed)
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])][:3]
+    assert weights(part) != {} and not all(torch.equal(a[k], v) for k, v in weights(part).items())
+    # data order and decalibrations after the resume are those of the uninterrupted run
+    assert [s[1] for s in resumed["trainer"].seen] == [s[1] for s in full["trainer"].seen[3:]]
+    for name in ("last.pt", "best.pt"):
+        assert (tmp_path / "full" / name).is_file()
+    assert (tmp_path / "full" / "config.yaml").is_file() and list((tmp_path / "full" / "tb").iterdir())
+    net, cfg2 = load_posenet(tmp_path / "full" / "last.pt")
+    assert cfg2["train"]["iterations"] == 5
+
+
+def test_resume_errors(tmp_path):
+    cfg = cfg_with("train.batch_size=2", "train.iterations=2", "train.val_every=0")
+    with pytest.raises(RobustCalibError, match="no last.pt"):
+        train(cfg, tmp_path / "empty", resume=True, train_source=ToyPlanes(0, 2, 300))
+    train(cfg, tmp_path / "a", train_source=ToyPlanes(0, 2, 300))
+    other = cfg_with("train.batch_size=2", "train.iterations=4", "model.posenet.d_model=64")
+    with pytest.raises(RobustCalibError, match="last.pt: posenet weights do not match"):
+        train(other, tmp_path / "a", resume=True, train_source=ToyPlanes(0, 2, 300))
+
+
+def test_nan_loss_skips_then_aborts(tmp_path, monkeypatch):
+    cfg = cfg_with("train.batch_size=2", "train.iterations=6", "train.val_every=0", "train.max_bad_steps=3")
+    trainer = Trainer(cfg, tmp_path / "nan", train_source=ToyPlanes(0, 4, 300))
+    real = trainer.criterion
+    calls = {"n": 0}
+
+    def flaky(out, batch):
+        calls["n"] += 1
+        losses = real(out, batch)
+        if calls["n"] == 2:
+            losses["loss"] = losses["loss"] * float("nan")
+        return losses
+
+    trainer.criterion = flaky
+    before = {}
+
+    orig_step = trainer.train_step
+
+    def spy(batch):
+        if calls["n"] == 1:
+            before.update({k: v.clone() for k, v in trainer.model.state_dict().items()})
+        res = orig_step(batch)
+        if calls["n"] == 2:
+            after = trainer.model.state_dict()
+            unchanged = all(torch.equal(before[k], after[k]) for k in before if k.endswith("weight"))
+            res["unchanged"] = unchanged
+            spy.unchanged = unchanged
+        return res
+
+    trainer.train_step = spy
+    with pytest.warns(UserWarning, match="non-finite loss"):
+        result = trainer.run()
+    assert result["step"] == 6 and spy.unchanged and trainer.bad_steps == 0
+
+    trainer2 = Trainer(cfg, tmp_path / "nan2", train_source=ToyPlanes(0, 4, 300))
+    trainer2.criterion = lambda out, batch: {**real(out, batch), "loss": real(out, batch)["loss"] * float("inf")}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(RobustCalibError, match="3 non-finite losses in a row at step 2"):
+            trainer2.run()
+
+
+def test_config_errors_name_file_and_key(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train:\n  lrate: 0.1\n")
+    with pytest.raises(RobustCalibError, match=r"bad.yaml: unknown key 'train.lrate' \(did you mean 'train.lr"):
+        load_config(bad)
+    bad.write_text("train:\n  lr: fast\n")
+    with pytest.raises(RobustCalibError, match="bad.yaml: 'train.lr' must be float, got 'fast'"):
+        load_config(bad)
+    bad.write_text("data:\n  image_size: [100, 320]\n")
+    with pytest.raises(RobustCalibError, match="bad.yaml: 'data.image_size' must be"):
+        load_config(bad)
+    bad.write_text("data: [1\n")
+    with pytest.raises(RobustCalibError, match="bad.yaml: invalid YAML"):
+        load_config(bad)
+    with pytest.raises(RobustCalibError, match="absent.yaml: config file not found"):
+        load_config(tmp_path / "absent.yaml")
+    with pytest.raises(RobustCalibError, match="override 'train.batch_size=two'"):
+        load_config(None, ["train.batch_size=two"])
+    cfg = load_config(None, ["data.image_size=[96,320]", "loss.pose=1", "data.cameras=[a, b]"])
+    assert cfg["data"]["image_size"] == [96, 320] and cfg["loss"]["pose"] == 1.0 and cfg["data"]["cameras"] == ["a", "b"]
+    with pytest.raises(RobustCalibError, match="data.train.*unknown key.*'sequence'"):
+        from robustcalib.data.build import build_source
+        build_source({**cfg["data"], "source": "kitti_odometry", "train": {"sequence": [1]}}, "train")
+
+
+def test_shipped_configs_load():
+    root = Path(__file__).resolve().parents[1] / "configs"
+    for name in ("kitti_paper.yaml", "nuscenes_paper.yaml", "synthetic_small.yaml"):
+        cfg = load_config(root / name)
+        assert cfg["train"]["lr"] > 0
+    kitti = load_config(root / "kitti_paper.yaml")
+    assert kitti["train"]["iterations"] == 240000 and kitti["model"]["posenet"]["backbone"] == "resnet50"
+    assert kitti["data"]["val"]["sequences"] == ["00"] and len(kitti["data"]["train"]["sequences"]) == 21
+    assert (kitti["train"]["lr"], kitti["train"]["momentum"], kitti["train"]["weight_decay"]) == (0.01, 0.9, 1e-4)
+
+
+def test_cli_reports_config_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model:\n  posenet:\n    backbone: resnet7\n")
+    assert cli_main(["train", str(bad), "train.iterations=1", "--out", str(tmp_path / "o")]) == 2
+    assert "resnet7" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_tiny_model_learns_a_handful_of_frames(tmp_path):
+    """Losses fall and the validation pose error falls below the initial one (same frames: overfitting)."""
+    src = ToyPlanes(3, 4, 800)
+    cfg = cfg_with("train.batch_size=4", "train.iterations=40", "train.val_every=40", "train.lr=0.02",
+                   "model.posenet.dropout=0.0", "train.scheduler=constant", "train.image_every=0")
+    result = train(cfg, tmp_path / "fit", train_source=src, val_source=src)
+    tb = result["trainer"]
+    v = result["val"]
+    assert v["corrected"]["t_mean_cm"] < v["initial"]["t_mean_cm"]
