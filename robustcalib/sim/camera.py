@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy import ndimage
 
 from robustcalib.data.frame import Camera
 from robustcalib.geometry.projection import distort_normalized
@@ -63,7 +64,8 @@ def sky_colour(directions_world: np.ndarray, light: dict) -> np.ndarray:
 
 
 def render_image(caster: RayCaster, scene, tints_mats, camera: Camera, world_T_cam: np.ndarray,
-                 rng: np.random.Generator, rays: np.ndarray | None = None, shadows: bool = True) -> dict:
+                 rng: np.random.Generator, rays: np.ndarray | None = None, shadows: bool = True,
+                 blur: float = 0.7) -> dict:
     """Render one camera image.
 
     Args:
@@ -71,6 +73,7 @@ def render_image(caster: RayCaster, scene, tints_mats, camera: Camera, world_T_c
         scene: the :class:`~robustcalib.sim.scene.Scene` (lighting, road layout, seed).
         camera: intrinsics and size; world_T_cam: ``(4, 4)`` camera -> world pose.
         rng: generator for the sensor noise; rays: cached :func:`camera_rays` of ``camera``.
+        shadows: cast shadow rays towards the sun; blur: optical blur sigma (pixels).
 
     Returns:
         ``{"image" (H, W, 3) uint8, "depth" (H, W) float32 (camera z, m; inf for sky)}``.
@@ -111,6 +114,9 @@ def render_image(caster: RayCaster, scene, tints_mats, camera: Camera, world_T_c
     depth = np.where(hit, res["t"], np.inf).astype(np.float32)  # rays have z = 1: t is the camera depth
     img = radiance * light["exposure"] * np.asarray(light["white_balance"], np.float32)
     img = img.reshape(H, W, 3)
+    # optics: a slight blur (lens + demosaicing; also hides the aliasing of one ray per pixel)
+    if blur > 0:
+        img = ndimage.gaussian_filter(img, (blur, blur, 0), truncate=2.5)
     # sensor: shot + read noise, gamma, 8 bits
     img = np.clip(img, 0, None)
     img += rng.standard_normal(img.shape, dtype=np.float32) * (0.003 + 0.008 * np.sqrt(img))

@@ -5,8 +5,8 @@ points are returned **in scan order, ring by ring**: ring 0 (the highest beam) f
 along the sweep, starting behind the sensor (azimuth +180 deg) and turning clockwise seen from above
 (azimuth decreasing), like a Velodyne. The ring index of each point is returned alongside.
 
-Intensity (in [0, 1]) = surface reflectivity x incidence term (Lambertian ``cos^0.8``; retro-reflective
-paint and signs barely depend on it) x a mild range fall-off, plus noise. Returns drop out with a
+Intensity (in [0, 1]) = surface reflectivity x incidence term (``0.45 + 0.55 cos``: rough surfaces scatter
+widely; retro-reflective paint and signs barely depend on it) x a mild range fall-off, plus noise. Returns drop out with a
 probability that grows on dark, far, grazing and glass-like hits; the sky returns nothing. Range noise is
 Gaussian along the beam (sigma 2 cm by default). No motion distortion within a sweep.
 """
@@ -83,7 +83,8 @@ def scan(caster: RayCaster, scene, tints_mats, model: LidarModel, world_T_lidar:
     surf = surface_at(mats[tri], p, tints[tri], scene.road, scene.seed, "lidar")
     cos_inc = np.abs(np.einsum("ij,ij->i", res["normal"][idx], d_world[idx]))
     refl = surf["reflectivity"]
-    incidence = np.where(surf["retro"], 0.85 + 0.15 * cos_inc, cos_inc ** 0.8)
+    # rough surfaces scatter widely: a soft incidence law (measured remission falls off far slower than cos)
+    incidence = np.where(surf["retro"], 0.85 + 0.15 * cos_inc, 0.45 + 0.55 * cos_inc)
     falloff = 1.0 - 0.3 * (r / model.max_range)
     intensity = refl * incidence * falloff
     intensity = intensity * (1 + rng.normal(0, 0.08, len(idx))) + rng.normal(0, 0.01, len(idx))

@@ -28,27 +28,27 @@ PLAIN, ROAD, BRICK, TILES, FOLIAGE, STRIPES = range(6)
 # name: (albedo rgb, texture kind, texture scale [1/m], texture amplitude, reflectivity, reflectivity noise,
 #        retro-reflective, glass-like dropout probability)
 _TABLE = {
-    "asphalt":      ((0.22, 0.22, 0.23), ROAD, 2.0, 0.25, 0.06, 0.30, False, 0.05),
+    "asphalt":      ((0.22, 0.22, 0.23), ROAD, 2.0, 0.25, 0.08, 0.40, False, 0.05),
     "lane_paint":   ((0.85, 0.85, 0.80), PLAIN, 6.0, 0.10, 0.70, 0.15, True, 0.0),
     "curb":         ((0.60, 0.58, 0.55), PLAIN, 4.0, 0.20, 0.30, 0.20, False, 0.0),
-    "sidewalk":     ((0.55, 0.52, 0.50), TILES, 2.0, 0.15, 0.24, 0.25, False, 0.0),
+    "sidewalk":     ((0.55, 0.52, 0.50), TILES, 2.0, 0.15, 0.28, 0.25, False, 0.0),
     "grass":        ((0.25, 0.38, 0.15), FOLIAGE, 3.0, 0.40, 0.35, 0.50, False, 0.05),
-    "plaster":      ((0.75, 0.70, 0.62), PLAIN, 1.5, 0.15, 0.32, 0.20, False, 0.0),
-    "brick":        ((0.55, 0.27, 0.20), BRICK, 1.0, 0.25, 0.22, 0.25, False, 0.0),
-    "concrete":     ((0.58, 0.58, 0.56), PLAIN, 1.0, 0.20, 0.28, 0.20, False, 0.0),
-    "dark_panel":   ((0.18, 0.18, 0.20), PLAIN, 1.0, 0.10, 0.30, 0.20, False, 0.0),   # dark yet reflective
+    "plaster":      ((0.75, 0.70, 0.62), PLAIN, 1.5, 0.15, 0.36, 0.20, False, 0.0),
+    "brick":        ((0.55, 0.27, 0.20), BRICK, 1.0, 0.25, 0.30, 0.25, False, 0.0),
+    "concrete":     ((0.58, 0.58, 0.56), PLAIN, 1.0, 0.20, 0.32, 0.20, False, 0.0),
+    "dark_panel":   ((0.18, 0.18, 0.20), PLAIN, 1.0, 0.10, 0.36, 0.20, False, 0.0),   # dark yet reflective
     "glass":        ((0.20, 0.25, 0.30), PLAIN, 0.5, 0.30, 0.05, 0.30, False, 0.75),
-    "car_glass":    ((0.16, 0.19, 0.22), PLAIN, 0.5, 0.30, 0.10, 0.30, False, 0.20),   # returns from the cabin
+    "car_glass":    ((0.16, 0.19, 0.22), PLAIN, 0.5, 0.30, 0.08, 0.30, False, 0.20),   # returns from the cabin
     "window_frame": ((0.90, 0.90, 0.88), PLAIN, 2.0, 0.05, 0.40, 0.10, False, 0.0),
-    "wood_door":    ((0.40, 0.25, 0.12), STRIPES, 8.0, 0.20, 0.18, 0.20, False, 0.0),
+    "wood_door":    ((0.40, 0.25, 0.12), STRIPES, 8.0, 0.20, 0.22, 0.20, False, 0.0),
     "poster":       ((0.90, 0.20, 0.15), STRIPES, 1.5, 0.60, 0.07, 0.30, False, 0.0),  # bright colour, low refl.
-    "metal_pole":   ((0.45, 0.46, 0.48), PLAIN, 3.0, 0.10, 0.35, 0.20, False, 0.0),
+    "metal_pole":   ((0.45, 0.46, 0.48), PLAIN, 3.0, 0.10, 0.36, 0.20, False, 0.0),
     "sign_face":    ((0.85, 0.85, 0.85), PLAIN, 4.0, 0.05, 0.95, 0.05, True, 0.0),
     "sign_red":     ((0.80, 0.08, 0.08), PLAIN, 4.0, 0.05, 0.85, 0.05, True, 0.0),
     "sign_blue":    ((0.10, 0.25, 0.70), PLAIN, 4.0, 0.05, 0.80, 0.05, True, 0.0),
-    "bark":         ((0.30, 0.22, 0.15), STRIPES, 10.0, 0.30, 0.20, 0.30, False, 0.0),
+    "bark":         ((0.30, 0.22, 0.15), STRIPES, 10.0, 0.30, 0.26, 0.30, False, 0.0),
     "foliage":      ((0.20, 0.36, 0.12), FOLIAGE, 4.0, 0.55, 0.30, 0.60, False, 0.25),
-    "car_paint":    ((0.50, 0.50, 0.50), PLAIN, 2.0, 0.04, 0.12, 0.30, False, 0.05),   # colour per car
+    "car_paint":    ((0.50, 0.50, 0.50), PLAIN, 2.0, 0.04, 0.10, 0.30, False, 0.05),   # colour per car
     "tyre":         ((0.06, 0.06, 0.06), PLAIN, 4.0, 0.10, 0.04, 0.30, False, 0.30),
     "plate":        ((0.92, 0.92, 0.85), PLAIN, 8.0, 0.05, 0.90, 0.05, True, 0.0),
 }
@@ -124,7 +124,7 @@ def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, see
     Args:
         mat: ``(N,)`` material ids; p: ``(N, 3)`` world hit points (m, x along the road, z up).
         tint: ``(N, 3)`` per-object colour multiplier (car colours, facade variations).
-        road: lane-marking layout ``{"half_width", "lane_width", "dash", "gap"}`` (m).
+        road: lane-marking layout ``{"half_width", "edge_line", "lane_width", "dash", "gap"}`` (m).
         seed: scene seed for the noise fields.
         sensor: ``"camera"`` (albedo only), ``"lidar"`` (reflectivity only) or ``"both"``.
         footprint: ``(N,)`` size of the camera pixel on the surface (m); texture detail smaller than a few
@@ -141,9 +141,9 @@ def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, see
     if on_road.any():
         hw, lw = road["half_width"], road["lane_width"]
         dashed = (np.abs(y) < 0.075) & (np.mod(x, road["dash"] + road["gap"]) < road["dash"])
-        edge = np.abs(np.abs(y) - (hw - 0.35)) < 0.09
+        edge = np.abs(np.abs(y) - road.get("edge_line", hw - 0.35)) < 0.09
         lanes = np.zeros_like(dashed)
-        for k in range(1, int(hw // lw)):  # extra dashed lane dividers on wide roads
+        for k in range(1, int(road.get("edge_line", hw) // lw)):  # dashed lane dividers on wide roads
             lanes |= (np.abs(np.abs(y) - k * lw) < 0.07) & (np.mod(x + 3.0, 12.0) < 3.0)
         paint = on_road & (dashed | edge | lanes) & (np.abs(y) < hw)
         paint[paint] = value_noise(p[paint], 3.0, seed + 11) > 0.25  # paint wears off in places
@@ -183,8 +183,9 @@ def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, see
         albedo = t["albedo"][mat] * tint * (pattern * (1.0 + 2.0 * t["tex_amp"][mat] * tex))[:, None]
         out["albedo"] = np.clip(albedo, 0.0, 1.0).astype(np.float32)
     if sensor in ("lidar", "both"):
-        # The LiDAR sees a different noise field of the same surface: related to, not a copy of, the image.
-        r_noise = value_noise(p, scale * 2.0, seed + 3) - 0.5
+        # The LiDAR sees a partly different noise field of the same surface: related to, not a copy of, the image;
+        # half of it is the albedo's own large-scale texture (worn, lighter asphalt also reflects more)
+        r_noise = 0.5 * (value_noise(p, scale, seed + 1) - 0.5) + 0.5 * (value_noise(p, scale * 2.0, seed + 3) - 0.5)
         refl = t["reflectivity"][mat] * (1.0 + 2.0 * t["refl_noise"][mat] * r_noise)
         refl = refl * np.where(mortar, 1.3, 1.0)
         out["reflectivity"] = np.clip(refl, 0.0, 1.0).astype(np.float32)

@@ -34,9 +34,9 @@ class MeshBuilder:
         return np.concatenate(self.tris), np.concatenate(self.mats), np.concatenate(self.tints)
 
     # --------------------------------------------------------------------------- primitives
-    def box(self, lo, hi, material, tint=(1, 1, 1), yaw=0.0, centre=None):
+    def box(self, lo, hi, material, tint=(1, 1, 1), yaw=0.0, centre=None, taper=(0.0, 0.0)):
         """Box with corners ``lo``, ``hi`` (m); rotated by ``yaw`` about z through ``centre`` (default its centre)."""
-        self.add(_transform(box_triangles(lo, hi), yaw, centre if centre is not None else
+        self.add(_transform(box_triangles(lo, hi, taper), yaw, centre if centre is not None else
                             (np.asarray(lo) + np.asarray(hi)) / 2), material, tint)
 
     def cylinder(self, base, radius, height, material, tint=(1, 1, 1), sides=10):
@@ -48,11 +48,15 @@ class MeshBuilder:
         self.add(blob_triangles(centre, radii, rng, jitter), material, tint)
 
 
-def box_triangles(lo, hi) -> np.ndarray:
-    """12 triangles of an axis-aligned box, outward winding."""
+def box_triangles(lo, hi, taper=(0.0, 0.0)) -> np.ndarray:
+    """12 triangles of an axis-aligned box, outward winding; ``taper`` (m) moves the top face inwards in x and y
+    (a frustum: car cabins with sloped windows)."""
     lo, hi = np.asarray(lo, np.float32), np.asarray(hi, np.float32)
     c = np.array([[lo[0] if i & 1 == 0 else hi[0], lo[1] if i & 2 == 0 else hi[1], lo[2] if i & 4 == 0 else hi[2]]
                   for i in range(8)], np.float32)
+    for i in range(4, 8):
+        c[i, 0] += taper[0] if i & 1 == 0 else -taper[0]
+        c[i, 1] += taper[1] if i & 2 == 0 else -taper[1]
     quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
     return np.array([[c[a], c[b], c[cc]] for q in quads for a, b, cc in ((q[0], q[1], q[2]), (q[0], q[2], q[3]))])
 
@@ -175,9 +179,16 @@ def _car(rng, colour):
     cab_l = L * rng.uniform(0.45, 0.6)
     off = rng.uniform(-0.4, 0.0)
     top = clearance + h_body
-    mb.box((-cab_l / 2 + off, -W / 2 + 0.08, top), (cab_l / 2 + off, W / 2 - 0.08, top + h_cab), "car_glass")
-    mb.box((-cab_l / 2 + off + 0.1, -W / 2 + 0.12, top + h_cab - 0.02),
-           (cab_l / 2 + off - 0.1, W / 2 - 0.12, top + h_cab + 0.05), "car_paint", colour)  # roof
+    slope = (rng.uniform(0.3, 0.6), rng.uniform(0.15, 0.3))  # windscreen and side-window slopes
+    mb.box((-cab_l / 2 + off, -W / 2 + 0.08, top), (cab_l / 2 + off, W / 2 - 0.08, top + h_cab), "car_glass",
+           taper=slope)
+    mb.box((-cab_l / 2 + off + slope[0], -W / 2 + 0.08 + slope[1], top + h_cab - 0.03),
+           (cab_l / 2 + off - slope[0], W / 2 - 0.08 - slope[1], top + h_cab + 0.04), "car_paint", colour)  # roof
+    for sx in (-1, 1):  # A and C pillars
+        x_p = off + sx * (cab_l / 2 - slope[0] / 2)
+        for sy in (-1, 1):
+            y_p = sy * (W / 2 - 0.08 - slope[1] / 2)
+            mb.box((x_p - 0.06, y_p - 0.04, top), (x_p + 0.06, y_p + 0.04, top + h_cab), "car_paint", colour)
     for sx in (-1, 1):
         for sy in (-1, 1):
             mb.box((sx * L * 0.32 - 0.33, sy * W / 2 - 0.12, 0.0), (sx * L * 0.32 + 0.33, sy * W / 2 + 0.02 * sy, 0.62),
@@ -192,11 +203,14 @@ def generate_scene(seed: int, length: float = 260.0) -> Scene:
     mb = MeshBuilder()
     lane_w = rng.uniform(3.0, 3.7)
     n_lanes = int(rng.choice([1, 1, 2]))  # lanes per direction
-    hw = lane_w * n_lanes + rng.uniform(0.3, 1.2)
+    carriageway = lane_w * n_lanes           # driving lanes per direction, edge line at |y| = carriageway
+    hw = carriageway + rng.uniform(2.1, 2.7)  # plus a parking strip along each curb
     side_w = rng.uniform(2.0, 5.0)
     curb_h = rng.uniform(0.10, 0.18)
     x_lo, x_hi = -80.0, length + 80.0
-    road = {"half_width": hw, "lane_width": lane_w, "dash": rng.uniform(2.5, 4.0), "gap": rng.uniform(5.0, 9.0)}
+    ego_speed = rng.uniform(6, 12)
+    road = {"half_width": hw, "edge_line": carriageway + 0.1, "lane_width": lane_w, "dash": rng.uniform(2.5, 4.0),
+            "gap": rng.uniform(5.0, 9.0)}
 
     asphalt_tint = rng.uniform(0.7, 1.3) * np.ones(3)
     big = 2000.0
@@ -255,22 +269,23 @@ def generate_scene(seed: int, length: float = 260.0) -> Scene:
                 yaw = (0 if rng.random() < 0.8 else np.pi) + rng.normal(0, 0.03)
                 c, s = np.cos(yaw), np.sin(yaw)
                 R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)
-                pos = np.array([x, sgn * (hw - 1.15 - rng.uniform(0, 0.2)), 0], np.float32)
+                pos = np.array([x, sgn * (hw - 1.2 - rng.uniform(0, 0.2)), 0], np.float32)
                 mb.add(tris @ R.T + pos, "car_paint")  # placeholder material, replaced below
                 mb.mats[-1], mb.tints[-1] = mats, tints
             x += rng.uniform(5.5, 9)
 
     # moving cars: oncoming (left lanes, heading -x) and ahead in the ego's direction
     movers = []
-    ego_speed = rng.uniform(6, 12)
     for _ in range(int(rng.integers(3, 9))):
         tris, mats, tints = _car(rng, _car_colour(rng))
         oncoming = rng.random() < 0.6
         lane = int(rng.integers(0, n_lanes))
         y = (lane + 0.5) * lane_w * (1 if oncoming else -1)
-        speed = rng.uniform(5, 14)
-        movers.append(Mover(tris, mats, tints, float(rng.uniform(0, length + 60)), float(y),
-                            float(np.pi if oncoming else 0.0), float(speed)))
+        if oncoming:
+            speed, x0 = rng.uniform(5, 14), rng.uniform(0, length + 60)
+        else:  # ahead of the ego and at least as fast, so it never drives into the ego
+            speed, x0 = ego_speed * rng.uniform(1.0, 1.3), rng.uniform(10, 120)
+        movers.append(Mover(tris, mats, tints, float(x0), float(y), float(np.pi if oncoming else 0.0), float(speed)))
 
     sun_az, sun_el = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(15, 65))
     light = {
