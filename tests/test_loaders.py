@@ -37,6 +37,7 @@ def assert_gt_beats_perturbations(frame, cam_name):
     assert gt > worst, (gt, worst)
 
 
+@pytest.mark.slow  # ~5-10 s on the shared 2-core CPU: 9 alignment scores on full scans
 def test_kitti_raw():
     src = read_kitti_raw(shared_subdir("kitti_raw") / "2011_09_26")
     assert len(src) == 39 and src.camera_names == ["image_02"]
@@ -48,6 +49,7 @@ def test_kitti_raw():
     assert_gt_beats_perturbations(f, "image_02")
 
 
+@pytest.mark.slow  # ~5-10 s on the shared 2-core CPU: 9 alignment scores on full scans
 def test_kitti_object_full_and_reduced():
     full = read_kitti_object(shared_subdir("kitti_object") / "testing")
     f = full[0]
@@ -90,6 +92,7 @@ def test_kitti_odometry_from_synthetic_folder(tmp_path):
     assert len(read_kitti_odometry(tmp_path / "sequences" / "01")) == 2
 
 
+@pytest.mark.slow  # ~5-10 s on the shared 2-core CPU: 9 alignment scores on full scans
 def test_nuscenes_static_and_time_compensated():
     pytest.importorskip("nuscenes", reason="nuscenes-devkit not installed (pip install 'robustcalib[nuscenes]')")
     root = shared_subdir("nuscenes")
