@@ -105,7 +105,8 @@ def overlay(frame, camera: str, T_cam_lidar) -> np.ndarray:
     from robustcalib.visualize import draw_overlay
 
     image = frame.image(camera)
-    radius = 0 if image.shape[1] < 900 else 1  # single pixels on small images, or dense clouds hide the image
+    # 3x3 squares, or single pixels where the cloud is as dense as the image (else it hides the picture)
+    radius = 1 if len(frame.points) < image.shape[0] * image.shape[1] else 0
     return np.asarray(draw_overlay(image, frame.points, frame.camera(camera), np.asarray(T_cam_lidar, dtype=np.float64),
                                    color_by="depth", point_radius=radius))
 
@@ -222,7 +223,7 @@ def write_report(out, source, result: dict, ground_truth: dict | None = None, fr
             cells = "".join(f'<figure><figcaption style="color:{COLORS[k]}">{html.escape(cam)}: {k}</figcaption>'
                             f'<img src="{image_data_uri(overlay(frame, cam, T), image_width)}"/></figure>'
                             for k, T in panels)
-            body.append(f'<div class="row">{cells}</div>')
+            body.append(f'<div class="overlays">{cells}</div>')
     body.append("<h2>Single-frame estimates</h2>")
     for cam, entry in result["cameras"].items():
         if entry.get("status") == "ok":
@@ -235,7 +236,8 @@ def write_report(out, source, result: dict, ground_truth: dict | None = None, fr
     style = ("body{font-family:sans-serif;margin:20px;color:#222}table{border-collapse:collapse;font-size:13px}"
              "td,th{border:1px solid #ccc;padding:4px 8px}th{background:#eee}.row{display:flex;flex-wrap:wrap;gap:8px}"
              "figure{margin:0}figcaption{font-size:12px;font-weight:bold}.note{color:#666;font-size:12px}"
-             ".bad{color:#c00;font-weight:bold}.ok{color:#080}img{display:block}")
+             ".bad{color:#c00;font-weight:bold}.ok{color:#080}img{display:block;width:100%}"
+             ".overlays{display:grid;grid-template-columns:repeat(3,1fr);gap:6px;max-width:1800px;margin-bottom:6px}")
     page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title or 'robustcalib report')}</title>"
             f"<style>{style}</style></head><body>{''.join(body)}</body></html>")
     out.parent.mkdir(parents=True, exist_ok=True)
