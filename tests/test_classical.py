@@ -145,3 +145,19 @@ def test_bad_inputs():
     away = pose_to_matrix_np([0, 0, 0, 0, np.pi, 0]) @ T_GT  # camera turned backwards: nothing projects
     with pytest.raises(RobustCalibError, match="no LiDAR point"):
         calibrate_classical([frame], "cam", away)
+
+
+@pytest.mark.slow
+def test_recovers_known_perturbations_on_simulated_frame():
+    """A simulator frame from the held-out seed range (>= 10_000), two +-10 cm / +-1 deg perturbations: rotation
+    is recovered, translation clearly improved (one frame observes translation weakly; docs/methods.md)."""
+    from robustcalib.geometry.perturbation import sample_perturbations
+    from robustcalib.sim.source import SimulatedSource
+
+    frame = SimulatedSource(seed=10_000, n_frames=1, shadows=False)[0]
+    T_gt = frame.camera("cam_front").T_cam_lidar
+    T_init = np.stack([apply_perturbation(T_gt, p) for p in sample_perturbations(2, 0.10, 1.0, rng=5)])
+    T_out = np.stack([calibrate_classical([frame], "cam_front", T)["T"] for T in T_init])
+    before, after = calibration_errors(T_init, T_gt), calibration_errors(T_out, T_gt)
+    assert np.all(after["geodesic_deg"] < 0.35 * before["geodesic_deg"])
+    assert after["t_norm_cm"].mean() < 0.8 * before["t_norm_cm"].mean()

@@ -16,8 +16,11 @@ it **coarse to fine** (strong blur and a large simplex first, then less blur and
 widens the basin to a few cm / degrees. Grey values and intensities are rank-equalised once per frame so all
 histogram bins are used (MI is invariant to such monotone maps; the histogram estimate is not).
 
-Optional second term: ``edge_weight * (1 - edge_alignment_score)`` (depth edges on image edges,
-:func:`robustcalib.evaluation.alignment.edge_alignment_score`); off by default.
+Second term (weight ``edge_weight``, small by default): the mean image-gradient magnitude at the projected
+LiDAR depth-edge points, relative to the image's mean gradient -- the score of
+:func:`robustcalib.evaluation.alignment.edge_alignment_score`, with its depth edges found once at ``T_init``
+and the gradient image sampled bilinearly, so that it costs one extra lookup per evaluation. It constrains
+translation (parallax of near silhouettes), which NID on one frame observes weakly.
 """
 
 from __future__ import annotations
@@ -29,12 +32,13 @@ import torch
 from scipy import ndimage, optimize
 
 from robustcalib.errors import fail
-from robustcalib.evaluation.alignment import edge_alignment_score
+from robustcalib.evaluation.alignment import depth_edge_mask, image_gradient
 from robustcalib.geometry.projection import project_lidar, sample_at_pixels
 from robustcalib.geometry.transforms import check_rigid, pose_to_matrix_np
 
 #: Default coarse-to-fine schedule: (image blur sigma in pixels, initial simplex step (m, rad)).
-DEFAULT_LEVELS = ((4.0, 0.06, np.radians(1.0)), (2.0, 0.03, np.radians(0.5)), (1.0, 0.01, np.radians(0.2)))
+#: A strong blur shifts the NID minimum (measured on simulated frames), so the schedule ends with two sharp levels.
+DEFAULT_LEVELS = ((2.0, 0.05, np.radians(0.8)), (1.0, 0.02, np.radians(0.3)), (1.0, 0.01, np.radians(0.1)))
 
 
 def equalize(values: np.ndarray) -> np.ndarray:
@@ -135,7 +139,11 @@ class _FrameTerm:
         self.intensity = equalize(pts[idx, 3])
         self.gray = np.asarray(image, dtype=np.float64).mean(axis=2)
         self.max_depth = max_depth
-        self.pyramid = {}
+        self.pyramid, self.gradients = {}, {}
+        # Depth-edge points (foreground silhouettes) are found once, at T_init: a few cm of error barely
+        # changes which points lie in front of a depth jump.
+        self.edges = torch.as_tensor(depth_edge_mask(uv[idx], proj["depth"][0].numpy()[idx]))
+        self.image = image
 
     def level(self, sigma: float) -> torch.Tensor:
         """Blurred, rank-equalised grey image ``(1, 1, H, W)`` at ``sigma`` pixels (cached)."""
@@ -144,6 +152,20 @@ class _FrameTerm:
             cdf = equalize(np.round(g.ravel(), 2)).reshape(g.shape)
             self.pyramid[sigma] = torch.as_tensor(cdf)[None, None]
         return self.pyramid[sigma]
+
+    def edge_score(self, T: np.ndarray, sigma: float) -> float:
+        """Mean image gradient at the projected depth-edge points / mean gradient of the image (1 = chance)."""
+        if sigma not in self.gradients:
+            g = image_gradient(self.image, max(sigma, 0.5)).astype(np.float64)
+            self.gradients[sigma] = torch.as_tensor(g / max(g.mean(), 1e-12))[None, None]
+        if not bool(self.edges.any()):
+            return 1.0
+        pts = self.points[:, self.edges]
+        proj = project_lidar(pts, torch.as_tensor(T)[None], self.K, self.dist, self.size, max_depth=self.max_depth)
+        valid = proj["valid"][0]
+        if int(valid.sum()) == 0:
+            return 0.0
+        return float(sample_at_pixels(self.gradients[sigma], proj["uv"][:, valid]).mean())
 
     def histogram(self, T: np.ndarray, sigma: float, bins: int):
         """Joint histogram of (intensity, grey) at the points projected with ``T``, and the points used."""
@@ -180,8 +202,7 @@ class NIDCost:
             hist, n = term.histogram(T, sigma, self.bins)
             value = 1.0 if hist is None else nid(hist)
             if self.edge_weight:
-                score = edge_alignment_score(term.frame.image(self.camera), term.points[0].numpy(), term.camera, T)
-                value += self.edge_weight * (1.0 - score)
+                value -= self.edge_weight * term.edge_score(T, sigma)
             values.append(value)
             used.append(n)
         self.points_used = float(np.mean(used))
@@ -190,8 +211,8 @@ class NIDCost:
 
 def calibrate_classical(frames: list, camera: str, T_init, bins: int = 32, levels=DEFAULT_LEVELS,
                         max_points: int | None = 30000, max_depth: float = 80.0, margin: float = 0.2,
-                        occlusion_cell: int = 4, edge_weight: float = 0.0, max_iter_per_level: int = 300,
-                        xatol: float = 1e-3, seed: int = 0) -> dict:
+                        occlusion_cell: int = 4, edge_weight: float = 0.005, max_iter_per_level: int = 600,
+                        xatol: float = 1e-3, optimizer: str = "Nelder-Mead", seed: int = 0) -> dict:
     """Estimate ``T_cam_lidar`` of ``camera`` from ``frames`` by minimising the mean NID, starting at ``T_init``.
 
     Args:
@@ -205,7 +226,8 @@ def calibrate_classical(frames: list, camera: str, T_init, bins: int = 32, level
         max_depth: points farther than this (m) are ignored; margin: pre-filter window growth (fraction of size).
         occlusion_cell: block size (px) of the hidden-point filter applied once at ``T_init``
             (:func:`visible_mask`); 0 disables it.
-        edge_weight: weight of the optional ``1 - edge_alignment_score`` term (0 = NID only).
+        edge_weight: weight of the depth-edge term ``-edge_weight * edge_score`` (0 = NID only; 0.005 measured
+            best of {0, 0.005, 0.01} on simulated frames, see docs/methods.md).
         max_iter_per_level, xatol: Nelder-Mead limits (``xatol`` in the scaled units, 1 = the level's step).
 
     Returns:
@@ -224,10 +246,13 @@ def calibrate_classical(frames: list, camera: str, T_init, bins: int = 32, level
         scale = np.array([step_t] * 3 + [step_r] * 3)
         # Optimise in units of the level's step so that one xatol suits translation and rotation alike.
         z0 = pose / scale
+        if optimizer == "Nelder-Mead":
+            options = {"initial_simplex": np.vstack([z0, z0 + np.eye(6)]), "maxiter": max_iter_per_level,
+                       "xatol": xatol, "fatol": 1e-6}
+        else:  # Powell: line searches along (conjugate) directions, initial directions = the level's steps
+            options = {"direc": np.eye(6), "maxfev": max_iter_per_level, "xtol": xatol, "ftol": 1e-6}
         res = optimize.minimize(lambda z: cost(pose_to_matrix_np(z * scale) @ T_init, sigma), z0,
-                                method="Nelder-Mead",
-                                options={"initial_simplex": np.vstack([z0, z0 + np.eye(6)]),
-                                         "maxiter": max_iter_per_level, "xatol": xatol, "fatol": 1e-6})
+                                method=optimizer, options=options)
         pose = res.x * scale
     T = pose_to_matrix_np(pose) @ T_init
     final_cost = cost(T, levels[-1][0])
