@@ -1,6 +1,6 @@
 # CPU-sized RobustCalib on the simulator: learns visibly within minutes on a laptop CPU.
 #   robustcalib train configs/synthetic_small.yaml --out runs/synthetic_small
-# Same code as the paper configs, only smaller: ResNet-18 PoseNet, a small transformer, 96 x 320 input.
+# Same code as the paper configs, only smaller: ResNet-18 PoseNet, a small transformer, 64 x 192 input.
 seed: 0
 data:
   source: simulator
@@ -8,18 +8,18 @@ data:
     seed: 0
     n_frames: 48
     rig: kitti
-    render_scale: 0.26          # 1242 x 375 KITTI-like camera rendered at ~323 x 98
+    render_scale: 0.16          # 1242 x 375 KITTI-like camera rendered at ~199 x 60
     frames_per_scene: 6         # 8 streets
     cache: true                 # render each frame once per process
   val:
     seed: 1
     n_frames: 12
     rig: kitti
-    render_scale: 0.26
+    render_scale: 0.16
     frames_per_scene: 6
     cache: true
-  image_size: [96, 320]
-  max_points: 3000
+  image_size: [64, 192]
+  max_points: 2000
   max_translation: 0.10
   max_rotation_deg: 1.0
   intensity_threshold: 0.12     # robustcalib.sim.materials.INTENSITY_THRESHOLD
@@ -45,7 +45,7 @@ loss:
   pose: 0.0
   pred_branch_start: 50
 train:
-  iterations: 300
+  iterations: 400
   batch_size: 4
   lr: 0.01
   momentum: 0.9
