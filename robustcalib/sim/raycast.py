@@ -24,15 +24,17 @@ class RayCaster:
         self._mesh = TriangleMesh(self._scene, np.ascontiguousarray(triangles, dtype=np.float32))
         self.n_triangles = len(triangles)
 
-    def intersect(self, origins: np.ndarray, directions: np.ndarray) -> dict:
-        """Closest hits of rays ``(N, 3)`` (directions need not be unit; ``t`` is in units of ``|d|``).
+    def intersect(self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | None = None) -> dict:
+        """Closest hits of rays ``(N, 3)`` (directions need not be unit; ``t`` is in units of ``|d|``), nearer
+        than ``t_max (N,)`` when given.
 
         Returns ``{"hit" (N,) bool, "t" (N,) float32, "triangle" (N,) int (-1 = miss), "normal" (N, 3)}`` with
         the geometric normal normalised and flipped to face the ray origin.
         """
         o = np.ascontiguousarray(np.broadcast_to(origins, directions.shape), dtype=np.float32)
         d = np.ascontiguousarray(directions, dtype=np.float32)
-        res = self._scene.run(o, d, output=1)
+        dists = None if t_max is None else np.ascontiguousarray(t_max, dtype=np.float32)
+        res = self._scene.run(o, d, dists=dists, output=1)
         hit = res["geomID"] >= 0
         tri = np.where(hit, res["primID"], -1).astype(np.int64)
         n = res["Ng"]
@@ -63,14 +65,15 @@ class LayeredCaster:
     def intersect(self, origins, directions) -> dict:
         best = None
         for layer, off in zip(self.layers, self.offsets):
-            res = layer.intersect(origins, directions)
-            res["triangle"] = np.where(res["hit"], res["triangle"] + off, -1)
             if best is None:
-                best = res
+                best = layer.intersect(origins, directions)
                 continue
-            closer = res["hit"] & (~best["hit"] | (res["t"] < best["t"]))
-            for key in best:
-                best[key][closer] = res[key][closer]
+            res = layer.intersect(origins, directions, t_max=best["t"])  # only hits nearer than the best so far
+            closer = res["hit"]
+            best["hit"] |= closer
+            best["t"][closer] = res["t"][closer]
+            best["triangle"][closer] = res["triangle"][closer] + off
+            best["normal"][closer] = res["normal"][closer]
         return best
 
     def occluded(self, origins, directions) -> np.ndarray:

@@ -1,0 +1,86 @@
+"""Simulator speed: one KITTI-like frame (1242x375 image + full 64-beam sweep), and training-sample throughput
+on the fly (SimulatedSource inside CalibrationDataset) versus from a disk cache written by `robustcalib simulate`.
+
+    .venv/bin/python benchmarks/bench_sim.py [--frames 5] [--samples 12] [--workers 0]
+
+Prints medians (the CPU is shared, so medians, not means) and the ratio against the 1 s target.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+
+def _median_time(fn, n):
+    times = []
+    for i in range(n):
+        t = time.perf_counter()
+        fn(i)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), times
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=5, help="frames timed per configuration")
+    ap.add_argument("--samples", type=int, default=12, help="training samples timed per data path")
+    ap.add_argument("--workers", type=int, default=0, help="DataLoader workers for the throughput test")
+    ap.add_argument("--image-size", type=int, nargs=2, default=(128, 416), help="network input H W")
+    args = ap.parse_args(argv)
+
+    from robustcalib.data.rig import read_rig, write_rig_dataset
+    from robustcalib.data.samples import CalibrationDataset, collate_samples
+    from robustcalib.sim.source import SimulatedSource
+
+    print(f"torch threads: {torch.get_num_threads()}")
+    # --- one KITTI-like frame ------------------------------------------------------------------------
+    results = {}
+    for label, kwargs in [("full frame 1242x375 + 64-beam sweep, shadows", {}),
+                          ("full frame, no shadows", {"shadows": False}),
+                          ("render_scale 0.34 (422x128) + full sweep", {"render_scale": 0.34})]:
+        src = SimulatedSource(seed=0, n_frames=args.frames + 1, **kwargs)
+        src[0]  # warm-up: builds the scene, its BVH and the cached ray directions
+        med, times = _median_time(lambda i: src[i + 1], args.frames)
+        results[label] = med
+        f = src[1]
+        print(f"{label:48s} median {med:6.3f} s  (min {min(times):.3f})  points {len(f.points)}  "
+              f"target 1.0 s -> ratio {med / 1.0:.2f}")
+    src = SimulatedSource(seed=0, n_frames=1)
+    t = time.perf_counter()
+    src[0]
+    print(f"{'first frame of a new scene (scene + BVH build)':48s} {time.perf_counter() - t:6.3f} s")
+
+    # --- training throughput: on the fly vs disk cache ------------------------------------------------
+    n = args.samples
+    H, W = args.image_size
+    scale = round(H / 375 * 1.05, 3)  # render a little above the network size, then resize
+    on_the_fly = SimulatedSource(seed=1, n_frames=n, render_scale=scale)
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        write_rig_dataset(tmp, (on_the_fly[i] for i in range(n)), cameras=on_the_fly.cameras)
+        cache_write = (time.perf_counter() - t) / n
+        t = time.perf_counter()
+        write_rig_dataset(tmp + "/full", (SimulatedSource(seed=1, n_frames=2)[i] for i in range(2)))
+        cache_write_full = (time.perf_counter() - t) / 2
+        cached = read_rig(tmp)
+        for label, source in [(f"on the fly (render_scale {scale})", on_the_fly), ("disk cache (same frames)", cached)]:
+            ds = CalibrationDataset(source, (H, W), max_points=20000, seed=0)
+            loader = torch.utils.data.DataLoader(ds, batch_size=1, num_workers=args.workers, collate_fn=collate_samples)
+            t = time.perf_counter()
+            for _ in loader:
+                pass
+            rate = n / (time.perf_counter() - t)
+            print(f"samples/s {label:40s} {rate:7.2f}   ({args.workers} workers, {H}x{W})")
+        print(f"cache cost: {cache_write:.3f} s/frame to write at render_scale {scale}, "
+              f"{cache_write_full:.3f} s/frame at full resolution; "
+              f"one epoch from cache pays it back after {cache_write * 1:.1f} s / frame of rendering saved")
+
+
+if __name__ == "__main__":
+    main()
