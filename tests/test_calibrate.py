@@ -228,3 +228,16 @@ def test_cli_evaluate_and_report(sim_rig, small_ckpt, tmp_path, capsys):
     assert main(["report", str(decal), "--checkpoint", str(small_ckpt), "--ground-truth", str(truth),
                  "--out", str(tmp_path / "r.html"), "--frames", "1", "--calibrate-frames", "1"]) == 0
     assert (tmp_path / "r.html").read_text().count("data:image/jpeg;base64,") == 3
+
+
+def test_cli_checkpoint_for_other_channel_count(sim_rig, small_ckpt, tmp_path, capsys):
+    from robustcalib.cli import main
+
+    ckpt = torch.load(small_ckpt, weights_only=True)
+    stem = next(k for k, v in ckpt["model"]["posenet"].items() if v.ndim == 4 and v.shape[1] == 7)
+    ckpt["model"]["posenet"][stem] = ckpt["model"]["posenet"][stem][:, :4].clone()   # a 4-channel network
+    bad = tmp_path / "four.pt"
+    torch.save(ckpt, bad)
+    assert main(["calibrate", "--checkpoint", str(bad), str(sim_rig[1]), "--out", str(tmp_path / "r.yaml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and str(bad) in err and "(64, 4, 7, 7)" in err
