@@ -102,7 +102,7 @@ def test_edge_alignment_gt_beats_perturbations(kitti_frames):
     assert gt > 1.5 and gt > max(worse), (gt, np.round(worse, 3))
 
 
-def _patch_features(image, uv, r=3):
+def _patch_features(image, uv, r=2):
     """Local appearance of a (2r+1)^2 patch: mean colour, chromaticity, contrast, and their quadratic terms."""
     img = image.astype(np.float32) / 255.0
     H, W = img.shape[:2]
@@ -132,8 +132,10 @@ def test_intensity_label_predictable_from_image_appearance(kitti_frames):
     data = []
     for frame in frames:
         ok, uv, _ = _gt_projection(frame, "cam_front")
-        data.append((_patch_features(frame.image("cam_front"), uv), frame.points[ok, 3] > INTENSITY_THRESHOLD))
-    uv_te = uv
+        keep = np.random.default_rng(0).permutation(len(uv))[:6000]  # enough for ~80 weights, and quick
+        data.append((_patch_features(frame.image("cam_front"), uv[keep]),
+                     frame.points[ok, 3][keep] > INTENSITY_THRESHOLD))
+    uv_te, ok_te = uv[keep], np.nonzero(ok)[0][keep]
     (X_tr, y_tr), (X_te, y_te) = data
     w = _fit_logistic(X_tr, y_tr.astype(float))
     acc = np.mean(((X_te @ w) > 0) == y_te)
@@ -141,9 +143,8 @@ def test_intensity_label_predictable_from_image_appearance(kitti_frames):
     assert 0.1 < y_te.mean() < 0.9  # both classes are present in the image
     assert acc > majority + 0.05, (acc, majority)
     # ...but intensity is not a copy of image brightness
-    ok = _gt_projection(frames[1], "cam_front")[0]
     grey = frames[1].image("cam_front").mean(2)[uv_te[:, 1], uv_te[:, 0]]
-    assert abs(np.corrcoef(grey, frames[1].points[ok, 3])[0, 1]) < 0.6
+    assert abs(np.corrcoef(grey, frames[1].points[ok_te, 3])[0, 1]) < 0.6
 
 
 def test_scan_order_rings_and_intensity(kitti_frames):
