@@ -99,3 +99,17 @@ def test_bad_inputs():
         refine_with_consistency(nets, [frame], "cam", np.diag([2.0, 1, 1, 1]), CFG)
     with pytest.raises(RobustCalibError, match="unknown camera"):
         refine_with_consistency(nets, [frame], "nope", T_GT, CFG)
+
+
+def test_correction_stays_in_trust_region():
+    from robustcalib.geometry.transforms import invert_np, matrix_to_pose_np
+
+    frame = toy_frame(0, n_points=4000)
+    nets = exact_maps(frame, "cam", tuple(CFG["data"]["image_size"]), CFG["data"]["intensity_threshold"])
+    T_start = apply_perturbation(T_GT, [0.05, 0.0, 0.0, 0.0, 0.0, np.radians(0.5)])
+    out = refine_with_consistency(nets, [frame], "cam", T_start, CFG, steps=20, lr=1.0,
+                                  max_translation=0.004, max_rotation_deg=0.05)
+    correction = matrix_to_pose_np(out["T"] @ invert_np(T_start))
+    assert np.all(np.abs(correction[:3]) <= 0.004 + 1e-9)
+    assert np.all(np.abs(correction[3:]) <= np.radians(0.05) + 1e-9)
+    assert np.abs(correction).max() > 0  # it did move, up to the bound

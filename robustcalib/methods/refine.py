@@ -109,6 +109,7 @@ def consistency_cost(maps: dict, sample: dict, T: torch.Tensor, weights: dict, t
 
 
 def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict, steps: int = 60, lr: float = 0.3,
+                            max_translation: float | None = None, max_rotation_deg: float | None = None,
                             device: str = "cpu", seed: int = 0) -> dict:
     """Refine ``T_start`` for ``camera`` by minimising the consistency cost summed over ``frames``.
 
@@ -120,6 +121,9 @@ def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict,
         cfg: the training config (``data.image_size``, ``data.max_points``, ``data.intensity_threshold``,
             ``data.max_depth``, ``loss.intensity``, ``loss.depth``, ``loss.pyramid_levels``).
         steps: Adam iterations; lr: Adam step size in :data:`STEP_UNITS` (0.3 = 3 mm / 0.03 deg).
+        max_translation, max_rotation_deg: trust region of the correction per axis (m, deg); default the
+            config's training decalibration range (``data.max_translation``, ``data.max_rotation_deg``),
+            outside which the dense nets were never trained.
 
     Returns:
         dict ``T`` ``(4, 4)`` float64 (lowest cost seen), ``losses`` (cost per step, before each update, plus
@@ -149,6 +153,9 @@ def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict,
     T0 = torch.as_tensor(T_start, dtype=torch.float64, device=device)
     x = torch.zeros(6, dtype=torch.float64, device=device, requires_grad=True)
     opt = torch.optim.Adam([x], lr=lr)
+    max_t = float(data.get("max_translation", 0.10)) if max_translation is None else max_translation
+    max_r = np.radians(float(data.get("max_rotation_deg", 1.0)) if max_rotation_deg is None else max_rotation_deg)
+    limit = torch.tensor([max_t] * 3 + [max_r] * 3, dtype=torch.float64, device=device) / units
 
     def total_cost():
         T = pose_to_matrix(x * units) @ T0
@@ -170,6 +177,8 @@ def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict,
             break
         cost.backward()
         opt.step()
+        with torch.no_grad():  # trust region: the nets were trained for decalibrations within this range
+            x.copy_(torch.maximum(torch.minimum(x, limit), -limit))
     return {"T": best[1], "losses": losses, "initial_loss": losses[0] if losses else float("nan"),
             "time_s": time.perf_counter() - start}
 
