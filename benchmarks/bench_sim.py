@@ -1,7 +1,7 @@
 """Simulator speed: one KITTI-like frame (1242x375 image + full 64-beam sweep), and training-sample throughput
 on the fly (SimulatedSource inside CalibrationDataset) versus from a disk cache written by `robustcalib simulate`.
 
-    .venv/bin/python benchmarks/bench_sim.py [--frames 5] [--samples 12] [--workers 0]
+    .venv/bin/python benchmarks/bench_sim.py [--frames 5] [--samples 24] [--workers 2]
 
 Prints medians (the CPU is shared, so medians, not means) and the ratio against the 1 s target.
 """
@@ -29,8 +29,9 @@ def _median_time(fn, n):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=5, help="frames timed per configuration")
-    ap.add_argument("--samples", type=int, default=12, help="training samples timed per data path")
-    ap.add_argument("--workers", type=int, default=0, help="DataLoader workers for the throughput test")
+    ap.add_argument("--samples", type=int, default=24, help="training samples timed per data path")
+    ap.add_argument("--workers", type=int, default=2,
+                    help="DataLoader workers for the throughput test (each runs torch with 1 thread, as in training)")
     ap.add_argument("--image-size", type=int, nargs=2, default=(128, 416), help="network input H W")
     args = ap.parse_args(argv)
 
@@ -77,10 +78,8 @@ def main(argv=None):
                 pass
             rate = n / (time.perf_counter() - t)
             print(f"samples/s {label:40s} {rate:7.2f}   ({args.workers} workers, {H}x{W})")
-        print(f"cache cost: {cache_write:.3f} s/frame to write at render_scale {scale}, "
-              f"{cache_write_full:.3f} s/frame at full resolution; "
-              f"one epoch from cache pays it back after {cache_write * 1:.1f} s / frame of rendering saved")
-
+        print(f"cache cost (render + write, once): {cache_write:.3f} s/frame at render_scale {scale}, "
+              f"{cache_write_full:.3f} s/frame at full resolution")
 
 if __name__ == "__main__":
     main()
