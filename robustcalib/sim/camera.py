@@ -33,24 +33,34 @@ def camera_rays(camera: Camera, iterations: int = 20) -> np.ndarray:
     target = torch.from_numpy(np.stack([x_d, y_d], 1))[None]
     xy = target.clone()
     if camera.distortion.size:
-        dist = torch.from_numpy(camera.distortion)[None]
-        h = 1e-6
-        for _ in range(iterations):  # Newton on distort(xy) = target, Jacobian by central differences
-            f = distort_normalized(xy, dist)[0] - target
-            if f.abs().max() < 1e-11:  # ~1e-8 px
-                break
-            ex, ey = torch.tensor([h, 0.0], dtype=xy.dtype), torch.tensor([0.0, h], dtype=xy.dtype)
-            jx = (distort_normalized(xy + ex, dist)[0] - distort_normalized(xy - ex, dist)[0]) / (2 * h)
-            jy = (distort_normalized(xy + ey, dist)[0] - distort_normalized(xy - ey, dist)[0]) / (2 * h)
-            a, b, c, d = jx[..., 0], jy[..., 0], jx[..., 1], jy[..., 1]
-            det = a * d - b * c
-            step = torch.stack([(d * f[..., 0] - b * f[..., 1]) / det, (a * f[..., 1] - c * f[..., 0]) / det], -1)
-            xy = xy - step
-        back, monotonic = distort_normalized(xy, dist)
-        bad = ~monotonic[0] | ((back - target).abs().amax(-1)[0] > 1e-9) | ~torch.isfinite(xy[0]).all(-1)
-        xy[0, bad] = float("nan")  # beyond the distortion model's range: this pixel sees nothing
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # many tiny element-wise ops: extra threads only contend on a shared CPU
+        try:
+            xy = _undistort(xy, target, torch.from_numpy(camera.distortion)[None], iterations)
+        finally:
+            torch.set_num_threads(threads)
     xy = xy[0].numpy()
     return np.column_stack([xy, np.ones(len(xy))])
+
+
+def _undistort(xy, target, dist, iterations):
+    """Newton on ``distort(xy) = target`` ``(1, N, 2)``; NaN where no solution within the monotonic range."""
+    h = 1e-6
+    for _ in range(iterations):  # Newton on distort(xy) = target, Jacobian by central differences
+        f = distort_normalized(xy, dist)[0] - target
+        if f.abs().max() < 1e-11:  # ~1e-8 px
+            break
+        ex, ey = torch.tensor([h, 0.0], dtype=xy.dtype), torch.tensor([0.0, h], dtype=xy.dtype)
+        jx = (distort_normalized(xy + ex, dist)[0] - distort_normalized(xy - ex, dist)[0]) / (2 * h)
+        jy = (distort_normalized(xy + ey, dist)[0] - distort_normalized(xy - ey, dist)[0]) / (2 * h)
+        a, b, c, d = jx[..., 0], jy[..., 0], jx[..., 1], jy[..., 1]
+        det = a * d - b * c
+        step = torch.stack([(d * f[..., 0] - b * f[..., 1]) / det, (a * f[..., 1] - c * f[..., 0]) / det], -1)
+        xy = xy - step
+    back, monotonic = distort_normalized(xy, dist)
+    bad = ~monotonic[0] | ((back - target).abs().amax(-1)[0] > 1e-9) | ~torch.isfinite(xy[0]).all(-1)
+    xy[0, bad] = float("nan")  # beyond the distortion model's range: this pixel sees nothing
+    return xy
 
 
 def sky_colour(directions_world: np.ndarray, light: dict) -> np.ndarray:
