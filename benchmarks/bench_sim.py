@@ -26,6 +26,42 @@ def _median_time(fn, n):
     return statistics.median(times), times
 
 
+def _bench_raycast():
+    """Embree against a numpy slab test (the analytic-primitive alternative) on the same rays."""
+    from robustcalib.sim.raycast import RayCaster
+    from robustcalib.sim.scene import generate_scene
+
+    scene = generate_scene(0)
+    t = time.perf_counter()
+    caster = RayCaster(scene.tris)
+    build = time.perf_counter() - t
+    rng = np.random.default_rng(0)
+    n = 1242 * 375
+    d = np.column_stack([np.ones(n), rng.uniform(-0.9, 0.9, n), rng.uniform(-0.3, 0.25, n)]).astype(np.float32)
+    o = np.array([0.0, -1.7, 1.65], np.float32)
+    med, _ = _median_time(lambda i: caster.intersect(o, d), 3)
+    print(f"embree: BVH of {len(scene.tris)} triangles {build:.3f} s; {n} closest-hit rays {med:.3f} s (median)")
+    # numpy slab test against axis-aligned boxes (no BVH): time 20 boxes, extrapolate to the scene's boxes
+    boxes = 20
+    lo = rng.uniform([5, -10, 0], [100, 10, 2], (boxes, 3)).astype(np.float32)
+    hi = lo + rng.uniform(0.5, 5, (boxes, 3)).astype(np.float32)
+    inv = 1.0 / d
+
+    def slab(_):
+        best = np.full(n, np.inf, np.float32)
+        for b in range(boxes):
+            t0, t1 = (lo[b] - o) * inv, (hi[b] - o) * inv
+            near = np.minimum(t0, t1).max(1)
+            far = np.maximum(t0, t1).min(1)
+            hit = (near <= far) & (far > 0)
+            np.minimum(best, np.where(hit, near, np.inf), out=best)
+        return best
+    med_slab, _ = _median_time(slab, 3)
+    n_boxes = len(scene.tris) // 12
+    print(f"numpy slab test: {boxes} boxes {med_slab:.3f} s -> ~{med_slab * n_boxes / boxes:.0f} s for the scene's "
+          f"~{n_boxes} boxes (x{med_slab * n_boxes / boxes / med:.0f} Embree), before any shading")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=5, help="frames timed per configuration")
@@ -40,6 +76,7 @@ def main(argv=None):
     from robustcalib.sim.source import SimulatedSource
 
     print(f"torch threads: {torch.get_num_threads()}")
+    _bench_raycast()
     # --- one KITTI-like frame ------------------------------------------------------------------------
     results = {}
     for label, kwargs in [("full frame 1242x375 + 64-beam sweep, shadows", {}),
