@@ -155,12 +155,23 @@ def test_cli_reports_config_errors(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_tiny_model_learns_a_handful_of_frames(tmp_path):
-    """Losses fall and the validation pose error falls below the initial one (same frames: overfitting)."""
+def test_tiny_model_overfits_a_handful_of_frames(tmp_path):
+    """Pure consistency learning on 4 frames with fixed decalibrations: the losses fall and the pose error on
+    those samples falls below the initial one."""
     src = ToyPlanes(3, 4, 800)
-    cfg = cfg_with("train.batch_size=4", "train.iterations=40", "train.val_every=40", "train.lr=0.02",
-                   "model.posenet.dropout=0.0", "train.scheduler=constant", "train.image_every=0")
-    result = train(cfg, tmp_path / "fit", train_source=src, val_source=src)
-    tb = result["trainer"]
-    v = result["val"]
-    assert v["corrected"]["t_mean_cm"] < v["initial"]["t_mean_cm"]
+    cfg = cfg_with("train.batch_size=4", f"train.iterations={OVERFIT_STEPS}", f"train.val_every={OVERFIT_STEPS}",
+                   "train.lr=0.02", "train.scheduler=constant", "train.image_every=0", "train.log_every=1",
+                   "model.posenet.dropout=0.0", "model.dense.input_channels=rgb", "loss.pred_branch_start=10")
+    trainer = Trainer(cfg, tmp_path / "fit", train_source=src, val_source=src)
+    trainer.train_set.perturbations = trainer.val_set.perturbations  # the same 4 samples every step
+    result = trainer.run()
+    losses = [h[1]["loss_depth_gt"] + h[1]["loss_intensity_gt"] for h in trainer.loss_history]
+    assert sum(losses[-5:]) < 0.7 * sum(losses[:5]), losses
+    v0, v = result["val"]["initial"], result["val"]["corrected"]
+    # rotation and the image-plane translations (x, y) must improve; the forward translation z barely moves the
+    # projections, so pure consistency leaves it weakly constrained (see docs/training.md)
+    assert v["r_mean_deg"] < 0.8 * v0["r_mean_deg"], (v0, v)
+    assert v["t_x_cm"] + v["t_y_cm"] < v0["t_x_cm"] + v0["t_y_cm"], (v0, v)
+
+
+OVERFIT_STEPS = 60
