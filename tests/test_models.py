@@ -24,6 +24,15 @@ def cfg():
     return load_config(None, TINY)
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """A busy 2-core machine runs these small nets fastest on one thread."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
 def random_T(n, seed=0):
     g = torch.Generator().manual_seed(seed)
     pose = torch.cat([torch.rand(n, 3, generator=g) - 0.5, 0.2 * (torch.rand(n, 3, generator=g) - 0.5)], dim=1)
