@@ -159,9 +159,10 @@ def markdown(results: dict, label: str, args) -> str:
              "|---|---|---|---|---|---|---|---|---|"]
     for set_name, rows in results.items():
         for m, s in rows.items():
+            seconds = "-" if m == "initial" else f"{s['time_s_median']:.2f}"
             lines.append(f"| {set_name} | {m} | {s['n']} | {s['t_mean_cm']:.2f} | {s['r_mean_deg']:.3f} | "
                          f"{s['t_median_cm']:.2f} | {s['r_median_deg']:.3f} | {s['success_2cm_0.2deg']:.2f} | "
-                         f"{s['time_s_median']:.2f} |")
+                         f"{seconds} |")
     for set_name, rows in results.items():
         lines += ["", f"**{set_name}** (paper-style per-axis errors)", "", format_table(rows)]
     return "\n".join(lines) + "\n"
