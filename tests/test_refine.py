@@ -113,3 +113,34 @@ def test_correction_stays_in_trust_region():
     assert np.all(np.abs(correction[:3]) <= 0.004 + 1e-9)
     assert np.all(np.abs(correction[3:]) <= np.radians(0.05) + 1e-9)
     assert np.abs(correction).max() > 0  # it did move, up to the bound
+
+
+@pytest.mark.slow
+def test_calibrate_dispatch_runs_refine_and_classical_on_two_cameras(tmp_path):
+    """``calibrate_camera(..., method=...)`` reaches both methods on a two-camera frame (one camera each)."""
+    from robustcalib.config import load_config
+    from robustcalib.data.frame import Frame
+    from robustcalib.engine.checkpoint import save_checkpoint
+    from robustcalib.evaluation.calibrate import MethodContext, calibrate_camera, load_context
+    from robustcalib.models import build_model
+
+    cfg = load_config(None, ["model.posenet.backbone=resnet18", "model.posenet.d_model=32", "model.posenet.nhead=2",
+                             "model.posenet.num_layers=1", "model.posenet.dim_feedforward=32",
+                             "model.dense.decoder_channels=[32,16,16,8,8]", "data.image_size=[64,96]",
+                             "data.max_points=2000"])
+    model = build_model(cfg)
+    states = {"posenet": model.posenet.state_dict(), "intensitynet": model.intensitynet.state_dict(),
+              "depthnet": model.depthnet.state_dict()}
+    ckpt = save_checkpoint(tmp_path / "tiny.pt", states, cfg)
+    base = toy_frame(0, width=128, height=96, n_points=3000)
+    cam = base.camera("cam")
+    second = type(cam)("cam2", cam.width, cam.height, cam.K, cam.T_cam_lidar)
+    frame = Frame(base.points, {"cam": base.images["cam"], "cam2": base.images["cam"]},
+                  {"cam": cam, "cam2": second}, name="two-camera toy").check()
+    T_init = apply_perturbation(T_GT, [0.04, -0.03, 0.02, np.radians(0.5), 0.0, -np.radians(0.4)])
+    ctx = load_context(ckpt)
+    entry = calibrate_camera([frame], "cam", "learned+refine", ctx, T_init=T_init)
+    assert entry["status"] == "ok" and entry["method"] == "learned+refine" and entry["frames_used"] == 1
+    entry = calibrate_camera([frame], "cam2", "classical", MethodContext(), T_init=T_init)
+    after = calibration_errors(np.asarray(entry["T_cam_lidar"]), T_GT)
+    assert after["geodesic_deg"][0] < 0.5 * calibration_errors(T_init, T_GT)["geodesic_deg"][0]
