@@ -52,12 +52,14 @@ DEFAULTS = {
         "posenet": {
             "backbone": "resnet50", "pretrained": None, "d_model": 256, "nhead": 8, "num_queries": 16,
             "num_layers": 3, "dim_feedforward": 1024, "dropout": 0.1,
+            "encoder_stages": 4,         # ResNet layers kept (3: stride 16, for small CPU inputs)
             "translation_scale": 0.1,    # m per unit of the translation head output
             "rotation_scale": 0.0174533,  # rad per unit of the rotation head output (1 deg)
         },
         "dense": {
             "backbone": "resnet18", "pretrained": None, "decoder_channels": [256, 128, 64, 32, 16],
             "input_channels": "pseudo_image",  # pseudo_image (paper) | rgb
+            "encoder_stages": 4,         # decoder_channels then needs encoder_stages + 1 widths
         },
     },
     "loss": {
@@ -74,6 +76,7 @@ DEFAULTS = {
         "lr": 0.01, "momentum": 0.9, "weight_decay": 1e-4,
         "scheduler": "cosine",       # cosine | constant
         "warmup_iterations": 0,
+        "init_weights": None,        # fine-tuning: a checkpoint whose network weights start this run
         "grad_clip": 0.0,            # max grad norm (0: off)
         "amp": True,                 # mixed precision on CUDA (ignored on CPU)
         "max_bad_steps": 10,         # abort after this many non-finite losses in a row

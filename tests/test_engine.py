@@ -59,6 +59,32 @@ def test_resume_matches_uninterrupted(tmp_path):
     assert cfg2["train"]["iterations"] == 5
 
 
+def test_time_limit_stops_saves_and_resumes(tmp_path):
+    cfg = cfg_with("train.batch_size=2", "train.iterations=4", "train.val_every=0", "train.ckpt_every=100")
+    src = ToyPlanes(0, 4, 300)
+    part = train(cfg, tmp_path / "run", train_source=src, max_seconds=0.0)  # out of time after the first step
+    assert part["step"] == 1 and load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 1
+    rest = train(cfg, tmp_path / "run", resume=True, train_source=src, max_seconds=3600.0)
+    assert rest["step"] == 4 and load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 4
+
+
+def test_init_weights_starts_from_a_checkpoint(tmp_path):
+    from robustcalib.engine.checkpoint import export_weights
+
+    cfg = cfg_with("train.batch_size=2", "train.iterations=2", "train.val_every=0")
+    first = train(cfg, tmp_path / "a", train_source=ToyPlanes(0, 2, 300))
+    shipped = export_weights(tmp_path / "a" / "last.pt", tmp_path / "shipped.pt", variant="test")
+    ck = load_checkpoint(shipped)
+    assert "optimizer" not in ck and ck["export"]["variant"] == "test" and ck["step"] == 2
+    tuned = Trainer(cfg_with("train.batch_size=2", "train.iterations=2", f"train.init_weights={shipped}"),
+                    tmp_path / "b", train_source=ToyPlanes(0, 2, 300))
+    a, b = weights(first), tuned.model.state_dict()
+    assert tuned.step == 0 and all(torch.equal(a[k], b[k]) for k in a)
+    other = cfg_with("train.batch_size=2", "model.posenet.d_model=64", f"train.init_weights={shipped}")
+    with pytest.raises(RobustCalibError, match="shipped.pt: posenet weights do not match"):
+        Trainer(other, tmp_path / "c", train_source=ToyPlanes(0, 2, 300))
+
+
 def test_resume_errors(tmp_path):
     cfg = cfg_with("train.batch_size=2", "train.iterations=2", "train.val_every=0")
     with pytest.raises(RobustCalibError, match="no last.pt"):

@@ -139,7 +139,8 @@ def test_pose_term_and_ablation_switches():
     assert out_gt["loss"].abs() < 1e-6
     T = (pose_to_matrix(DELTA) @ T_GT).requires_grad_(True)
     out = crit({"T_pred": T}, batch)
-    assert torch.allclose(out["loss"], DELTA.abs().mean(), rtol=1e-3)
+    units = DELTA.new_tensor([0.10] * 3 + [0.0174533] * 3)  # the default pose_scale
+    assert torch.allclose(out["loss"], (DELTA / units).abs().mean(), rtol=1e-3)
     out["loss"].backward()
     assert T.grad.abs().sum() > 0
     no_app = ConsistencyCriterion({"intensity": 0.0, "depth": 1.0})({"T_pred": T_GT, "depth": depth}, batch)

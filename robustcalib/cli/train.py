@@ -11,6 +11,8 @@ def add_arguments(parser) -> None:
                         help="dotted overrides, e.g. train.lr=0.005 model.posenet.backbone=resnet18")
     parser.add_argument("--out", default=None, help="output folder (default: runs/<config name>)")
     parser.add_argument("--resume", action="store_true", help="continue exactly from OUT/last.pt")
+    parser.add_argument("--max-minutes", type=float, default=None,
+                        help="stop after this much wall-clock time, saving last.pt (continue with --resume)")
 
 
 def run(args) -> int:
@@ -19,7 +21,10 @@ def run(args) -> int:
 
     cfg = load_config(args.config, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
-    result = train(cfg, out, resume=args.resume, config_name=str(args.config))
+    if args.max_minutes is not None and args.max_minutes <= 0:
+        raise SystemExit(f"robustcalib train: --max-minutes must be > 0, got {args.max_minutes}")
+    max_seconds = None if args.max_minutes is None else 60.0 * args.max_minutes
+    result = train(cfg, out, resume=args.resume, config_name=str(args.config), max_seconds=max_seconds)
     if result.get("val") is not None:
         c = result["val"]["corrected"]
         print(f"done: {result['step']} steps; validation t_mean {c['t_mean_cm']:.3f} cm, "

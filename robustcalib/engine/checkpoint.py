@@ -84,6 +84,15 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     return ckpt
 
 
+def export_weights(src, dst, **meta) -> Path:
+    """Write the inference/refinement part of training checkpoint ``src`` to ``dst``: config, step, network
+    weights, validation metrics and ``meta`` (under ``"export"``); no optimiser, scheduler or RNG state.
+    This is how the shipped ``robustcalib/weights/*.pt`` are made (``benchmarks/train_default.py --ship``)."""
+    ckpt = load_checkpoint(src)
+    keep = {k: ckpt[k] for k in ("step", "best", "metrics") if k in ckpt}
+    return save_checkpoint(dst, ckpt["model"], ckpt["config"], export={"source": Path(src).name, **meta}, **keep)
+
+
 def load_state_checked(module: torch.nn.Module, state: dict, where, name: str) -> None:
     """``load_state_dict(strict=True)`` with a one-line error that says how the architectures differ."""
     own = module.state_dict()

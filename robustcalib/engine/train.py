@@ -154,6 +154,8 @@ class Trainer:
         self.step, self.best, self.bad_steps, self.history = 0, math.inf, 0, []
         if resume:
             self._resume(self.out_dir / "last.pt")
+        elif t["init_weights"]:
+            self._init_weights(Path(t["init_weights"]))
         self.ddp = self.model
         if self.world > 1:
             ids = [self.local_rank] if self.device.type == "cuda" else None
@@ -170,6 +172,19 @@ class Trainer:
         return save_checkpoint(self.out_dir / name, self.state_dicts(), self.cfg, self.step, self.optimizer,
                                self.scheduler, self.scaler, rng_state(), best=self.best, bad_steps=self.bad_steps,
                                metrics=metrics or {})
+
+    def _init_weights(self, path: Path) -> None:
+        """Fine-tuning: start every network the config trains from ``path`` (a fresh optimiser and schedule);
+        a network the file lacks keeps its random initialisation, with a warning."""
+        ckpt = load_checkpoint(path)
+        for n in NETS:
+            net = getattr(self.model, n)
+            if net is None:
+                continue
+            if n in ckpt["model"]:
+                load_state_checked(net, ckpt["model"][n], path, n)
+            else:
+                warnings.warn(f"{path}: holds no {n} weights; {n} starts from random weights")
 
     def _resume(self, path: Path) -> None:
         if not path.is_file():
@@ -252,9 +267,9 @@ class Trainer:
                           prefetch_factor=4 if nw > 0 else None)
 
     # ------------------------------------------------------------------ loop
-    def run(self, stop_at: int | None = None) -> dict:
-        """Train until ``train.iterations`` (or, for tests and time-boxed jobs, until step ``stop_at``, saving
-        ``last.pt`` there so that ``--resume`` continues)."""
+    def run(self, stop_at: int | None = None, max_seconds: float | None = None) -> dict:
+        """Train until ``train.iterations`` (or, for tests and time-boxed jobs, until step ``stop_at`` or until
+        ``max_seconds`` have passed, saving ``last.pt`` there so that ``--resume`` continues)."""
         cfg, t = self.cfg, self.cfg["train"]
         end = t["iterations"] if stop_at is None else min(stop_at, t["iterations"])
         if self.main:
@@ -299,6 +314,10 @@ class Trainer:
                             if score < self.best:
                                 self.best = score
                                 self.save("best.pt", val["corrected"])
+                    # every rank must agree to stop (a wall-clock limit can be reached on one rank first)
+                    out_of_time = max_seconds is not None and not D.all_true(time.time() - t0 < max_seconds, self.device)
+                    if out_of_time:
+                        end = self.step
                     if self.main and (self.step % t["ckpt_every"] == 0 or self.step in (t["iterations"], end)):
                         self.save("last.pt", last_val["corrected"] if last_val else None)
                     if self.step >= end:
@@ -323,11 +342,11 @@ class Trainer:
 
 
 def train(cfg: dict, out_dir, resume: bool = False, train_source=None, val_source=None,
-          config_name: str = "config", stop_at: int | None = None) -> dict:
+          config_name: str = "config", stop_at: int | None = None, max_seconds: float | None = None) -> dict:
     """Run (or resume) a training; returns ``{"step", "val", "history", "seconds"}`` (``val`` on rank 0)."""
     trainer = Trainer(cfg, out_dir, resume, train_source, val_source, config_name)
     try:
-        result = trainer.run(stop_at)
+        result = trainer.run(stop_at, max_seconds)
         result["trainer"] = trainer
         return result
     finally:

@@ -8,7 +8,9 @@ For every LiDAR point ``P_i`` (LiDAR frame) of a sample:
 * appearance:  ``L_I = CE(I_s^pred, I_gt) + CE(I_s^gt, I_gt)`` with ``I_gt = intensity > threshold``;
 * geometry:    ``L_D = L1(D_s^pred, D_gt) + L1(D_s^gt, D_gt)`` (metres);
 * optional direct pose term (weight 0 by default, the paper has none):
-  ``L_P = mean |pose(T_pred @ inv(T_gt))|`` over the 6-vector (m and rad).
+  ``L_P = mean |pose(T_pred @ inv(T_gt)) / pose_scale|`` over the 6-vector, in units of the decalibration
+  range (default 0.10 m and 1 deg), so that metres and radians weigh alike and ``w_P = 1`` is of the same
+  order as the consistency terms (in raw metres and radians the term is ~100x smaller and has no effect).
 
 Total: ``w_I L_I + w_D L_D + w_P L_P``.
 
@@ -31,6 +33,8 @@ Design decisions the paper leaves open (see ``docs/training.md``):
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -51,6 +55,7 @@ class ConsistencyCriterion(nn.Module):
         detach_dense_in_pred_branch: see the module docstring.
         pyramid_levels: see the module docstring.
         max_depth, min_depth: depth range of the points used (m).
+        pose_scale: ``(translation m, rotation rad)`` units of the direct pose term.
 
     ``outputs``: ``"T_pred" (B, 4, 4)``; ``"intensity_logits" (B, 2, H, W)`` and ``"depth" (B, 1, H, W)`` (m)
     when their weight is > 0. ``batch``: ``"points" (B, N, 4)``, ``"point_mask" (B, N)``, ``"K" (B, 3, 3)``,
@@ -63,7 +68,8 @@ class ConsistencyCriterion(nn.Module):
     """
 
     def __init__(self, weight_dict: dict, intensity_threshold: float = 30 / 255, detach_dense_in_pred_branch: bool = True,
-                 pyramid_levels: int = 1, max_depth: float = 80.0, min_depth: float = 0.1):
+                 pyramid_levels: int = 1, max_depth: float = 80.0, min_depth: float = 0.1,
+                 pose_scale: tuple = (0.10, 0.0174533)):
         super().__init__()
         unknown = set(weight_dict) - set(LOSS_NAMES)
         if unknown:
@@ -73,6 +79,7 @@ class ConsistencyCriterion(nn.Module):
         self.detach = bool(detach_dense_in_pred_branch)
         self.pyramid_levels = int(pyramid_levels)
         self.max_depth, self.min_depth = float(max_depth), float(min_depth)
+        self.pose_scale = (float(pose_scale[0]),) * 3 + (float(pose_scale[1]),) * 3
         #: factor on the T_pred terms; the trainer sets it to 0 during ``loss.pred_branch_start`` steps
         self.pred_branch_factor = 1.0
 
@@ -134,7 +141,8 @@ class ConsistencyCriterion(nn.Module):
                 losses.update(loss_depth=l_pred + l_gt, loss_depth_pred=l_pred, loss_depth_gt=l_gt)
         if w["pose"] > 0:
             residual = matrix_to_pose(T_pred @ invert(batch["T_gt"].to(T_pred.dtype)))
-            losses["loss_pose"] = residual.abs().mean()
+            scale = residual.new_tensor(self.pose_scale)
+            losses["loss_pose"] = (residual / scale).abs().mean()
         losses["loss"] = sum(w[k] * losses[f"loss_{k}"] for k in LOSS_NAMES if w[k] > 0)
         return losses
 
@@ -145,7 +153,9 @@ def _full(x: torch.Tensor) -> torch.Tensor:
 
 
 def build_criterion(cfg: dict) -> ConsistencyCriterion:
-    """From a full config (``loss`` section, ``data.intensity_threshold``, ``data.max_depth``)."""
-    lo = cfg["loss"]
-    return ConsistencyCriterion({k: lo[k] for k in LOSS_NAMES}, cfg["data"]["intensity_threshold"],
-                                lo["detach_dense_in_pred_branch"], lo["pyramid_levels"], cfg["data"]["max_depth"])
+    """From a full config (``loss`` section, ``data.intensity_threshold``, ``data.max_depth``; the pose term's
+    units are the training decalibration range ``data.max_translation`` / ``data.max_rotation_deg``)."""
+    lo, d = cfg["loss"], cfg["data"]
+    return ConsistencyCriterion({k: lo[k] for k in LOSS_NAMES}, d["intensity_threshold"],
+                                lo["detach_dense_in_pred_branch"], lo["pyramid_levels"], d["max_depth"],
+                                pose_scale=(d["max_translation"], math.radians(d["max_rotation_deg"])))

@@ -17,8 +17,16 @@ import torchvision
 
 from robustcalib.errors import fail
 
+def resnet10(weights=None) -> torchvision.models.ResNet:
+    """torchvision's ResNet with one BasicBlock per stage ("ResNet-10"): the CPU-sized encoder."""
+    if weights is not None:
+        raise ValueError("resnet10 has no torchvision weights; pass a local state dict as 'pretrained'")
+    return torchvision.models.ResNet(torchvision.models.resnet.BasicBlock, [1, 1, 1, 1])
+
+
 #: name -> (torchvision constructor, channels of the layer1..layer4 outputs)
 RESNETS = {
+    "resnet10": (resnet10, (64, 128, 256, 512)),
     "resnet18": (torchvision.models.resnet18, (64, 128, 256, 512)),
     "resnet34": (torchvision.models.resnet34, (64, 128, 256, 512)),
     "resnet50": (torchvision.models.resnet50, (256, 512, 1024, 2048)),
@@ -49,13 +57,21 @@ class ResNetEncoder(nn.Module):
     """A torchvision ResNet without pooling/fc, taking ``in_channels`` inputs.
 
     ``forward(x (B, C_in, H, W)) -> list`` of the feature maps at strides 2 (stem, 64 ch), 4, 8, 16, 32
-    (``layer1``..``layer4``; channel counts in :attr:`channels`).
+    (``layer1``..``layer4``; channel counts in :attr:`channels`). ``stages < 4`` keeps only the first
+    ``stages`` layers (``stages = 3``: deepest stride 16): for small CPU inputs (64 x 192) stride 32 leaves a
+    2 x 6 feature map, and ``layer4`` holds three quarters of a ResNet-18's weights.
+
+    >>> enc = ResNetEncoder("resnet10", in_channels=7, stages=3)
+    >>> [tuple(f.shape[1:]) for f in enc(torch.zeros(1, 7, 64, 192))], enc.channels
+    ([(64, 32, 96), (64, 16, 48), (128, 8, 24), (256, 4, 12)], (64, 64, 128, 256))
     """
 
-    def __init__(self, name: str = "resnet50", in_channels: int = 7, pretrained: str | None = None):
+    def __init__(self, name: str = "resnet50", in_channels: int = 7, pretrained: str | None = None, stages: int = 4):
         super().__init__()
         if name not in RESNETS:
             raise fail("model backbone", f"unknown ResNet '{name}' (known: {sorted(RESNETS)})")
+        if stages not in (1, 2, 3, 4):
+            raise fail("model backbone", f"encoder_stages must be 1, 2, 3 or 4, got {stages}")
         ctor, layer_channels = RESNETS[name]
         net = ctor(weights=None)
         if pretrained:
@@ -71,8 +87,8 @@ class ResNetEncoder(nn.Module):
         self.name, self.in_channels = name, in_channels
         self.stem = nn.Sequential(net.conv1, net.bn1, net.relu)
         self.pool = net.maxpool
-        self.layers = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4])
-        self.channels = (64,) + tuple(layer_channels)
+        self.layers = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4][:stages])
+        self.channels = (64,) + tuple(layer_channels)[:stages]
 
     def forward(self, x: torch.Tensor) -> list:
         feats = [self.stem(x)]

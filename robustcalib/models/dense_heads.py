@@ -1,7 +1,8 @@
 """IntensityNet and DepthNet (paper Sec. 3.4): ResNet-18 encoder with an N-channel stem and a
 convolutional up-sampling decoder back to the input resolution.
 
-The decoder is U-Net shaped: at each of the strides 32 -> 16 -> 8 -> 4 -> 2 -> 1 it up-samples by 2
+The decoder is U-Net shaped: at each of the strides 32 -> 16 -> 8 -> 4 -> 2 -> 1 (from 16 with
+``encoder_stages = 3``) it up-samples by 2
 (bilinear), concatenates the encoder feature of that stride (a skip) and applies two 3x3 conv-BN-ReLU.
 The paper only says "convolutional up-sampling layers"; the skips are our choice, because the consistency
 loss differentiates the maps at the LiDAR sample positions, which only helps if the maps are sharp at
@@ -47,22 +48,26 @@ class DenseNet(nn.Module):
     Args:
         out_channels: 2 (IntensityNet) or 1 (DepthNet).
         backbone: ResNet name (paper: ``resnet18``); pretrained: optional local ImageNet weights.
-        decoder_channels: widths of the 5 up-sampling stages (strides 16, 8, 4, 2, 1).
+        decoder_channels: widths of the up-sampling stages, one per encoder stage plus one (full ResNet:
+            5, at strides 16, 8, 4, 2, 1; ``encoder_stages = 3``: 4, at strides 8, 4, 2, 1).
         input_channels: ``"pseudo_image"`` (paper: all 7 channels) or ``"rgb"``.
+        encoder_stages: ResNet layers kept (see :class:`~robustcalib.models.backbone.ResNetEncoder`).
         coord_scale: see :class:`~robustcalib.models.backbone.PseudoImageNorm`.
     """
 
     def __init__(self, out_channels: int, backbone: str = "resnet18", decoder_channels=(256, 128, 64, 32, 16),
-                 input_channels: str = "pseudo_image", coord_scale: float = 10.0, pretrained: str | None = None):
+                 input_channels: str = "pseudo_image", coord_scale: float = 10.0, pretrained: str | None = None,
+                 encoder_stages: int = 4):
         super().__init__()
         decoder_channels = tuple(int(c) for c in decoder_channels)
-        if len(decoder_channels) != 5:
-            raise ValueError(f"decoder_channels needs 5 widths (strides 16, 8, 4, 2, 1), got {decoder_channels}")
+        if len(decoder_channels) != encoder_stages + 1:
+            raise ValueError(f"decoder_channels needs {encoder_stages + 1} widths for encoder_stages = "
+                             f"{encoder_stages} (one per up-sampling to stride 1), got {list(decoder_channels)}")
         self.norm = PseudoImageNorm(coord_scale, input_channels)
-        self.encoder = ResNetEncoder(backbone, self.norm.out_channels, pretrained)
-        enc = self.encoder.channels  # strides 2, 4, 8, 16, 32
-        skips = (enc[3], enc[2], enc[1], enc[0], self.norm.out_channels)
-        cin = enc[4]
+        self.encoder = ResNetEncoder(backbone, self.norm.out_channels, pretrained, encoder_stages)
+        enc = self.encoder.channels  # strides 2, 4, 8, ... (deepest last)
+        skips = tuple(enc[-2::-1]) + (self.norm.out_channels,)
+        cin = enc[-1]
         blocks = []
         for cskip, cout in zip(skips, decoder_channels):
             blocks.append(UpBlock(cin, cskip, cout))
@@ -73,8 +78,8 @@ class DenseNet(nn.Module):
     def forward_raw(self, pseudo_image: torch.Tensor) -> torch.Tensor:
         x_in = self.norm(pseudo_image)
         feats = self.encoder(x_in)
-        skips = [feats[3], feats[2], feats[1], feats[0], x_in]
-        x = feats[4]
+        skips = feats[-2::-1] + [x_in]
+        x = feats[-1]
         for block, skip in zip(self.decoder, skips):
             x = block(x, skip)
         return self.head(x)
@@ -101,7 +106,7 @@ class DepthNet(DenseNet):
         return self.depth_scale * F.softplus(self.forward_raw(pseudo_image).float())
 
 
-DENSE_KEYS = ("backbone", "decoder_channels", "input_channels", "coord_scale", "pretrained")
+DENSE_KEYS = ("backbone", "decoder_channels", "input_channels", "coord_scale", "pretrained", "encoder_stages")
 
 
 def build_intensitynet(cfg: dict) -> IntensityNet:

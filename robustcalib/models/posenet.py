@@ -52,15 +52,16 @@ class PoseNet(nn.Module):
         num_queries: ``N2``; num_layers: number of (feature self-attention + decoder) blocks.
         coord_scale: metres per unit for the camera x, y, z channels (see :class:`PseudoImageNorm`).
         translation_scale, rotation_scale: metres / radians per unit of the head outputs.
+        encoder_stages: ResNet layers kept (4 = the whole ResNet, stride 32; 3: stride 16, for small inputs).
     """
 
     def __init__(self, backbone: str = "resnet50", d_model: int = 256, nhead: int = 8, num_queries: int = 16,
                  num_layers: int = 3, dim_feedforward: int = 1024, dropout: float = 0.1,
                  coord_scale: float = 10.0, pretrained: str | None = None, translation_scale: float = 0.1,
-                 rotation_scale: float = 0.0174533):
+                 rotation_scale: float = 0.0174533, encoder_stages: int = 4):
         super().__init__()
         self.norm = PseudoImageNorm(coord_scale, "pseudo_image")
-        self.encoder = ResNetEncoder(backbone, self.norm.out_channels, pretrained)
+        self.encoder = ResNetEncoder(backbone, self.norm.out_channels, pretrained, encoder_stages)
         self.input_proj = nn.Conv2d(self.encoder.channels[-1], d_model, kernel_size=1)
         self.feature_layers = nn.ModuleList([
             nn.TransformerEncoderLayer(d_model, nhead, dim_feedforward, dropout, batch_first=True)
@@ -109,5 +110,5 @@ class PoseNet(nn.Module):
 def build_posenet(cfg: dict) -> PoseNet:
     """``cfg`` = the config's ``model.posenet`` section plus ``coord_scale`` (see ``configs/*.yaml``)."""
     keys = ("backbone", "d_model", "nhead", "num_queries", "num_layers", "dim_feedforward", "dropout",
-            "coord_scale", "pretrained", "translation_scale", "rotation_scale")
+            "coord_scale", "pretrained", "translation_scale", "rotation_scale", "encoder_stages")
     return PoseNet(**{k: cfg[k] for k in keys if k in cfg})
