@@ -54,6 +54,8 @@ def parse_args(argv=None):
     p.add_argument("--sim-rig", default="kitti", help="simulator rig: kitti | nuscenes")
     p.add_argument("--sim-scale", type=float, default=1.0, help="simulator render scale")
     p.add_argument("--real-frames", type=int, default=10, help="at most this many frames per real set (0: none)")
+    p.add_argument("--draws", type=int, default=1,
+                   help="decalibrations per (frame, camera) of a real set (each draw a new perturbation row)")
     p.add_argument("--data", default=str(SHARED), help="real data folder")
     p.add_argument("--sets", default="sim," + ",".join(REAL_SETS), help="comma-separated sets to run")
     p.add_argument("--methods", default=",".join(METHODS))
@@ -62,6 +64,7 @@ def parse_args(argv=None):
     p.add_argument("--perturbations", default=str(REPO / "benchmarks" / "perturbations"),
                    help="folder of the fixed per-set perturbation files")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--name", default="compare_methods", help="output file stem (OUT/NAME.md, OUT/NAME.json)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     return p.parse_args(argv)
 
@@ -103,7 +106,8 @@ def open_sets(args) -> dict:
             continue
         src = open_source(f"{fmt}:{path}")
         n = min(len(src), args.real_frames)
-        sets[name] = (src, [(i, c) for i in range(n) for c in src.camera_names], seed)
+        pairs = [(i, c) for _ in range(args.draws) for i in range(n) for c in src.camera_names]
+        sets[name] = (src, pairs, seed)
     return sets
 
 
@@ -113,6 +117,8 @@ def run_set(name, source, pairs, seed, methods, ctx, args) -> dict:
         PERTURBATION_ROWS, args.max_translation, args.max_rotation, seed)
     estimators = {m: method_estimator(m) for m in methods}
     T_gt, T_init, preds, times, failures = [], [], {m: [] for m in methods}, {m: [] for m in methods}, {m: 0 for m in methods}
+    if len(pairs) > PERTURBATION_ROWS:
+        raise SystemExit(f"{name}: {len(pairs)} decalibrations asked, the perturbation files hold {PERTURBATION_ROWS}")
     frame_cache = {}
     for k, (i, cam) in enumerate(pairs):
         frame = frame_cache.get(i) or source[i]
@@ -184,9 +190,9 @@ def main(argv=None) -> int:
             if rows:
                 results[name] = rows
     text = markdown(results, label, args)
-    (out_dir / "compare_methods.md").write_text(text)
-    (out_dir / "compare_methods.json").write_text(json.dumps(
-        {"model": label, "device": args.device, "max_translation_m": args.max_translation,
+    (out_dir / f"{args.name}.md").write_text(text)
+    (out_dir / f"{args.name}.json").write_text(json.dumps(
+        {"model": label, "device": args.device, "draws": args.draws, "sim_frames": args.frames, "max_translation_m": args.max_translation,
          "max_rotation_deg": args.max_rotation, "sim_seed": SIM_SEED, "results": results}, indent=2))
     print(text)
     return 0

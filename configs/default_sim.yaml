@@ -40,7 +40,7 @@ loss:
   intensity: 1.0
   depth: 0.2
   pose: 0.0
-  pred_branch_start: 300
+  pred_branch_start: 800
 train:
   iterations: 4000
   batch_size: 4

@@ -125,13 +125,15 @@ def pixels_to_grid(uv: torch.Tensor, image_size: tuple[int, int]) -> torch.Tenso
     return torch.stack([gx, gy], dim=-1).unsqueeze(2)
 
 
-def sample_at_pixels(image: torch.Tensor, uv: torch.Tensor, mode: str = "bilinear") -> torch.Tensor:
+def sample_at_pixels(image: torch.Tensor, uv: torch.Tensor, mode: str = "bilinear",
+                     padding_mode: str = "zeros") -> torch.Tensor:
     """Bilinearly sample ``image (B, C, H, W)`` at ``uv (B, N, 2)`` -> ``(B, N, C)``; differentiable in ``uv``.
 
-    Positions outside the image read zeros (``padding_mode="zeros"``); callers mask them out.
+    Positions outside the image read zeros (``padding_mode="zeros"``; callers mask them out) or the nearest
+    border pixel (``"border"``).
     """
     grid = pixels_to_grid(uv.to(image.dtype), image.shape[-2:])
-    out = F.grid_sample(image, grid, mode=mode, padding_mode="zeros", align_corners=True)
+    out = F.grid_sample(image, grid, mode=mode, padding_mode=padding_mode, align_corners=True)
     return out.squeeze(-1).transpose(1, 2)
 
 

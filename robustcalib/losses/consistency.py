@@ -17,10 +17,11 @@ Total: ``w_I L_I + w_D L_D + w_P L_P``.
 Design decisions the paper leaves open (see ``docs/training.md``):
 
 * **Which points count.** The ``T_gt`` term uses the points visible under ``T_gt`` (inside the image, in the
-  depth range): the labels exist only there. The ``T_pred`` term uses the points valid under **both**
-  projections, averaged over their number. A point pushed out of the image by ``T_pred`` would read
-  ``grid_sample``'s zero padding -- a constant with no useful gradient, and a fake "label" near the
-  border -- so it is left out of that term (neither rewarded nor punished).
+  depth range): the labels exist only there. The ``T_pred`` term uses the same points (those also in front
+  of the camera under ``T_pred``), always averaged over that fixed set; a point that ``T_pred`` pushes out
+  of the image reads the nearest border pixel (``padding_mode="border"``). Dropping such points instead
+  (our first version) biases training: the mean then falls whenever a high-loss point (a far point at the
+  top of the image, say) leaves the image, and PoseNet learned a systematic vertical offset from that.
 * **Detaching.** In the ``T_pred`` term the maps are detached by default
   (``detach_dense_in_pred_branch``): the dense nets are trained only to be right at ``T_gt``, and PoseNet is
   trained to move the samples to where the (fixed) maps agree with the labels. Without it the dense nets
@@ -90,7 +91,7 @@ class ConsistencyCriterion(nn.Module):
         for level in range(self.pyramid_levels):
             f = 2 ** level
             m = F.avg_pool2d(dense, f, f, ceil_mode=True) if f > 1 else dense
-            out.append(sample_at_pixels(m, (uv + 0.5) / f - 0.5))
+            out.append(sample_at_pixels(m, (uv + 0.5) / f - 0.5, padding_mode="border"))
         return out
 
     def forward(self, outputs: dict, batch: dict) -> dict:
@@ -108,7 +109,7 @@ class ConsistencyCriterion(nn.Module):
             common = dict(K=batch["K"], distortion=batch.get("distortion"), image_size=size,
                           max_depth=self.max_depth, min_depth=self.min_depth, point_mask=batch.get("point_mask"))
             gt = project_lidar(points, batch["T_gt"], **common)
-            pred = project_lidar(points, T_pred, **common)
+            pred = project_lidar(points, T_pred, **{**common, "image_size": None})  # outside: border reads
             m_gt = gt["valid"].float()
             m_pred = (gt["valid"] & pred["valid"]).float()
             n_gt, n_pred = m_gt.sum().clamp_min(1.0), m_pred.sum().clamp_min(1.0)

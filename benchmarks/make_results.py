@@ -1,0 +1,256 @@
+"""Generate docs/RESULTS.md (and the figures block of README.md) from measurements, on this machine.
+
+    .venv/bin/python benchmarks/make_results.py            # about 25-40 minutes on a 2-core CPU
+    .venv/bin/python benchmarks/make_results.py --only speed,methods   # rerun some sections (others are reused)
+
+Every number in the output is measured by one of the scripts below, run as a subprocess; their raw outputs
+are kept in ``benchmarks/results/`` (``*.md``, ``*.json``, ``*.txt``) and RESULTS.md is assembled from them.
+
+========== ==================================================================================================
+section    what is measured (the command is printed in RESULTS.md beside its table)
+========== ==================================================================================================
+sim        shipped model, simulator held-out streets (seed 10000, never used in training), single frame
+multiframe the same model, k-frame SE(3) medians on another held-out street (seed 10001)
+real       real frames of ../shared/data (kitti_object 000007, kitti_object_reduced 000134, nuScenes 6 cams),
+           many fixed draws each, for the simulator-only model and the kitti_raw fine-tuned one
+ablation   the four variants of benchmarks/train_default.py (same budget) on the held-out streets
+speed      pseudo-image build, PoseNet forward (torch / onnxruntime), single shot vs 5x iterative
+methods    learned vs learned+refine vs classical, same perturbations, error and time per frame
+========== ==================================================================================================
+
+The trained runs (``runs/default/<variant>/best.pt``) come from ``benchmarks/train_default.py``; the shipped
+weights from its ``--ship``. Decalibration everywhere: uniform +-10 cm / +-1 deg per axis, from the fixed
+perturbation files in ``benchmarks/perturbations/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results"
+WEIGHTS = REPO / "robustcalib" / "weights"
+RUNS = REPO / "runs" / "default"
+PY = sys.executable
+VARIANT_LABELS = {"full": "full (pure consistency, the paper)", "pose_term": "+ direct pose term (loss.pose=1)",
+                  "no_appearance": "without appearance consistency (loss.intensity=0)",
+                  "no_geometric": "without geometric consistency (loss.depth=0)"}
+SIM_FRAMES, SIM_SCALE = 200, 0.3   # the training frames' render scale
+REAL_DRAWS = 50
+SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods")
+
+
+def rel(p: Path) -> str:
+    return os.path.relpath(p, REPO)
+
+
+def run(cmd: list, log: Path) -> str:
+    """Run a benchmark script; its stdout goes to ``log`` and is returned (stderr: progress, to the console)."""
+    shown = " ".join(rel(Path(c)) if str(c).startswith(str(REPO)) else str(c) for c in cmd)
+    shown = shown.replace(PY, "python")
+    print(f"$ {shown}", flush=True)
+    t0 = time.time()
+    res = subprocess.run(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
+    if res.returncode != 0:
+        raise SystemExit(f"{shown}: exit {res.returncode}")
+    log.write_text(f"$ {shown}\n# {time.time() - t0:.0f} s\n{res.stdout}")
+    return res.stdout
+
+
+def command_of(log: Path) -> tuple[str, str]:
+    """(command, seconds) recorded at the top of a log."""
+    lines = log.read_text().splitlines()
+    return lines[0][2:], lines[1][2:]
+
+
+def compare(name: str, checkpoint: Path, *args) -> None:
+    run([PY, str(REPO / "benchmarks" / "compare_methods.py"), "--checkpoint", str(checkpoint), "--out", str(RESULTS),
+         "--name", name, *map(str, args)], RESULTS / f"{name}.txt")
+
+
+def measure(section: str) -> None:
+    default = WEIGHTS / "default.pt"
+    finetuned = WEIGHTS / "kitti_raw_finetuned.pt"
+    if section == "sim":
+        compare("sim_single", default, "--sets", "sim", "--methods", "learned", "--frames", SIM_FRAMES,
+                "--sim-scale", SIM_SCALE)
+    elif section == "multiframe":
+        run([PY, str(REPO / "benchmarks" / "multiframe_aggregation.py"), "--checkpoint", str(default), "--seed", "10001",
+             "--frames", "9", "--draws", "20", "--render-scale", str(SIM_SCALE), "--perturbations",
+             str(REPO / "benchmarks" / "perturbations" / "multiframe_t0.1_r1.csv")], RESULTS / "multiframe.txt")
+    elif section == "real":
+        for name, ckpt in (("real_default", default), ("real_finetuned", finetuned)):
+            if ckpt.is_file():
+                compare(name, ckpt, "--sets", "kitti_object,kitti_object_reduced,nuscenes", "--methods", "learned",
+                        "--real-frames", 1, "--draws", REAL_DRAWS, "--frames", 0)
+    elif section == "ablation":
+        for v in VARIANT_LABELS:
+            ckpt = RUNS / v / "best.pt"
+            if not ckpt.is_file():
+                raise SystemExit(f"{ckpt}: missing; run benchmarks/train_default.py first")
+            compare(f"ablation_{v}", ckpt, "--sets", "sim", "--methods", "learned", "--frames", SIM_FRAMES // 2,
+                    "--sim-scale", SIM_SCALE)
+    elif section == "speed":
+        run([PY, str(REPO / "benchmarks" / "bench_inference.py"), "--checkpoint", str(default), "--repeats", "7"],
+            RESULTS / "speed_inference.txt")
+        run([PY, str(REPO / "benchmarks" / "bench_inference.py"), "--config", "configs/kitti_paper.yaml", "--repeats", "3"],
+            RESULTS / "speed_inference_paper.txt")
+        run([PY, str(REPO / "benchmarks" / "bench_projection.py"), "--repeats", "15"], RESULTS / "speed_projection.txt")
+    elif section == "methods":
+        compare("methods", default, "--sets", "sim,kitti_object,kitti_object_reduced,nuscenes",
+                "--methods", "learned,learned+refine,classical", "--frames", 12, "--sim-scale", 0.5,
+                "--real-frames", 1, "--draws", 4)
+
+
+def load(name: str) -> dict:
+    return json.loads((RESULTS / f"{name}.json").read_text())
+
+
+def table(rows: dict, keys=("initial", "learned")) -> list:
+    """Paper-style table + medians and success rates for the rows of one set."""
+    out = ["| extrinsic | n | t mean (cm) | X | Y | Z | r mean (deg) | roll | pitch | yaw | t median (cm) | "
+           "r median (deg) | < 1 cm & 0.1 deg | < 2 cm & 0.2 deg |", "|---" * 15 + "|"]
+    for k in keys:
+        if k not in rows:
+            continue
+        s = rows[k]
+        label = "initial" if k == "initial" else ("corrected" if k == "learned" else k)
+        out.append(f"| {label} | {s['n']} | {s['t_mean_cm']:.3f} | {s['t_x_cm']:.3f} | {s['t_y_cm']:.3f} | "
+                   f"{s['t_z_cm']:.3f} | {s['r_mean_deg']:.4f} | {s['r_roll_deg']:.4f} | {s['r_pitch_deg']:.4f} | "
+                   f"{s['r_yaw_deg']:.4f} | {s['t_median_cm']:.3f} | {s['r_median_deg']:.4f} | "
+                   f"{s['success_1cm_0.1deg']:.2f} | {s['success_2cm_0.2deg']:.2f} |")
+    return out
+
+
+def cmd_block(log: Path) -> list:
+    cmd, secs = command_of(log)
+    return ["", f"`{cmd}` ({secs})", ""]
+
+
+def model_card_facts(path: Path) -> dict:
+    from robustcalib.engine.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(path)
+    return {"step": ck["step"], "variant": ck.get("export", {}).get("variant", "?"),
+            "val": ck.get("metrics", {}), "size_mb": path.stat().st_size / 1e6}
+
+
+def assemble(total_s: float) -> tuple[str, str]:
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    lines = ["# Measured results", "",
+             f"Generated by `python benchmarks/make_results.py` on {time.strftime('%Y-%m-%d')}: {cpu}, "
+             f"{os.cpu_count()} CPU cores, no GPU, torch {torch.__version__}; this run of the script took "
+             f"{total_s / 60:.0f} min (sections reused from earlier runs are marked by their own command lines). "
+             "Raw outputs: `benchmarks/results/`. Decalibration: uniform +-10 cm / +-1 deg per axis from the fixed "
+             "files in `benchmarks/perturbations/`. The paper's KITTI figures, for scale: 0.806 cm / 0.046 deg "
+             "(LCCNet 1.292 cm / 0.173 deg).", ""]
+    readme = []
+    default = WEIGHTS / "default.pt"
+    if default.is_file():
+        f = model_card_facts(default)
+        lines += ["## The shipped model", "",
+                  f"`robustcalib/weights/default.pt` ({f['size_mb']:.1f} MB): `configs/default_sim.yaml`, variant "
+                  f"`{f['variant']}`, best validation checkpoint at step {f['step']} of the run "
+                  "`benchmarks/train_default.py` (simulator seed 0 for training, seed 1 for validation). "
+                  "See `robustcalib/weights/MODEL_CARD.md`.", ""]
+    if (RESULTS / "sim_single.json").is_file():
+        d = load("sim_single")
+        name, rows = next(iter(d["results"].items()))
+        lines += ["## 1. Simulator, held-out streets", "", f"Set: {name}, {rows['initial']['n']} frames "
+                  f"rendered at scale {SIM_SCALE} (the training frames' scale), KITTI-like camera, single frame."]
+        lines += cmd_block(RESULTS / "sim_single.txt") + table(rows)
+        i, c = rows["initial"], rows["learned"]
+        readme.append(f"* Simulator held-out streets, single frame ({c['n']} frames): mean error "
+                      f"{i['t_mean_cm']:.2f} cm / {i['r_mean_deg']:.3f} deg initial -> {c['t_mean_cm']:.2f} cm / "
+                      f"{c['r_mean_deg']:.3f} deg corrected (`{command_of(RESULTS / 'sim_single.txt')[0]}`)")
+    if (RESULTS / "multiframe.txt").is_file():
+        text = (RESULTS / "multiframe.txt").read_text().split("\n", 2)[2]
+        lines += ["", "### Multi-frame (SE(3) median of the per-frame estimates)"]
+        lines += cmd_block(RESULTS / "multiframe.txt") + [text.strip(), ""]
+    real = [(n, lab) for n, lab in (("real_default", "simulator-only model (`default.pt`)"),
+                                     ("real_finetuned", "fine-tuned on the 39 kitti_raw frames "
+                                                        "(`kitti_raw_finetuned.pt`)")) if (RESULTS / f"{n}.json").is_file()]
+    if real:
+        lines += ["", "## 2. Real frames", "",
+                  f"Each (frame, camera) pair perturbed {REAL_DRAWS} times from the set's fixed file. `kitti_object` "
+                  "000007 shares the 2011_09_26 extrinsic (and drive date) of the kitti_raw frames used for "
+                  "fine-tuning; `kitti_object_reduced` 000134 has the 2011_09_30 extrinsic; nuScenes: the 6 cameras "
+                  "of one keyframe."]
+        for n, lab in real:
+            d = load(n)
+            lines += ["", f"### {lab}"] + cmd_block(RESULTS / f"{n}.txt")
+            for set_name, rows in d["results"].items():
+                lines += [f"**{set_name}**", ""] + table(rows) + [""]
+                i, c = rows["initial"], rows["learned"]
+                readme.append(f"* {set_name}, {lab.split(' (')[0]}: {i['t_mean_cm']:.2f} cm / {i['r_mean_deg']:.3f} deg "
+                              f"-> {c['t_mean_cm']:.2f} cm / {c['r_mean_deg']:.3f} deg ({c['n']} draws)")
+    abl = [v for v in VARIANT_LABELS if (RESULTS / f"ablation_{v}.json").is_file()]
+    if abl:
+        lines += ["", "## 3. Ablations (same data, steps and seeds; `benchmarks/train_default.py`)", "",
+                  "Each variant's best validation checkpoint on the held-out streets (seed 10000, "
+                  f"{SIM_FRAMES // 2} frames).", "",
+                  "| variant | steps | t mean (cm) | r mean (deg) | t median (cm) | r median (deg) | < 2 cm & 0.2 deg |",
+                  "|---|---|---|---|---|---|---|"]
+        from robustcalib.engine.checkpoint import load_checkpoint
+
+        first = None
+        for v in abl:
+            rows = next(iter(load(f"ablation_{v}")["results"].values()))
+            first = first or rows["initial"]
+            s = rows["learned"]
+            step = load_checkpoint(RUNS / v / "best.pt")["step"] if (RUNS / v / "best.pt").is_file() else "?"
+            lines.append(f"| {VARIANT_LABELS[v]} | {step} | {s['t_mean_cm']:.3f} | {s['r_mean_deg']:.4f} | "
+                         f"{s['t_median_cm']:.3f} | {s['r_median_deg']:.4f} | {s['success_2cm_0.2deg']:.2f} |")
+        lines.append(f"| initial extrinsic | - | {first['t_mean_cm']:.3f} | {first['r_mean_deg']:.4f} | "
+                     f"{first['t_median_cm']:.3f} | {first['r_median_deg']:.4f} | {first['success_2cm_0.2deg']:.2f} |")
+        lines += cmd_block(RESULTS / f"ablation_{abl[0]}.txt")[:-1] + ["(and likewise for each variant)", ""]
+    speed = [p for p in ("speed_inference", "speed_inference_paper", "speed_projection") if (RESULTS / f"{p}.txt").is_file()]
+    if speed:
+        lines += ["", "## 4. Speed on this CPU (medians)", ""]
+        for p in speed:
+            text = (RESULTS / f"{p}.txt").read_text().split("\n", 2)[2]
+            lines += cmd_block(RESULTS / f"{p}.txt") + ["```", text.strip(), "```"]
+            for line in text.splitlines():
+                if re.match(r"(single shot|PoseNet forward, torch|ratio torch|ratio ours)", line):
+                    readme.append(f"* {' '.join(line.split())} (`{command_of(RESULTS / f'{p}.txt')[0]}`)")
+    if (RESULTS / "methods.md").is_file():
+        lines += ["", "## 5. learned vs learned+refine vs classical"] + cmd_block(RESULTS / "methods.txt")
+        lines += [(RESULTS / "methods.md").read_text().split("\n", 1)[1].strip(), ""]
+    return "\n".join(lines) + "\n", "\n".join(readme)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", default=",".join(SECTIONS), help=f"sections to (re)measure: {','.join(SECTIONS)}")
+    ap.add_argument("--assemble-only", action="store_true", help="rebuild RESULTS.md from the saved outputs")
+    args = ap.parse_args()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    if not args.assemble_only:
+        if not (WEIGHTS / "default.pt").is_file():
+            raise SystemExit(f"{WEIGHTS / 'default.pt'}: missing; run benchmarks/train_default.py --ship first")
+        for section in args.only.split(","):
+            if section not in SECTIONS:
+                raise SystemExit(f"unknown section '{section}' (known: {', '.join(SECTIONS)})")
+            measure(section)
+    text, readme_block = assemble(time.time() - t0)
+    (REPO / "docs" / "RESULTS.md").write_text(text)
+    readme = (REPO / "README.md").read_text()
+    new = re.sub(r"<!-- results:begin -->.*<!-- results:end -->",
+                 lambda _: f"<!-- results:begin -->\n{readme_block}\n<!-- results:end -->", readme, flags=re.S)
+    (REPO / "README.md").write_text(new)
+    print(f"wrote docs/RESULTS.md and the README figures in {(time.time() - t0) / 60:.1f} min")
+
+
+if __name__ == "__main__":
+    main()
