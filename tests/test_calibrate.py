@@ -241,3 +241,46 @@ def test_cli_checkpoint_for_other_channel_count(sim_rig, small_ckpt, tmp_path, c
     assert main(["calibrate", "--checkpoint", str(bad), str(sim_rig[1]), "--out", str(tmp_path / "r.yaml")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and str(bad) in err and "(64, 4, 7, 7)" in err
+
+
+# ----------------------------------------------------------------------------- demo
+def test_demo_end_to_end_on_the_simulator(small_ckpt, tmp_path, capsys):
+    from robustcalib.cli import main
+
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--checkpoint", str(small_ckpt), "--frames", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "decalibrating cam_front" in text and "calibrating" in text
+    result = read_result(out / "result.yaml")["cameras"]["cam_front"]
+    assert result["frames_used"] == 2 and "error" in result
+    # the decalibration drawn by the demo is within +-10 cm / +-1 deg per axis
+    initial = result["error"]["initial"]
+    assert max(abs(x) for x in initial["translation_cm"]) <= 10.0 + 1e-6 and initial["translation_norm_cm"] > 0
+    assert max(abs(x) for x in initial["rotation_deg"]) <= 1.02 and initial["rotation_angle_deg"] > 0
+    assert (out / "report.html").is_file() and (out / "truth" / "rig.yaml").is_file()
+
+
+def test_demo_on_a_given_rig_and_bad_rig(sim_rig, small_ckpt, tmp_path, capsys):
+    from robustcalib.cli import main
+
+    truth, _ = sim_rig
+    out = tmp_path / "demo_rig"
+    assert main(["demo", "--rig", str(truth), "--out", str(out), "--checkpoint", str(small_ckpt), "--frames", "1"]) == 0
+    assert read_result(out / "result.yaml")["cameras"]["cam_front"]["frames_used"] == 1
+    capsys.readouterr()
+    assert main(["demo", "--rig", str(tmp_path / "missing.yaml"), "--out", str(out), "--checkpoint", str(small_ckpt)]) != 0
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "missing.yaml" in err
+
+
+def test_shipped_default_model():
+    """The checkpoint in the repository loads as PoseNet + both dense nets and stays within 20 MB."""
+    from robustcalib.engine.checkpoint import load_dense_nets, load_posenet
+    from robustcalib.evaluation.calibrate import DEFAULT_CHECKPOINT
+
+    if not DEFAULT_CHECKPOINT.is_file():
+        pytest.skip(f"{DEFAULT_CHECKPOINT} is not in this checkout")
+    assert DEFAULT_CHECKPOINT.stat().st_size <= 20e6
+    net, cfg = load_posenet(DEFAULT_CHECKPOINT)
+    dense, _ = load_dense_nets(DEFAULT_CHECKPOINT)
+    assert set(dense) == {"intensitynet", "depthnet"} and cfg["data"]["image_size"] == [64, 192]
