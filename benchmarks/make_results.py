@@ -45,6 +45,11 @@ VARIANT_LABELS = {"full": "full (pure consistency, the paper)", "pose_term": "+ 
                   "no_geometric": "without geometric consistency (loss.depth=0)"}
 SIM_FRAMES, SIM_SCALE = 200, 0.3   # the training frames' render scale
 REAL_DRAWS = 50
+MF_FRAMES, MF_DRAWS = 9, 20
+METHOD_FRAMES, METHOD_DRAWS = 12, 4
+REPEATS = 7
+QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHOD_FRAMES": 2, "METHOD_DRAWS": 1,
+         "REPEATS": 1}  # --quick: a smoke run of the whole script (minutes)
 SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods")
 
 
@@ -84,7 +89,7 @@ def measure(section: str) -> None:
                 "--sim-scale", SIM_SCALE)
     elif section == "multiframe":
         run([PY, str(REPO / "benchmarks" / "multiframe_aggregation.py"), "--checkpoint", str(default), "--seed", "10001",
-             "--frames", "9", "--draws", "20", "--render-scale", str(SIM_SCALE), "--perturbations",
+             "--frames", str(MF_FRAMES), "--draws", str(MF_DRAWS), "--render-scale", str(SIM_SCALE), "--perturbations",
              str(REPO / "benchmarks" / "perturbations" / "multiframe_t0.1_r1.csv")], RESULTS / "multiframe.txt")
     elif section == "real":
         for name, ckpt in (("real_default", default), ("real_finetuned", finetuned)):
@@ -99,15 +104,15 @@ def measure(section: str) -> None:
             compare(f"ablation_{v}", ckpt, "--sets", "sim", "--methods", "learned", "--frames", SIM_FRAMES // 2,
                     "--sim-scale", SIM_SCALE)
     elif section == "speed":
-        run([PY, str(REPO / "benchmarks" / "bench_inference.py"), "--checkpoint", str(default), "--repeats", "7"],
+        run([PY, str(REPO / "benchmarks" / "bench_inference.py"), "--checkpoint", str(default), "--repeats", str(REPEATS)],
             RESULTS / "speed_inference.txt")
-        run([PY, str(REPO / "benchmarks" / "bench_inference.py"), "--config", "configs/kitti_paper.yaml", "--repeats", "3"],
+        run([PY, str(REPO / "benchmarks" / "bench_inference.py"), "--config", "configs/kitti_paper.yaml", "--repeats", str(max(1, REPEATS // 2))],
             RESULTS / "speed_inference_paper.txt")
-        run([PY, str(REPO / "benchmarks" / "bench_projection.py"), "--repeats", "15"], RESULTS / "speed_projection.txt")
+        run([PY, str(REPO / "benchmarks" / "bench_projection.py"), "--repeats", str(2 * REPEATS + 1)], RESULTS / "speed_projection.txt")
     elif section == "methods":
         compare("methods", default, "--sets", "sim,kitti_object,kitti_object_reduced,nuscenes",
-                "--methods", "learned,learned+refine,classical", "--frames", 12, "--sim-scale", 0.5,
-                "--real-frames", 1, "--draws", 4)
+                "--methods", "learned,learned+refine,classical", "--frames", METHOD_FRAMES, "--sim-scale", 0.5,
+                "--real-frames", 1, "--draws", METHOD_DRAWS)
 
 
 def load(name: str) -> dict:
@@ -117,7 +122,7 @@ def load(name: str) -> dict:
 def table(rows: dict, keys=("initial", "learned")) -> list:
     """Paper-style table + medians and success rates for the rows of one set."""
     out = ["| extrinsic | n | t mean (cm) | X | Y | Z | r mean (deg) | roll | pitch | yaw | t median (cm) | "
-           "r median (deg) | < 1 cm & 0.1 deg | < 2 cm & 0.2 deg |", "|---" * 15 + "|"]
+           "r median (deg) | < 1 cm & 0.1 deg | < 2 cm & 0.2 deg |", "|---" * 14 + "|"]
     for k in keys:
         if k not in rows:
             continue
@@ -160,7 +165,7 @@ def assemble(total_s: float) -> tuple[str, str]:
         f = model_card_facts(default)
         lines += ["## The shipped model", "",
                   f"`robustcalib/weights/default.pt` ({f['size_mb']:.1f} MB): `configs/default_sim.yaml`, variant "
-                  f"`{f['variant']}`, best validation checkpoint at step {f['step']} of the run "
+                  f"`{f['variant']}`, checkpoint at step {f['step']} of the run "
                   "`benchmarks/train_default.py` (simulator seed 0 for training, seed 1 for validation). "
                   "See `robustcalib/weights/MODEL_CARD.md`.", ""]
     if (RESULTS / "sim_single.json").is_file():
@@ -233,7 +238,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--only", default=",".join(SECTIONS), help=f"sections to (re)measure: {','.join(SECTIONS)}")
     ap.add_argument("--assemble-only", action="store_true", help="rebuild RESULTS.md from the saved outputs")
+    ap.add_argument("--quick", action="store_true", help="tiny counts, outputs under benchmarks/results/quick "
+                                                          "(checks the script; the numbers mean nothing)")
     args = ap.parse_args()
+    if args.quick:
+        global RESULTS
+        globals().update(QUICK)
+        RESULTS = RESULTS / "quick"
     RESULTS.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     if not args.assemble_only:
@@ -244,6 +255,10 @@ def main() -> None:
                 raise SystemExit(f"unknown section '{section}' (known: {', '.join(SECTIONS)})")
             measure(section)
     text, readme_block = assemble(time.time() - t0)
+    if args.quick:
+        (RESULTS / "RESULTS.md").write_text(text)
+        print(f"quick run: wrote {rel(RESULTS / 'RESULTS.md')} (docs and README untouched)\n{readme_block}")
+        return
     (REPO / "docs" / "RESULTS.md").write_text(text)
     readme = (REPO / "README.md").read_text()
     new = re.sub(r"<!-- results:begin -->.*<!-- results:end -->",

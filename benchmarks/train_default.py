@@ -18,7 +18,8 @@
    ============== ===================================================
 
 3. ``--finetune-kitti`` fine-tunes the shipped model on the 39 real ``kitti_raw`` frames of ``../shared/data``
-   (converted once to the rig format; every frame perturbed afresh each epoch) into ``runs/default/kitti_ft``.
+   (converted once to the rig format; every frame perturbed afresh each epoch) into ``runs/default/kitti_ft``;
+   its last step is shipped.
 4. ``--ship`` copies the better of ``full`` / ``pose_term`` (validation score on the seed-1 frames, never on
    the evaluation seeds) to ``robustcalib/weights/default.pt`` without optimiser state, and the fine-tuned one
    (when present) to ``robustcalib/weights/kitti_raw_finetuned.pt``.
@@ -47,7 +48,9 @@ VARIANTS = {
     "no_geometric": ["loss.depth=0"],
 }
 #: fine-tuning: the 39 kitti_raw frames, a short schedule at a lower rate, from the shipped weights
-FINETUNE = ["data.train.path=runs/data/kitti_raw/rig.yaml", "data.val.path=runs/data/sim_val/rig.yaml",
+#: (validated on the same frames with fixed perturbations, for monitoring only: the last step is shipped, no
+#: checkpoint is selected on any frame used for evaluation)
+FINETUNE = ["data.train.path=runs/data/kitti_raw/rig.yaml", "data.val.path=runs/data/kitti_raw/rig.yaml",
             "train.iterations=600", "train.lr=0.002", "train.warmup_iterations=0", "loss.pred_branch_start=0",
             "train.val_every=100", "data.intensity_threshold=0.12"]
 
@@ -112,11 +115,49 @@ def ship() -> None:
           + ", ".join(f"{n} {s:.3f}" for n, s in scores.items()) + f" -> shipping '{best}'")
     WEIGHTS.mkdir(exist_ok=True)
     export_weights(RUNS / best / "best.pt", WEIGHTS / "default.pt", variant=best)
-    ft = RUNS / "kitti_ft" / "best.pt"
+    ft = RUNS / "kitti_ft" / "last.pt"
     if ft.is_file():
         export_weights(ft, WEIGHTS / "kitti_raw_finetuned.pt", variant="kitti_ft")
     for f in sorted(WEIGHTS.glob("*.pt")):
         print(f"{f.relative_to(REPO)}: {f.stat().st_size / 1e6:.1f} MB")
+    write_model_card(scores)
+
+
+def write_model_card(scores: dict) -> None:
+    """robustcalib/weights/MODEL_CARD.md from the shipped files (nothing typed by hand)."""
+    from robustcalib.engine.checkpoint import load_checkpoint
+
+    lines = ["# Shipped checkpoints", "",
+             "Written by `python benchmarks/train_default.py --ship`; the measured test errors are in "
+             "[docs/RESULTS.md](../../docs/RESULTS.md) (`benchmarks/make_results.py`).", ""]
+    for f in sorted(WEIGHTS.glob("*.pt")):
+        ck = load_checkpoint(f)
+        cfg, m = ck["config"], ck.get("metrics", {})
+        pn, d, lo, t = cfg["model"]["posenet"], cfg["data"], cfg["loss"], cfg["train"]
+        n_params = sum(v.numel() for net in ck["model"].values() for v in net.values() if v.is_floating_point())
+        lines += [f"## `{f.name}` ({f.stat().st_size / 1e6:.1f} MB, {n_params / 1e6:.2f} M values)", "",
+                  f"* variant: `{ck.get('export', {}).get('variant', '?')}`; nets: {', '.join(ck['model'])}",
+                  f"* data: train `{d['train'].get('path', d['train'])}`, validation `{d['val'].get('path', d['val'])}`; "
+                  f"decalibration +-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input "
+                  f"{d['image_size'][0]}x{d['image_size'][1]}; {d['max_points']} points per sample",
+                  f"* model: PoseNet {pn['backbone']} ({pn['encoder_stages']} stages), transformer d_model "
+                  f"{pn['d_model']}, {pn['num_layers']} blocks, {pn['num_queries']} queries; dense nets "
+                  f"{cfg['model']['dense']['backbone']} on `{cfg['model']['dense']['input_channels']}`",
+                  f"* losses: intensity {lo['intensity']:g}, depth {lo['depth']:g}, pose {lo['pose']:g}; T_pred term from "
+                  f"step {lo['pred_branch_start']}",
+                  f"* training: SGD lr {t['lr']:g} momentum {t['momentum']:g}, {t['scheduler']}, batch {t['batch_size']}, "
+                  f"{t['iterations']} iterations; this file is the {ck.get('export', {}).get('source', '?')} checkpoint, "
+                  f"step {ck['step']}"
+                  + (f" (init from `{Path(t['init_weights']).name}`)" if t.get("init_weights") else ""),
+                  ]
+        if m:
+            lines.append(f"* validation at that step ({m.get('n', '?')} samples): t mean {m['t_mean_cm']:.3f} cm, "
+                         f"r mean {m['r_mean_deg']:.4f} deg")
+        lines.append("")
+    if scores:
+        lines += ["Choice of the default: the lower validation score (corrected / initial error, mean of translation "
+                  "and rotation) of " + ", ".join(f"`{n}` {v:.3f}" for n, v in scores.items()) + ".", ""]
+    (WEIGHTS / "MODEL_CARD.md").write_text("\n".join(lines))
 
 
 def main() -> None:
