@@ -20,8 +20,8 @@ Design decisions the paper leaves open (see ``docs/training.md``):
   depth range): the labels exist only there. The ``T_pred`` term uses the same points (those also in front
   of the camera under ``T_pred``), always averaged over that fixed set; a point that ``T_pred`` pushes out
   of the image reads the nearest border pixel (``padding_mode="border"``). Dropping such points instead
-  (our first version) biases training: the mean then falls whenever a high-loss point (a far point at the
-  top of the image, say) leaves the image, and PoseNet learned a systematic vertical offset from that.
+  (our first version) rewards pushing high-loss points (far points near the top of the image, say) out of
+  the image, a pull that has nothing to do with T_gt.
 * **Detaching.** In the ``T_pred`` term the maps are detached by default
   (``detach_dense_in_pred_branch``): the dense nets are trained only to be right at ``T_gt``, and PoseNet is
   trained to move the samples to where the (fixed) maps agree with the labels. Without it the dense nets
