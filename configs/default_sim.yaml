@@ -41,6 +41,7 @@ loss:
   depth: 0.2
   pose: 0.0
   pred_branch_start: 800
+  outside: border               # what the shipped runs used (the default is drop: see docs/training.md)
 train:
   iterations: 4000
   batch_size: 4

@@ -68,6 +68,7 @@ DEFAULTS = {
         "pose": 0.0,                 # optional direct pose term (the paper uses none)
         "detach_dense_in_pred_branch": True,
         "pyramid_levels": 1,         # >1: also sample 2x, 4x ... average-pooled maps (wider basin)
+        "outside": "drop",           # points T_pred moves out of the image: drop | border | zeros
         "pred_branch_start": 0,      # steps during which only the T_gt terms train the dense nets
     },
     "train": {

@@ -80,9 +80,8 @@ def test_pose_gradient_is_nonzero_and_points_to_gt(weights):
     assert grad.abs().sum() > 0
     to_gt = true_correction()
     cos = -(grad * to_gt).sum() / (grad.norm() * to_gt.norm())
-    # a small step along -grad shortens the distance to the true correction (6-vector, m and rad); on one
-    # slanted plane the depth term alone is poorly conditioned (cos ~0.08, intensity ~0.22), hence the margin
-    assert cos > 0.05, f"descent direction is not toward T_gt (cos = {cos:.3f})"
+    # a small step along -grad shortens the distance to the true correction (6-vector, m and rad)
+    assert cos > 0.1, f"descent direction is not toward T_gt (cos = {cos:.3f})"
 
 
 def test_gradient_descent_on_pose_reaches_gt():
@@ -105,9 +104,25 @@ def test_loss_is_minimal_at_gt():
     assert torch.allclose(out_gt["loss_depth_pred"], out_gt["loss_depth_gt"], atol=1e-6)
 
 
-def test_points_leaving_the_image_under_T_pred_read_the_border_and_stay_counted():
+def test_points_leaving_the_image_under_T_pred_are_left_out():
     batch, logits, depth = scene(n=50)
     crit = ConsistencyCriterion({"intensity": 1.0, "depth": 0.0}, intensity_threshold=0.5)
+    # shift right by many pixels: points near the right border leave the image under T_pred
+    T_pred = pose_to_matrix(torch.tensor([[0.5, 0, 0, 0, 0, 0]], dtype=torch.float64)) @ T_GT
+    proj = project_lidar(batch["points"], T_pred, K, image_size=(H, W))
+    leaving = ~proj["valid"][0]
+    assert 0 < int(leaving.sum()) < 50
+    out = crit({"T_pred": T_pred, "intensity_logits": logits}, batch)
+    flipped = {**batch, "points": batch["points"].clone()}
+    flipped["points"][0, leaving, 3] = 0.85 - flipped["points"][0, leaving, 3]  # flip their labels
+    out2 = crit({"T_pred": T_pred, "intensity_logits": logits}, flipped)
+    assert torch.allclose(out["loss_intensity_pred"], out2["loss_intensity_pred"])  # not in the T_pred term
+    assert not torch.allclose(out["loss_intensity_gt"], out2["loss_intensity_gt"])  # still in the T_gt term
+
+
+def test_outside_border_keeps_points_leaving_the_image_and_reads_the_border():
+    batch, logits, depth = scene(n=50)
+    crit = ConsistencyCriterion({"intensity": 1.0, "depth": 0.0}, intensity_threshold=0.5, outside="border")
     # shift right by many pixels: points near the right border leave the image under T_pred
     T_pred = pose_to_matrix(torch.tensor([[0.5, 0, 0, 0, 0, 0]], dtype=torch.float64)) @ T_GT
     proj = project_lidar(batch["points"], T_pred, K, image_size=(H, W))

@@ -16,12 +16,15 @@ Total: ``w_I L_I + w_D L_D + w_P L_P``.
 
 Design decisions the paper leaves open (see ``docs/training.md``):
 
-* **Which points count.** The ``T_gt`` term uses the points visible under ``T_gt`` (inside the image, in the
-  depth range): the labels exist only there. The ``T_pred`` term uses the same points (those also in front
-  of the camera under ``T_pred``), always averaged over that fixed set; a point that ``T_pred`` pushes out
-  of the image reads the nearest border pixel (``padding_mode="border"``). Dropping such points instead
-  (our first version) rewards pushing high-loss points (far points near the top of the image, say) out of
-  the image, a pull that has nothing to do with T_gt.
+* **Which points count** (``outside``, config ``loss.outside``). The ``T_gt`` term uses the points visible
+  under ``T_gt`` (inside the image, in the depth range): the labels exist only there. For points that
+  ``T_pred`` moves out of the image there are three rules: ``"drop"`` (default) leaves them out of the
+  ``T_pred`` mean (which averages over the points valid under both projections); ``"border"`` keeps them
+  and reads the nearest border pixel; ``"zeros"`` keeps them and reads zero (logit 0, depth 0), a pull back
+  into the image. "drop" can reward pushing a high-loss point out, "border" makes leaving free, "zeros"
+  punishes it; on the overfitting test of ``tests/test_engine.py`` (4 frames, 60 steps) the rotation error
+  fell 0.444 -> 0.141 deg with "drop", 0.183 with "zeros" and only 0.379 with "border", whose vertical
+  translation error grew 4.9 -> 15.5 cm; hence the default.
 * **Detaching.** In the ``T_pred`` term the maps are detached by default
   (``detach_dense_in_pred_branch``): the dense nets are trained only to be right at ``T_gt``, and PoseNet is
   trained to move the samples to where the (fixed) maps agree with the labels. Without it the dense nets
@@ -44,6 +47,9 @@ from robustcalib.geometry.projection import project_lidar, sample_at_pixels
 from robustcalib.geometry.transforms import invert, matrix_to_pose
 
 LOSS_NAMES = ("intensity", "depth", "pose")
+#: treatment of points that T_pred moves out of the image (``loss.outside``), see the module docstring
+OUTSIDE_RULES = ("border", "zeros", "drop")
+PADDING = {"border": "border", "zeros": "zeros", "drop": "zeros"}
 
 
 class ConsistencyCriterion(nn.Module):
@@ -70,7 +76,7 @@ class ConsistencyCriterion(nn.Module):
 
     def __init__(self, weight_dict: dict, intensity_threshold: float = 30 / 255, detach_dense_in_pred_branch: bool = True,
                  pyramid_levels: int = 1, max_depth: float = 80.0, min_depth: float = 0.1,
-                 pose_scale: tuple = (0.10, 0.0174533)):
+                 pose_scale: tuple = (0.10, 0.0174533), outside: str = "drop"):
         super().__init__()
         unknown = set(weight_dict) - set(LOSS_NAMES)
         if unknown:
@@ -81,6 +87,9 @@ class ConsistencyCriterion(nn.Module):
         self.pyramid_levels = int(pyramid_levels)
         self.max_depth, self.min_depth = float(max_depth), float(min_depth)
         self.pose_scale = (float(pose_scale[0]),) * 3 + (float(pose_scale[1]),) * 3
+        if outside not in OUTSIDE_RULES:
+            raise ValueError(f"loss.outside must be one of {OUTSIDE_RULES}, got {outside!r}")
+        self.outside = outside
         #: factor on the T_pred terms; the trainer sets it to 0 during ``loss.pred_branch_start`` steps
         self.pred_branch_factor = 1.0
 
@@ -91,7 +100,7 @@ class ConsistencyCriterion(nn.Module):
         for level in range(self.pyramid_levels):
             f = 2 ** level
             m = F.avg_pool2d(dense, f, f, ceil_mode=True) if f > 1 else dense
-            out.append(sample_at_pixels(m, (uv + 0.5) / f - 0.5, padding_mode="border"))
+            out.append(sample_at_pixels(m, (uv + 0.5) / f - 0.5, padding_mode=PADDING[self.outside]))
         return out
 
     def forward(self, outputs: dict, batch: dict) -> dict:
@@ -109,7 +118,9 @@ class ConsistencyCriterion(nn.Module):
             common = dict(K=batch["K"], distortion=batch.get("distortion"), image_size=size,
                           max_depth=self.max_depth, min_depth=self.min_depth, point_mask=batch.get("point_mask"))
             gt = project_lidar(points, batch["T_gt"], **common)
-            pred = project_lidar(points, T_pred, **{**common, "image_size": None})  # outside: border reads
+            # "drop": points T_pred moves out of the image leave the T_pred mean; otherwise they stay and read
+            # the border pixel ("border") or zero ("zeros")
+            pred = project_lidar(points, T_pred, **{**common, "image_size": size if self.outside == "drop" else None})
             m_gt = gt["valid"].float()
             m_pred = (gt["valid"] & pred["valid"]).float()
             n_gt, n_pred = m_gt.sum().clamp_min(1.0), m_pred.sum().clamp_min(1.0)
@@ -159,4 +170,5 @@ def build_criterion(cfg: dict) -> ConsistencyCriterion:
     lo, d = cfg["loss"], cfg["data"]
     return ConsistencyCriterion({k: lo[k] for k in LOSS_NAMES}, d["intensity_threshold"],
                                 lo["detach_dense_in_pred_branch"], lo["pyramid_levels"], d["max_depth"],
-                                pose_scale=(d["max_translation"], math.radians(d["max_rotation_deg"])))
+                                pose_scale=(d["max_translation"], math.radians(d["max_rotation_deg"])),
+                                outside=lo["outside"])

@@ -76,12 +76,8 @@ def dense_predictions(nets: dict, sample: dict, device: str = "cpu") -> dict:
 
 
 def consistency_cost(maps: dict, sample: dict, T: torch.Tensor, weights: dict, threshold: float,
-                     pyramid_levels: int = 1, max_depth: float = 80.0, keep: torch.Tensor | None = None):
+                     pyramid_levels: int = 1, max_depth: float = 80.0):
     """The refinement objective for one sample at extrinsic ``T (4, 4)`` (see the module docstring).
-
-    ``keep (N,)`` bool fixes the point set (those in the image at the starting extrinsic): points that ``T``
-    moves out of the image then read the border pixel instead of leaving the mean, which would reward
-    pushing high-cost points out (the same rule as the training loss). Without it: the points inside at ``T``.
 
     Returns ``(cost scalar tensor, number of points used)``; ``(None, 0)`` when no point projects inside.
     """
@@ -89,8 +85,8 @@ def consistency_cost(maps: dict, sample: dict, T: torch.Tensor, weights: dict, t
     size = tuple(ref.shape[-2:])
     points = sample["points"][None].to(T.dtype)
     proj = project_lidar(points, T[None], sample["K"][None].to(T.dtype), sample["distortion"][None].to(T.dtype),
-                         None if keep is not None else size, max_depth=max_depth)
-    valid = proj["valid"][0] if keep is None else proj["valid"][0] & keep
+                         size, max_depth=max_depth)
+    valid = proj["valid"][0]
     n = int(valid.sum())
     if n == 0:
         return None, 0
@@ -103,21 +99,13 @@ def consistency_cost(maps: dict, sample: dict, T: torch.Tensor, weights: dict, t
             m = maps["intensity_logits"].to(T.dtype)
             m = F.avg_pool2d(m, f, f, ceil_mode=True) if f > 1 else m
             label = (points[0, valid, 3] > threshold).long()
-            cost = cost + weights["intensity"] * F.cross_entropy(sample_at_pixels(m, uv_l, padding_mode="border")[0], label)
+            cost = cost + weights["intensity"] * F.cross_entropy(sample_at_pixels(m, uv_l)[0], label)
         if "depth" in maps and weights.get("depth", 0) > 0:
             m = maps["depth"].to(T.dtype)
             m = F.avg_pool2d(m, f, f, ceil_mode=True) if f > 1 else m
-            residual = sample_at_pixels(m, uv_l, padding_mode="border")[0, :, 0] - proj["depth"][0, valid]
+            residual = sample_at_pixels(m, uv_l)[0, :, 0] - proj["depth"][0, valid]
             cost = cost + weights["depth"] * residual.abs().mean()
     return cost / pyramid_levels, n
-
-
-def _inside_at(maps: dict, sample: dict, T: torch.Tensor, max_depth: float) -> torch.Tensor:
-    """``(N,)`` bool: the sample's points inside the maps' image at extrinsic ``T``."""
-    size = tuple(maps.get("intensity_logits", maps.get("depth")).shape[-2:])
-    proj = project_lidar(sample["points"][None].to(T.dtype), T[None], sample["K"][None].to(T.dtype),
-                         sample["distortion"][None].to(T.dtype), size, max_depth=max_depth)
-    return proj["valid"][0]
 
 
 def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict, steps: int = 60, lr: float = 0.3,
@@ -163,7 +151,6 @@ def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict,
 
     units = torch.tensor(STEP_UNITS, dtype=torch.float64, device=device)
     T0 = torch.as_tensor(T_start, dtype=torch.float64, device=device)
-    items = [(m, s, _inside_at(m, s, T0, max_depth)) for m, s in items]
     x = torch.zeros(6, dtype=torch.float64, device=device, requires_grad=True)
     opt = torch.optim.Adam([x], lr=lr)
     max_t = float(data.get("max_translation", 0.10)) if max_translation is None else max_translation
@@ -172,7 +159,7 @@ def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict,
 
     def total_cost():
         T = pose_to_matrix(x * units) @ T0
-        costs = [consistency_cost(m, s, T, weights, threshold, levels, max_depth, keep)[0] for m, s, keep in items]
+        costs = [consistency_cost(m, s, T, weights, threshold, levels, max_depth)[0] for m, s in items]
         costs = [c for c in costs if c is not None]
         return torch.stack(costs).mean() if costs else None
 
