@@ -1,6 +1,9 @@
 # CPU-sized RobustCalib on the simulator: learns visibly within minutes on a laptop CPU.
 #   robustcalib train configs/synthetic_small.yaml --out runs/synthetic_small
-# Same code as the paper configs, only smaller: ResNet-18 PoseNet, a small transformer, 64 x 192 input.
+# Same code as the paper configs, only smaller: ResNet-10 encoders cut after stage 3, a small transformer,
+# 64 x 192 input, frames rendered in memory. Unlike the paper it adds the direct pose term (loss.pose = 1):
+# on this budget pure consistency learning drifts along the vertical translation / roll valley instead of
+# converging (measured in docs/RESULTS.md, ablations; docs/training.md says why); loss.pose=0 is the paper.
 seed: 0
 data:
   source: simulator
@@ -28,7 +31,8 @@ model:
   coord_scale: 10.0
   depth_scale: 10.0
   posenet:
-    backbone: resnet18
+    backbone: resnet10
+    encoder_stages: 3
     d_model: 64
     nhead: 4
     num_queries: 8
@@ -36,14 +40,15 @@ model:
     dim_feedforward: 128
     dropout: 0.0
   dense:
-    backbone: resnet18
-    decoder_channels: [64, 32, 32, 16, 16]
+    backbone: resnet10
+    encoder_stages: 3
+    decoder_channels: [64, 32, 16, 16]
     input_channels: rgb
 loss:
   intensity: 1.0
-  depth: 1.0
-  pose: 0.0
-  pred_branch_start: 50
+  depth: 0.2
+  pose: 1.0
+  pred_branch_start: 150
 train:
   iterations: 400
   batch_size: 4
