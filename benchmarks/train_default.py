@@ -129,13 +129,19 @@ def write_model_card(scores: dict) -> None:
 
     lines = ["# Shipped checkpoints", "",
              "Written by `python benchmarks/train_default.py --ship`; the measured test errors are in "
-             "[docs/RESULTS.md](../../docs/RESULTS.md) (`benchmarks/make_results.py`).", ""]
+             "[docs/RESULTS.md](../../docs/RESULTS.md) (`benchmarks/make_results.py`). The data paths are made by "
+             "`benchmarks/train_default.py` (simulator seeds 0 and 1, see its docstring; `runs/data/kitti_raw` is "
+             "`robustcalib convert kitti-raw` of the 39 shared kitti_raw frames).", ""]
     for f in sorted(WEIGHTS.glob("*.pt")):
         ck = load_checkpoint(f)
         cfg, m = ck["config"], ck.get("metrics", {})
         pn, d, lo, t = cfg["model"]["posenet"], cfg["data"], cfg["loss"], cfg["train"]
         n_params = sum(v.numel() for net in ck["model"].values() for v in net.values() if v.is_floating_point())
-        lines += [f"## `{f.name}` ({f.stat().st_size / 1e6:.1f} MB, {n_params / 1e6:.2f} M values)", "",
+        lines += [f"## `{f.name}` ({f.stat().st_size / 1e6:.1f} MB, {n_params / 1e6:.2f} M values)", ""]
+        if f.name != "default.pt":
+            lines += ["Not committed (the repository ships only `default.pt`); `python benchmarks/train_default.py "
+                      "--finetune-kitti` then `--ship` rebuilds it (about 5 minutes on a 2-core CPU).", ""]
+        lines += [
                   f"* variant: `{ck.get('export', {}).get('variant', '?')}`; nets: {', '.join(ck['model'])}",
                   f"* data: train `{d['train'].get('path', d['train'])}`, validation `{d['val'].get('path', d['val'])}`; "
                   f"decalibration +-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input "
@@ -144,7 +150,8 @@ def write_model_card(scores: dict) -> None:
                   f"{pn['d_model']}, {pn['num_layers']} blocks, {pn['num_queries']} queries; dense nets "
                   f"{cfg['model']['dense']['backbone']} on `{cfg['model']['dense']['input_channels']}`",
                   f"* losses: intensity {lo['intensity']:g}, depth {lo['depth']:g}, pose {lo['pose']:g}; T_pred term from "
-                  f"step {lo['pred_branch_start']}",
+                  f"step {lo['pred_branch_start']}; points leaving the image: "
+                  + lo.get("outside", "border (these runs predate the `loss.outside` key; they used the border rule)"),
                   f"* training: SGD lr {t['lr']:g} momentum {t['momentum']:g}, {t['scheduler']}, batch {t['batch_size']}, "
                   f"{t['iterations']} iterations; this file is the {ck.get('export', {}).get('source', '?')} checkpoint, "
                   f"step {ck['step']}"
