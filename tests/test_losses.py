@@ -118,6 +118,11 @@ def test_points_leaving_the_image_under_T_pred_are_left_out():
     out2 = crit({"T_pred": T_pred, "intensity_logits": logits}, flipped)
     assert torch.allclose(out["loss_intensity_pred"], out2["loss_intensity_pred"])  # not in the T_pred term
     assert not torch.allclose(out["loss_intensity_gt"], out2["loss_intensity_gt"])  # still in the T_gt term
+    assert out["n_points_pred"] == 50 - int(leaving.sum())
+    zeros = ConsistencyCriterion({"intensity": 1.0, "depth": 0.0}, intensity_threshold=0.5, outside="zeros")
+    assert zeros({"T_pred": T_pred, "intensity_logits": logits}, batch)["n_points_pred"] == 50
+    with pytest.raises(ValueError, match="loss.outside"):
+        ConsistencyCriterion({"intensity": 1.0}, outside="clamp")
 
 
 def test_outside_border_keeps_points_leaving_the_image_and_reads_the_border():
