@@ -12,7 +12,8 @@ from robustcalib.evaluation.calibrate import METHODS
 
 
 def add_arguments(p):
-    p.add_argument("rig", help="rig.yaml (or a folder holding one) whose T_cam_lidar are the current extrinsics")
+    p.add_argument("rig", help="rig.yaml (or a folder holding one) whose T_cam_lidar are the current extrinsics, "
+                               "or a ROS bag (.bag, ROS 2 bag folder, .mcap) with the bag options below")
     p.add_argument("--checkpoint", help="trained checkpoint (default: the built-in model robustcalib/weights/default.pt)")
     p.add_argument("--out", default="result.yaml", help="where to write the result (default: result.yaml)")
     p.add_argument("--method", choices=METHODS, default="learned", help="estimator per frame (default: learned)")
@@ -22,6 +23,9 @@ def add_arguments(p):
     p.add_argument("--ground-truth", help="a rig whose T_cam_lidar are the true extrinsics: adds per-camera errors")
     p.add_argument("--threshold-cm", type=float, default=2.0, help="miscalibration check: translation floor (cm)")
     p.add_argument("--threshold-deg", type=float, default=0.2, help="miscalibration check: rotation floor (deg)")
+    from robustcalib.cli.convert import add_bag_arguments
+
+    add_bag_arguments(p)
 
 
 def open_rig(path):
@@ -43,7 +47,14 @@ def run(args) -> int:
     from robustcalib.evaluation.calibrate import (MethodContext, add_ground_truth, calibrate_rig, format_summary,
                                                   load_context, write_result)
 
-    source = open_rig(args.rig)
+    from robustcalib.data.rosbag import is_bag
+
+    rig = args.rig
+    if is_bag(rig):  # a ROS bag: converted into a temporary rig first (the first --frames frames only)
+        from robustcalib.cli.convert import bag_as_rig
+
+        rig = bag_as_rig(args, rig, args.frames)
+    source = open_rig(rig)
     if args.method == "classical" and not args.checkpoint:
         ctx = MethodContext(device=args.device)
     else:

@@ -1,0 +1,504 @@
+"""ROS recordings -> the rig format: ROS 1 ``.bag``, ROS 2 bag folders (sqlite3 or mcap storage) and plain ``.mcap``
+/ ``.db3`` files, read with the pure-Python ``rosbags`` library (no ROS install; ``pip install 'robustcalib[ros]'``).
+
+:func:`convert_rosbag` writes ``DST/rig.yaml`` + ``DST/frames/`` in two streaming passes over the chosen topics:
+
+1. **index**: the header stamp of every LiDAR sweep and image (read from the message's first bytes, no decode;
+   a zero stamp falls back to the bag's receive time), the first ``CameraInfo`` per camera and all of
+   ``/tf_static``. Sweeps are thinned (``every``), each is paired with the nearest image of each camera by
+   header stamp; pairs further apart than ``max_offset_ms`` are skipped and counted; a sweep with no camera
+   paired is dropped; the first ``max_frames`` frames are kept.
+2. **write**: the same stream again; only the chosen messages are decoded and written at once
+   (``frames/NNNNNN.bin`` float32 x, y, z, raw intensity; ``frames/NNNNNN_<cam>.png``, or the original
+   ``.jpg``/``.png`` bytes of a ``CompressedImage``), so memory holds one message at a time, whatever the bag size.
+
+Calibration: K, distortion and image size from each camera's ``CameraInfo`` (see
+:func:`~robustcalib.data.pointcloud2.camera_info_to_intrinsics`) or an ``intrinsics`` file; the initial
+``T_cam_lidar`` from a ``/tf_static`` chain between the LiDAR's and the camera's ``frame_id`` (composed through
+any frames in between, in either direction) or an ``initial`` file. ``lidar.intensity_scale`` is detected from
+the intensity field's type and the largest value written (:func:`~robustcalib.data.pointcloud2.intensity_scale_for`)
+unless given. Everything is written into a temporary folder beside ``DST`` and renamed at the end, so a failure
+leaves no ``DST``. Every problem is a one-line :class:`~robustcalib.errors.RobustCalibError` naming the bag
+and the topic.
+"""
+
+from __future__ import annotations
+
+import shutil
+import struct
+import tempfile
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import yaml
+
+from robustcalib.data import pointcloud2 as pc2
+from robustcalib.errors import RobustCalibError, fail
+
+BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+PC2, IMAGE, COMPRESSED, INFO, TF = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/msg/Image",
+                                     "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo",
+                                     "tf2_msgs/msg/TFMessage")
+TF_STATIC = "/tf_static"
+
+
+def is_bag(path) -> bool:
+    """True for a ``.bag`` / ``.mcap`` / ``.db3`` file or a ROS 2 bag folder (``metadata.yaml``, no ``rig.yaml``)."""
+    path = Path(path)
+    if path.is_file():
+        return path.suffix.lower() in BAG_SUFFIXES
+    return path.is_dir() and (path / "metadata.yaml").is_file() and not (path / "rig.yaml").is_file()
+
+
+@dataclass
+class CameraTopic:
+    """One camera of ``--camera-topic NAME=IMAGE_TOPIC[:CAMERA_INFO_TOPIC]``; the info topic defaults to
+    ``camera_info`` beside the image topic (``/cam/image_raw[/compressed]`` -> ``/cam/camera_info``)."""
+
+    name: str
+    image_topic: str
+    info_topic: str
+
+    @classmethod
+    def parse(cls, spec: str) -> "CameraTopic":
+        name, eq, topics = str(spec).partition("=")
+        image, _, info = topics.partition(":")
+        if not eq or not name or not image:
+            raise fail(f"--camera-topic {spec}", "expected NAME=IMAGE_TOPIC[:CAMERA_INFO_TOPIC]")
+        if not info:
+            parts = image.rstrip("/").split("/")
+            parts = parts[:-2] if parts[-1] == "compressed" and len(parts) > 2 else parts[:-1]
+            info = "/".join(parts + ["camera_info"])
+        return cls(name, image, info)
+
+
+# --- reading --------------------------------------------------------------------------------------------------
+
+@contextmanager
+def _bag_errors(where: str):
+    """Turn whatever rosbags or a decoder raises on a broken bag into one line naming ``where``."""
+    try:
+        yield
+    except RobustCalibError:
+        raise
+    except Exception as exc:  # rosbags raises ReaderError, SerdeError, struct.error, KeyError... on corrupt bags
+        text = " ".join(str(exc).split())[:200]
+        raise fail(where, f"cannot read the bag ({type(exc).__name__}: {text})") from None
+
+
+def open_bag(bag: Path):
+    """An opened ``rosbags.highlevel.AnyReader`` (a default typestore for ROS 2 bags without definitions)."""
+    try:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError:
+        raise fail(bag, "reading ROS bags needs the 'rosbags' package: pip install 'robustcalib[ros]'") from None
+    if not bag.exists():
+        raise fail(bag, "bag not found")
+    if not is_bag(bag):
+        raise fail(bag, f"not a ROS bag (expected a {'/'.join(BAG_SUFFIXES)} file or a ROS 2 bag folder "
+                        "with metadata.yaml)")
+    with _bag_errors(str(bag)):
+        store = get_typestore(Stores.ROS1_NOETIC if bag.suffix == ".bag" else Stores.ROS2_HUMBLE)
+        reader = AnyReader([bag], default_typestore=store)
+        reader.open()
+    return reader
+
+
+def header_stamp(raw, ros2: bool, fallback: int) -> int:
+    """Header stamp (ns) from a serialised message whose first field is ``std_msgs/Header`` (ROS 1: seq, sec,
+    nsec little-endian; CDR: 4-byte encapsulation, then sec, nsec in its byte order); ``fallback`` when 0."""
+    if ros2:
+        order = "<" if raw[1] & 1 else ">"
+        sec, nsec = struct.unpack_from(order + "iI", raw, 4)
+    else:
+        sec, nsec = struct.unpack_from("<II", raw, 4)
+    stamp = int(sec) * 1_000_000_000 + int(nsec)
+    return stamp if stamp > 0 else int(fallback)
+
+
+def _frame_id(msg) -> str:
+    return str(msg.header.frame_id).lstrip("/")
+
+
+# --- calibration inputs ---------------------------------------------------------------------------------------
+
+def _matrix4(value, where) -> np.ndarray:
+    from robustcalib.geometry.transforms import check_rigid
+
+    try:
+        T = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise fail(where, "must be a 4x4 matrix") from None
+    if T.shape != (4, 4):
+        raise fail(where, f"must be a 4x4 matrix, got shape {T.shape}")
+    return check_rigid(T, where)
+
+
+def _load_yaml(path: Path) -> dict:
+    if not path.is_file():
+        raise fail(path, "file not found")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise fail(path, f"not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise fail(path, "must be a YAML mapping")
+    return doc
+
+
+def read_initial(path, names) -> dict:
+    """``--initial`` file -> camera name -> 4x4 ``T_cam_lidar``. Accepted: a rig.yaml / result.yaml
+    (``cameras.<name>.T_cam_lidar``), a mapping ``<name>: 4x4`` (or ``<name>: {T_cam_lidar: 4x4}``), or one
+    top-level ``T_cam_lidar: 4x4`` used for every camera."""
+    path = Path(path)
+    doc = _load_yaml(path)
+    table = doc.get("cameras", doc)
+    out = {}
+    for name in names:
+        entry = table.get(name, doc.get("T_cam_lidar")) if isinstance(table, dict) else None
+        if isinstance(entry, dict):
+            entry = entry.get("T_cam_lidar")
+        if entry is None:
+            raise fail(path, f"no T_cam_lidar for camera '{name}' (expected cameras.{name}.T_cam_lidar, "
+                             f"{name}: 4x4 or T_cam_lidar: 4x4)")
+        out[name] = _matrix4(entry, f"{path}: {name}.T_cam_lidar")
+    return out
+
+
+def read_intrinsics(paths, names) -> dict:
+    """``--intrinsics`` files -> camera name -> ``(width, height, K, distortion)``. Each file is a rig-style
+    ``cameras: {<name>: {width, height, K, distortion}}`` mapping or a ROS ``camera_calibration`` YAML
+    (``image_width``, ``image_height``, ``camera_name``, ``camera_matrix``, ``distortion_model``,
+    ``distortion_coefficients``), which applies to the camera named ``camera_name`` (or the only camera)."""
+    out = {}
+    for p in paths or []:
+        p = Path(p)
+        doc = _load_yaml(p)
+        if isinstance(doc.get("cameras"), dict):
+            for name, spec in doc["cameras"].items():
+                if name in names and isinstance(spec, dict):
+                    msg = SimpleNamespace(width=spec.get("width", 0), height=spec.get("height", 0),
+                                          K=spec.get("K", [0] * 9), D=spec.get("distortion") or [],
+                                          distortion_model="plumb_bob")
+                    out[name] = _checked_info(msg, f"{p}: cameras.{name}")
+        elif "camera_matrix" in doc:
+            name = doc.get("camera_name") if doc.get("camera_name") in names else (names[0] if len(names) == 1 else None)
+            if name is None:
+                raise fail(p, f"camera_name '{doc.get('camera_name')}' is none of the cameras {list(names)}")
+            msg = SimpleNamespace(width=doc.get("image_width", 0), height=doc.get("image_height", 0),
+                                  K=(doc.get("camera_matrix") or {}).get("data", [0] * 9),
+                                  D=(doc.get("distortion_coefficients") or {}).get("data", []),
+                                  distortion_model=doc.get("distortion_model", "plumb_bob"))
+            out[name] = _checked_info(msg, str(p))
+        else:
+            raise fail(p, "not an intrinsics file (expected 'cameras:' as in rig.yaml or a ROS camera_calibration "
+                          "YAML with camera_matrix)")
+    return out
+
+
+def _checked_info(msg, where):
+    try:
+        return pc2.camera_info_to_intrinsics(msg, where)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, RobustCalibError):
+            raise
+        raise fail(where, f"malformed intrinsics ({exc})") from None
+
+
+def tf_chain(edges: dict, target: str, source: str) -> tuple[np.ndarray, list]:
+    """``T_target_source`` composed through ``/tf_static`` and the frames on the way.
+
+    ``edges`` maps ``(parent, child) -> T_parent_child`` (a ``TransformStamped`` maps child coordinates into
+    the parent). Breadth-first search from ``target`` over edges in both directions (the reverse one inverted).
+    Returns ``(4x4, [target, ..., source])``; raises ``KeyError`` when no chain exists.
+    """
+    graph = {}
+    for (parent, child), T in edges.items():
+        graph.setdefault(parent, []).append((child, T))
+        graph.setdefault(child, []).append((parent, np.linalg.inv(T)))
+    best = {target: (np.eye(4), [target])}
+    queue = [target]
+    while queue:
+        node = queue.pop(0)
+        if node == source:
+            return best[node]
+        T_t_node, path = best[node]
+        for nxt, T_node_nxt in graph.get(node, []):
+            if nxt not in best:
+                best[nxt] = (T_t_node @ T_node_nxt, path + [nxt])
+                queue.append(nxt)
+    raise KeyError(source)
+
+
+def _tf_edges(msg) -> dict:
+    from scipy.spatial.transform import Rotation
+
+    edges = {}
+    for tr in msg.transforms:
+        q, t = tr.transform.rotation, tr.transform.translation
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+        T[:3, 3] = [t.x, t.y, t.z]
+        edges[(str(tr.header.frame_id).lstrip("/"), str(tr.child_frame_id).lstrip("/"))] = T
+    return edges
+
+
+# --- conversion -----------------------------------------------------------------------------------------------
+
+def _pair(lidar_stamps, cam_stamps: dict, max_offset_ns: int):
+    """Nearest image per camera for each sweep -> ``(pairs [(sweep_i, {cam: (img_j, offset_ns)})], skipped)``."""
+    pairs, skipped = [], {c: 0 for c in cam_stamps}
+    sorted_cams = {c: (np.argsort(s, kind="stable"), np.sort(s)) for c, s in cam_stamps.items()}
+    for i, t in enumerate(lidar_stamps):
+        chosen = {}
+        for cam, (order, st) in sorted_cams.items():
+            if len(st) == 0:
+                skipped[cam] += 1
+                continue
+            k = int(np.searchsorted(st, t))
+            cands = [j for j in (k - 1, k) if 0 <= j < len(st)]
+            j = min(cands, key=lambda j: abs(int(st[j]) - t))
+            off = int(st[j]) - t
+            if abs(off) <= max_offset_ns:
+                chosen[cam] = (int(order[j]), off)
+            else:
+                skipped[cam] += 1
+        if chosen:
+            pairs.append((i, chosen))
+    return pairs, skipped
+
+
+def convert_rosbag(bag, dst, lidar_topic: str, cameras, initial=None, intrinsics=None, max_offset_ms: float = 20.0,
+                   every: int = 1, max_frames: int | None = None, intensity_scale: float | None = None,
+                   progress: bool = True, log=print) -> Path:
+    """Write ``dst/rig.yaml`` from a ROS bag (see the module docstring); returns its path.
+
+    Args:
+        bag: ``.bag`` file, ROS 2 bag folder, ``.mcap`` or ``.db3`` file.
+        dst: output folder; must not exist (or be empty).
+        lidar_topic: ``sensor_msgs/PointCloud2`` topic.
+        cameras: :class:`CameraTopic` or ``"NAME=IMAGE_TOPIC[:CAMERA_INFO_TOPIC]"`` strings.
+        initial: ``--initial`` file (:func:`read_initial`); ``None``: the ``/tf_static`` chain.
+        intrinsics: ``--intrinsics`` files (:func:`read_intrinsics`), used instead of ``CameraInfo``.
+        max_offset_ms: largest |image stamp - sweep stamp| for a pair.
+        every: use every N-th sweep; max_frames: stop after N frames.
+        intensity_scale: override of the detected ``lidar.intensity_scale``.
+        log: where the summary lines go (``print``; ``None`` for silence).
+    """
+    from tqdm import tqdm
+
+    from robustcalib.data.frame import Camera
+    from robustcalib.data.io import write_bin, write_png
+    from robustcalib.data.rig import read_rig, write_rig
+
+    log = log or (lambda *a: None)
+    bag, dst = Path(bag), Path(dst)
+    cams = [c if isinstance(c, CameraTopic) else CameraTopic.parse(c) for c in cameras]
+    if not cams:
+        raise fail(bag, "no camera: give at least one --camera-topic NAME=IMAGE_TOPIC[:CAMERA_INFO_TOPIC]")
+    if len({c.name for c in cams}) != len(cams):
+        raise fail(bag, f"camera names must be unique, got {[c.name for c in cams]}")
+    if every < 1 or (max_frames is not None and max_frames < 1) or not max_offset_ms > 0:
+        raise fail(bag, f"--every ({every}) and --max-frames ({max_frames}) must be >= 1, --max-offset-ms > 0")
+    if intensity_scale is not None and not (np.isfinite(intensity_scale) and intensity_scale > 0):
+        raise fail(bag, f"--intensity-scale must be a positive number, got {intensity_scale}")
+    if dst.exists() and (not dst.is_dir() or any(dst.iterdir())):
+        raise fail(dst, "already exists and is not empty; convert writes a new folder (never overwrites)")
+    names = [c.name for c in cams]
+    fixed_K = read_intrinsics(intrinsics, names)
+    fixed_T = read_initial(initial, names) if initial else None
+
+    reader = open_bag(bag)
+    try:
+        topics = reader.topics
+        ros2 = bag.suffix != ".bag"
+
+        def check_topic(topic, types, what, required=True):
+            info = topics.get(topic)
+            if info is None:
+                if not required:
+                    return None
+                listed = ", ".join(f"{t} ({i.msgtype.split('/')[-1]})" for t, i in sorted(topics.items()))[:400]
+                raise fail(f"{bag}: {topic}", f"{what} topic not in the bag (topics: {listed})")
+            if info.msgtype not in types:
+                raise fail(f"{bag}: {topic}", f"is {info.msgtype}, expected {' or '.join(types)} for the {what}")
+            return info
+
+        check_topic(lidar_topic, (PC2,), "LiDAR")
+        for c in cams:
+            check_topic(c.image_topic, (IMAGE, COMPRESSED), f"camera {c.name} image")
+            if c.name not in fixed_K:
+                if check_topic(c.info_topic, (INFO,), f"camera {c.name} CameraInfo", required=False) is None:
+                    raise fail(f"{bag}: {c.info_topic}", f"no CameraInfo topic for camera {c.name}; record it "
+                                                         "or give the intrinsics with --intrinsics FILE.yaml")
+        wanted = {lidar_topic} | {c.image_topic for c in cams} | {c.info_topic for c in cams if c.name not in fixed_K}
+        if fixed_T is None and TF_STATIC in topics:
+            wanted.add(TF_STATIC)
+        conns = [cn for cn in reader.connections if cn.topic in wanted]
+
+        # pass 1: stamps, first CameraInfo per camera, frame ids, /tf_static
+        lidar_st, lidar_ord, lidar_frame = [], [], None
+        img_st = {c.name: [] for c in cams}
+        img_ord = {c.name: [] for c in cams}
+        by_image = {}
+        for c in cams:
+            by_image.setdefault(c.image_topic, []).append(c.name)
+        info_of = {c.info_topic: c.name for c in cams if c.name not in fixed_K}
+        infos, cam_frame, edges = {}, {}, {}
+        with _bag_errors(f"{bag}: index pass"):
+            for k, (cn, t, raw) in enumerate(reader.messages(connections=conns)):
+                where = f"{bag}: {cn.topic}"
+                if cn.topic == lidar_topic:
+                    lidar_st.append(header_stamp(raw, ros2, t))
+                    lidar_ord.append(k)
+                    if lidar_frame is None:
+                        with _bag_errors(where):
+                            lidar_frame = _frame_id(reader.deserialize(raw, cn.msgtype))
+                if cn.topic in by_image:
+                    for name in by_image[cn.topic]:
+                        img_st[name].append(header_stamp(raw, ros2, t))
+                        img_ord[name].append(k)
+                        if name not in cam_frame:
+                            with _bag_errors(where):
+                                cam_frame[name] = _frame_id(reader.deserialize(raw, cn.msgtype))
+                if cn.topic in info_of and info_of[cn.topic] not in infos:
+                    with _bag_errors(where):
+                        msg = reader.deserialize(raw, cn.msgtype)
+                    infos[info_of[cn.topic]] = pc2.camera_info_to_intrinsics(msg, where)
+                    cam_frame[info_of[cn.topic]] = _frame_id(msg) or cam_frame.get(info_of[cn.topic], "")
+                if cn.topic == TF_STATIC:
+                    with _bag_errors(where):
+                        edges.update(_tf_edges(reader.deserialize(raw, cn.msgtype)))
+        if not lidar_st:
+            raise fail(f"{bag}: {lidar_topic}", "no LiDAR message in the bag")
+        for c in cams:
+            if not img_st[c.name]:
+                raise fail(f"{bag}: {c.image_topic}", f"no image message for camera {c.name}")
+            if c.name not in fixed_K and c.name not in infos:
+                raise fail(f"{bag}: {c.info_topic}", f"CameraInfo topic of camera {c.name} has no message; "
+                                                     "give the intrinsics with --intrinsics FILE.yaml")
+        intr = {**infos, **fixed_K}
+
+        # initial extrinsic
+        extrinsic, chains = {}, {}
+        for c in cams:
+            if fixed_T is not None:
+                extrinsic[c.name], chains[c.name] = fixed_T[c.name], f"file {initial}"
+                continue
+            where = f"{bag}: {TF_STATIC}"
+            if not edges:
+                raise fail(where, f"no /tf_static transforms to place camera {c.name}; give --initial T.yaml")
+            try:
+                T, path = tf_chain(edges, cam_frame.get(c.name, ""), lidar_frame)
+            except KeyError:
+                frames = sorted({f for e in edges for f in e})
+                raise fail(where, f"no transform chain from LiDAR frame '{lidar_frame}' to camera {c.name} frame "
+                                  f"'{cam_frame.get(c.name, '')}' (frames: {frames}); give --initial T.yaml") from None
+            extrinsic[c.name] = _matrix4(T, f"{where}: chain {' <- '.join(path)}")
+            chains[c.name] = "tf_static " + " <- ".join(path)
+        cameras = {}
+        for c in cams:
+            w, h, K, d = intr[c.name]
+            cameras[c.name] = Camera(c.name, w, h, K, extrinsic[c.name], d)
+
+        # pairing
+        lidar_st = np.asarray(lidar_st, dtype=np.int64)
+        sweeps = np.argsort(lidar_st, kind="stable")[::every]
+        pairs, skipped = _pair(lidar_st[sweeps].tolist(), {n: np.asarray(s, np.int64) for n, s in img_st.items()},
+                               int(max_offset_ms * 1e6))
+        if not pairs:
+            raise fail(f"{bag}: {lidar_topic}", f"no LiDAR sweep has an image within {max_offset_ms:g} ms on any "
+                                                f"camera ({len(sweeps)} sweeps; check the clocks or raise --max-offset-ms)")
+        pairs = pairs[:max_frames] if max_frames else pairs
+        plan = {}  # stream ordinal -> [(frame index, camera name or None for the sweep)]
+        entries = []
+        for f, (i, chosen) in enumerate(pairs):
+            s = int(sweeps[i])
+            stamp = int(lidar_st[s])
+            plan.setdefault(lidar_ord[s], []).append((f, None))
+            for name, (j, _) in chosen.items():
+                plan.setdefault(img_ord[name][j], []).append((f, name))
+            entries.append({"lidar": f"frames/{f:06d}.bin", "images": {},
+                            "name": f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}", "stamp_ns": stamp,
+                            "offsets_ms": {n: round(off / 1e6, 3) for n, (_, off) in chosen.items()}})
+
+        # pass 2: decode and write the chosen messages into a temporary folder beside dst
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.tmp-", dir=dst.parent))
+        try:
+            (tmp / "frames").mkdir()
+            type_code, top = "f4", 0.0
+            todo = len(plan)
+            with tqdm(total=todo, desc=f"convert {bag.name}", disable=not progress, unit="msg") as bar, \
+                    _bag_errors(f"{bag}: write pass"):
+                for k, (cn, t, raw) in enumerate(reader.messages(connections=conns)):
+                    if todo == 0:
+                        break
+                    if k not in plan:
+                        continue
+                    where = f"{bag}: {cn.topic}"
+                    with _bag_errors(where):
+                        msg = reader.deserialize(raw, cn.msgtype)
+                    for f, name in plan[k]:
+                        if name is None:
+                            pts, type_code = pc2.pointcloud2_to_points(msg, where)
+                            top = max(top, float(pts[:, 3].max()))
+                            write_bin(tmp / entries[f]["lidar"], pts)
+                            continue
+                        if cn.msgtype == COMPRESSED:
+                            img, suffix = pc2.compressed_to_rgb(msg, where)
+                        else:
+                            img, suffix = pc2.image_to_rgb(msg, where), ".png"
+                        cam = cameras[name]
+                        if img.shape[:2] != cam.image_size:
+                            raise fail(where, f"image is {img.shape[1]}x{img.shape[0]} but camera {name}'s "
+                                              f"intrinsics are for {cam.width}x{cam.height}")
+                        rel = f"frames/{f:06d}_{name}{suffix}"
+                        if suffix == ".png" and cn.msgtype == IMAGE:
+                            write_png(tmp / rel, img)
+                        else:  # keep the recorded JPEG/PNG bytes: no second compression
+                            (tmp / rel).write_bytes(np.asarray(msg.data, dtype=np.uint8).tobytes())
+                        entries[f]["images"][name] = rel
+                    todo -= 1
+                    bar.update(1)
+            if todo:
+                raise fail(f"{bag}: write pass", f"{todo} indexed messages were not found again (bag changed?)")
+            scale = intensity_scale if intensity_scale is not None else pc2.intensity_scale_for(type_code, top)
+            offsets = {n: [abs(e["offsets_ms"][n]) for e in entries if n in e["offsets_ms"]] for n in names}
+            extra = {
+                "source": {"format": "rosbag", "path": str(bag), "lidar_topic": lidar_topic, "lidar_frame": lidar_frame,
+                           "cameras": {c.name: {"image_topic": c.image_topic, "camera_info_topic":
+                                                None if c.name in fixed_K else c.info_topic,
+                                                "frame_id": cam_frame.get(c.name, "")} for c in cams}},
+                "initial_extrinsic": chains,
+                "intensity": {"field_type": type_code, "max_raw": top, "scale": float(scale),
+                              "scale_from": "--intensity-scale" if intensity_scale is not None else "detected"},
+                "pairing": {"max_offset_ms": float(max_offset_ms), "every": int(every), "sweeps": int(len(lidar_st)),
+                            "sweeps_considered": int(len(sweeps)), "frames": len(entries), "skipped_pairs": skipped,
+                            "abs_offset_ms": {n: {"median": float(np.median(v)) if v else None,
+                                                  "max": float(np.max(v)) if v else None} for n, v in offsets.items()}},
+            }
+            write_rig(tmp, cameras, entries, intensity_scale=scale, extra=extra)
+            read_rig(tmp)  # the written rig must load
+            if dst.exists():
+                dst.rmdir()  # empty (checked above)
+            tmp.rename(dst)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    finally:
+        reader.close()
+    for c in cams:
+        log(f"camera {c.name}: initial T_cam_lidar from {chains[c.name]}")
+        o = extra["pairing"]["abs_offset_ms"][c.name]
+        med = "-" if o["median"] is None else f"{o['median']:.1f}"
+        mx = "-" if o["max"] is None else f"{o['max']:.1f}"
+        log(f"camera {c.name}: {len(offsets[c.name])} pairs, {skipped[c.name]} skipped (> {max_offset_ms:g} ms), "
+            f"|offset| median {med} ms, max {mx} ms")
+    log(f"lidar: {len(entries)} frames from {len(lidar_st)} sweeps (every {every}); intensity field {type_code}, "
+        f"max {top:g} -> intensity_scale {scale:g} ({extra['intensity']['scale_from']})")
+    return dst / "rig.yaml"
