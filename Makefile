@@ -12,7 +12,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
 	$(VENV)/bin/pip install -q $(TORCH_SPEC)
-	$(VENV)/bin/pip install -q -e '.[test,onnx,nuscenes]'
+	$(VENV)/bin/pip install -q -e '.[test,onnx,nuscenes,ros]'
 	$(VENV)/bin/pip install -q --no-deps 'nuscenes-devkit>=1.1'   # see pyproject: it pins numpy<2 needlessly
 	touch $@
 

@@ -5,8 +5,9 @@ LiDAR formats (chosen by extension):
 * ``.bin``: raw little-endian float32, ``point_size`` values per point (4 for KITTI ``x y z reflectance``,
   5 for nuScenes ``x y z intensity ring``); the first four columns are kept.
 * ``.npy``: an ``(N, >=4)`` numeric array (``allow_pickle=False``).
-* ``.pcd``: PCD v0.7 ``ascii``, ``binary`` or ``binary_compressed`` (read with pypcd4); needs fields
-  ``x y z intensity``.
+* ``.pcd``: PCD v0.7 ``ascii``, ``binary`` or ``binary_compressed`` (:func:`read_pcd_fields`: padding
+  fields ``_`` with any COUNT including 0, COUNT > 1, packed ``rgb``, organised clouds); needs fields
+  ``x y z`` and ``intensity`` (or ``reflectivity`` / ``i``).
 
 Every reader returns ``(N, 4)`` float32 ``x, y, z, intensity * intensity_scale``. NaN/Inf policy: points with a
 non-finite value are **dropped with a warning that gives the count** (real drivers emit NaN for missing returns);
@@ -55,35 +56,139 @@ def read_npy(path) -> np.ndarray:
     return arr.astype(np.float32)
 
 
-def read_pcd(path) -> np.ndarray:
-    """PCD (ascii / binary / binary_compressed) with fields ``x y z intensity`` -> ``(N, 4)`` float32."""
-    from pypcd4 import PointCloud
+PCD_TYPES = {("F", 4): "<f4", ("F", 8): "<f8", ("I", 1): "i1", ("I", 2): "<i2", ("I", 4): "<i4", ("I", 8): "<i8",
+             ("U", 1): "u1", ("U", 2): "<u2", ("U", 4): "<u4", ("U", 8): "<u8"}
 
+
+def _pcd_header(f, path: Path) -> dict:
+    header = {}
+    for _ in range(64):
+        raw = f.readline()
+        if not raw:
+            break
+        line = raw.decode("ascii", "replace").strip()
+        if line and not line.startswith("#"):
+            key, _, value = line.partition(" ")
+            header[key.upper()] = value.split("#")[0].strip()
+        if line.upper().startswith("DATA"):
+            return header
+    raise fail(path, "not a PCD file (no FIELDS / DATA header)")
+
+
+def read_pcd_fields(path) -> dict:
+    """Every named field of a PCD v0.7 file -> ``{name: (N,) or (N, COUNT) array}`` in file order.
+
+    Supported, as PCL and annotation tools write them: ``DATA ascii``, ``binary`` (packed records) and
+    ``binary_compressed`` (LZF, one block per field); any ``SIZE``/``TYPE`` (I/U 1-8 bytes, F 4/8); ``COUNT > 1``
+    (an ``(N, COUNT)`` array); ``COUNT 0`` (PCL drops such fields: they take no bytes whatever their SIZE);
+    padding fields named ``_`` (skipped; only the first of other repeated names is kept); organised clouds
+    (``HEIGHT > 1``, flattened row by row). A packed ``rgb``/``rgba`` field (float32 or uint32 holding the
+    bytes ``0x00RRGGBB``) is returned unpacked as ``(N, 3)`` uint8. NaNs are returned as they are.
+    """
     path = _require_file(Path(path), "LiDAR file")
     with open(path, "rb") as f:
-        header = {}
-        for _ in range(20):
-            line = f.readline().decode("ascii", "replace").strip()
-            if line and not line.startswith("#"):
-                key, _, value = line.partition(" ")
-                header[key.upper()] = value
-            if line.upper().startswith("DATA"):
-                break
-    if "DATA" not in header or "FIELDS" not in header:
+        header = _pcd_header(f, path)
+        body = f.read()
+    if "FIELDS" not in header:
         raise fail(path, "not a PCD file (no FIELDS / DATA header)")
     encoding = header["DATA"].strip().lower()
     if encoding not in ("ascii", "binary", "binary_compressed"):
         raise fail(path, f"unsupported PCD encoding '{encoding}' (supported: ascii, binary, binary_compressed)")
-    fields = header["FIELDS"].split()
-    missing = [f for f in ("x", "y", "z", "intensity") if f not in fields]
-    if missing:
-        raise fail(path, f"unsupported PCD fields {fields}: need x y z intensity (missing {' '.join(missing)})")
+    names = header["FIELDS"].split()
     try:
-        pc = PointCloud.from_path(path)
-        arr = pc.numpy(("x", "y", "z", "intensity"))
-    except Exception as exc:  # pypcd4 raises assorted types on corrupt data
-        raise fail(path, f"cannot decode PCD data ({type(exc).__name__}: {exc})") from None
-    return np.asarray(arr, dtype=np.float32).reshape(-1, 4)
+        sizes = [int(v) for v in header.get("SIZE", "").split()]
+        types = header.get("TYPE", "").upper().split()
+        counts = [int(v) for v in header.get("COUNT", " ".join(["1"] * len(names))).split()]
+        width, height = int(header.get("WIDTH", "0")), int(header.get("HEIGHT", "1"))
+        n = int(header.get("POINTS", width * height))
+    except ValueError as exc:
+        raise fail(path, f"malformed PCD header ({exc})") from None
+    if not len(names) == len(sizes) == len(types) == len(counts):
+        raise fail(path, f"PCD header lists {len(names)} FIELDS but {len(sizes)} SIZE, {len(types)} TYPE and "
+                         f"{len(counts)} COUNT entries")
+    if n != width * height or n < 0 or min(counts, default=0) < 0:
+        raise fail(path, f"PCD POINTS {n} != WIDTH {width} x HEIGHT {height} (or a negative COUNT)")
+    layout = []  # (name, numpy type, count, byte offset in a packed record)
+    offset = 0
+    for name, size, typ, count in zip(names, sizes, types, counts):
+        if (typ, size) not in PCD_TYPES:
+            raise fail(path, f"PCD field '{name}' has unsupported TYPE {typ} SIZE {size}")
+        layout.append((name, PCD_TYPES[(typ, size)], count, offset))
+        offset += size * count  # COUNT 0 -> no bytes
+    point_size = offset
+    keep = {}
+    for name, dt, count, off in layout:
+        if count and name != "_" and name not in keep:
+            keep[name] = (dt, count, off)
+    out = {}
+    if encoding == "ascii":
+        cols = sum(c for _, _, c, _ in layout)
+        try:
+            values = np.array(body.decode("ascii").split(), dtype=np.float64)
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise fail(path, f"cannot parse PCD ascii data ({exc})"[:200]) from None
+        if values.size != n * cols:
+            raise fail(path, f"PCD ascii data has {values.size} values, expected {n} points x {cols}")
+        values = values.reshape(n, cols)
+        col = 0
+        for name, dt, count, off in layout:
+            if name in keep and keep[name][2] == off:
+                v = values[:, col] if count == 1 else values[:, col:col + count]
+                out[name] = (v.astype(np.uint32).view(np.float32) if name in ("rgb", "rgba") and dt == "<f4"
+                             and np.all(v == np.floor(v)) and v.max(initial=0) > 1 else v.astype(dt))
+            col += count
+    elif encoding == "binary":
+        if len(body) < n * point_size:
+            raise fail(path, f"PCD binary data is {len(body)} bytes, expected {n} points x {point_size} bytes "
+                             "(truncated file?)")
+        rec = np.dtype({"names": list(keep), "formats": [(dt, (c,)) if c > 1 else dt for dt, c, _ in keep.values()],
+                        "offsets": [o for _, _, o in keep.values()], "itemsize": max(point_size, 1)})
+        arr = np.frombuffer(body, dtype=rec, count=n)
+        out = {name: np.array(arr[name]) for name in keep}
+    else:
+        import lzf
+
+        if len(body) < 8:
+            raise fail(path, "PCD binary_compressed data is truncated (no size header)")
+        csize, usize = np.frombuffer(body[:8], "<u4")
+        if usize != n * point_size or len(body) < 8 + csize:
+            raise fail(path, f"PCD binary_compressed sizes do not match: {len(body) - 8} of {csize} compressed bytes, "
+                             f"{usize} uncompressed for {n} x {point_size} (truncated file?)")
+        try:
+            data = lzf.decompress(body[8:8 + int(csize)], int(usize)) if usize else b""
+        except ValueError:
+            data = None
+        if data is None or len(data) != usize:
+            raise fail(path, "PCD binary_compressed data does not decompress (corrupt LZF block)")
+        start = 0
+        for name, dt, count, off in layout:
+            nbytes = n * np.dtype(dt).itemsize * count
+            if name in keep and keep[name][2] == off:
+                v = np.frombuffer(data, dtype=dt, count=n * count, offset=start)
+                out[name] = v.reshape(n, count) if count > 1 else v.copy()
+            start += nbytes
+    for name in ("rgb", "rgba"):
+        if name in out and out[name].ndim == 1 and np.dtype(out[name].dtype).itemsize == 4:
+            packed = np.ascontiguousarray(out[name]).view(np.uint32)
+            out[name] = np.stack([(packed >> 16) & 255, (packed >> 8) & 255, packed & 255], axis=1).astype(np.uint8)
+    return out
+
+
+def read_pcd(path) -> np.ndarray:
+    """PCD (see :func:`read_pcd_fields`) with fields ``x y z`` and ``intensity`` (or ``reflectivity`` / ``i``)
+    -> ``(N, 4)`` float32 (NaN rows kept; :func:`read_points` drops them)."""
+    from robustcalib.data.pointcloud2 import INTENSITY_FIELDS
+
+    path = Path(path)
+    fields = read_pcd_fields(path)
+    inten = next((f for f in INTENSITY_FIELDS if f in fields), None)
+    missing = [f for f in ("x", "y", "z") if f not in fields] + ([] if inten else ["intensity"])
+    if missing:
+        raise fail(path, f"unsupported PCD fields {list(fields)}: need x y z intensity (missing {' '.join(missing)})")
+    cols = [fields[f] for f in ("x", "y", "z", inten)]
+    if any(c.ndim != 1 for c in cols):
+        raise fail(path, "PCD fields x y z intensity must have COUNT 1")
+    return np.stack(cols, axis=1).astype(np.float32)
 
 
 def read_points(path, point_size: int = 4, intensity_scale: float = 1.0, nonfinite: str = "drop") -> np.ndarray:
