@@ -28,7 +28,7 @@ import shutil
 import struct
 import tempfile
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -272,6 +272,179 @@ def _pair(lidar_stamps, cam_stamps: dict, max_offset_ns: int):
     return pairs, skipped
 
 
+@dataclass
+class _Index:
+    """What the index pass learns: stamps and stream ordinals of sweeps and images, intrinsics, frame ids, tf."""
+
+    lidar_stamps: list
+    lidar_ords: list
+    img_stamps: dict
+    img_ords: dict
+    lidar_frame: str | None = None
+    infos: dict = field(default_factory=dict)
+    cam_frames: dict = field(default_factory=dict)
+    edges: dict = field(default_factory=dict)
+
+
+def _select_connections(reader, bag, lidar_topic, cams, fixed_K, use_tf) -> list:
+    """Check that every topic exists with the right type; the connections both passes read."""
+    topics = reader.topics
+
+    def check(topic, types, what):
+        info = topics.get(topic)
+        if info is None:
+            listed = ", ".join(f"{t} ({i.msgtype.split('/')[-1]})" for t, i in sorted(topics.items()))[:400]
+            raise fail(f"{bag}: {topic}", f"{what} topic not in the bag (topics: {listed})")
+        if info.msgtype not in types:
+            raise fail(f"{bag}: {topic}", f"is {info.msgtype}, expected {' or '.join(types)} for the {what}")
+
+    check(lidar_topic, (PC2,), "LiDAR")
+    for c in cams:
+        check(c.image_topic, (IMAGE, COMPRESSED), f"camera {c.name} image")
+        if c.name not in fixed_K and c.info_topic not in topics:
+            raise fail(f"{bag}: {c.info_topic}", f"no CameraInfo topic for camera {c.name}; record it or give the "
+                                                 "intrinsics with --intrinsics FILE.yaml")
+        if c.name not in fixed_K:
+            check(c.info_topic, (INFO,), f"camera {c.name} CameraInfo")
+    wanted = {lidar_topic} | {c.image_topic for c in cams} | {c.info_topic for c in cams if c.name not in fixed_K}
+    if use_tf and TF_STATIC in topics:
+        wanted.add(TF_STATIC)
+    return [cn for cn in reader.connections if cn.topic in wanted]
+
+
+def _index_pass(reader, bag, conns, lidar_topic, cams, fixed_K) -> _Index:
+    """Pass 1: header stamps (no decode), the first CameraInfo per camera, frame ids, all of /tf_static."""
+    ros2 = bag.suffix != ".bag"
+    idx = _Index([], [], {c.name: [] for c in cams}, {c.name: [] for c in cams})
+    by_image = {}
+    for c in cams:
+        by_image.setdefault(c.image_topic, []).append(c.name)
+    info_of = {c.info_topic: c.name for c in cams if c.name not in fixed_K}
+    with _bag_errors(f"{bag}: index pass"):
+        for k, (cn, t, raw) in enumerate(reader.messages(connections=conns)):
+            where = f"{bag}: {cn.topic}"
+            if cn.topic == lidar_topic:
+                idx.lidar_stamps.append(header_stamp(raw, ros2, t))
+                idx.lidar_ords.append(k)
+                if idx.lidar_frame is None:
+                    with _bag_errors(where):
+                        idx.lidar_frame = _frame_id(reader.deserialize(raw, cn.msgtype))
+            for name in by_image.get(cn.topic, ()):
+                idx.img_stamps[name].append(header_stamp(raw, ros2, t))
+                idx.img_ords[name].append(k)
+                if name not in idx.cam_frames:
+                    with _bag_errors(where):
+                        idx.cam_frames[name] = _frame_id(reader.deserialize(raw, cn.msgtype))
+            name = info_of.get(cn.topic)
+            if name is not None and name not in idx.infos:
+                with _bag_errors(where):
+                    msg = reader.deserialize(raw, cn.msgtype)
+                idx.infos[name] = pc2.camera_info_to_intrinsics(msg, where)
+                idx.cam_frames[name] = _frame_id(msg) or idx.cam_frames.get(name, "")
+            if cn.topic == TF_STATIC:
+                with _bag_errors(where):
+                    idx.edges.update(_tf_edges(reader.deserialize(raw, cn.msgtype)))
+    if not idx.lidar_stamps:
+        raise fail(f"{bag}: {lidar_topic}", "no LiDAR message in the bag")
+    for c in cams:
+        if not idx.img_stamps[c.name]:
+            raise fail(f"{bag}: {c.image_topic}", f"no image message for camera {c.name}")
+        if c.name not in fixed_K and c.name not in idx.infos:
+            raise fail(f"{bag}: {c.info_topic}", f"CameraInfo topic of camera {c.name} has no message; "
+                                                 "give the intrinsics with --intrinsics FILE.yaml")
+    return idx
+
+
+def _initial_extrinsics(bag, cams, idx: _Index, fixed_T, initial) -> tuple[dict, dict]:
+    """camera name -> ``T_cam_lidar`` and -> where it came from (the file, or the printed tf chain)."""
+    extrinsic, chains = {}, {}
+    where = f"{bag}: {TF_STATIC}"
+    for c in cams:
+        if fixed_T is not None:
+            extrinsic[c.name], chains[c.name] = fixed_T[c.name], f"file {initial}"
+            continue
+        if not idx.edges:
+            raise fail(where, f"no /tf_static transforms to place camera {c.name}; give --initial T.yaml")
+        cam_frame = idx.cam_frames.get(c.name, "")
+        try:
+            T, path = tf_chain(idx.edges, cam_frame, idx.lidar_frame)
+        except KeyError:
+            frames = sorted({f for e in idx.edges for f in e})
+            raise fail(where, f"no transform chain from LiDAR frame '{idx.lidar_frame}' to camera {c.name} frame "
+                              f"'{cam_frame}' (frames: {frames}); give --initial T.yaml") from None
+        extrinsic[c.name] = _matrix4(T, f"{where}: chain {' <- '.join(path)}")
+        chains[c.name] = "tf_static " + " <- ".join(path)
+    return extrinsic, chains
+
+
+def _plan(bag, lidar_topic, idx: _Index, every, max_frames, max_offset_ms):
+    """Pair sweeps and images -> ``(plan {ordinal: [(frame, camera or None)]}, rig frame entries, stats)``."""
+    stamps = np.asarray(idx.lidar_stamps, dtype=np.int64)
+    sweeps = np.argsort(stamps, kind="stable")[::every]
+    pairs, skipped = _pair(stamps[sweeps].tolist(), {n: np.asarray(s, np.int64) for n, s in idx.img_stamps.items()},
+                           int(max_offset_ms * 1e6))
+    if not pairs:
+        raise fail(f"{bag}: {lidar_topic}", f"no LiDAR sweep has an image within {max_offset_ms:g} ms on any camera "
+                                            f"({len(sweeps)} sweeps; check the clocks or raise --max-offset-ms)")
+    stats = {"sweeps": len(stamps), "sweeps_considered": len(sweeps), "sweeps_paired": len(pairs),
+             "paired": {n: sum(n in chosen for _, chosen in pairs) for n in idx.img_stamps}, "skipped_pairs": skipped}
+    plan, entries = {}, []
+    for f, (i, chosen) in enumerate(pairs[:max_frames] if max_frames else pairs):
+        s = int(sweeps[i])
+        stamp = int(stamps[s])
+        plan.setdefault(idx.lidar_ords[s], []).append((f, None))
+        for name, (j, _) in chosen.items():
+            plan.setdefault(idx.img_ords[name][j], []).append((f, name))
+        entries.append({"lidar": f"frames/{f:06d}.bin", "images": {},
+                        "name": f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}", "stamp_ns": stamp,
+                        "offsets_ms": {n: round(off / 1e6, 3) for n, (_, off) in chosen.items()}})
+    return plan, entries, stats
+
+
+def _write_pass(reader, bag, conns, plan, entries, cameras, out: Path, progress) -> tuple[str, float]:
+    """Pass 2: decode and write the planned messages -> ``(intensity field type, largest raw intensity)``."""
+    from tqdm import tqdm
+
+    from robustcalib.data.io import write_bin, write_png
+
+    type_code, top, todo = "f4", 0.0, len(plan)
+    with tqdm(total=todo, desc=f"convert {bag.name}", disable=not progress, unit="msg") as bar, \
+            _bag_errors(f"{bag}: write pass"):
+        for k, (cn, _, raw) in enumerate(reader.messages(connections=conns)):
+            if todo == 0:
+                break
+            if k not in plan:
+                continue
+            where = f"{bag}: {cn.topic}"
+            with _bag_errors(where):
+                msg = reader.deserialize(raw, cn.msgtype)
+            for f, name in plan[k]:
+                if name is None:
+                    pts, type_code = pc2.pointcloud2_to_points(msg, where)
+                    top = max(top, float(pts[:, 3].max()))
+                    write_bin(out / entries[f]["lidar"], pts)
+                    continue
+                if cn.msgtype == COMPRESSED:
+                    img, suffix = pc2.compressed_to_rgb(msg, where)
+                else:
+                    img, suffix = pc2.image_to_rgb(msg, where), ".png"
+                cam = cameras[name]
+                if img.shape[:2] != cam.image_size:
+                    raise fail(where, f"image is {img.shape[1]}x{img.shape[0]} but camera {name}'s intrinsics are "
+                                      f"for {cam.width}x{cam.height}")
+                rel = f"frames/{f:06d}_{name}{suffix}"
+                if cn.msgtype == IMAGE:
+                    write_png(out / rel, img)
+                else:  # keep the recorded JPEG/PNG bytes: no second compression
+                    (out / rel).write_bytes(np.asarray(msg.data, dtype=np.uint8).tobytes())
+                entries[f]["images"][name] = rel
+            todo -= 1
+            bar.update(1)
+    if todo:
+        raise fail(f"{bag}: write pass", f"{todo} indexed messages were not found again (bag changed?)")
+    return type_code, top
+
+
 def convert_rosbag(bag, dst, lidar_topic: str, cameras, initial=None, intrinsics=None, max_offset_ms: float = 20.0,
                    every: int = 1, max_frames: int | None = None, intensity_scale: float | None = None,
                    progress: bool = True, log=print) -> Path:
@@ -288,199 +461,58 @@ def convert_rosbag(bag, dst, lidar_topic: str, cameras, initial=None, intrinsics
         every: use every N-th sweep; max_frames: stop after N frames.
         intensity_scale: override of the detected ``lidar.intensity_scale``.
         log: where the summary lines go (``print``; ``None`` for silence).
-    """
-    from tqdm import tqdm
 
+    The rig.yaml also holds, as metadata: ``source`` (bag, topics, frame ids), ``initial_extrinsic`` (the tf
+    chain or file per camera), ``intensity`` (field type, largest raw value, scale and whether it was detected),
+    ``pairing`` (counts, skipped pairs per camera, |offset| median and max) and per frame ``stamp_ns`` and
+    ``offsets_ms`` (image stamp - sweep stamp per camera).
+    """
     from robustcalib.data.frame import Camera
-    from robustcalib.data.io import write_bin, write_png
     from robustcalib.data.rig import read_rig, write_rig
 
     log = log or (lambda *a: None)
     bag, dst = Path(bag), Path(dst)
     cams = [c if isinstance(c, CameraTopic) else CameraTopic.parse(c) for c in cameras]
-    if not cams:
-        raise fail(bag, "no camera: give at least one --camera-topic NAME=IMAGE_TOPIC[:CAMERA_INFO_TOPIC]")
-    if len({c.name for c in cams}) != len(cams):
-        raise fail(bag, f"camera names must be unique, got {[c.name for c in cams]}")
+    names = [c.name for c in cams]
+    if not cams or len(set(names)) != len(names):
+        raise fail(bag, f"give one --camera-topic NAME=IMAGE_TOPIC[:CAMERA_INFO_TOPIC] per camera, unique names (got {names})")
     if every < 1 or (max_frames is not None and max_frames < 1) or not max_offset_ms > 0:
         raise fail(bag, f"--every ({every}) and --max-frames ({max_frames}) must be >= 1, --max-offset-ms > 0")
     if intensity_scale is not None and not (np.isfinite(intensity_scale) and intensity_scale > 0):
         raise fail(bag, f"--intensity-scale must be a positive number, got {intensity_scale}")
     if dst.exists() and (not dst.is_dir() or any(dst.iterdir())):
         raise fail(dst, "already exists and is not empty; convert writes a new folder (never overwrites)")
-    names = [c.name for c in cams]
     fixed_K = read_intrinsics(intrinsics, names)
     fixed_T = read_initial(initial, names) if initial else None
 
     reader = open_bag(bag)
     try:
-        topics = reader.topics
-        ros2 = bag.suffix != ".bag"
-
-        def check_topic(topic, types, what, required=True):
-            info = topics.get(topic)
-            if info is None:
-                if not required:
-                    return None
-                listed = ", ".join(f"{t} ({i.msgtype.split('/')[-1]})" for t, i in sorted(topics.items()))[:400]
-                raise fail(f"{bag}: {topic}", f"{what} topic not in the bag (topics: {listed})")
-            if info.msgtype not in types:
-                raise fail(f"{bag}: {topic}", f"is {info.msgtype}, expected {' or '.join(types)} for the {what}")
-            return info
-
-        check_topic(lidar_topic, (PC2,), "LiDAR")
-        for c in cams:
-            check_topic(c.image_topic, (IMAGE, COMPRESSED), f"camera {c.name} image")
-            if c.name not in fixed_K:
-                if check_topic(c.info_topic, (INFO,), f"camera {c.name} CameraInfo", required=False) is None:
-                    raise fail(f"{bag}: {c.info_topic}", f"no CameraInfo topic for camera {c.name}; record it "
-                                                         "or give the intrinsics with --intrinsics FILE.yaml")
-        wanted = {lidar_topic} | {c.image_topic for c in cams} | {c.info_topic for c in cams if c.name not in fixed_K}
-        if fixed_T is None and TF_STATIC in topics:
-            wanted.add(TF_STATIC)
-        conns = [cn for cn in reader.connections if cn.topic in wanted]
-
-        # pass 1: stamps, first CameraInfo per camera, frame ids, /tf_static
-        lidar_st, lidar_ord, lidar_frame = [], [], None
-        img_st = {c.name: [] for c in cams}
-        img_ord = {c.name: [] for c in cams}
-        by_image = {}
-        for c in cams:
-            by_image.setdefault(c.image_topic, []).append(c.name)
-        info_of = {c.info_topic: c.name for c in cams if c.name not in fixed_K}
-        infos, cam_frame, edges = {}, {}, {}
-        with _bag_errors(f"{bag}: index pass"):
-            for k, (cn, t, raw) in enumerate(reader.messages(connections=conns)):
-                where = f"{bag}: {cn.topic}"
-                if cn.topic == lidar_topic:
-                    lidar_st.append(header_stamp(raw, ros2, t))
-                    lidar_ord.append(k)
-                    if lidar_frame is None:
-                        with _bag_errors(where):
-                            lidar_frame = _frame_id(reader.deserialize(raw, cn.msgtype))
-                if cn.topic in by_image:
-                    for name in by_image[cn.topic]:
-                        img_st[name].append(header_stamp(raw, ros2, t))
-                        img_ord[name].append(k)
-                        if name not in cam_frame:
-                            with _bag_errors(where):
-                                cam_frame[name] = _frame_id(reader.deserialize(raw, cn.msgtype))
-                if cn.topic in info_of and info_of[cn.topic] not in infos:
-                    with _bag_errors(where):
-                        msg = reader.deserialize(raw, cn.msgtype)
-                    infos[info_of[cn.topic]] = pc2.camera_info_to_intrinsics(msg, where)
-                    cam_frame[info_of[cn.topic]] = _frame_id(msg) or cam_frame.get(info_of[cn.topic], "")
-                if cn.topic == TF_STATIC:
-                    with _bag_errors(where):
-                        edges.update(_tf_edges(reader.deserialize(raw, cn.msgtype)))
-        if not lidar_st:
-            raise fail(f"{bag}: {lidar_topic}", "no LiDAR message in the bag")
-        for c in cams:
-            if not img_st[c.name]:
-                raise fail(f"{bag}: {c.image_topic}", f"no image message for camera {c.name}")
-            if c.name not in fixed_K and c.name not in infos:
-                raise fail(f"{bag}: {c.info_topic}", f"CameraInfo topic of camera {c.name} has no message; "
-                                                     "give the intrinsics with --intrinsics FILE.yaml")
-        intr = {**infos, **fixed_K}
-
-        # initial extrinsic
-        extrinsic, chains = {}, {}
-        for c in cams:
-            if fixed_T is not None:
-                extrinsic[c.name], chains[c.name] = fixed_T[c.name], f"file {initial}"
-                continue
-            where = f"{bag}: {TF_STATIC}"
-            if not edges:
-                raise fail(where, f"no /tf_static transforms to place camera {c.name}; give --initial T.yaml")
-            try:
-                T, path = tf_chain(edges, cam_frame.get(c.name, ""), lidar_frame)
-            except KeyError:
-                frames = sorted({f for e in edges for f in e})
-                raise fail(where, f"no transform chain from LiDAR frame '{lidar_frame}' to camera {c.name} frame "
-                                  f"'{cam_frame.get(c.name, '')}' (frames: {frames}); give --initial T.yaml") from None
-            extrinsic[c.name] = _matrix4(T, f"{where}: chain {' <- '.join(path)}")
-            chains[c.name] = "tf_static " + " <- ".join(path)
-        cameras = {}
-        for c in cams:
-            w, h, K, d = intr[c.name]
-            cameras[c.name] = Camera(c.name, w, h, K, extrinsic[c.name], d)
-
-        # pairing
-        lidar_st = np.asarray(lidar_st, dtype=np.int64)
-        sweeps = np.argsort(lidar_st, kind="stable")[::every]
-        pairs, skipped = _pair(lidar_st[sweeps].tolist(), {n: np.asarray(s, np.int64) for n, s in img_st.items()},
-                               int(max_offset_ms * 1e6))
-        if not pairs:
-            raise fail(f"{bag}: {lidar_topic}", f"no LiDAR sweep has an image within {max_offset_ms:g} ms on any "
-                                                f"camera ({len(sweeps)} sweeps; check the clocks or raise --max-offset-ms)")
-        pairs = pairs[:max_frames] if max_frames else pairs
-        plan = {}  # stream ordinal -> [(frame index, camera name or None for the sweep)]
-        entries = []
-        for f, (i, chosen) in enumerate(pairs):
-            s = int(sweeps[i])
-            stamp = int(lidar_st[s])
-            plan.setdefault(lidar_ord[s], []).append((f, None))
-            for name, (j, _) in chosen.items():
-                plan.setdefault(img_ord[name][j], []).append((f, name))
-            entries.append({"lidar": f"frames/{f:06d}.bin", "images": {},
-                            "name": f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}", "stamp_ns": stamp,
-                            "offsets_ms": {n: round(off / 1e6, 3) for n, (_, off) in chosen.items()}})
-
-        # pass 2: decode and write the chosen messages into a temporary folder beside dst
+        conns = _select_connections(reader, bag, lidar_topic, cams, fixed_K, use_tf=fixed_T is None)
+        idx = _index_pass(reader, bag, conns, lidar_topic, cams, fixed_K)
+        extrinsic, chains = _initial_extrinsics(bag, cams, idx, fixed_T, initial)
+        intr = {**idx.infos, **fixed_K}
+        cameras = {c.name: Camera(c.name, *intr[c.name][:3], extrinsic[c.name], intr[c.name][3]) for c in cams}
+        plan, entries, stats = _plan(bag, lidar_topic, idx, every, max_frames, max_offset_ms)
         dst.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.tmp-", dir=dst.parent))
+        tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.tmp-", dir=dst.parent))  # beside dst: rename is atomic
         try:
             (tmp / "frames").mkdir()
-            type_code, top = "f4", 0.0
-            todo = len(plan)
-            with tqdm(total=todo, desc=f"convert {bag.name}", disable=not progress, unit="msg") as bar, \
-                    _bag_errors(f"{bag}: write pass"):
-                for k, (cn, t, raw) in enumerate(reader.messages(connections=conns)):
-                    if todo == 0:
-                        break
-                    if k not in plan:
-                        continue
-                    where = f"{bag}: {cn.topic}"
-                    with _bag_errors(where):
-                        msg = reader.deserialize(raw, cn.msgtype)
-                    for f, name in plan[k]:
-                        if name is None:
-                            pts, type_code = pc2.pointcloud2_to_points(msg, where)
-                            top = max(top, float(pts[:, 3].max()))
-                            write_bin(tmp / entries[f]["lidar"], pts)
-                            continue
-                        if cn.msgtype == COMPRESSED:
-                            img, suffix = pc2.compressed_to_rgb(msg, where)
-                        else:
-                            img, suffix = pc2.image_to_rgb(msg, where), ".png"
-                        cam = cameras[name]
-                        if img.shape[:2] != cam.image_size:
-                            raise fail(where, f"image is {img.shape[1]}x{img.shape[0]} but camera {name}'s "
-                                              f"intrinsics are for {cam.width}x{cam.height}")
-                        rel = f"frames/{f:06d}_{name}{suffix}"
-                        if suffix == ".png" and cn.msgtype == IMAGE:
-                            write_png(tmp / rel, img)
-                        else:  # keep the recorded JPEG/PNG bytes: no second compression
-                            (tmp / rel).write_bytes(np.asarray(msg.data, dtype=np.uint8).tobytes())
-                        entries[f]["images"][name] = rel
-                    todo -= 1
-                    bar.update(1)
-            if todo:
-                raise fail(f"{bag}: write pass", f"{todo} indexed messages were not found again (bag changed?)")
+            type_code, top = _write_pass(reader, bag, conns, plan, entries, cameras, tmp, progress)
             scale = intensity_scale if intensity_scale is not None else pc2.intensity_scale_for(type_code, top)
             offsets = {n: [abs(e["offsets_ms"][n]) for e in entries if n in e["offsets_ms"]] for n in names}
+            stats["abs_offset_ms"] = {n: {"median": float(np.median(v)) if v else None,
+                                          "max": float(np.max(v)) if v else None} for n, v in offsets.items()}
             extra = {
-                "source": {"format": "rosbag", "path": str(bag), "lidar_topic": lidar_topic, "lidar_frame": lidar_frame,
-                           "cameras": {c.name: {"image_topic": c.image_topic, "camera_info_topic":
-                                                None if c.name in fixed_K else c.info_topic,
-                                                "frame_id": cam_frame.get(c.name, "")} for c in cams}},
+                "source": {"format": "rosbag", "path": str(bag.resolve()), "lidar_topic": lidar_topic,
+                           "lidar_frame": idx.lidar_frame,
+                           "cameras": {c.name: {"image_topic": c.image_topic,
+                                                "camera_info_topic": None if c.name in fixed_K else c.info_topic,
+                                                "frame_id": idx.cam_frames.get(c.name, "")} for c in cams}},
                 "initial_extrinsic": chains,
                 "intensity": {"field_type": type_code, "max_raw": top, "scale": float(scale),
                               "scale_from": "--intensity-scale" if intensity_scale is not None else "detected"},
-                "pairing": {"max_offset_ms": float(max_offset_ms), "every": int(every), "sweeps": int(len(lidar_st)),
-                            "sweeps_considered": int(len(sweeps)), "frames": len(entries), "skipped_pairs": skipped,
-                            "abs_offset_ms": {n: {"median": float(np.median(v)) if v else None,
-                                                  "max": float(np.max(v)) if v else None} for n, v in offsets.items()}},
+                "pairing": {"max_offset_ms": float(max_offset_ms), "every": int(every), "frames": len(entries),
+                            **stats},
             }
             write_rig(tmp, cameras, entries, intensity_scale=scale, extra=extra)
             read_rig(tmp)  # the written rig must load
@@ -493,12 +525,12 @@ def convert_rosbag(bag, dst, lidar_topic: str, cameras, initial=None, intrinsics
     finally:
         reader.close()
     for c in cams:
+        o = stats["abs_offset_ms"][c.name]
+        fmt = "-" if o["median"] is None else f"median {o['median']:.1f} ms, max {o['max']:.1f} ms"
         log(f"camera {c.name}: initial T_cam_lidar from {chains[c.name]}")
-        o = extra["pairing"]["abs_offset_ms"][c.name]
-        med = "-" if o["median"] is None else f"{o['median']:.1f}"
-        mx = "-" if o["max"] is None else f"{o['max']:.1f}"
-        log(f"camera {c.name}: {len(offsets[c.name])} pairs, {skipped[c.name]} skipped (> {max_offset_ms:g} ms), "
-            f"|offset| median {med} ms, max {mx} ms")
-    log(f"lidar: {len(entries)} frames from {len(lidar_st)} sweeps (every {every}); intensity field {type_code}, "
-        f"max {top:g} -> intensity_scale {scale:g} ({extra['intensity']['scale_from']})")
+        log(f"camera {c.name}: {stats['paired'][c.name]} of {stats['sweeps_considered']} sweeps paired, "
+            f"{stats['skipped_pairs'][c.name]} skipped (> {max_offset_ms:g} ms); |offset| in the frames written: {fmt}")
+    log(f"lidar: {len(entries)} frames written ({stats['sweeps_paired']} paired sweeps of {stats['sweeps']}, every "
+        f"{every}{f', --max-frames {max_frames}' if max_frames else ''}); intensity field {type_code}, max {top:g} "
+        f"-> intensity_scale {scale:g} ({extra['intensity']['scale_from']})")
     return dst / "rig.yaml"
