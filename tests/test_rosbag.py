@@ -482,11 +482,11 @@ def test_bad_no_tf(tmp_path, capsys):
 
 
 def _truncate(path):
-    f = path if path.is_file() else next(path.glob("*.mcap"))
+    f = path if path.is_file() else next(f for f in path.iterdir() if f.suffix in (".mcap", ".db3"))
     f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
 
 
-@pytest.mark.parametrize("kind", ["ros1", "mcap"])
+@pytest.mark.parametrize("kind", ["ros1", "mcap", "sqlite3"])
 def test_bad_truncated_bag(tmp_path, capsys, kind):
     bad_case(tmp_path, capsys, kind, "cannot read the bag", None, corrupt=_truncate)
 
@@ -501,3 +501,19 @@ def test_dst_not_empty_and_not_a_bag(tmp_path, capsys):
     assert main(["convert", "rosbag", str(tmp_path / "x.txt"), str(tmp_path / "o2"), "--lidar-topic", "/l",
                  "--camera-topic", "c=/i"]) == 2
     assert "not a ROS bag" in capsys.readouterr().err and not (tmp_path / "o2").exists()
+
+
+def test_calibrate_takes_a_bag(tmp_path, capsys):
+    """``calibrate BAG`` with the bag options: converted on the fly, calibrated, result.yaml names the bag;
+    without --lidar-topic it is a one-line error (exit 2)."""
+    msgs, img_topic = rig_messages("sqlite3", tiny_frames(), "cam")
+    bag = write_bag(tmp_path / "b2", "sqlite3", msgs)
+    out = tmp_path / "result.yaml"
+    args = ["calibrate", str(bag), "--camera-topic", f"cam={img_topic}", "--frames", "1", "--out", str(out)]
+    assert main(args) == 2
+    assert "needs --lidar-topic" in capsys.readouterr().err and not out.exists()
+    assert main(args + ["--lidar-topic", "/velodyne_points"]) == 0
+    text = capsys.readouterr().out
+    assert "1 frames written" in text and "tf_static cam_optical <- rig_mount <- base_link <- velodyne" in text
+    result = __import__("yaml").safe_load(out.read_text())
+    assert result["rig"] == str(bag) and "cam" in result["cameras"]
