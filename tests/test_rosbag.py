@@ -145,7 +145,7 @@ def source_frames():
         for f in frames:
             f.points = f.points[:20000]
         return frames, "kitti_raw"
-    from robustcalib.sim import SimulatedSource
+    from robustcalib.sim.source import SimulatedSource
 
     src = SimulatedSource(seed=1, n_frames=3, render_scale=0.15)
     return [src[i] for i in range(3)], "simulated"
@@ -517,3 +517,14 @@ def test_calibrate_takes_a_bag(tmp_path, capsys):
     assert "1 frames written" in text and "tf_static cam_optical <- rig_mount <- base_link <- velodyne" in text
     result = __import__("yaml").safe_load(out.read_text())
     assert result["rig"] == str(bag) and "cam" in result["cameras"]
+
+
+def test_every_and_max_frames(tmp_path):
+    msgs, img_topic = rig_messages("ros1", tiny_frames(), "cam")
+    bag = write_bag(tmp_path / "b.bag", "ros1", msgs)
+    kw = dict(progress=False, log=None)
+    src = read_rig(convert_rosbag(bag, tmp_path / "e2", "/velodyne_points", [f"cam={img_topic}"], every=2, **kw))
+    assert [f["stamp_ns"] for f in __import__("yaml").safe_load((tmp_path / "e2/rig.yaml").read_text())["frames"]] == [T0]
+    assert src.extra["pairing"]["sweeps_considered"] == 2 and src.extra["pairing"]["skipped_pairs"] == {"cam": 1}
+    src = read_rig(convert_rosbag(bag, tmp_path / "m1", "/velodyne_points", [f"cam={img_topic}"], max_frames=1, **kw))
+    assert len(src) == 1 and src.extra["pairing"]["sweeps_paired"] == 2
