@@ -1,0 +1,133 @@
+"""The cross-modal probe (robustcalib.evaluation.probe): a model that ignores the image gets reliance 0, one whose
+correction needs the right image gets reliance near 1, a model without gain gets NaN ("no gain")."""
+
+import numpy as np
+import pytest
+import torch
+from scipy import ndimage
+
+from robustcalib.data.frame import Camera, Frame
+from robustcalib.errors import RobustCalibError
+from robustcalib.evaluation.probe import AXES, GROUPS, WRONG_CONDITIONS, format_reliance, image_reliance
+from robustcalib.geometry.perturbation import sample_perturbations
+from robustcalib.geometry.transforms import invert, invert_np, matrix_to_pose, pose_to_matrix
+
+H, W = 48, 64
+K = np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
+# LiDAR x forward, y left, z up -> camera x right, y down, z forward; the camera 10 cm above the LiDAR
+T_GT = np.array([[0, -1, 0, 0.0], [0, 0, -1, -0.1], [1, 0, 0, 0.0], [0, 0, 0, 1]], dtype=np.float64)
+
+
+class ToySource:
+    """Frames of a textured wall 8-12 m ahead: smooth random image, each point's intensity = the image at its
+    true projection, so image and LiDAR agree only under the true extrinsic and only for the frame's own image."""
+
+    camera_names = ["cam"]
+
+    def __init__(self, n=4, seed=0):
+        self.n, self.seed = n, seed
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, i):
+        rng = np.random.default_rng([self.seed, i])
+        gray = ndimage.gaussian_filter(rng.normal(size=(H, W)), 4.0)
+        gray = (gray - gray.min()) / (gray.max() - gray.min())
+        u, v = np.meshgrid(np.linspace(-8, W + 8, 120), np.linspace(-6, H + 6, 90))
+        z = rng.uniform(8, 12, size=u.shape)
+        cam_pts = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], -1).reshape(-1, 3)
+        inten = ndimage.map_coordinates(gray, [v.ravel(), u.ravel()], order=1, mode="nearest")
+        lidar = (invert_np(T_GT) @ np.c_[cam_pts, np.ones(len(cam_pts))].T).T[:, :3]
+        img = np.repeat((gray * 255).astype(np.uint8)[..., None], 3, axis=2)
+        return Frame(np.c_[lidar, inten].astype(np.float32), {"cam": img},
+                     {"cam": Camera("cam", W, H, K, T_GT)}, name=f"toy/{i}")
+
+
+class Oracle(torch.nn.Module):
+    """PoseNet interface. The perfect correction T_gt @ inv(T_init) (a remembered rig: no image needed), scaled by
+    ``weight(pseudo)``: 1 for the image-blind model, the image / LiDAR-intensity correlation for the cross-modal one."""
+
+    def __init__(self, mode):
+        super().__init__()
+        self.mode = mode
+
+    def weight(self, pseudo):
+        if self.mode == "blind":
+            return torch.ones(len(pseudo))
+        if self.mode == "none":
+            return torch.zeros(len(pseudo))
+        gray, inten, occupied = pseudo[:, :3].mean(1), pseudo[:, 6], pseudo[:, 5] > 0
+        out = []
+        for g, i, m in zip(gray, inten, occupied):
+            g, i = g[m], i[m]
+            c = ((g - g.mean()) * (i - i.mean())).mean() / (g.std() * i.std() + 1e-6)
+            out.append(c.clamp(min=0.0))
+        return torch.stack(out)
+
+    def forward(self, pseudo, T_init):
+        T_gt = torch.as_tensor(T_GT, dtype=torch.float32).expand(len(pseudo), 4, 4)
+        pose = matrix_to_pose(T_gt @ invert(T_init)) * self.weight(pseudo)[:, None]
+        return {"T_delta": pose_to_matrix(pose)}
+
+
+def _run(mode, n=4, draws=3, **kw):
+    src = ToySource(n)
+    pairs = [(i, "cam") for _ in range(draws) for i in range(n)]
+    return image_reliance(Oracle(mode), src, sample_perturbations(len(pairs), 0.1, 1.0, rng=1), pairs=pairs,
+                          image_size=(H, W), **kw)
+
+
+def test_image_blind_model_has_zero_reliance():
+    res = _run("blind")
+    assert res["n"] == 12 and res["no_gain"] == []
+    for c in ("true",) + WRONG_CONDITIONS:  # the blind oracle corrects everything whatever the image
+        assert res["corrected"][c]["t"] < 0.05 * res["start"]["t"]
+    for w in WRONG_CONDITIONS + ("mean",):
+        for a in AXES + GROUPS:
+            assert abs(res["reliance"][w][a]) < 0.05, (w, a, res["reliance"][w][a])
+
+
+def test_cross_modal_model_has_high_reliance():
+    res = _run("cross")
+    assert res["no_gain"] == []
+    for w in WRONG_CONDITIONS:
+        for a in AXES + GROUPS:
+            assert res["reliance"][w][a] > 0.6, (w, a, res["reliance"][w][a])
+            assert np.isfinite(res["reliance_se"][w][a])
+    assert res["corrected"]["true"]["r"] < 0.3 * res["start"]["r"]   # the right image does give the gain
+    assert "reliance vs mean" in format_reliance(res, "toy")
+
+
+def test_no_gain_is_nan_not_a_number():
+    res = _run("none")
+    assert sorted(res["no_gain"]) == sorted(AXES + GROUPS)
+    assert all(np.isnan(res["reliance"]["mean"][a]) for a in AXES + GROUPS)
+    assert "no gain" in format_reliance(res)
+
+
+def test_bad_inputs():
+    with pytest.raises(RobustCalibError, match="perturbations"):
+        image_reliance(Oracle("blind"), ToySource(2), np.zeros((1, 6)), image_size=(H, W),
+                       pairs=[(0, "cam"), (1, "cam")])
+    with pytest.raises(RobustCalibError, match="other_source"):  # a 1-frame set needs a donor of wrong images
+        image_reliance(Oracle("blind"), ToySource(1), np.zeros((1, 6)), image_size=(H, W))
+    with pytest.raises(RobustCalibError, match="image_size"):
+        image_reliance(Oracle("blind"), ToySource(2), np.zeros((2, 6)))
+    res = image_reliance(Oracle("cross"), ToySource(1), sample_perturbations(1, 0.1, 1.0, rng=0),
+                         other_source=ToySource(3, seed=7), image_size=(H, W))
+    assert res["n"] == 1
+
+
+def test_shipped_model_probe_structure():
+    """The shipped model on a few held-out simulated frames: the output has every axis and condition."""
+    from robustcalib.evaluation.calibrate import DEFAULT_CHECKPOINT
+    from robustcalib.sim.source import SimulatedSource
+
+    if not DEFAULT_CHECKPOINT.is_file():
+        pytest.skip("no shipped model in this tree")
+    src = SimulatedSource(seed=31337, n_frames=2, render_scale=0.2, frames_per_scene=1, shadows=False)
+    res = image_reliance(DEFAULT_CHECKPOINT, src, sample_perturbations(2, 0.1, 1.0, rng=3))
+    assert res["n"] == 2 and set(res["corrected"]) == {"true", "rot180", "other", "grey"}
+    assert set(res["reliance"]) == set(WRONG_CONDITIONS) | {"mean"}
+    assert set(res["start"]) == set(AXES + GROUPS)
