@@ -23,9 +23,10 @@ three axes (the paper's "mean"). Per axis ``a`` and wrong condition ``w``::
 
 ``reliance`` ~ 1: the correction disappears without the right image (it comes through the image); ~ 0: the
 correction survives a wrong image (it comes from the LiDAR channels alone, e.g. a remembered rig). When the
-true image gives no real gain -- ``gain_true(a) < no_gain_fraction * start(a)`` (default 5 % of the start
-error, which also covers a model that makes the axis worse) -- the ratio would divide noise by noise, so the
-reliance is ``NaN`` and the axis is listed in ``no_gain``. ``reliance_se`` is the standard error of each
+true image gives no real gain -- ``gain_true(a) < max(no_gain_fraction * start(a), 2 * se(gain_true(a)))``
+(default 5 % of the start error, and two standard errors of the mean gain over draws; this also covers a model
+that makes the axis worse) -- the ratio would divide noise by noise, so the reliance is ``NaN`` and the axis is
+listed in ``no_gain``. ``reliance_se`` is the standard error of each
 reliance from the paired per-draw differences (``std(g_true_k - g_w_k) / sqrt(n) / |gain_true|``).
 """
 
@@ -168,8 +169,9 @@ def summarize(per_draw: dict, skipped: int = 0, no_gain_fraction: float = NO_GAI
     start = per_draw["start"].mean(axis=0)
     gains = {c: per_draw["start"] - per_draw[c] for c in CONDITIONS}  # (n, 8) per draw
     g_true = gains["true"].mean(axis=0)
-    real_gain = g_true >= no_gain_fraction * start
     n = len(per_draw["start"])
+    g_se = gains["true"].std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(len(names))
+    real_gain = g_true >= np.maximum(no_gain_fraction * start, 2.0 * g_se)
     scale = np.where(real_gain, np.abs(g_true), np.nan)  # NaN where there is no gain to lose
     reliance, se = {}, {}
     for w in WRONG_CONDITIONS:
