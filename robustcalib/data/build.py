@@ -13,7 +13,10 @@ source              split keys
 ``nuscenes``        ``version`` (v1.0-trainval | v1.0-mini), ``scenes`` (names) or ``split`` (a devkit
                     split name: train | val | mini_train | mini_val), ``root``
 every source        ``stride`` (take every n-th frame), ``limit`` (at most this many frames),
-                    ``cache`` (keep loaded frames in memory: small sets, e.g. the simulator on a CPU)
+                    ``cache`` (keep loaded frames in memory: small sets, e.g. the simulator on a CPU),
+                    ``homography_deg`` (rotate each camera by a fresh random rotation of up to this many
+                    degrees about each axis per frame and epoch -- a new rig, exactly: image warped by
+                    K R K^-1, T_gt' = R T_gt; :mod:`robustcalib.data.augment`; a number or [rx, ry, rz])
 ==================  ===================================================================================
 """
 
@@ -26,7 +29,7 @@ import numpy as np
 from robustcalib.data.samples import CalibrationDataset
 from robustcalib.errors import fail
 
-COMMON_KEYS = {"stride", "limit", "cache", "root"}
+COMMON_KEYS = {"stride", "limit", "cache", "root", "homography_deg"}
 SOURCE_KEYS = {
     "simulator": {"seed", "n_frames", "rig", "render_scale", "frames_per_scene", "shadows"},
     "rig": {"path"},
@@ -132,7 +135,19 @@ def build_source(data_cfg: dict, split: str):
         src = SubsetSource(src, idx)
     if spec.get("cache"):
         src = CachedSource(src)
+    if spec.get("homography_deg"):  # outermost: the cache keeps the original frames, each epoch warps afresh
+        from robustcalib.data.augment import HomographyRigSource
+
+        src = HomographyRigSource(src, _degrees(spec["homography_deg"], where), seed=0 if split == "train" else 1)
     return src
+
+
+def _degrees(value, where):
+    """``homography_deg``: a number or a list of 3 numbers (checked further by HomographyRigSource)."""
+    values = value if isinstance(value, (list, tuple)) else [value]
+    if len(values) not in (1, 3) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        raise fail(where, f"homography_deg must be a number or [rx, ry, rz] in degrees, got {value!r}")
+    return list(values) if len(values) == 3 else float(values[0])
 
 
 def build_dataset(cfg: dict, split: str, source=None) -> CalibrationDataset:

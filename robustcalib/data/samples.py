@@ -131,6 +131,7 @@ class CalibrationDataset(torch.utils.data.Dataset):
 
     def set_epoch(self, epoch: int):
         self.epoch = int(epoch)
+        getattr(self.source, "set_epoch", lambda e: None)(self.epoch)  # per-epoch sources (data.augment)
 
     def __len__(self):
         return len(self.pairs)

@@ -1,0 +1,138 @@
+"""Homography rigs: a real frame seen by a rotated camera is a new rig, exactly.
+
+A pure rotation ``R`` of the camera about its centre (``p_cam' = R p_cam``) changes no depth order and needs no
+3-D scene: every pixel of the new image looks along a ray of the old camera, so the image is warped by the
+homography ``H = K R K^-1`` (undistorted pixels) and the extrinsic becomes ``T_gt' = R4 @ T_gt`` with
+``R4 = [[R, 0], [0, 1]]``. On frames of a single real rig this makes the ground-truth extrinsic vary
+(tilt, roll, yaw) far more than the decalibration does, so that the LiDAR channels stop telling the
+decalibration (see :mod:`robustcalib.evaluation.shortcut`).
+
+Lens distortion is handled exactly: for each output pixel, undistort (OpenCV's fixed-point iteration on the
+normalised coordinates), rotate the ray by ``R^T`` into the old camera, distort and sample there (bilinear,
+``torch.nn.functional.grid_sample``). The new camera keeps ``K``, the distortion and the image size. Output
+pixels whose ray leaves the old image, points behind the old camera, or falls outside the distortion model's
+monotonic range are black. A translation of the camera would need depth: never applied here.
+
+The simulator's ray-cast ``extras["depth"]`` map of a rotated camera is dropped (its z-depths change with ``R``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from robustcalib.data.frame import Camera, Frame
+from robustcalib.errors import fail
+from robustcalib.geometry.projection import distort_normalized, pixels_to_grid
+from robustcalib.geometry.transforms import euler_to_matrix_np
+
+
+def undistort_normalized(xy_d: torch.Tensor, distortion: torch.Tensor, iterations: int = 20):
+    """Invert OpenCV distortion on normalised coordinates ``(N, 2)`` (``distortion (D,)``, D in {0, 4, 5}).
+
+    Fixed-point iteration as ``cv2.undistortPoints`` (which stops at 5 iterations by default; 20 here).
+    Returns ``(xy (N, 2), ok (N,) bool)``: ``ok`` where re-distorting lands within 1e-6 of ``xy_d`` inside the
+    monotonic range of the radial model.
+    """
+    if distortion.numel() == 0 or not torch.any(distortion != 0):
+        return xy_d, torch.ones(len(xy_d), dtype=torch.bool)
+    d = torch.zeros(5, dtype=xy_d.dtype)
+    d[: distortion.numel()] = distortion.to(xy_d.dtype)
+    k1, k2, p1, p2, k3 = d
+    x, y = xy_d[:, 0].clone(), xy_d[:, 1].clone()
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x, y = (xy_d[:, 0] - dx) / radial, (xy_d[:, 1] - dy) / radial
+    xy = torch.stack([x, y], dim=-1)
+    back, monotonic = distort_normalized(xy[None], d[None])
+    ok = monotonic[0] & torch.isfinite(xy).all(dim=1) & ((back[0] - xy_d).abs().max(dim=1).values < 1e-6)
+    return xy, ok
+
+
+def rotation_grid(camera: Camera, R: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where each pixel of the rotated camera looks in the original image.
+
+    Returns ``(uv (H, W, 2) float64 pixel coordinates in the original image, valid (H, W) bool)``.
+    """
+    H, W = camera.height, camera.width
+    K = torch.as_tensor(camera.K, dtype=torch.float64)
+    dist = torch.as_tensor(camera.distortion, dtype=torch.float64)
+    Rt = torch.as_tensor(np.asarray(R, dtype=np.float64)).T  # new ray -> old ray
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    yd = (v.reshape(-1) - K[1, 2]) / K[1, 1]
+    xd = (u.reshape(-1) - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+    xy, ok = undistort_normalized(torch.stack([xd, yd], dim=-1), dist)
+    rays = torch.cat([xy, torch.ones(len(xy), 1, dtype=torch.float64)], dim=1) @ Rt.T
+    in_front = rays[:, 2] > 1e-6
+    old = rays[:, :2] / torch.where(in_front, rays[:, 2], torch.ones_like(rays[:, 2]))[:, None]
+    old_d, monotonic = distort_normalized(old[None], dist[None] if dist.numel() else None)
+    old_d = old_d[0]
+    uo = K[0, 0] * old_d[:, 0] + K[0, 1] * old_d[:, 1] + K[0, 2]
+    vo = K[1, 1] * old_d[:, 1] + K[1, 2]
+    valid = ok & in_front & monotonic[0]
+    return torch.stack([uo, vo], dim=-1).reshape(H, W, 2), valid.reshape(H, W)
+
+
+def rotated_frame(frame: Frame, camera: str, R) -> Frame:
+    """``frame`` with ``camera`` rotated by ``R (3, 3)`` (``p_cam' = R p_cam``): warped image (bilinear, black
+    outside), ``T_cam_lidar' = R4 @ T_cam_lidar``; the LiDAR points and the other cameras are unchanged."""
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0:
+        raise fail(frame.name, f"rotated_frame needs a 3x3 rotation matrix for camera {camera}, got {R.tolist()}")
+    cam = frame.camera(camera)
+    image = frame.image(camera)
+    uv, valid = rotation_grid(cam, R)
+    src = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float()
+    grid = pixels_to_grid(uv.reshape(1, -1, 2), cam.image_size).reshape(1, cam.height, cam.width, 2).float()
+    out = F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)[0]
+    out = out * valid[None].float()
+    warped = out.round().clamp(0, 255).to(torch.uint8).permute(1, 2, 0).numpy()
+    R4 = np.eye(4)
+    R4[:3, :3] = R
+    cameras = dict(frame.cameras)
+    cameras[camera] = dataclasses.replace(cam, T_cam_lidar=R4 @ cam.T_cam_lidar)
+    extras = dict(frame.extras)
+    if isinstance(extras.get("depth"), dict) and camera in extras["depth"]:
+        extras["depth"] = {k: v for k, v in extras["depth"].items() if k != camera}
+    return dataclasses.replace(frame, images=dict(frame.images, **{camera: warped}), cameras=cameras, extras=extras)
+
+
+class HomographyRigSource:
+    """A frame source whose cameras are rotated by a fresh random rotation per (frame, epoch, camera): uniform in
+    ``+-max_deg`` degrees about each camera axis (intrinsic XYZ, the project's Euler convention).
+
+    ``set_epoch(e)`` selects the epoch (``CalibrationDataset.set_epoch`` forwards it); the draw depends only on
+    ``(seed, epoch, index, camera)``, so a resumed run sees the same rigs. Frames go through
+    :func:`rotated_frame`. ``max_deg`` is a number or one per axis ``[rx, ry, rz]``.
+    """
+
+    def __init__(self, source, max_deg, seed: int = 0):
+        deg = np.broadcast_to(np.asarray(max_deg, dtype=np.float64), (3,)).copy()
+        if not np.all(np.isfinite(deg)) or np.any(deg < 0) or np.any(deg > 30):
+            raise fail("homography_deg", f"must be a number or 3 numbers in [0, 30] degrees, got {max_deg}")
+        self.source, self.max_deg, self.seed, self.epoch = source, deg, int(seed), 0
+        self.camera_names = list(source.camera_names)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self):
+        return len(self.source)
+
+    def rotation(self, index: int, camera: str) -> np.ndarray:
+        """The rotation ``(3, 3)`` camera ``camera`` of frame ``index`` gets in the current epoch."""
+        k = self.camera_names.index(camera) if camera in self.camera_names else len(self.camera_names)
+        rng = np.random.default_rng([self.seed, self.epoch, int(index), k, 0x40])
+        return euler_to_matrix_np(np.radians(rng.uniform(-self.max_deg, self.max_deg)))
+
+    def __getitem__(self, index: int) -> Frame:
+        frame = self.source[index]
+        for cam in frame.images:
+            frame = rotated_frame(frame, cam, self.rotation(index, cam))
+        return frame

@@ -1,0 +1,139 @@
+"""Homography rigs (robustcalib.data.augment): after the warp, the LiDAR projected with T_gt' = R4 @ T_gt lands on
+the same image content as with T_gt in the original (pinhole and distorted cameras); wrong compositions do not."""
+
+import numpy as np
+import pytest
+import torch
+from scipy import ndimage
+
+from robustcalib.data.frame import Camera, Frame
+from robustcalib.data.samples import CalibrationDataset
+from robustcalib.errors import RobustCalibError
+from robustcalib.data.augment import HomographyRigSource, rotated_frame, undistort_normalized
+from robustcalib.geometry.projection import distort_normalized, project_lidar
+from robustcalib.geometry.transforms import euler_to_matrix_np, invert_np, pose_to_matrix_np
+
+H, W = 90, 120
+K = np.array([[80.0, 0, 59.5], [0, 78.0, 44.5], [0, 0, 1]])
+T_GT = pose_to_matrix_np([0.05, -0.3, 0.1, 0.02, -0.01, 0.03]) @ np.array(
+    [[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1.0]])
+DISTORTION = [-0.25, 0.08, 0.001, -0.002, 0.0]
+R = euler_to_matrix_np(np.radians([4.0, -5.0, 3.0]))
+
+
+def toy_frame(distortion=()):
+    rng = np.random.default_rng(0)
+    img = np.stack([ndimage.gaussian_filter(rng.normal(size=(H, W)), 5.0) for _ in range(3)], -1)
+    img = (40 + 215 * (img - img.min()) / (img.max() - img.min())).astype(np.uint8)  # never black: 0 = outside
+    z = rng.uniform(4, 30, 6000)
+    cam_pts = np.c_[rng.uniform(-0.9, 0.9, 6000) * z, rng.uniform(-0.7, 0.7, 6000) * z, z]
+    lidar = (invert_np(T_GT) @ np.c_[cam_pts, np.ones(6000)].T).T[:, :3]
+    cam = Camera("cam", W, H, K, T_GT, distortion=list(distortion))
+    return Frame(np.c_[lidar, rng.uniform(0, 1, 6000)].astype(np.float32), {"cam": img}, {"cam": cam}, name="toy")
+
+
+def colours(frame, T):
+    """RGB (bilinear) where the LiDAR lands with extrinsic T, and the points 2 px inside the image."""
+    cam, img = frame.cameras["cam"], frame.images["cam"]
+    dist = torch.as_tensor(cam.distortion)[None] if len(cam.distortion) else None
+    p = project_lidar(torch.as_tensor(frame.points[:, :3], dtype=torch.float64)[None], torch.as_tensor(T)[None],
+                      torch.as_tensor(cam.K)[None], dist, (H, W))
+    uv = p["uv"][0].numpy()
+    inside = p["valid"][0].numpy() & (uv[:, 0] > 2) & (uv[:, 0] < W - 3) & (uv[:, 1] > 2) & (uv[:, 1] < H - 3)
+    rgb = np.stack([ndimage.map_coordinates(img[..., c].astype(float), [uv[:, 1], uv[:, 0]], order=1) for c in range(3)], -1)
+    return rgb, inside
+
+
+@pytest.mark.parametrize("distortion", [(), DISTORTION])
+def test_rotated_frame_keeps_lidar_on_the_same_content(distortion):
+    frame = toy_frame(distortion)
+    new = rotated_frame(frame, "cam", R)
+    R4 = np.eye(4)
+    R4[:3, :3] = R
+    assert np.allclose(new.cameras["cam"].T_cam_lidar, R4 @ T_GT) and new.images["cam"].shape == (H, W, 3)
+    assert (new.images["cam"] == 0).all(axis=2).mean() > 0.02      # the part that left the image is black
+    ref, inside0 = colours(frame, T_GT)
+
+    def error(T):
+        got, inside1 = colours(new, T)
+        black = (got < 20).all(axis=1)
+        m = inside0 & inside1 & ~black
+        return np.abs(got[m] - ref[m]).mean(), m.sum()
+
+    good, n = error(R4 @ T_GT)
+    assert n > 2000 and good < 2.0, good                          # grey levels (of 255): interpolation only
+    R4t = R4.copy()
+    R4t[:3, :3] = R.T
+    for wrong in (R4t @ T_GT, T_GT @ R4, T_GT):                    # R^T, composed on the wrong side, not applied
+        bad, _ = error(wrong)
+        assert bad > 5 * good and bad > 6.0, (bad, good)
+    if distortion:  # warping a distorted camera as a pinhole one (H = K R K^-1 on raw pixels) is wrong too
+        import dataclasses
+
+        def as_pinhole(f, dist):
+            return dataclasses.replace(f, cameras={"cam": dataclasses.replace(f.cameras["cam"], distortion=dist)})
+
+        naive = as_pinhole(rotated_frame(as_pinhole(frame, np.zeros(0)), "cam", R), np.array(distortion))
+        got, inside1 = colours(naive, R4 @ T_GT)
+        m = inside0 & inside1 & ~(got < 20).all(axis=1)
+        assert np.abs(got[m] - ref[m]).mean() > 5 * good
+
+
+def test_undistort_inverts_distortion():
+    xy = torch.tensor(np.random.default_rng(1).uniform(-0.6, 0.6, (500, 2)))
+    xd, _ = distort_normalized(xy[None], torch.tensor(DISTORTION)[None])
+    back, ok = undistort_normalized(xd[0], torch.tensor(DISTORTION))
+    assert ok.all() and torch.allclose(back, xy, atol=1e-7)
+    try:
+        import cv2  # the same convention as OpenCV, where installed
+    except ImportError:
+        return
+    cv = cv2.undistortPoints(xd[0].numpy().reshape(-1, 1, 2), np.eye(3), np.array(DISTORTION),
+                             criteria=(cv2.TERM_CRITERIA_COUNT, 40, 0)).reshape(-1, 2)
+    assert np.allclose(cv, back.numpy(), atol=1e-6)
+
+
+class Frames:
+    camera_names = ["cam"]
+
+    def __len__(self):
+        return 3
+
+    def __getitem__(self, i):
+        return toy_frame()
+
+
+def test_homography_source_draws_per_frame_and_epoch():
+    src = HomographyRigSource(Frames(), 5.0, seed=3)
+    a, b = src.rotation(0, "cam"), src.rotation(1, "cam")
+    assert not np.allclose(a, b) and np.allclose(a, src.rotation(0, "cam"))
+    ds = CalibrationDataset(src, image_size=(32, 48))
+    ds.set_epoch(4)  # the dataset forwards the epoch to the source
+    assert src.epoch == 4 and not np.allclose(src.rotation(0, "cam"), a)
+    from scipy.spatial.transform import Rotation
+
+    for i in range(3):
+        angles = np.degrees(Rotation.from_matrix(src.rotation(i, "cam")).as_euler("XYZ"))
+        assert np.all(np.abs(angles) <= 5.0) and np.abs(angles).max() > 0.3
+    frame = src[1]
+    R1 = frame.cameras["cam"].T_cam_lidar @ invert_np(T_GT)
+    assert np.allclose(R1[:3, :3], src.rotation(1, "cam")) and np.allclose(R1[:3, 3], 0, atol=1e-12)
+
+
+def test_bad_inputs():
+    with pytest.raises(RobustCalibError, match="rotation"):
+        rotated_frame(toy_frame(), "cam", np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(RobustCalibError, match="unknown camera"):
+        rotated_frame(toy_frame(), "nope", np.eye(3))
+    with pytest.raises(RobustCalibError, match="homography_deg"):
+        HomographyRigSource(Frames(), -1.0)
+
+
+def test_config_key_wires_the_source(tmp_path):
+    from robustcalib.data.build import build_source
+
+    with pytest.raises(RobustCalibError, match="homography_deg"):
+        build_source({"source": "simulator", "train": {"n_frames": 2, "homography_deg": "x"}}, "train")
+    src = build_source({"source": "simulator", "train": {"n_frames": 2, "render_scale": 0.1,
+                                                          "homography_deg": 5}}, "train")
+    assert isinstance(src, HomographyRigSource) and np.allclose(src.max_deg, 5)
