@@ -16,6 +16,9 @@ real       real frames of ../shared/data (kitti_object 000007, kitti_object_redu
 ablation   the four variants of benchmarks/train_default.py (last step: same budget) on the held-out streets
 speed      pseudo-image build, PoseNet forward (torch / onnxruntime), single shot vs 5x iterative
 methods    learned vs learned+refine vs classical, same perturbations, error and time per frame
+probe      image reliance of the shipped model (benchmarks/image_reliance.py): true vs wrong images, per axis,
+           on simulated held-out frames and every real set; also written into robustcalib/weights/MODEL_CARD.md
+shortcut   can the training data's decalibration be read from the LiDAR alone (benchmarks/shortcut_check.py)
 ========== ==================================================================================================
 
 The trained runs (``runs/default/<variant>/{best,last}.pt``) come from ``benchmarks/train_default.py``; the shipped
@@ -49,9 +52,15 @@ REAL_DRAWS = 50
 MF_FRAMES, MF_DRAWS = 9, 20
 METHOD_FRAMES, METHOD_DRAWS = 12, 4
 REPEATS = 7
+SHORTCUT_SAMPLES = 400
+QUICK_RUN = False
+#: shortcut check: name -> (config, overrides). default_sim: the shipped model's training data, simulated on the
+#: fly (configs/default_sim.yaml reads it from runs/data/sim_train, made by benchmarks/train_default.py).
+SHORTCUT_CONFIGS = {"default_sim": ("configs/default_sim.yaml", ["data.source=simulator", "data.train={seed: 0, "
+                                    "n_frames: 480, render_scale: 0.3, frames_per_scene: 4}"])}
 QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHOD_FRAMES": 2, "METHOD_DRAWS": 1,
-         "REPEATS": 1}  # --quick: a smoke run of the whole script (minutes)
-SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods")
+         "REPEATS": 1, "SHORTCUT_SAMPLES": 60, "QUICK_RUN": True}  # --quick: a smoke run of the whole script (minutes)
+SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "probe", "shortcut")
 
 
 def rel(p: Path) -> str:
@@ -114,6 +123,14 @@ def measure(section: str) -> None:
         compare("methods", default, "--sets", "sim,kitti_object,kitti_object_reduced,nuscenes",
                 "--methods", "learned,learned+refine,classical", "--frames", METHOD_FRAMES, "--sim-scale", 0.5,
                 "--real-frames", 1, "--draws", METHOD_DRAWS)
+    elif section == "probe":
+        run([PY, str(REPO / "benchmarks" / "image_reliance.py"), "--checkpoint", rel(default), "--out", rel(RESULTS),
+             "--perturbations", rel(PERTURBATIONS), "--name", "default"] + (["--quick"] if QUICK_RUN else []),
+            RESULTS / "image_reliance_default.txt")
+    elif section == "shortcut":
+        for name, (config, overrides) in SHORTCUT_CONFIGS.items():
+            run([PY, str(REPO / "benchmarks" / "shortcut_check.py"), "--config", config, "--name", name, "--out",
+                 rel(RESULTS), "--samples", str(SHORTCUT_SAMPLES), *overrides], RESULTS / f"shortcut_{name}.txt")
 
 
 def load(name: str) -> dict:
@@ -215,7 +232,8 @@ def assemble(total_s: float | None) -> tuple[str, str]:
             rows = next(iter(load(f"ablation_{v}")["results"].values()))
             first = first or rows["initial"]
             s = rows["learned"]
-            step = load_checkpoint(RUNS / v / "last.pt")["step"] if (RUNS / v / "last.pt").is_file() else "?"
+            step = (load_checkpoint(RUNS / v / "last.pt")["step"] if (RUNS / v / "last.pt").is_file()
+                    else published_step(VARIANT_LABELS[v]))
             lines.append(f"| {VARIANT_LABELS[v]} | {step} | {s['t_mean_cm']:.3f} | {s['r_mean_deg']:.4f} | "
                          f"{s['t_median_cm']:.3f} | {s['r_median_deg']:.4f} | {s['success_2cm_0.2deg']:.2f} |")
         lines.append(f"| initial extrinsic | - | {first['t_mean_cm']:.3f} | {first['r_mean_deg']:.4f} | "
@@ -237,7 +255,106 @@ def assemble(total_s: float | None) -> tuple[str, str]:
     if (RESULTS / "methods.md").is_file():
         lines += ["", "## 5. learned vs learned+refine vs classical"] + cmd_block(RESULTS / "methods.txt")
         lines += [(RESULTS / "methods.md").read_text().split("\n", 1)[1].strip(), ""]
+    lines += probe_section() + shortcut_section()
     return "\n".join(lines) + "\n", "\n".join(readme)
+
+
+def published_step(label: str):
+    """The ablation table's step column when the run folder is not on this machine (the outputs are reused
+    elsewhere): the value the last full run printed into docs/RESULTS.md, else "?"."""
+    old = REPO / "docs" / "RESULTS.md"
+    m = re.search(r"^\| " + re.escape(label) + r" \| (\d+) \|", old.read_text(), re.M) if old.is_file() else None
+    return m.group(1) if m else "?"
+
+
+def probe_lines(d: dict) -> list:
+    """The reliance table of an image_reliance JSON (t and r: mean over the three axes; the wrong images' mean)."""
+    fmt = lambda x: "no gain" if x is None else f"{x:.2f}"  # noqa: E731
+    out = ["| set | draws | start t (cm) / r (deg) | corrected, true image | corrected, grey image | reliance t | "
+           "reliance r | tx | ty | tz | rx | ry | rz | other image from |", "|---" * 14 + "|"]
+    for name, r in d["results"].items():
+        rel_, s, c, g = r["reliance"]["mean"], r["start"], r["corrected"]["true"], r["corrected"]["grey"]
+        out.append(f"| {name} | {r['n']} | {s['t']:.2f} / {s['r']:.3f} | {c['t']:.2f} / {c['r']:.3f} | "
+                   f"{g['t']:.2f} / {g['r']:.3f} | {fmt(rel_['t'])} | {fmt(rel_['r'])} | "
+                   + " | ".join(fmt(rel_[a]) for a in ("tx", "ty", "tz", "rx", "ry", "rz")) + f" | {r['other_image_from']} |")
+    skipped = [f"* {k}: not measured ({v})" for k, v in d.get("skipped", {}).items()]
+    return out + ([""] + skipped if skipped else [])
+
+
+def probe_verdicts(d: dict) -> list:
+    """Per set, in words: does the correction come through the image? (reliance >= 0.5 of the mean wrong image)"""
+    out = []
+    for name, r in d["results"].items():
+        parts = []
+        for g, label in (("t", "translation"), ("r", "rotation")):
+            x = r["reliance"]["mean"][g]
+            if x is None:
+                parts.append(f"{label}: no gain with the true image")
+            elif x < 0.5:
+                parts.append(f"{label}: the gain survives a wrong image (reliance {x:.2f}) -- not calibrating from "
+                             "the image")
+            else:
+                parts.append(f"{label}: reliance {x:.2f}, the gain needs the right image")
+        out.append(f"* {name}: " + "; ".join(parts))
+    return out
+
+
+def probe_section() -> list:
+    path = RESULTS / "image_reliance_default.json"
+    if not path.is_file():
+        return []
+    d = load("image_reliance_default")
+    secs = sum(r.get("seconds", 0) for r in d["results"].values())
+    lines = ["", "## 6. Does the model calibrate from the image? (cross-modal probe)", "",
+             "Same LiDAR, same T_init per draw, four images: the true one, the same turned 180 deg, another scene's, "
+             "uniform grey. gain = start error - corrected error (mean over draws); image reliance = (gain with the "
+             "true image - gain with a wrong one) / |gain with the true image|, here the mean over the three wrong "
+             "images (per wrong image and with standard errors: `benchmarks/results/image_reliance_default.md`). "
+             "~1: the correction comes through the image; ~0: it survives a wrong image (it comes from the LiDAR "
+             "alone). \"no gain\": the true image reduces that axis' error by less than 5 % of its start or than "
+             "two standard errors, so no reliance is defined. t, r: the means of the three axes. Simulated sets: "
+             "seed 31337 (never trained on), one street per frame.", "", f"`{d['command']}` ({secs:.0f} s)", ""]
+    lines += probe_lines(d) + [""] + probe_verdicts(d) + [""]
+    write_model_card_probe(d)
+    return lines
+
+
+def write_model_card_probe(d: dict) -> None:
+    """The probe section of robustcalib/weights/MODEL_CARD.md (between markers; appended when absent)."""
+    card = WEIGHTS / "MODEL_CARD.md"
+    if not card.is_file() or RESULTS != REPO / "benchmarks" / "results":
+        return
+    block = ["<!-- probe:begin -->", "## Does `default.pt` use the camera? (written by `benchmarks/make_results.py`)", "",
+             "Image reliance per set (`benchmarks/image_reliance.py`, docs/RESULTS.md section 6): how much of the "
+             "model's correction disappears when the image is replaced by a wrong one (180 deg, another scene, grey) "
+             "with the same LiDAR and T_init. A model whose corrections survive a wrong image is not calibrating: it "
+             "reads the decalibration from the LiDAR channels alone (a remembered rig).", ""]
+    block += probe_verdicts(d) + ["<!-- probe:end -->"]
+    text = card.read_text()
+    new = "\n".join(block)
+    if "<!-- probe:begin -->" in text:
+        text = re.sub(r"<!-- probe:begin -->.*<!-- probe:end -->", lambda _: new, text, flags=re.S)
+    else:
+        text = text.rstrip("\n") + "\n\n" + new + "\n"
+    card.write_text(text)
+
+
+def shortcut_section() -> list:
+    found = [n for n in SHORTCUT_CONFIGS if (RESULTS / f"shortcut_{n}.json").is_file()]
+    if not found:
+        return []
+    lines = ["", "## 7. Shortcut data check: is the decalibration readable from the LiDAR alone?", "",
+             "Over training samples of a config, LiDAR-only features under T_init (a RANSAC ground-plane fit of the "
+             "camera-frame points: normal and offset; per-region occupancy and mean x, y, z, intensity of the "
+             "pseudo-image) -> ridge regression -> held-out R² per decalibration axis (5 folds grouped by frame). "
+             "Pass: R² < 0.1 on every axis. No training needed (`robustcalib/evaluation/shortcut.py`).", "",
+             "| data | command | samples / frames | R² tx | ty | tz | rx | ry | rz | verdict |", "|---" * 10 + "|"]
+    for n in found:
+        d = load(f"shortcut_{n}")
+        verdict = "pass" if d["passed"] else "SHORTCUT (" + ", ".join(d["flagged"]) + ")"
+        lines.append(f"| {n} | `{d['command']}` ({d['seconds']:.0f} s) | {d['n_samples']} / {d['n_groups']} | "
+                     + " | ".join(f"{d['r2'][a]:.3f}" for a in ("tx", "ty", "tz", "rx", "ry", "rz")) + f" | {verdict} |")
+    return lines + [""]
 
 
 def reach_section() -> list:
