@@ -56,8 +56,16 @@ SHORTCUT_SAMPLES = 400
 QUICK_RUN = False
 #: shortcut check: name -> (config, overrides). default_sim: the shipped model's training data, simulated on the
 #: fly (configs/default_sim.yaml reads it from runs/data/sim_train, made by benchmarks/train_default.py).
+#: kitti_raw: the 39 shared frames (one real rig) converted to a rig.yaml under ~/.cache (made when absent), as they
+#: are and as homography rigs (data.train.homography_deg).
+KITTI_RIG = Path.home() / ".cache" / "robustcalib" / "make_results" / "kitti_raw" / "rig.yaml"
 SHORTCUT_CONFIGS = {"default_sim": ("configs/default_sim.yaml", ["data.source=simulator", "data.train={seed: 0, "
-                                    "n_frames: 480, render_scale: 0.3, frames_per_scene: 4}"])}
+                                    "n_frames: 480, render_scale: 0.3, frames_per_scene: 4}"]),
+                    "kitti_raw": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
+                                  f"data.train={{path: {KITTI_RIG}}}"]),
+                    "kitti_raw_homography5": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
+                                              f"data.train={{path: {KITTI_RIG}, homography_deg: 5}}"])}
+SHARED_KITTI_RAW = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26"
 QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHOD_FRAMES": 2, "METHOD_DRAWS": 1,
          "REPEATS": 1, "SHORTCUT_SAMPLES": 60, "QUICK_RUN": True}  # --quick: a smoke run of the whole script (minutes)
 SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "probe", "shortcut")
@@ -129,6 +137,12 @@ def measure(section: str) -> None:
             RESULTS / "image_reliance_default.txt")
     elif section == "shortcut":
         for name, (config, overrides) in SHORTCUT_CONFIGS.items():
+            if str(KITTI_RIG) in " ".join(overrides) and not KITTI_RIG.is_file():
+                if not SHARED_KITTI_RAW.is_dir():
+                    print(f"shortcut {name}: skipped, {SHARED_KITTI_RAW} is absent", flush=True)
+                    continue
+                subprocess.run([PY, "-m", "robustcalib", "convert", "kitti-raw", str(SHARED_KITTI_RAW),
+                                str(KITTI_RIG.parent)], cwd=REPO, check=True, stdout=subprocess.DEVNULL)
             run([PY, str(REPO / "benchmarks" / "shortcut_check.py"), "--config", config, "--name", name, "--out",
                  rel(RESULTS), "--samples", str(SHORTCUT_SAMPLES), *overrides], RESULTS / f"shortcut_{name}.txt")
 
@@ -347,7 +361,10 @@ def shortcut_section() -> list:
              "Over training samples of a config, LiDAR-only features under T_init (a RANSAC ground-plane fit of the "
              "camera-frame points: normal and offset; per-region occupancy and mean x, y, z, intensity of the "
              "pseudo-image) -> ridge regression -> held-out R² per decalibration axis (5 folds grouped by frame). "
-             "Pass: R² < 0.1 on every axis. No training needed (`robustcalib/evaluation/shortcut.py`).", "",
+             "Pass: R² < 0.1 on every axis. No training needed (`robustcalib/evaluation/shortcut.py`). default_sim: "
+             "the shipped model's training data (one simulated KITTI-like rig); kitti_raw: the 39 shared frames "
+             "(one real rig); kitti_raw_homography5: the same frames as homography rigs (`homography_deg: 5`, a fresh "
+             "camera rotation of up to 5 deg per axis per frame and epoch; `robustcalib/data/augment.py`).", "",
              "| data | command | samples / frames | R² tx | ty | tz | rx | ry | rz | verdict |", "|---" * 10 + "|"]
     for n in found:
         d = load(f"shortcut_{n}")

@@ -43,6 +43,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     from robustcalib.config import load_config
+    from robustcalib.data.augment import HomographyRigSource
     from robustcalib.data.build import CachedSource, build_dataset, build_source
     from robustcalib.errors import RobustCalibError
     from robustcalib.evaluation.shortcut import format_shortcut, shortcut_check
@@ -51,8 +52,13 @@ def main(argv=None) -> int:
     t0 = time.time()
     try:
         cfg = load_config(args.config, args.overrides)
-        # one frame in memory: collect() takes the draws of a frame one after the other
-        source = CachedSource(build_source(cfg["data"], args.split), max_frames=1)
+        # one frame in memory: collect() takes the draws of a frame one after the other; under a homography
+        # source (it warps afresh each epoch, so it must stay outermost)
+        source = build_source(cfg["data"], args.split)
+        if isinstance(source, HomographyRigSource):
+            source.source = CachedSource(source.source, max_frames=1)
+        else:
+            source = CachedSource(source, max_frames=1)
         dataset = build_dataset(dict(cfg, data=dict(cfg["data"], val_perturbations=None)), "train", source=source)
         res = shortcut_check(dataset, args.samples, args.per_frame, args.folds, args.threshold, seed=cfg["seed"])
     except RobustCalibError as exc:

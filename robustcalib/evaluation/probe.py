@@ -61,7 +61,8 @@ def _load(model_or_checkpoint, device: str) -> tuple[torch.nn.Module, dict]:
 
         ctx = load_context(model_or_checkpoint, device)
         return ctx.posenet, ctx.cfg.get("data", {})
-    raise fail("image_reliance", f"expected a PoseNet module or a checkpoint path, got {type(model_or_checkpoint).__name__}")
+    raise fail("image_reliance",
+               f"expected a PoseNet module or a checkpoint path, got {type(model_or_checkpoint).__name__}")
 
 
 def _rgb(image: np.ndarray, size: tuple[int, int]) -> torch.Tensor:

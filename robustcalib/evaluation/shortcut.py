@@ -10,8 +10,9 @@ samples of a dataset:
   camera-frame points that land in the image (unit normal and offset) and per-region statistics of the
   pseudo-image's x, y, z and intensity channels (occupancy and mean over occupied pixels, a
   ``regions[0] x regions[1]`` grid);
-* a linear ridge regression (standardised features, the ridge weight chosen per axis by inner
-  cross-validation) from features to the 6 decalibration components, scored on held-out folds grouped by frame
+* a linear ridge regression (features mapped to normal scores by a quantile transform, so that the odd failed
+  plane fit cannot wreck a fold by extrapolation; the ridge weight chosen per axis by inner cross-validation)
+  from features to the 6 decalibration components, scored on held-out folds grouped by frame
   (so a frame's own look cannot be memorised): R^2 per axis;
 * **pass** when ``R^2 < threshold`` (0.1) on every axis: a linear read-out of the LiDAR explains under 10 % of
   the variance of every decalibration axis. A failure is a shortcut; a pass is necessary, not sufficient
@@ -51,14 +52,16 @@ def feature_names(regions=(2, 3)) -> list:
     return names
 
 
-def ground_plane(points_cam: np.ndarray, seed: int = 0, threshold: float = 0.1, trials: int = 64) -> np.ndarray:
-    """RANSAC plane through camera-frame points ``(M, 3)`` -> ``(nx, ny, nz, offset)``: the plane ``n . p = offset``
-    with the most points within ``threshold`` (m) among ``trials`` random 3-point planes, refined by least
-    squares (SVD) on those inliers.
+def ground_plane(points_cam: np.ndarray, seed: int = 0, threshold: float = 0.1, trials: int = 256,
+                 max_tilt_deg: float = 30.0) -> np.ndarray:
+    """RANSAC ground plane of camera-frame points ``(M, 3)`` -> ``(nx, ny, nz, offset)``: the plane ``n . p = offset``
+    with the most points within ``threshold`` (m) among ``trials`` random 3-point planes whose normal is within
+    ``max_tilt_deg`` of camera y (a road, not a facade: camera y is down, give or take a few degrees, for every
+    vehicle camera -- front, side or rear), refined by least squares (SVD) on its inliers.
 
-    The normal is oriented along camera y (``ny >= 0``: down, for a road below any vehicle camera -- front, side
-    or rear), so the offset is the distance from the camera centre to the plane (m). NaN for fewer than 10
-    points. Vectorised over trials (sklearn's RANSACRegressor costs ~0.2 s a sample here).
+    The normal is oriented along camera y (``ny > 0``), so the offset is the camera centre's height over the plane
+    (m). NaN for fewer than 10 points or no candidate plane. Vectorised over trials (sklearn's RANSACRegressor
+    costs ~0.2 s a sample here).
     """
     pts = np.asarray(points_cam, dtype=np.float64)
     if len(pts) < 10:
@@ -68,10 +71,12 @@ def ground_plane(points_cam: np.ndarray, seed: int = 0, threshold: float = 0.1, 
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(normals, axis=1)
     ok = length > 1e-9                                               # degenerate (collinear) triplets drop out
-    if not ok.any():
-        return np.full(4, np.nan)
     normals = normals[ok] / length[ok, None]
-    offsets = np.einsum("tj,tj->t", normals, tri[ok, 0])
+    ok_tilt = np.abs(normals[:, 1]) >= np.cos(np.radians(max_tilt_deg))
+    if not ok_tilt.any():
+        return np.full(4, np.nan)
+    normals, first = normals[ok_tilt], tri[ok][ok_tilt, 0]
+    offsets = np.einsum("tj,tj->t", normals, first)
     inliers = np.abs(pts @ normals.T - offsets) < threshold          # (M, T)
     best = inliers[:, int(inliers.sum(axis=0).argmax())]
     centre = pts[best].mean(axis=0)
@@ -149,7 +154,8 @@ def shortcut_r2(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5
     if folds < 2 or len(X) < 10:
         raise fail("shortcut check", f"need at least 10 samples from 2 frames, got {len(X)} from {n_groups}")
     X = X[:, ~np.all(np.isnan(X), axis=0)]  # a feature that never exists (e.g. no intensity) carries nothing
-    model = pipeline.make_pipeline(SimpleImputer(), preprocessing.StandardScaler(),
+    model = pipeline.make_pipeline(SimpleImputer(), preprocessing.QuantileTransformer(
+                                       n_quantiles=min(100, len(X)), output_distribution="normal"),
                                    linear_model.RidgeCV(alphas=np.logspace(-3, 4, 15), alpha_per_target=True))
     pred = model_selection.cross_val_predict(model, X, y, groups=groups, cv=model_selection.GroupKFold(folds))
     r2 = metrics.r2_score(y, pred, multioutput="raw_values")
