@@ -1,17 +1,22 @@
 """Homography rigs (robustcalib.data.augment): after the warp, the LiDAR projected with T_gt' = R4 @ T_gt lands on
 the same image content as with T_gt in the original (pinhole and distorted cameras); wrong compositions do not."""
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 from scipy import ndimage
 
-from robustcalib.data.frame import Camera, Frame
-from robustcalib.data.samples import CalibrationDataset
-from robustcalib.errors import RobustCalibError
-from robustcalib.data.augment import HomographyRigSource, rotated_frame, undistort_normalized
-from robustcalib.geometry.projection import distort_normalized, project_lidar
-from robustcalib.geometry.transforms import euler_to_matrix_np, invert_np, pose_to_matrix_np
+sys.path.insert(0, str(Path(__file__).parent))
+from conftest import shared_subdir  # noqa: E402
+from robustcalib.data.augment import HomographyRigSource, rotated_frame, undistort_normalized  # noqa: E402
+from robustcalib.data.frame import Camera, Frame  # noqa: E402
+from robustcalib.data.samples import CalibrationDataset  # noqa: E402
+from robustcalib.errors import RobustCalibError  # noqa: E402
+from robustcalib.geometry.projection import distort_normalized, project_lidar  # noqa: E402
+from robustcalib.geometry.transforms import euler_to_matrix_np, invert_np, pose_to_matrix_np  # noqa: E402
 
 H, W = 90, 120
 K = np.array([[80.0, 0, 59.5], [0, 78.0, 44.5], [0, 0, 1]])
@@ -137,3 +142,22 @@ def test_config_key_wires_the_source(tmp_path):
     src = build_source({"source": "simulator", "train": {"n_frames": 2, "render_scale": 0.1,
                                                           "homography_deg": 5}}, "train")
     assert isinstance(src, HomographyRigSource) and np.allclose(src.max_deg, 5)
+
+
+def test_real_distorted_frame_stays_aligned():
+    """A real distorted camera (pcd_rig): the LiDAR's depth edges stay on the warped image's edges with R4 @ T_gt
+    (edge-alignment score as high as the original's), not with the wrong compositions."""
+    from robustcalib.data.sources import open_source
+    from robustcalib.evaluation.alignment import edge_alignment_score
+
+    src = open_source(f"pcd-rig:{shared_subdir('pcd_rig') / 'ours_1'}")
+    frame, cam = src[0], src.camera_names[0]
+    new = rotated_frame(frame, cam, R)
+    R4, R4t = np.eye(4), np.eye(4)
+    R4[:3, :3], R4t[:3, :3] = R, R.T
+    T = frame.cameras[cam].T_cam_lidar
+    score = lambda f, T_: edge_alignment_score(f.images[cam], f.points, f.cameras[cam], T_)  # noqa: E731
+    original, good = score(frame, T), score(new, R4 @ T)
+    assert good > 0.9 * original
+    for wrong in (R4t @ T, T @ R4, T):
+        assert score(new, wrong) < 0.8 * good
