@@ -243,3 +243,34 @@ def test_render_scale_and_dataloader_workers():
     local = collate_samples([ds[0], ds[1]])
     assert batch["rgb"].shape == (2, 3, 64, 208)
     assert torch.equal(batch["rgb"], local["rgb"]) and torch.equal(batch["points"], local["points"])
+
+
+def test_random_rig_per_scene_varies_far_more_than_the_decalibration():
+    """rig="random": one rig per scene (shared by its frames, deterministic in (seed, scene)); over scenes the
+    ground-truth extrinsic, the camera height over the road and the intrinsics vary far more than +-10 cm /
+    +-1 deg, and the GT projection still lands on the surface the camera rendered (tilted LiDAR, distortion)."""
+    from scipy.spatial.transform import Rotation
+
+    src = SimulatedSource(seed=21, n_frames=4, rig="random", render_scale=0.12, frames_per_scene=2, shadows=False)
+    f0, f1, f2 = src[0].check(), src[1], src[2]
+    assert src.camera_names == ["cam"]
+    np.testing.assert_array_equal(f0.cameras["cam"].T_cam_lidar, f1.cameras["cam"].T_cam_lidar)  # one per scene
+    assert not np.allclose(f0.cameras["cam"].T_cam_lidar, f2.cameras["cam"].T_cam_lidar)
+    np.testing.assert_array_equal(SimulatedSource(seed=21, n_frames=4, rig="random", render_scale=0.12,
+                                                  frames_per_scene=2, shadows=False)[2].points, f2.points)
+    for frame in (f0, f2):
+        ok, uv, depth = _gt_projection(frame, "cam")
+        cam_depth = frame.extras["depth"]["cam"][uv[:, 1], uv[:, 0]]
+        assert ok.sum() > 200 and np.median(np.abs(cam_depth - depth) / depth) < 0.02
+    rigs = [src.rig_of_scene(s) for s in range(60)]
+    T = np.stack([r.cameras["cam"].T_cam_lidar for r in rigs])
+    # the rotation of each camera relative to its heading-free "look forward" pose: pitch/roll spread in degrees
+    tilt = Rotation.from_matrix(T[:, :3, :3]).as_euler("XYZ", degrees=True)
+    assert tilt.std(0).min() > 3.0  # vs the +-1 deg decalibration
+    heights = np.array([r.lidar.mount_height for r in rigs]) - np.array([np.linalg.inv(t)[2, 3] for t in T])
+    assert heights.std() > 0.15  # camera height over the road, vs the +-10 cm decalibration
+    focal = np.array([r.cameras["cam"].K[0, 0] / r.cameras["cam"].width for r in rigs])
+    assert focal.std() / focal.mean() > 0.1
+    assert len({r.lidar.n_rings for r in rigs}) > 1 and len({r.cameras["cam"].height for r in rigs}) > 10
+    with pytest.raises(Exception, match="unknown key"):
+        SimulatedSource(seed=0, n_frames=1, rig="random", rig_ranges={"fov": 3})[0]

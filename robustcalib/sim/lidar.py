@@ -32,6 +32,16 @@ class LidarModel:
     min_range: float = 0.9
     range_noise: float = 0.02
     mount_height: float = 1.73
+    tilt_deg: tuple = (0.0, 0.0)  # sensor roll (about x) and pitch (about y) against the ego frame, degrees
+
+    def mount(self) -> np.ndarray:
+        """``ego <- LiDAR`` rotation (4, 4) of the tilt (identity for an upright sensor)."""
+        from scipy.spatial.transform import Rotation
+
+        T = np.eye(4)
+        if any(self.tilt_deg):
+            T[:3, :3] = Rotation.from_euler("xy", self.tilt_deg, degrees=True).as_matrix()
+        return T
 
     @property
     def n_rings(self) -> int:

@@ -106,3 +106,78 @@ def load_rig(rig) -> Rig:
 
     cams = read_rig(path, check_files=False).cameras  # only the cameras are used
     return Rig(dict(cams), hdl64())
+
+
+#: ranges of :func:`random_rig` (a config value: ``data.<split>.rig_ranges`` overrides any of them). Chosen so
+#: that the ground-truth extrinsic varies far more than the training decalibration (+-10 cm, +-1 deg), so
+#: nothing seen through the LiDAR alone (where the road sits in camera coordinates) tells the decalibration.
+RANDOM_RIG_RANGES = {
+    "yaw_deg": [0.0, 0.0, 0.0, 180.0, 55.0, -55.0, 110.0, -110.0],  # camera heading choices (front 3/8)
+    "yaw_jitter_deg": 12.0,        # +- about the heading
+    "pitch_deg": 6.0,              # +- camera tilt about its x axis (down positive)
+    "roll_deg": 5.0,               # +- about its optical axis
+    "offset_m": [0.6, 0.5, 0.45],  # +- camera position in the LiDAR frame (x forward, y left, z up)
+    "camera_below_m": 0.25,        # the camera's mean height below the LiDAR
+    "lidar_height_m": [1.4, 2.1],  # LiDAR mount height over the road
+    "lidar_tilt_deg": 3.0,         # +- LiDAR roll and pitch (the sweep is tilted against the road)
+    "hfov_deg": [50.0, 100.0],     # horizontal field of view
+    "width": 1280,                 # rendered width before SimulatedSource's render_scale
+    "aspect": [1.6, 3.4],          # width / height
+    "principal_jitter": 0.04,      # +- principal point, fraction of the image size
+    "distortion_prob": 0.5,        # share of cameras with radial distortion
+    "k1": [-0.30, 0.05],
+    "beams": [32, 64, 64],         # LiDAR ring count choices
+    "upper_deg": [2.0, 15.0],      # top beam elevation
+    "lower_deg": [-30.0, -16.0],   # bottom beam elevation
+}
+
+
+def _rotation(axis: str, deg: float) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler(axis, deg, degrees=True).as_matrix()
+
+
+def random_rig(rng: np.random.Generator, ranges: dict | None = None, name: str = "cam") -> Rig:
+    """One camera + one spinning LiDAR, every mounting and sensor parameter drawn from ``ranges``.
+
+    The camera looks along a drawn heading (front, sides, rear as on nuScenes), tilted and rolled by a few
+    degrees, placed tens of cm from the LiDAR; its intrinsics (field of view, aspect, principal point,
+    distortion) and the LiDAR (beams, vertical field, height, tilt) are drawn too. The LiDAR tilt is applied
+    through ``LidarModel.tilt`` (the sweep is rendered from a tilted sensor), so the road plane is not where it
+    always is in the LiDAR frame either.
+
+    >>> rig = random_rig(np.random.default_rng(0))
+    >>> rig.camera_names, rig.cameras["cam"].T_cam_lidar.shape
+    (['cam'], (4, 4))
+    """
+    r = {**RANDOM_RIG_RANGES, **(ranges or {})}
+    unknown = sorted(set(r) - set(RANDOM_RIG_RANGES))
+    if unknown:
+        raise fail("rig_ranges", f"unknown key(s) {unknown} (allowed: {sorted(RANDOM_RIG_RANGES)})")
+    u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
+    pm = lambda half: float(rng.uniform(-half, half))  # noqa: E731
+    yaw = float(rng.choice(np.asarray(r["yaw_deg"], float))) + pm(r["yaw_jitter_deg"])
+    base = _camera_on_ring(name, yaw, np.zeros(3), np.eye(3), 1, 1).T_cam_lidar  # horizontal, looking at yaw
+    R_tilt = _rotation("x", -pm(r["pitch_deg"])) @ _rotation("z", pm(r["roll_deg"]))  # in the camera frame
+    off = np.array([pm(h) for h in r["offset_m"]]) + [0.0, 0.0, -r["camera_below_m"]]
+    T_lidar_cam = invert_np(base)
+    T_lidar_cam[:3, :3] = T_lidar_cam[:3, :3] @ R_tilt.T
+    T_lidar_cam[:3, 3] = off
+    W = int(r["width"])
+    H = max(16, int(round(W / u(r["aspect"]))))
+    f = 0.5 * W / np.tan(np.radians(u(r["hfov_deg"])) / 2)
+    K = np.array([[f, 0.0, (0.5 + pm(r["principal_jitter"])) * W - 0.5],
+                  [0.0, f, (0.5 + pm(r["principal_jitter"])) * H - 0.5], [0.0, 0.0, 1.0]])
+    dist = np.zeros(0)
+    if rng.random() < r["distortion_prob"]:
+        k1 = u(r["k1"])
+        dist = np.array([k1, -0.3 * k1 * rng.uniform(0, 1), 0.0, 0.0])
+    cam = Camera(name, W, H, K, invert_np(T_lidar_cam), dist)
+    beams = int(rng.choice(np.asarray(r["beams"], int)))
+    el = np.linspace(u(r["upper_deg"]), u(r["lower_deg"]), beams)
+    step = 0.16 if beams > 32 else 0.33
+    tilt = (pm(r["lidar_tilt_deg"]), pm(r["lidar_tilt_deg"]))
+    lidar = LidarModel(f"random{beams}", el, step, 120.0 if beams > 32 else 70.0,
+                       mount_height=u(r["lidar_height_m"]), tilt_deg=tilt)
+    return Rig({name: cam}, lidar)

@@ -21,7 +21,7 @@ from robustcalib.geometry.transforms import invert_np
 from robustcalib.sim.camera import camera_rays, render_image
 from robustcalib.sim.lidar import scan
 from robustcalib.sim.raycast import LayeredCaster, RayCaster
-from robustcalib.sim.rigs import load_rig
+from robustcalib.sim.rigs import load_rig, random_rig
 from robustcalib.sim.scene import generate_scene
 
 
@@ -37,7 +37,7 @@ def render_frame(scene, rig, time: float, rng: np.random.Generator, name: str = 
     if cache.get("static_seed") != scene.seed:  # the street's BVH is built once per scene
         cache["static"], cache["static_seed"] = RayCaster(scene.tris), scene.seed
     caster = LayeredCaster([cache["static"], RayCaster(scene.triangles_at(time, static=False)[0])])
-    world_T_lidar = scene.ego_pose(time, rig.lidar.mount_height)
+    world_T_lidar = scene.ego_pose(time, rig.lidar.mount_height) @ rig.lidar.mount()
     if "lidar_dirs" not in cache:
         cache["lidar_dirs"] = rig.lidar.directions()
     sweep = scan(caster, scene, (mats, tints), rig.lidar, world_T_lidar, rng, cache["lidar_dirs"])
@@ -59,7 +59,10 @@ class SimulatedSource:
     Args:
         seed: base seed; frame ``i`` depends only on ``(seed, i)`` and the options below.
         n_frames: number of frames.
-        rig: ``"kitti"`` (default), ``"nuscenes"``, a ``rig.yaml`` path or a :class:`~robustcalib.sim.rigs.Rig`.
+        rig: ``"kitti"`` (default), ``"nuscenes"``, a ``rig.yaml`` path, a :class:`~robustcalib.sim.rigs.Rig`, or
+            ``"random"``: a new rig per scene (:func:`~robustcalib.sim.rigs.random_rig`, one camera ``"cam"``;
+            every frame of a scene shares it, so sequences keep one extrinsic), drawn from ``(seed, scene)``.
+        rig_ranges: overrides of :data:`~robustcalib.sim.rigs.RANDOM_RIG_RANGES` (``rig="random"`` only).
         render_scale: camera resolution factor (e.g. 0.34 for training at ~128 x 416); K is scaled to match.
         frames_per_scene: frames per street before a new one starts.
         dt: seconds between consecutive frames (10 Hz like KITTI).
@@ -71,19 +74,30 @@ class SimulatedSource:
     """
 
     def __init__(self, seed: int = 0, n_frames: int = 100, rig="kitti", render_scale: float = 1.0,
-                 frames_per_scene: int = 50, dt: float = 0.1, shadows: bool = True):
+                 frames_per_scene: int = 50, dt: float = 0.1, shadows: bool = True, rig_ranges: dict | None = None):
         if n_frames < 1 or frames_per_scene < 1:
             raise fail("SimulatedSource", f"n_frames and frames_per_scene must be >= 1, got {n_frames}, {frames_per_scene}")
         if not 0 < render_scale <= 4:
             raise fail("SimulatedSource", f"render_scale must be in (0, 4], got {render_scale}")
         self.seed, self.n_frames, self.frames_per_scene, self.dt = int(seed), int(n_frames), int(frames_per_scene), dt
         self.render_scale, self.shadows = float(render_scale), bool(shadows)
-        self.rig = load_rig(rig).scaled(self.render_scale)
+        self.random_rig = isinstance(rig, str) and rig == "random"
+        self.rig_ranges = dict(rig_ranges or {})
+        if rig_ranges and not self.random_rig:
+            raise fail("SimulatedSource", "rig_ranges only applies to rig='random'")
+        self.rig = self.rig_of_scene(0) if self.random_rig else load_rig(rig).scaled(self.render_scale)
         self.camera_names = self.rig.camera_names
-        self._scenes, self._cache = OrderedDict(), {}
+        self._scenes, self._caches = OrderedDict(), OrderedDict()
+
+    def rig_of_scene(self, scene_index: int):
+        """The rig that sees scene ``scene_index`` (the fixed one unless ``rig="random"``)."""
+        if not self.random_rig:
+            return self.rig
+        return random_rig(np.random.default_rng([self.seed, scene_index, 0xA1]), self.rig_ranges).scaled(self.render_scale)
 
     @property
     def cameras(self) -> dict:
+        """The cameras of the fixed rig (with ``rig="random"``: of scene 0 only; each frame carries its own)."""
         return dict(self.rig.cameras)
 
     def __len__(self) -> int:
@@ -91,15 +105,17 @@ class SimulatedSource:
 
     def __getstate__(self):  # DataLoader workers: ship the recipe, not the caches
         state = dict(self.__dict__)
-        state["_scenes"], state["_cache"] = OrderedDict(), {}
+        state["_scenes"], state["_caches"] = OrderedDict(), OrderedDict()
         return state
 
     def scene(self, scene_index: int):
         if scene_index not in self._scenes:
             length = self.frames_per_scene * self.dt * 16.0 + 140.0  # covers the drive at the top ego speed
             self._scenes[scene_index] = generate_scene(int(np.random.default_rng([self.seed, scene_index]).integers(2**31)), length)
+            self._caches[scene_index] = {}  # rays and BVH of this scene's rig and street
             while len(self._scenes) > 2:
                 self._scenes.popitem(last=False)
+                self._caches.popitem(last=False)
         return self._scenes[scene_index]
 
     def __getitem__(self, index: int) -> Frame:
@@ -108,5 +124,7 @@ class SimulatedSource:
         index %= self.n_frames
         scene_index, step = divmod(index, self.frames_per_scene)
         rng = np.random.default_rng([self.seed, index, 0x51])
-        return render_frame(self.scene(scene_index), self.rig, step * self.dt, rng,
-                            name=f"sim/seed{self.seed}/{index:06d}", cache=self._cache, shadows=self.shadows)
+        scene = self.scene(scene_index)
+        return render_frame(scene, self.rig_of_scene(scene_index), step * self.dt, rng,
+                            name=f"sim/seed{self.seed}/{index:06d}", cache=self._caches[scene_index],
+                            shadows=self.shadows)
