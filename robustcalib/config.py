@@ -53,6 +53,9 @@ DEFAULTS = {
             "backbone": "resnet50", "pretrained": None, "d_model": 256, "nhead": 8, "num_queries": 16,
             "num_layers": 3, "dim_feedforward": 1024, "dropout": 0.1,
             "encoder_stages": 4,         # ResNet layers kept (3: stride 16, for small CPU inputs)
+            "fusion": "early",           # early (the paper) | correlation (image/LiDAR encoders + cost volume)
+            "corr_radius": 3,            # correlation: displacements +-r cells at stride 4
+            "corr_channels": 32,         # correlation: feature width of each branch at stride 4
             "translation_scale": 0.1,    # m per unit of the translation head output
             "rotation_scale": 0.0174533,  # rad per unit of the rotation head output (1 deg)
         },

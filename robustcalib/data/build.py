@@ -7,7 +7,7 @@ split-specific keys, which override the shared ones:
 source              split keys
 ==================  ===================================================================================
 ``simulator``       ``seed``, ``n_frames``, ``rig`` (kitti | nuscenes | random | rig.yaml), ``render_scale``,
-                    ``frames_per_scene``, ``shadows``, ``rig_ranges`` (random rig: see sim.rigs)
+                    ``frames_per_scene``, ``shadows``, ``rig_ranges`` (random rig: see sim.rigs), ``cache_dir``
 ``rig``             ``path`` (rig.yaml or its folder; default ``data.root``)
 ``kitti_odometry``  ``sequences`` (e.g. ``["01", ..., "21"]``) or ``split`` (train | test); ``root``
 ``nuscenes``        ``version`` (v1.0-trainval | v1.0-mini), ``scenes`` (names) or ``split`` (a devkit
@@ -28,7 +28,7 @@ from robustcalib.errors import fail
 
 COMMON_KEYS = {"stride", "limit", "cache", "root"}
 SOURCE_KEYS = {
-    "simulator": {"seed", "n_frames", "rig", "render_scale", "frames_per_scene", "shadows", "rig_ranges"},
+    "simulator": {"seed", "n_frames", "rig", "render_scale", "frames_per_scene", "shadows", "rig_ranges", "cache_dir"},
     "rig": {"path"},
     "kitti_odometry": {"sequences", "split"},
     "nuscenes": {"version", "scenes", "split"},

@@ -10,15 +10,26 @@ from __future__ import annotations
 import torch.nn as nn
 
 from robustcalib.models.dense_heads import DepthNet, IntensityNet, build_depthnet, build_intensitynet
+from robustcalib.errors import fail
 from robustcalib.models.posenet import PoseNet, build_posenet
+from robustcalib.models.posenet_corr import CorrelationPoseNet, build_correlation_posenet
 
-__all__ = ["PoseNet", "IntensityNet", "DepthNet", "RobustCalibModel", "build_model",
+__all__ = ["PoseNet", "CorrelationPoseNet", "IntensityNet", "DepthNet", "RobustCalibModel", "build_model",
            "build_posenet_from_config", "build_dense_from_config"]
 
 
+#: ``model.posenet.fusion`` -> builder: early = the paper's one encoder on the 7-channel pseudo-image;
+#: correlation = separate image / LiDAR encoders and a cost volume (:mod:`robustcalib.models.posenet_corr`)
+POSENET_BUILDERS = {"early": build_posenet, "correlation": build_correlation_posenet}
+
+
 def build_posenet_from_config(cfg: dict) -> PoseNet:
-    """PoseNet from a full config (``model.posenet`` + ``model.coord_scale``)."""
-    return build_posenet({**cfg["model"]["posenet"], "coord_scale": cfg["model"]["coord_scale"]})
+    """PoseNet from a full config (``model.posenet`` + ``model.coord_scale``; ``fusion`` picks the variant)."""
+    pcfg = {**cfg["model"]["posenet"], "coord_scale": cfg["model"]["coord_scale"]}
+    fusion = pcfg.get("fusion", "early")
+    if fusion not in POSENET_BUILDERS:
+        raise fail("model.posenet.fusion", f"must be one of {sorted(POSENET_BUILDERS)}, got '{fusion}'")
+    return POSENET_BUILDERS[fusion](pcfg)
 
 
 def build_dense_from_config(cfg: dict) -> dict:

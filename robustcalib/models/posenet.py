@@ -81,6 +81,21 @@ class PoseNet(nn.Module):
         # SGD step on the pose has the same scale for metres and radians
         self.translation_scale, self.rotation_scale = float(translation_scale), float(rotation_scale)
 
+    def features(self, pseudo_image: torch.Tensor) -> torch.Tensor:
+        """Early fusion (the paper): all 7 channels through one ResNet -> ``(B, C_enc, h, w)``."""
+        return self.encoder(self.norm(pseudo_image))[-1]
+
+    def decode(self, feat: torch.Tensor) -> torch.Tensor:
+        """Transformer blocks on ``feat (B, d_model, h, w)`` -> the query features ``(B, N2, d_model)``."""
+        B, C, h, w = feat.shape
+        memory = feat.flatten(2).transpose(1, 2)  # (B, N1, C)
+        memory = memory + sine_position_encoding(h, w, C, feat.device, memory.dtype)[None]
+        query = self.queries.weight[None].expand(B, -1, -1)  # (B, N2, C)
+        for feature_layer, query_layer in zip(self.feature_layers, self.query_layers):
+            memory = feature_layer(memory)
+            query = query_layer(query, memory)
+        return query
+
     def forward(self, pseudo_image: torch.Tensor, T_init: torch.Tensor) -> dict:
         """Args:
             pseudo_image: ``(B, 7, H, W)`` from ``build_pseudo_image`` with ``T_init``.
@@ -92,14 +107,7 @@ class PoseNet(nn.Module):
         """
         if T_init.shape != (pseudo_image.shape[0], 4, 4):
             raise ValueError(f"T_init must be (B, 4, 4) with B = {pseudo_image.shape[0]}, got {tuple(T_init.shape)}")
-        feat = self.input_proj(self.encoder(self.norm(pseudo_image))[-1])
-        B, C, h, w = feat.shape
-        memory = feat.flatten(2).transpose(1, 2)  # (B, N1, C)
-        memory = memory + sine_position_encoding(h, w, C, feat.device, memory.dtype)[None]
-        query = self.queries.weight[None].expand(B, -1, -1)  # (B, N2, C)
-        for feature_layer, query_layer in zip(self.feature_layers, self.query_layers):
-            memory = feature_layer(memory)
-            query = query_layer(query, memory)
+        query = self.decode(self.input_proj(self.features(pseudo_image)))
         pooled = self.out_norm(query).mean(dim=1)
         pose = torch.cat([self.translation_scale * self.translation_head(pooled),
                           self.rotation_scale * self.rotation_head(pooled)], dim=-1).float()
@@ -107,8 +115,10 @@ class PoseNet(nn.Module):
         return {"pose": pose, "T_delta": T_delta, "T_pred": T_delta @ T_init.to(T_delta.dtype)}
 
 
+POSENET_KEYS = ("backbone", "d_model", "nhead", "num_queries", "num_layers", "dim_feedforward", "dropout",
+                "coord_scale", "pretrained", "translation_scale", "rotation_scale", "encoder_stages")
+
+
 def build_posenet(cfg: dict) -> PoseNet:
     """``cfg`` = the config's ``model.posenet`` section plus ``coord_scale`` (see ``configs/*.yaml``)."""
-    keys = ("backbone", "d_model", "nhead", "num_queries", "num_layers", "dim_feedforward", "dropout",
-            "coord_scale", "pretrained", "translation_scale", "rotation_scale", "encoder_stages")
-    return PoseNet(**{k: cfg[k] for k in keys if k in cfg})
+    return PoseNet(**{k: cfg[k] for k in POSENET_KEYS if k in cfg})

@@ -11,11 +11,15 @@ never pickled).
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
 from collections import OrderedDict
+from pathlib import Path
 
 import numpy as np
 
-from robustcalib.data.frame import Frame
+from robustcalib.data.frame import Camera, Frame
 from robustcalib.errors import fail
 from robustcalib.geometry.transforms import invert_np
 from robustcalib.sim.camera import camera_rays, render_image
@@ -63,6 +67,8 @@ class SimulatedSource:
             ``"random"``: a new rig per scene (:func:`~robustcalib.sim.rigs.random_rig`, one camera ``"cam"``;
             every frame of a scene shares it, so sequences keep one extrinsic), drawn from ``(seed, scene)``.
         rig_ranges: overrides of :data:`~robustcalib.sim.rigs.RANDOM_RIG_RANGES` (``rig="random"`` only).
+        cache_dir: optional folder of rendered frames (``.npz``, no pickles), keyed by every option above, so
+            that parallel trainings and later runs render each frame once; written atomically.
         render_scale: camera resolution factor (e.g. 0.34 for training at ~128 x 416); K is scaled to match.
         frames_per_scene: frames per street before a new one starts.
         dt: seconds between consecutive frames (10 Hz like KITTI).
@@ -74,7 +80,8 @@ class SimulatedSource:
     """
 
     def __init__(self, seed: int = 0, n_frames: int = 100, rig="kitti", render_scale: float = 1.0,
-                 frames_per_scene: int = 50, dt: float = 0.1, shadows: bool = True, rig_ranges: dict | None = None):
+                 frames_per_scene: int = 50, dt: float = 0.1, shadows: bool = True, rig_ranges: dict | None = None,
+                 cache_dir=None):
         if n_frames < 1 or frames_per_scene < 1:
             raise fail("SimulatedSource", f"n_frames and frames_per_scene must be >= 1, got {n_frames}, {frames_per_scene}")
         if not 0 < render_scale <= 4:
@@ -88,6 +95,11 @@ class SimulatedSource:
         self.rig = self.rig_of_scene(0) if self.random_rig else load_rig(rig).scaled(self.render_scale)
         self.camera_names = self.rig.camera_names
         self._scenes, self._caches = OrderedDict(), OrderedDict()
+        self.cache_dir = None
+        if cache_dir is not None:
+            key = json.dumps([self.seed, str(rig), self.rig_ranges, self.render_scale, self.frames_per_scene, self.dt,
+                              self.shadows], sort_keys=True)
+            self.cache_dir = Path(cache_dir).expanduser() / hashlib.sha1(key.encode()).hexdigest()[:16]
 
     def rig_of_scene(self, scene_index: int):
         """The rig that sees scene ``scene_index`` (the fixed one unless ``rig="random"``)."""
@@ -124,7 +136,40 @@ class SimulatedSource:
         index %= self.n_frames
         scene_index, step = divmod(index, self.frames_per_scene)
         rng = np.random.default_rng([self.seed, index, 0x51])
+        path = None if self.cache_dir is None else self.cache_dir / f"{index:06d}.npz"
+        if path is not None and path.is_file():
+            return _read_frame(path)
         scene = self.scene(scene_index)
-        return render_frame(scene, self.rig_of_scene(scene_index), step * self.dt, rng,
+        frame = render_frame(scene, self.rig_of_scene(scene_index), step * self.dt, rng,
                             name=f"sim/seed{self.seed}/{index:06d}", cache=self._caches[scene_index],
                             shadows=self.shadows)
+        if path is not None:
+            _write_frame(path, frame)
+        return frame
+
+
+def _write_frame(path: Path, frame: Frame) -> None:
+    """A rendered frame -> ``.npz`` (points, ring, each camera's image and calibration, ego pose)."""
+    arrays = {"points": frame.points, "ring": frame.extras["ring"], "ego_pose": frame.ego_pose,
+              "name": np.array(frame.name), "time": np.array(frame.extras["time"]),
+              "scene_seed": np.array(frame.extras["scene_seed"]), "cameras": np.array(list(frame.cameras))}
+    for n, c in frame.cameras.items():
+        arrays.update({f"image/{n}": frame.images[n], f"K/{n}": c.K, f"T/{n}": c.T_cam_lidar,
+                       f"dist/{n}": c.distortion, f"size/{n}": np.array([c.width, c.height])})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)  # atomic: a parallel reader sees the whole file or none
+
+
+def _read_frame(path: Path) -> Frame:
+    """The inverse of :func:`_write_frame` (the ray-cast depth maps are not kept)."""
+    try:
+        z = np.load(path, allow_pickle=False)
+        cams = {str(n): Camera(str(n), *z[f"size/{n}"].tolist(), z[f"K/{n}"], z[f"T/{n}"], z[f"dist/{n}"])
+                for n in z["cameras"]}
+        return Frame(z["points"], {n: z[f"image/{n}"] for n in cams}, cams, name=str(z["name"]),
+                     ego_pose=z["ego_pose"], extras={"ring": z["ring"], "time": float(z["time"]),
+                                                     "scene_seed": int(z["scene_seed"])})
+    except (OSError, KeyError, ValueError) as exc:
+        raise fail(path, f"unreadable simulator cache file ({exc}); delete it to render the frame again") from None

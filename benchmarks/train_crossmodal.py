@@ -1,0 +1,99 @@
+"""Train the cross-modal candidates of issue 10 on one budget, on this machine's CPU (resumable, time-boxed).
+
+    .venv/bin/python benchmarks/train_crossmodal.py [--minutes 60] [--variants correlation early] [--render-workers 2]
+    .venv/bin/python benchmarks/train_crossmodal.py --ship correlation
+
+1. Renders the randomized-rig training (seed 100) and validation (seed 2) frames of
+   ``configs/crossmodal_sim.yaml`` once into its ``cache_dir`` (``~/.cache/robustcalib/simframes``), split over
+   ``--render-workers`` processes (each frame depends only on (seed, index)), so that every variant and every
+   later run reads the same frames.
+2. Trains each variant in parallel, one process and one torch thread each, into
+   ``~/.cache/robustcalib/runs/crossmodal/<variant>`` (outside the work tree, so a later session on the same
+   machine can ``--resume``; rerun the script until ``train.iterations``):
+
+   ============ ================================================================
+   correlation  configs/crossmodal_sim.yaml as is (CorrelationPoseNet)
+   early        the paper's early-fusion PoseNet on the same data and budget
+   ============ ================================================================
+
+3. ``--ship VARIANT`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames, never on an
+   evaluation seed) without optimiser state to ``robustcalib/weights/default.pt``. Ship only after
+   ``benchmarks/image_reliance.py`` and the real-set comparison say it beats the current default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "configs" / "crossmodal_sim.yaml"
+RUNS = Path("~/.cache/robustcalib/runs/crossmodal").expanduser()
+VARIANTS = {"correlation": [], "early": ["model.posenet.fusion=early"]}
+
+
+def _render(args) -> int:
+    split, worker, workers = args
+    import torch
+
+    from robustcalib.config import load_config
+    from robustcalib.data.build import build_source
+
+    torch.set_num_threads(1)
+    src = build_source(load_config(str(CONFIG))["data"], split)
+    for i in range(worker, len(src), workers):
+        src[i]  # renders into cache_dir (or reads it back when already there)
+    return len(src)
+
+
+def render(workers: int) -> None:
+    jobs = [(split, w, workers) for split in ("val", "train") for w in range(workers)]
+    with ProcessPoolExecutor(workers) as pool:
+        list(pool.map(_render, jobs))
+    print("frames rendered (or already cached)", flush=True)
+
+
+def launch(name: str, minutes: float) -> subprocess.Popen:
+    out = RUNS / name
+    cmd = [sys.executable, "-m", "robustcalib", "train", str(CONFIG), *VARIANTS[name], "--out", str(out),
+           "--max-minutes", str(minutes)]
+    if (out / "last.pt").is_file():
+        cmd.append("--resume")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"[{name}] {' '.join(cmd[1:])}", flush=True)
+    log = open(out / "train.log", "a")
+    return subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+def ship(name: str) -> None:
+    from robustcalib.engine.checkpoint import export_weights
+
+    src = RUNS / name / "best.pt"
+    dst = REPO / "robustcalib" / "weights" / "default.pt"
+    export_weights(src, dst)
+    print(f"shipped {src} -> {dst}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget of this segment per variant")
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--render-workers", type=int, default=2)
+    ap.add_argument("--ship", choices=list(VARIANTS), help="export VARIANT's best.pt as the shipped default")
+    args = ap.parse_args()
+    if args.ship:
+        ship(args.ship)
+        return 0
+    render(args.render_workers)
+    procs = {n: launch(n, args.minutes) for n in args.variants}
+    codes = {n: p.wait() for n, p in procs.items()}
+    print("exit codes:", codes)
+    return max(codes.values())
+
+
+if __name__ == "__main__":
+    sys.exit(main())
