@@ -16,7 +16,7 @@ data:
   source: simulator
   train:
     seed: 100
-    n_frames: 960
+    n_frames: 640
     rig: random
     render_scale: 0.3
     frames_per_scene: 2

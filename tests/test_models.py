@@ -152,3 +152,57 @@ def test_rng_state_round_trip():
     set_rng_state(state)
     b = (torch.rand(3), np.random.rand(3), random.random())
     assert torch.equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
+
+
+CORR = TINY + ["model.posenet.fusion=correlation", "model.posenet.backbone=resnet10",
+               "model.posenet.encoder_stages=3", "model.posenet.corr_channels=8", "model.posenet.corr_radius=2"]
+
+
+def _with_random_heads(net, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for head in (net.rotation_head, net.translation_head):
+            head.weight.copy_(torch.randn(head.weight.shape, generator=g))
+    return net.eval()
+
+
+def test_local_correlation_matches_a_direct_loop():
+    from robustcalib.models.posenet_corr import local_correlation
+
+    g = torch.Generator().manual_seed(1)
+    a, b = torch.randn(2, 5, 6, 7, generator=g), torch.randn(2, 5, 6, 7, generator=g)
+    out, r = local_correlation(a, b, 2), 2
+    ref = torch.zeros(2, 25, 6, 7)
+    for k, (dy, dx) in enumerate((dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1)):
+        for y in range(6):
+            for x in range(7):
+                if 0 <= y + dy < 6 and 0 <= x + dx < 7:
+                    ref[:, k, y, x] = (a[:, :, y, x] * b[:, :, y + dy, x + dx]).mean(1)
+    torch.testing.assert_close(out, ref)
+
+
+def test_correlation_posenet_reads_both_sensors_and_round_trips(tmp_path):
+    """fusion=correlation: identity at init; with non-zero heads the answer changes when only the image or
+    only the LiDAR channels change (the image enters through the cost volume alone); the checkpoint rebuilds
+    the same variant."""
+    from robustcalib.models.posenet_corr import CorrelationPoseNet
+
+    cfg = load_config(None, CORR)
+    net = build_posenet_from_config(cfg)
+    assert isinstance(net, CorrelationPoseNet) and net.in_channels == 7
+    g = torch.Generator().manual_seed(0)
+    x, T = torch.rand(2, 7, 64, 96, generator=g), random_T(2)
+    torch.testing.assert_close(net.eval()(x, T)["T_pred"], T)
+    net = _with_random_heads(net)
+    base = net(x, T)["pose"]
+    other_image, other_lidar = x.clone(), x.clone()
+    other_image[:, :3] = torch.rand(2, 3, 64, 96, generator=g)
+    other_lidar[:, 3:] = torch.rand(2, 4, 64, 96, generator=g)
+    assert (net(other_image, T)["pose"] - base).abs().max() > 1e-4
+    assert (net(other_lidar, T)["pose"] - base).abs().max() > 1e-4
+    path = save_checkpoint(tmp_path / "corr.pt", {"posenet": net.state_dict()}, cfg, step=1)
+    net2, _ = load_posenet(path)
+    assert isinstance(net2, CorrelationPoseNet)
+    torch.testing.assert_close(net2(x, T)["pose"], base)
+    with pytest.raises(RobustCalibError, match="fusion"):
+        build_posenet_from_config(load_config(None, TINY + ["model.posenet.fusion=late"]))

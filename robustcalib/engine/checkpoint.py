@@ -135,7 +135,7 @@ def load_posenet(path, device="cpu", expect: dict | None = None):
     ckpt = load_checkpoint(path)
     cfg = checkpoint_config(ckpt, path)
     net = build_posenet_from_config(cfg)
-    _check_expect(cfg, net.encoder.in_channels, expect, path)
+    _check_expect(cfg, net.in_channels, expect, path)
     load_state_checked(net, ckpt["model"]["posenet"], path, "PoseNet")
     return net.to(device).eval(), cfg
 

@@ -81,6 +81,11 @@ class PoseNet(nn.Module):
         # SGD step on the pose has the same scale for metres and radians
         self.translation_scale, self.rotation_scale = float(translation_scale), float(rotation_scale)
 
+    @property
+    def in_channels(self) -> int:
+        """Channels of the pseudo-image this PoseNet reads (checked when a checkpoint is loaded)."""
+        return self.norm.out_channels
+
     def features(self, pseudo_image: torch.Tensor) -> torch.Tensor:
         """Early fusion (the paper): all 7 channels through one ResNet -> ``(B, C_enc, h, w)``."""
         return self.encoder(self.norm(pseudo_image))[-1]
