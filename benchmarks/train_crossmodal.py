@@ -1,6 +1,7 @@
 """Train the cross-modal candidates of issue 10 on one budget, on this machine's CPU (resumable, time-boxed).
 
     .venv/bin/python benchmarks/train_crossmodal.py [--minutes 60] [--variants correlation early] [--render-workers 2]
+        [--iterations correlation=2200 early=3500]
     .venv/bin/python benchmarks/train_crossmodal.py --ship correlation
 
 1. Renders the randomized-rig training (seed 100) and validation (seed 2) frames of
@@ -57,9 +58,10 @@ def render(workers: int) -> None:
     print("frames rendered (or already cached)", flush=True)
 
 
-def launch(name: str, minutes: float) -> subprocess.Popen:
+def launch(name: str, minutes: float, iterations: int | None = None) -> subprocess.Popen:
     out = RUNS / name
-    cmd = [sys.executable, "-m", "robustcalib", "train", str(CONFIG), *VARIANTS[name], "--out", str(out),
+    extra = [] if iterations is None else [f"train.iterations={iterations}"]
+    cmd = [sys.executable, "-m", "robustcalib", "train", str(CONFIG), *VARIANTS[name], *extra, "--out", str(out),
            "--max-minutes", str(minutes)]
     if (out / "last.pt").is_file():
         cmd.append("--resume")
@@ -83,13 +85,17 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget of this segment per variant")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--render-workers", type=int, default=2)
+    ap.add_argument("--iterations", nargs="*", default=[], metavar="VARIANT=N",
+                    help="schedule length per variant, so that the cosine decay ends within the time box (a "
+                         "variant with a slower step gets fewer steps of the same wall-clock budget)")
     ap.add_argument("--ship", choices=list(VARIANTS), help="export VARIANT's best.pt as the shipped default")
     args = ap.parse_args()
     if args.ship:
         ship(args.ship)
         return 0
     render(args.render_workers)
-    procs = {n: launch(n, args.minutes) for n in args.variants}
+    iters = {k: int(v) for k, v in (kv.split("=", 1) for kv in args.iterations)}
+    procs = {n: launch(n, args.minutes, iters.get(n)) for n in args.variants}
     codes = {n: p.wait() for n, p in procs.items()}
     print("exit codes:", codes)
     return max(codes.values())
