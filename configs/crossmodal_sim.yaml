@@ -33,8 +33,8 @@ data:
     cache_dir: ~/.cache/robustcalib/simframes
   image_size: [64, 192]
   max_points: 2000
-  max_translation: 0.10
-  max_rotation_deg: 1.0
+  max_translation: 0.20          # twice the evaluation range (+-10 cm / +-1 deg): at 64 x 192 a 1 deg error is
+  max_rotation_deg: 2.0         # ~2 px, and with SGD on the +-1 deg range neither variant learned in 750 steps
   intensity_threshold: 0.12     # robustcalib.sim.materials.INTENSITY_THRESHOLD
   num_workers: 0
 model:
@@ -66,7 +66,8 @@ loss:
 train:
   iterations: 8000
   batch_size: 4
-  lr: 0.01
+  optimizer: adamw              # SGD (the paper's) left the pose loss flat for 750 steps on this budget
+  lr: 0.0005
   momentum: 0.9
   weight_decay: 0.0001
   scheduler: cosine

@@ -78,6 +78,7 @@ DEFAULTS = {
         "iterations": 240000,
         "batch_size": 16,            # GLOBAL batch; each of the W DDP ranks takes batch_size / W
         "lr": 0.01, "momentum": 0.9, "weight_decay": 1e-4,
+        "optimizer": "sgd",          # sgd (the paper: momentum SGD) | adamw (faster from scratch on small budgets)
         "scheduler": "cosine",       # cosine | constant
         "warmup_iterations": 0,
         "init_weights": None,        # fine-tuning: a checkpoint whose network weights start this run
@@ -206,6 +207,8 @@ def validate_config(cfg: dict, where: str) -> None:
         raise fail(where, f"'model.posenet.d_model' must be divisible by 4, got {m['posenet']['d_model']}")
     if m["posenet"]["d_model"] % m["posenet"]["nhead"]:
         raise fail(where, "'model.posenet.d_model' must be divisible by 'model.posenet.nhead'")
+    if t["optimizer"] not in ("sgd", "adamw"):
+        raise fail(where, f"'train.optimizer' must be sgd or adamw, got '{t['optimizer']}'")
     if t["scheduler"] not in ("cosine", "constant"):
         raise fail(where, f"'train.scheduler' must be cosine or constant, got {t['scheduler']!r}")
     if t["device"] not in ("auto", "cpu", "cuda"):

@@ -71,7 +71,10 @@ def resolve_device(kind: str, local_rank: int) -> torch.device:
 
 def build_optimizer(cfg: dict, params):
     t = cfg["train"]
-    opt = torch.optim.SGD(params, lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"])
+    if t["optimizer"] == "adamw":  # momentum is unused: Adam's own moments take its place
+        opt = torch.optim.AdamW(params, lr=t["lr"], weight_decay=t["weight_decay"])
+    else:
+        opt = torch.optim.SGD(params, lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"])
     warm = min(t["warmup_iterations"], t["iterations"] - 1)
     if t["scheduler"] == "cosine":
         main = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, t["iterations"] - warm))
