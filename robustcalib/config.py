@@ -53,6 +53,9 @@ DEFAULTS = {
             "backbone": "resnet50", "pretrained": None, "d_model": 256, "nhead": 8, "num_queries": 16,
             "num_layers": 3, "dim_feedforward": 1024, "dropout": 0.1,
             "encoder_stages": 4,         # ResNet layers kept (3: stride 16, for small CPU inputs)
+            "fusion": "early",           # early (the paper) | correlation (image/LiDAR encoders + cost volume)
+            "corr_radius": 3,            # correlation: displacements +-r cells at stride 4
+            "corr_channels": 32,         # correlation: feature width of each branch at stride 4
             "translation_scale": 0.1,    # m per unit of the translation head output
             "rotation_scale": 0.0174533,  # rad per unit of the rotation head output (1 deg)
         },
@@ -75,6 +78,7 @@ DEFAULTS = {
         "iterations": 240000,
         "batch_size": 16,            # GLOBAL batch; each of the W DDP ranks takes batch_size / W
         "lr": 0.01, "momentum": 0.9, "weight_decay": 1e-4,
+        "optimizer": "sgd",          # sgd (the paper: momentum SGD) | adamw (faster from scratch on small budgets)
         "scheduler": "cosine",       # cosine | constant
         "warmup_iterations": 0,
         "init_weights": None,        # fine-tuning: a checkpoint whose network weights start this run
@@ -203,6 +207,8 @@ def validate_config(cfg: dict, where: str) -> None:
         raise fail(where, f"'model.posenet.d_model' must be divisible by 4, got {m['posenet']['d_model']}")
     if m["posenet"]["d_model"] % m["posenet"]["nhead"]:
         raise fail(where, "'model.posenet.d_model' must be divisible by 'model.posenet.nhead'")
+    if t["optimizer"] not in ("sgd", "adamw"):
+        raise fail(where, f"'train.optimizer' must be sgd or adamw, got '{t['optimizer']}'")
     if t["scheduler"] not in ("cosine", "constant"):
         raise fail(where, f"'train.scheduler' must be cosine or constant, got {t['scheduler']!r}")
     if t["device"] not in ("auto", "cpu", "cuda"):

@@ -11,17 +11,21 @@ never pickled).
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
 from collections import OrderedDict
+from pathlib import Path
 
 import numpy as np
 
-from robustcalib.data.frame import Frame
+from robustcalib.data.frame import Camera, Frame
 from robustcalib.errors import fail
 from robustcalib.geometry.transforms import invert_np
 from robustcalib.sim.camera import camera_rays, render_image
 from robustcalib.sim.lidar import scan
 from robustcalib.sim.raycast import LayeredCaster, RayCaster
-from robustcalib.sim.rigs import load_rig
+from robustcalib.sim.rigs import load_rig, random_rig
 from robustcalib.sim.scene import generate_scene
 
 
@@ -37,7 +41,7 @@ def render_frame(scene, rig, time: float, rng: np.random.Generator, name: str = 
     if cache.get("static_seed") != scene.seed:  # the street's BVH is built once per scene
         cache["static"], cache["static_seed"] = RayCaster(scene.tris), scene.seed
     caster = LayeredCaster([cache["static"], RayCaster(scene.triangles_at(time, static=False)[0])])
-    world_T_lidar = scene.ego_pose(time, rig.lidar.mount_height)
+    world_T_lidar = scene.ego_pose(time, rig.lidar.mount_height) @ rig.lidar.mount()
     if "lidar_dirs" not in cache:
         cache["lidar_dirs"] = rig.lidar.directions()
     sweep = scan(caster, scene, (mats, tints), rig.lidar, world_T_lidar, rng, cache["lidar_dirs"])
@@ -59,7 +63,12 @@ class SimulatedSource:
     Args:
         seed: base seed; frame ``i`` depends only on ``(seed, i)`` and the options below.
         n_frames: number of frames.
-        rig: ``"kitti"`` (default), ``"nuscenes"``, a ``rig.yaml`` path or a :class:`~robustcalib.sim.rigs.Rig`.
+        rig: ``"kitti"`` (default), ``"nuscenes"``, a ``rig.yaml`` path, a :class:`~robustcalib.sim.rigs.Rig`, or
+            ``"random"``: a new rig per scene (:func:`~robustcalib.sim.rigs.random_rig`, one camera ``"cam"``;
+            every frame of a scene shares it, so sequences keep one extrinsic), drawn from ``(seed, scene)``.
+        rig_ranges: overrides of :data:`~robustcalib.sim.rigs.RANDOM_RIG_RANGES` (``rig="random"`` only).
+        cache_dir: optional folder of rendered frames (``.npz``, no pickles), keyed by every option above, so
+            that parallel trainings and later runs render each frame once; written atomically.
         render_scale: camera resolution factor (e.g. 0.34 for training at ~128 x 416); K is scaled to match.
         frames_per_scene: frames per street before a new one starts.
         dt: seconds between consecutive frames (10 Hz like KITTI).
@@ -71,19 +80,36 @@ class SimulatedSource:
     """
 
     def __init__(self, seed: int = 0, n_frames: int = 100, rig="kitti", render_scale: float = 1.0,
-                 frames_per_scene: int = 50, dt: float = 0.1, shadows: bool = True):
+                 frames_per_scene: int = 50, dt: float = 0.1, shadows: bool = True, rig_ranges: dict | None = None,
+                 cache_dir=None):
         if n_frames < 1 or frames_per_scene < 1:
             raise fail("SimulatedSource", f"n_frames and frames_per_scene must be >= 1, got {n_frames}, {frames_per_scene}")
         if not 0 < render_scale <= 4:
             raise fail("SimulatedSource", f"render_scale must be in (0, 4], got {render_scale}")
         self.seed, self.n_frames, self.frames_per_scene, self.dt = int(seed), int(n_frames), int(frames_per_scene), dt
         self.render_scale, self.shadows = float(render_scale), bool(shadows)
-        self.rig = load_rig(rig).scaled(self.render_scale)
+        self.random_rig = isinstance(rig, str) and rig == "random"
+        self.rig_ranges = dict(rig_ranges or {})
+        if rig_ranges and not self.random_rig:
+            raise fail("SimulatedSource", "rig_ranges only applies to rig='random'")
+        self.rig = self.rig_of_scene(0) if self.random_rig else load_rig(rig).scaled(self.render_scale)
         self.camera_names = self.rig.camera_names
-        self._scenes, self._cache = OrderedDict(), {}
+        self._scenes, self._caches = OrderedDict(), OrderedDict()
+        self.cache_dir = None
+        if cache_dir is not None:
+            key = json.dumps([self.seed, str(rig), self.rig_ranges, self.render_scale, self.frames_per_scene, self.dt,
+                              self.shadows], sort_keys=True)
+            self.cache_dir = Path(cache_dir).expanduser() / hashlib.sha1(key.encode()).hexdigest()[:16]
+
+    def rig_of_scene(self, scene_index: int):
+        """The rig that sees scene ``scene_index`` (the fixed one unless ``rig="random"``)."""
+        if not self.random_rig:
+            return self.rig
+        return random_rig(np.random.default_rng([self.seed, scene_index, 0xA1]), self.rig_ranges).scaled(self.render_scale)
 
     @property
     def cameras(self) -> dict:
+        """The cameras of the fixed rig (with ``rig="random"``: of scene 0 only; each frame carries its own)."""
         return dict(self.rig.cameras)
 
     def __len__(self) -> int:
@@ -91,15 +117,17 @@ class SimulatedSource:
 
     def __getstate__(self):  # DataLoader workers: ship the recipe, not the caches
         state = dict(self.__dict__)
-        state["_scenes"], state["_cache"] = OrderedDict(), {}
+        state["_scenes"], state["_caches"] = OrderedDict(), OrderedDict()
         return state
 
     def scene(self, scene_index: int):
         if scene_index not in self._scenes:
             length = self.frames_per_scene * self.dt * 16.0 + 140.0  # covers the drive at the top ego speed
             self._scenes[scene_index] = generate_scene(int(np.random.default_rng([self.seed, scene_index]).integers(2**31)), length)
+            self._caches[scene_index] = {}  # rays and BVH of this scene's rig and street
             while len(self._scenes) > 2:
                 self._scenes.popitem(last=False)
+                self._caches.popitem(last=False)
         return self._scenes[scene_index]
 
     def __getitem__(self, index: int) -> Frame:
@@ -108,5 +136,40 @@ class SimulatedSource:
         index %= self.n_frames
         scene_index, step = divmod(index, self.frames_per_scene)
         rng = np.random.default_rng([self.seed, index, 0x51])
-        return render_frame(self.scene(scene_index), self.rig, step * self.dt, rng,
-                            name=f"sim/seed{self.seed}/{index:06d}", cache=self._cache, shadows=self.shadows)
+        path = None if self.cache_dir is None else self.cache_dir / f"{index:06d}.npz"
+        if path is not None and path.is_file():
+            return _read_frame(path)
+        scene = self.scene(scene_index)
+        frame = render_frame(scene, self.rig_of_scene(scene_index), step * self.dt, rng,
+                            name=f"sim/seed{self.seed}/{index:06d}", cache=self._caches[scene_index],
+                            shadows=self.shadows)
+        if path is not None:
+            _write_frame(path, frame)
+        return frame
+
+
+def _write_frame(path: Path, frame: Frame) -> None:
+    """A rendered frame -> ``.npz`` (points, ring, each camera's image and calibration, ego pose)."""
+    arrays = {"points": frame.points, "ring": frame.extras["ring"], "ego_pose": frame.ego_pose,
+              "name": np.array(frame.name), "time": np.array(frame.extras["time"]),
+              "scene_seed": np.array(frame.extras["scene_seed"]), "cameras": np.array(list(frame.cameras))}
+    for n, c in frame.cameras.items():
+        arrays.update({f"image/{n}": frame.images[n], f"K/{n}": c.K, f"T/{n}": c.T_cam_lidar,
+                       f"dist/{n}": c.distortion, f"size/{n}": np.array([c.width, c.height])})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)  # atomic: a parallel reader sees the whole file or none
+
+
+def _read_frame(path: Path) -> Frame:
+    """The inverse of :func:`_write_frame` (the ray-cast depth maps are not kept)."""
+    try:
+        z = np.load(path, allow_pickle=False)
+        cams = {str(n): Camera(str(n), *z[f"size/{n}"].tolist(), z[f"K/{n}"], z[f"T/{n}"], z[f"dist/{n}"])
+                for n in z["cameras"]}
+        return Frame(z["points"], {n: z[f"image/{n}"] for n in cams}, cams, name=str(z["name"]),
+                     ego_pose=z["ego_pose"], extras={"ring": z["ring"], "time": float(z["time"]),
+                                                     "scene_seed": int(z["scene_seed"])})
+    except (OSError, KeyError, ValueError) as exc:
+        raise fail(path, f"unreadable simulator cache file ({exc}); delete it to render the frame again") from None
