@@ -80,6 +80,31 @@ def ship(name: str) -> None:
     print(f"shipped {src} -> {dst}")
 
 
+def summary(runs: list, out: Path) -> None:
+    """Each run's last validation table (from its train.log) and its pose-loss trend (TensorBoard) -> ``out``."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    lines = ["Cross-modal training runs (`python benchmarks/train_crossmodal.py --summary ...`): the last validation "
+             "table each run printed (seed-2 randomized-rig frames, the config's decalibration range) and the mean "
+             "training pose loss (L1 in units of the range; 0.5 = predicting no correction) per 200 steps.", ""]
+    for run in runs:
+        log = (run / "train.log").read_text().split("validation at step")
+        if len(log) < 2:
+            lines.append(f"{run}: no validation yet")
+            continue
+        table = [ln for ln in log[-1].splitlines()[1:] if ln.startswith("|")]
+        ea = EventAccumulator(str(run / "tb"))
+        ea.Reload()
+        pose = [(e.step, e.value) for e in ea.Scalars("train/loss_pose")] if "train/loss_pose" in ea.Tags()["scalars"] else []
+        trend = {}
+        for step, v in pose:
+            trend.setdefault(step // 200, []).append(v)
+        lines += [f"### {run.parent.name}/{run.name} (config: {run / 'config.yaml'})", "", *table, "",
+                  "pose loss per 200 steps: " + ", ".join(f"{sum(v) / len(v):.3f}" for _, v in sorted(trend.items())), ""]
+    out.write_text("\n".join(lines) + "\n")
+    print(out.read_text())
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget of this segment per variant")
@@ -89,7 +114,12 @@ def main() -> int:
                     help="schedule length per variant, so that the cosine decay ends within the time box (a "
                          "variant with a slower step gets fewer steps of the same wall-clock budget)")
     ap.add_argument("--ship", choices=list(VARIANTS), help="export VARIANT's best.pt as the shipped default")
+    ap.add_argument("--summary", nargs="+", type=Path, metavar="RUN_DIR",
+                    help="write the runs' last validation and loss trend to benchmarks/results/crossmodal_training.md")
     args = ap.parse_args()
+    if args.summary:
+        summary(args.summary, REPO / "benchmarks" / "results" / "crossmodal_training.md")
+        return 0
     if args.ship:
         ship(args.ship)
         return 0
