@@ -1,10 +1,20 @@
-"""Speed of the 7-channel pseudo-image (issue 2 item 5) beside a plain LCCNet-style numpy depth projection.
+"""Speed of the 7-channel pseudo-image beside two numpy baselines, measured in the same run (issue 13 item 1,
+issue 14 item 7).
 
-A 120k-point KITTI scan (the real kitti_object/testing/000007 scan when ../shared/data is present, else a
-synthetic 120k scan) into a 375x1242 pseudo-image (RGB + x, y, z, intensity) with the nearest-wins z-buffer,
-median over repeats, versus ``K @ p``, divide, mask, scatter depth only (no z-buffer), in the same run.
+A 120k-point KITTI scan (the real kitti_object/testing/000007 scan when ../shared/data is present, topped up
+with jittered copies to 120k; else a synthetic 120k scan) into a 375x1242 image. Three implementations, timed
+interleaved (so that load from other processes on the shared CPU hits all alike), medians:
 
-    .venv/bin/python benchmarks/bench_projection.py [--repeats 30] [--threads 2]
+* ours: ``build_pseudo_image`` (normalised RGB + camera-frame x, y, z, intensity; nearest point wins);
+* numpy, same output: the same 7 channels with the same z-buffer (lexsort by pixel, then depth), asserted
+  equal to ours before timing;
+* numpy, LCCNet-style: depth only (1 channel), ``T @ p``, ``K @ p``, truncated pixel coordinates, last write
+  wins, no RGB -- about a third of the work, the baseline the issue names.
+
+Threads are pinned: torch at ``--threads`` (default 1), numpy's BLAS at the same count (threadpoolctl), so
+that no implementation borrows the other core.
+
+    python benchmarks/bench_projection.py [--repeats 31] [--threads 1] [--quick]
 """
 
 from __future__ import annotations
@@ -17,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_info, threadpool_limits
 
-from robustcalib.geometry.projection import build_pseudo_image
+from robustcalib.geometry.projection import RGB_MEAN, RGB_STD, build_pseudo_image
 
 H, W = 375, 1242
 SHARED = Path(os.environ.get("ROBUSTCALIB_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
@@ -65,28 +76,62 @@ def lccnet_depth_projection(pts: np.ndarray, K: np.ndarray, T: np.ndarray) -> np
     return depth
 
 
-def median_times(fns, repeats: int) -> list:
-    """Median wall time of each function; runs are interleaved so that load from other processes on the
-    shared CPU hits all of them alike."""
-    for fn in fns:
-        fn()  # warm-up
-    times = [[] for _ in fns]
+MEAN = np.asarray(RGB_MEAN, np.float32)[:, None, None]
+STD = np.asarray(RGB_STD, np.float32)[:, None, None]
+
+
+def numpy_pseudo_image(rgb: np.ndarray, pts: np.ndarray, K: np.ndarray, T: np.ndarray, max_depth: float = 80.0,
+                       min_depth: float = 0.1) -> np.ndarray:
+    """The same (7, H, W) as ``build_pseudo_image`` (pinhole): normalised RGB, camera-frame x, y, z and
+    intensity of the nearest point per pixel (ties to the lower index), pixel = round half to even."""
+    out = np.zeros((7, H, W), np.float32)
+    np.subtract(rgb, MEAN, out=out[:3])
+    out[:3] /= STD
+    T, K = T.astype(np.float32), K.astype(np.float32)
+    pc = pts[:, :3] @ T[:3, :3].T + T[:3, 3]
+    z = pc[:, 2]
+    i = np.flatnonzero((z > min_depth) & (z < max_depth))
+    p = pc[i]
+    zz = p[:, 2]
+    x, y = p[:, 0] / zz, p[:, 1] / zz
+    u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+    v = K[1, 1] * y + K[1, 2]
+    inside = (u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5)
+    i, p, u, v = i[inside], p[inside], u[inside], v[inside]
+    pix = np.rint(v).astype(np.int64) * W + np.rint(u).astype(np.int64)
+    order = np.lexsort((p[:, 2], pix))  # by pixel, then depth; lexsort is stable: ties keep the lower index
+    sp = pix[order]
+    first = order[np.r_[True, sp[1:] != sp[:-1]]]
+    out[3:].reshape(4, -1)[:, pix[first]] = np.column_stack([p[first], pts[i[first], 3]]).T
+    return out
+
+
+def interleaved_medians(fns: dict, repeats: int) -> tuple[dict, dict]:
+    """Median wall and CPU seconds of each function, run round-robin after one warm-up each. On a shared CPU the
+    CPU time (this thread's, ``time.thread_time``) excludes the time other processes held the core."""
+    for fn in fns.values():
+        fn()
+    wall, cpu = {k: [] for k in fns}, {k: [] for k in fns}
     for _ in range(repeats):
-        for fn, ts in zip(fns, times):
-            t0 = time.perf_counter()
+        for k, fn in fns.items():
+            c0, t0 = time.thread_time(), time.perf_counter()
             fn()
-            ts.append(time.perf_counter() - t0)
-    return [statistics.median(ts) for ts in times]
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.thread_time() - c0)
+    return ({k: statistics.median(v) for k, v in wall.items()}, {k: statistics.median(v) for k, v in cpu.items()})
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (numpy baseline is single-threaded too)")
-    args = ap.parse_args()
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=31)
+    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads = numpy BLAS threads")
+    ap.add_argument("--quick", action="store_true", help="5 repeats (checks the script)")
+    args = ap.parse_args(argv)
+    repeats = 5 if args.quick else args.repeats
     torch.set_num_threads(args.threads)
     what, pts, img, K, T = load_scan()
     rgb = torch.from_numpy(img).permute(2, 0, 1).float().div(255.0)[None].contiguous()  # as loaders produce it
+    rgb_np = rgb[0].numpy()
     pts_t = torch.from_numpy(pts)[None]
     K_t, T_t = torch.from_numpy(K).float()[None], torch.from_numpy(T).float()[None]
 
@@ -94,11 +139,28 @@ def main():
         with torch.no_grad():
             return build_pseudo_image(rgb, pts_t, T_t, K_t)
 
-    ours_s, base_s = median_times([ours, lambda: lccnet_depth_projection(pts, K, T)], args.repeats)
-    print(f"scan: {what}, {len(pts)} points -> {H}x{W}, torch threads {args.threads}, {args.repeats} repeats")
-    print(f"robustcalib build_pseudo_image (7 channels, z-buffer): median {ours_s * 1e3:.1f} ms")
-    print(f"LCCNet-style numpy depth projection (1 channel, no z-buffer): median {base_s * 1e3:.1f} ms")
-    print(f"ratio ours / baseline: {ours_s / base_s:.2f}")
+    with threadpool_limits(limits=args.threads):
+        blas = sorted({f"{p['internal_api']} {p['num_threads']}" for p in threadpool_info()})
+        a, b = ours()[0].numpy(), numpy_pseudo_image(rgb_np, pts, K, T)
+        hit_a, hit_b = a[5] != 0, b[5] != 0
+        exact = bool(np.array_equal(a, b))
+        # numpy's BLAS and torch's MKL may round x, y, z 1 ulp apart: then a handful of pixels may differ
+        assert (hit_a != hit_b).sum() <= 5 and np.allclose(a[:, hit_a & hit_b], b[:, hit_a & hit_b], rtol=1e-5, atol=1e-5), \
+            "numpy same-output baseline disagrees with build_pseudo_image"
+        t, c = interleaved_medians({"ours": ours, "numpy7": lambda: numpy_pseudo_image(rgb_np, pts, K, T),
+                                    "lccnet": lambda: lccnet_depth_projection(pts, K, T)}, repeats)
+    load = os.getloadavg()[0]
+    print(f"scan: {what}, {len(pts)} points -> {H}x{W} ({int(hit_a.sum())} pixels hit); torch threads "
+          f"{args.threads}, numpy BLAS threads ({', '.join(blas)}); median of {repeats}, interleaved; "
+          f"load average {load:.1f} on {os.cpu_count()} CPUs; {time.strftime('%Y-%m-%d')}")
+    print(f"numpy same-output baseline equals ours: {'exactly' if exact else 'to float rounding'}")
+    print("                                                          wall (ms)   CPU (ms)")
+    for k, label in (("ours", "ours: build_pseudo_image (7 channels, z-buffer)"),
+                     ("numpy7", "numpy, same 7-channel z-buffered output (lexsort)"),
+                     ("lccnet", "numpy, LCCNet-style depth only (1 channel, no z-buffer)")):
+        print(f"{label + ':':58s}{t[k] * 1e3:8.2f}  {c[k] * 1e3:9.2f}")
+    print(f"ratio ours / numpy same output: {t['ours'] / t['numpy7']:.2f} wall, {c['ours'] / c['numpy7']:.2f} CPU")
+    print(f"ratio ours / LCCNet-style depth only: {t['ours'] / t['lccnet']:.2f} wall, {c['ours'] / c['lccnet']:.2f} CPU")
 
 
 if __name__ == "__main__":

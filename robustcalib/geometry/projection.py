@@ -18,6 +18,9 @@ Conventions:
 
 from __future__ import annotations
 
+import threading
+
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -43,16 +46,38 @@ def distort_normalized(xy: torch.Tensor, distortion: torch.Tensor | None):
     """
     if distortion is None or distortion.shape[-1] == 0:
         return xy, torch.ones(xy.shape[:-1], dtype=torch.bool, device=xy.device)
-    d = distortion.to(xy.dtype)
-    k1, k2, p1, p2 = (d[:, i:i + 1] for i in range(4))
-    k3 = d[:, 4:5] if d.shape[-1] > 4 else torch.zeros_like(k1)
-    x, y = xy[..., 0], xy[..., 1]
+    xd, yd, monotonic = _distort_xy(xy[..., 0], xy[..., 1], distortion.to(xy.dtype)[:, None])
+    return torch.stack([xd, yd], dim=-1), monotonic
+
+
+def _distort_xy(x: torch.Tensor, y: torch.Tensor, d: torch.Tensor):
+    """:func:`distort_normalized` on columns: ``x, y`` of any shape, ``d (..., D)`` broadcasting against them
+    once indexed (``d[..., i]``). Returns ``(xd, yd, monotonic)``; every step elementwise, so a subset of
+    points gives the same bits as the whole set."""
+    k1, k2, p1, p2 = (d[..., i] for i in range(4))
+    k3 = d[..., 4] if d.shape[-1] > 4 else torch.zeros_like(k1)
     r2 = x * x + y * y
     radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     monotonic = (1 + r2 * (3 * k1 + r2 * (5 * k2 + r2 * 7 * k3))) > 0
-    return torch.stack([xd, yd], dim=-1), monotonic
+    return xd, yd, monotonic
+
+
+def _project_xyz(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, K: torch.Tensor, distortion: torch.Tensor | None,
+                 min_depth: float):
+    """:func:`project_points` on columns: camera-frame ``x, y, z`` of one shape, ``K (..., 3, 3)`` and
+    ``distortion (..., D)`` broadcasting against them once indexed. Returns ``(u, v, valid)``; elementwise."""
+    in_front = z > min_depth
+    zz = torch.where(in_front, z, torch.ones_like(z))
+    x, y = x / zz, y / zz
+    valid = in_front
+    if distortion is not None and distortion.shape[-1] > 0:
+        x, y, monotonic = _distort_xy(x, y, distortion.to(x.dtype))
+        valid = in_front & monotonic
+    u = K[..., 0, 0] * x + K[..., 0, 1] * y + K[..., 0, 2]
+    v = K[..., 1, 1] * y + K[..., 1, 2]
+    return u, v, valid
 
 
 def project_points(points_cam: torch.Tensor, K: torch.Tensor, distortion: torch.Tensor | None = None,
@@ -75,13 +100,10 @@ def project_points(points_cam: torch.Tensor, K: torch.Tensor, distortion: torch.
     ([60.0, 30.0], [10.0, -1.0], [True, False])
     """
     z = points_cam[..., 2]
-    in_front = z > min_depth
-    xy = points_cam[..., :2] / torch.where(in_front, z, torch.ones_like(z)).unsqueeze(-1)
-    xy, monotonic = distort_normalized(xy, distortion)
-    K = K.to(points_cam.dtype)
-    u = K[:, None, 0, 0] * xy[..., 0] + K[:, None, 0, 1] * xy[..., 1] + K[:, None, 0, 2]
-    v = K[:, None, 1, 1] * xy[..., 1] + K[:, None, 1, 2]
-    return torch.stack([u, v], dim=-1), z, in_front & monotonic
+    K = K.to(points_cam.dtype)[:, None]
+    u, v, valid = _project_xyz(points_cam[..., 0], points_cam[..., 1], z, K,
+                               None if distortion is None else distortion[:, None], min_depth)
+    return torch.stack([u, v], dim=-1), z, valid
 
 
 def project_lidar(points_lidar: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Tensor,
@@ -112,8 +134,11 @@ def project_lidar(points_lidar: torch.Tensor, T_cam_lidar: torch.Tensor, K: torc
 
 def inside_image(uv: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
     """``(B, N)`` bool: pixel coordinates ``(B, N, 2)`` that fall in an ``(H, W)`` image (pixel-centre convention)."""
+    return _inside(uv[..., 0], uv[..., 1], image_size)
+
+
+def _inside(u: torch.Tensor, v: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
     H, W = image_size
-    u, v = uv[..., 0], uv[..., 1]
     return (u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5)
 
 
@@ -171,22 +196,65 @@ def zbuffer_splat(uv: torch.Tensor, depth: torch.Tensor, values: torch.Tensor, v
 def zbuffer_winners(uv: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor, image_size: tuple[int, int]):
     """The nearest point per pixel: ``(batch index, flat pixel index v * W + u, point index)``, each ``(M,)``
     int64, one entry per hit pixel (ties in depth go to the lower point index). See :func:`zbuffer_splat`."""
-    B = depth.shape[0]
+    B, N = depth.shape
     H, W = image_size
-    N = depth.shape[1]
-    idx = valid.reshape(-1).nonzero(as_tuple=True)[0]  # flat b * N + n: index_select beats 2-D fancy indexing
+    idx = flat_nonzero(valid.reshape(-1))  # flat b * N + n: index_select beats 2-D fancy indexing
     b_idx, n_idx = idx // N, idx % N
-    px = torch.round(uv.detach().reshape(-1, 2).index_select(0, idx)).long()
-    flat = (b_idx * H + px[:, 1].clamp_(0, H - 1)) * W + px[:, 0].clamp_(0, W - 1)
-    # One int64 key per point: the float32 bit pattern of a positive depth orders like the depth itself,
-    # so (depth bits << 32 | point index) reduced with amin picks the nearest point (then the lowest index).
-    depth_bits = depth.detach().reshape(-1).index_select(0, idx).float().clamp_min(0).view(torch.int32).long()
-    key = (depth_bits << 32) | n_idx
-    sentinel = torch.iinfo(torch.int64).max
-    best = torch.full((B * H * W,), sentinel, dtype=torch.int64, device=uv.device)
-    best.scatter_reduce_(0, flat, key, reduce="amin", include_self=True)
-    won = (best.index_select(0, flat) == key).nonzero(as_tuple=True)[0]  # keys are unique: one winner per pixel
+    flat = _flat_pixels(uv.detach().reshape(-1, 2).index_select(0, idx), b_idx, image_size)
+    won = _nearest_wins(flat, depth.detach().reshape(-1).index_select(0, idx), n_idx, B * H * W)
     return b_idx[won], flat[won] % (H * W), n_idx[won]
+
+
+def flat_nonzero(mask: torch.Tensor) -> torch.Tensor:
+    """Ascending int64 indices of the True entries of a 1-D bool tensor (``mask.nonzero()``, but on the CPU
+    through numpy, which is ~4x faster than torch's nonzero here; on CUDA torch's own)."""
+    if mask.device.type == "cpu":
+        return torch.from_numpy(np.flatnonzero(mask.numpy()))
+    return mask.nonzero(as_tuple=True)[0]
+
+
+def _flat_pixels(uv: torch.Tensor, b_idx: torch.Tensor | None, image_size: tuple[int, int]) -> torch.Tensor:
+    """``(M, 2)`` pixel coordinates (inside the image) of batch ``b_idx (M,)`` (``None``: all 0) -> flat
+    ``(b * H + v) * W + u``."""
+    H, W = image_size
+    px = torch.round(uv).long()
+    v = px[:, 1].clamp_(0, H - 1)
+    return (v if b_idx is None else b_idx * H + v) * W + px[:, 0].clamp_(0, W - 1)
+
+
+def _nearest_wins(flat: torch.Tensor, depth: torch.Tensor, n_idx: torch.Tensor, n_pixels: int) -> torch.Tensor:
+    """Positions (into the ``M`` candidates) of the nearest point of each pixel, ties to the lower ``n_idx``.
+
+    Args: ``flat (M,)`` int64 pixel of each candidate in ``[0, n_pixels)``, ``depth (M,)`` positive depths,
+    ``n_idx (M,)`` int64 point index (< 2**31). One int64 key per point: the float32 bit pattern of a positive
+    depth orders like the depth itself, so ``(depth bits << 32 | point index)`` reduced with ``amin`` picks the
+    nearest point (then the lowest index) in a single scatter; keys are unique, so one winner per pixel.
+    """
+    depth_bits = depth.float().clamp_min(0).view(torch.int32).long()
+    key = (depth_bits << 32) | n_idx
+    best = _scratch_keys(n_pixels, flat.device)
+    try:
+        best.scatter_reduce_(0, flat, key, reduce="amin", include_self=True)
+        won = flat_nonzero(best.index_select(0, flat) == key)
+        best.index_fill_(0, flat, _EMPTY)  # back to all-empty: only the touched pixels
+    except BaseException:
+        _SCRATCH.keys = None  # never reuse a buffer left half-written
+        raise
+    return won
+
+
+_EMPTY = torch.iinfo(torch.int64).max
+_SCRATCH = threading.local()
+
+
+def _scratch_keys(n: int, device) -> torch.Tensor:
+    """A per-thread ``(n,)`` int64 buffer of ``_EMPTY``, reused across calls: filling a full-size z-buffer
+    afresh each call (and faulting its pages in) cost more than the rest of the z-buffer."""
+    buf = getattr(_SCRATCH, "keys", None)
+    if buf is None or buf.device != torch.device(device) or buf.numel() < n:
+        buf = torch.full((n,), _EMPTY, dtype=torch.int64, device=device)
+        _SCRATCH.keys = buf
+    return buf[:n]
 
 
 def normalize_rgb(rgb: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
@@ -195,7 +263,7 @@ def normalize_rgb(rgb: torch.Tensor, out: torch.Tensor | None = None) -> torch.T
     std = torch.tensor(RGB_STD, dtype=rgb.dtype, device=rgb.device).view(1, 3, 1, 1)
     if out is None:
         return (rgb - mean) / std
-    return out.copy_(rgb).sub_(mean).div_(std)  # in place: no temporary full-size tensors
+    return torch.sub(rgb, mean, out=out).div_(std)  # two passes, no temporary (same bits as (rgb - mean) / std)
 
 
 def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Tensor,
@@ -205,7 +273,9 @@ def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: tor
 
     Points are projected with ``T_cam_lidar`` (the *initial*, possibly wrong, extrinsic at run time) at the
     resolution of ``rgb`` (``K`` must already match it, see :func:`resize_intrinsics`) and z-buffered
-    (nearest point wins). Pixels without a point hold 0 in the four LiDAR channels.
+    (nearest point wins, ties to the lower point index). Pixels without a point hold 0 in the four LiDAR
+    channels. The result is exactly that of :func:`project_lidar` + :func:`zbuffer_splat` (``tests/
+    test_projection.py`` checks it against that reference), computed faster: see :func:`lidar_channels`.
 
     Args:
         rgb: ``(B, 3, H, W)`` float in [0, 1].
@@ -217,14 +287,66 @@ def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: tor
         ``(B, 7, H, W)`` with channels :data:`PSEUDO_IMAGE_CHANNELS` (x, y, z in metres, intensity in [0, 1]).
     """
     B, _, H, W = rgb.shape
-    proj = project_lidar(points, T_cam_lidar, K, distortion, (H, W), max_depth, min_depth, point_mask)
     out = torch.empty(B, 7, H, W, dtype=rgb.dtype, device=rgb.device)
     normalize_rgb(rgb, out=out[:, :3])
-    out[:, 3:] = 0
-    b_idx, pix, n_idx = zbuffer_winners(proj["uv"], proj["depth"], proj["valid"], (H, W))
-    # Gather only the winners' values (camera-frame x, y, z and intensity) and write them in place.
-    values = torch.cat([proj["points_cam"][b_idx, n_idx], points[b_idx, n_idx, 3:4]], dim=-1).to(rgb.dtype)
-    out.view(B, 7, H * W)[b_idx, 3:, pix] = values
+    lidar_channels(points, T_cam_lidar, K, distortion, point_mask, max_depth, min_depth, out=out[:, 3:])
+    return out
+
+
+def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Tensor,
+                   distortion: torch.Tensor | None = None, point_mask: torch.Tensor | None = None,
+                   max_depth: float = 80.0, min_depth: float = 0.1, image_size: tuple[int, int] | None = None,
+                   out: torch.Tensor | None = None) -> torch.Tensor:
+    """The four LiDAR channels of :func:`build_pseudo_image` (camera-frame x, y, z, intensity), ``(B, 4, H, W)``,
+    written into ``out`` when given (its ``(H, W)``; else ``image_size`` is needed). The RGB channels do not
+    depend on the extrinsic: callers that rebuild the LiDAR channels (training, iterations) normalise once.
+
+    Same result as :func:`project_lidar` + nearest-wins, bit for bit, but only the points that can land in the
+    image are projected and splatted: the rotation runs on every point (the same matmul as
+    :func:`~robustcalib.geometry.transforms.transform_points`, whose ``+ t`` is elementwise and so is applied
+    per column afterwards with identical bits), the depth test picks the points in front, the rest of
+    :func:`project_points` runs on those only (every step elementwise: identical bits on a subset), the image
+    bounds pick the candidates (~15 % of a 360-degree scan), one ``scatter_reduce(amin)`` resolves the
+    z-buffer and only the winners' pixels are written. All batch items at once, on any device.
+    """
+    B, N = points.shape[:2]
+    if out is None:
+        if image_size is None:
+            raise ValueError("lidar_channels needs out or image_size")
+        out = torch.empty(B, 4, *image_size, dtype=points.dtype, device=points.device)
+    H, W = out.shape[-2:]
+    out.zero_()
+    T = T_cam_lidar.to(points.dtype)
+    rotated = points[..., :3] @ T[..., :3, :3].transpose(-1, -2)  # transform_points before its "+ t"
+    t = T[:, :3, 3]
+    z = rotated[..., 2] + t[:, 2:3]
+    keep = (z > min_depth) & (z < max_depth)
+    if point_mask is not None:
+        keep &= point_mask
+    idx = flat_nonzero(keep.reshape(-1))
+    rows = rotated.reshape(-1, 3).index_select(0, idx)
+    if B == 1:  # K, t and the distortion broadcast: nothing to gather
+        b_idx, Kp, tp, dp = None, K[0], t[0], None if distortion is None else distortion[0]
+    else:  # each point with its item's K, t and distortion
+        b_idx = idx // N
+        Kp, tp = K.index_select(0, b_idx), t.index_select(0, b_idx)
+        dp = None if distortion is None else distortion.index_select(0, b_idx)
+    x, y, z = (rows[:, i] + tp[..., i] for i in range(3))  # = transform_points(...)[..., i], same bits
+    u, v, ok = _project_xyz(x, y, z, Kp.to(points.dtype), dp, min_depth)
+    sel = flat_nonzero(ok & _inside(u, v, (H, W)))
+    idx, x, y, z, u, v = (a.index_select(0, sel) for a in (idx, x, y, z, u, v))
+    px_u, px_v = torch.round(u.detach()).long().clamp_(0, W - 1), torch.round(v.detach()).long().clamp_(0, H - 1)
+    pix = px_v * W + px_u
+    flat = pix if b_idx is None else b_idx.index_select(0, sel) * (H * W) + pix
+    won = _nearest_wins(flat, z.detach(), idx if B == 1 else idx % N, B * H * W)
+    intensity = points.reshape(B * N, -1)[:, 3].index_select(0, idx.index_select(0, won))
+    channels = [a.index_select(0, won) for a in (x, y, z)] + [intensity]
+    flat = flat.index_select(0, won)
+    for c, values in enumerate(channels):  # only the hit pixels are written, one flat write per channel
+        if B == 1:
+            out[0, c].view(-1).index_copy_(0, flat, values.to(out.dtype))
+        else:
+            out[:, c].view(B, H * W).index_put_((flat // (H * W), flat % (H * W)), values.to(out.dtype))
     return out
 
 
