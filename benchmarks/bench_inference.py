@@ -5,9 +5,14 @@ the current estimate before each pass).
 Default: the KITTI config (``configs/kitti_paper.yaml`` when present, else the built-in defaults: ResNet-50
 PoseNet at 256 x 512) with random weights (speed does not depend on them; the zero-initialised output heads are
 randomised too, so that the iterations and the ONNX parity check see non-trivial outputs), on one simulated KITTI-like frame.
-Medians over ``--repeats`` after one warm-up, the measurements interleaved round-robin.
 
-    .venv/bin/python benchmarks/bench_inference.py [--checkpoint CKPT] [--repeats 3] [--threads 2]
+Each measurement runs **in isolation**: its own block of one warm-up and ``--repeats`` timed calls, nothing
+else in between (no round robin: onnxruntime's worker threads spin after a run and took both cores from the
+measurement that followed them), onnxruntime with ``session.intra_op.allow_spinning = 0`` and last. Threads
+pinned: torch and onnxruntime intra-op at ``--threads``, inter-op 1. Medians of wall and of CPU time (the
+process's, so onnxruntime's threads count) are printed with the load average.
+
+    python benchmarks/bench_inference.py [--checkpoint CKPT] [--repeats 5] [--threads 1]
 """
 
 from __future__ import annotations
@@ -23,29 +28,28 @@ import numpy as np
 import torch
 
 
-def interleaved_medians(fns: dict, repeats: int) -> dict:
-    """Median seconds per function, the functions run round-robin (one warm-up each) so that a change of
-    machine load during the run affects all of them alike and the ratios stay fair."""
-    for fn in fns.values():
-        fn()
-    times = {k: [] for k in fns}
+def isolated_median(fn, repeats: int) -> tuple[float, float]:
+    """``(median wall s, median process CPU s)`` of ``fn`` called ``repeats`` times after one warm-up, alone."""
+    fn()
+    wall, cpu = [], []
     for _ in range(repeats):
-        for k, fn in fns.items():
-            t = time.perf_counter()
-            fn()
-            times[k].append(time.perf_counter() - t)
-    return {k: float(np.median(v)) for k, v in times.items()}
+        c, t = time.process_time(), time.perf_counter()
+        fn()
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", help="measure this checkpoint's PoseNet instead of the KITTI config")
     p.add_argument("--config", default="configs/kitti_paper.yaml")
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--threads", type=int, default=1, help="torch and onnxruntime intra-op threads")
     p.add_argument("--iterations", type=int, default=5)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    import onnxruntime as ort
 
     from robustcalib.config import load_config
     from robustcalib.data.samples import collate_samples, make_sample
@@ -82,28 +86,32 @@ def main(argv=None):
         t0 = time.perf_counter()
         path = export_onnx(net, os.path.join(tmp, "posenet.onnx"), size)
         t_export = time.perf_counter() - t0
-        ort = OnnxPoseNet(path, threads=args.threads)
+        OnnxPoseNet(path)  # the library's loader accepts it
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads, opts.inter_op_num_threads = args.threads, 1
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        session = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
         xn, Tn = x.numpy(), T_init.numpy()
-        diff = float(np.abs(ort(xn, Tn)["T_pred"] - ref["T_pred"].numpy()).max())
-        t = interleaved_medians({
-            "build": pseudo,
-            "eager": lambda: net(x, T_init),
-            "ort": lambda: ort(xn, Tn),
-            "single": lambda: predict_batch(net, batch),
-            "iter": lambda: predict_batch(net, batch, iterations=args.iterations),
-        }, args.repeats)
-    t_build, t_eager, t_ort, t_single, t_iter = (t[k] for k in ("build", "eager", "ort", "single", "iter"))
+        run_ort = lambda: session.run(["T_pred"], {"pseudo_image": xn, "T_init": Tn})  # noqa: E731
+        diff = float(np.abs(run_ort()[0] - ref["T_pred"].numpy()).max())
+        t = {}
+        for key, fn in (("build", pseudo), ("eager", lambda: net(x, T_init)), ("single", lambda: predict_batch(net, batch)),
+                        ("iter", lambda: predict_batch(net, batch, iterations=args.iterations)), ("ort", run_ort)):
+            t[key] = isolated_median(fn, args.repeats)
     print(f"PoseNet {cfg['model']['posenet']['backbone']} at {size[0]}x{size[1]}, {what}; batch 1; "
-          f"{args.threads} threads; {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"torch {torch.__version__}; median of {args.repeats}; {time.strftime('%Y-%m-%d')}")
-    print(f"pseudo-image build (torch):        {t_build * 1e3:9.1f} ms")
-    print(f"PoseNet forward, torch eager:      {t_eager * 1e3:9.1f} ms")
-    print(f"PoseNet forward, onnxruntime:      {t_ort * 1e3:9.1f} ms   (ONNX export took {t_export:.1f} s; "
-          f"max |T_pred diff| = {diff:.2e})")
-    print(f"single shot (build + forward):     {t_single * 1e3:9.1f} ms")
-    print(f"{args.iterations}x iterative (LCCNet-style):    {t_iter * 1e3:9.1f} ms")
-    print(f"ratio torch eager / onnxruntime:   {t_eager / t_ort:9.2f}")
-    print(f"ratio {args.iterations}x iterative / single shot:  {t_iter / t_single:9.2f}")
+          f"{args.threads} thread(s) (torch and onnxruntime, spinning off); {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; torch {torch.__version__}, onnxruntime "
+          f"{ort.__version__}; each measurement alone, median of {args.repeats}; {time.strftime('%Y-%m-%d')}")
+    print("                                        wall (ms)    CPU (ms)")
+    for key, label in (("build", "pseudo-image build (torch)"), ("eager", "PoseNet forward, torch eager"),
+                       ("ort", "PoseNet forward, onnxruntime"), ("single", "single shot (build + forward)"),
+                       ("iter", f"{args.iterations}x iterative (LCCNet-style)")):
+        print(f"{label + ':':36s} {t[key][0] * 1e3:10.1f}  {t[key][1] * 1e3:10.1f}")
+    print(f"ONNX export took {t_export:.1f} s; max |T_pred diff| onnxruntime vs torch = {diff:.2e}")
+    print(f"ratio torch eager / onnxruntime: {t['eager'][0] / t['ort'][0]:.2f} wall, {t['eager'][1] / t['ort'][1]:.2f} CPU")
+    print(f"ratio {args.iterations}x iterative / single shot: {t['iter'][0] / t['single'][0]:.2f} wall, "
+          f"{t['iter'][1] / t['single'][1]:.2f} CPU")
+    print(f"single shot / (build + eager forward): {t['single'][0] / (t['build'][0] + t['eager'][0]):.2f} wall")
 
 
 if __name__ == "__main__":

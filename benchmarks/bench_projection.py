@@ -9,7 +9,9 @@ interleaved (so that load from other processes on the shared CPU hits all alike)
 * numpy, same output: the same 7 channels with the same z-buffer (lexsort by pixel, then depth), asserted
   equal to ours before timing;
 * numpy, LCCNet-style: depth only (1 channel), ``T @ p``, ``K @ p``, truncated pixel coordinates, last write
-  wins, no RGB -- about a third of the work, the baseline the issue names.
+  wins, no RGB -- about a third of the work, the baseline the issue names;
+* ours, LiDAR channels alone (``lidar_channels`` into a kept buffer): the part that depends on the extrinsic,
+  i.e. what a training step or an LCCNet-style iteration rebuilds (the RGB channels are normalised once).
 
 Threads are pinned: torch at ``--threads`` (default 1), numpy's BLAS at the same count (threadpoolctl), so
 that no implementation borrows the other core.
@@ -29,7 +31,7 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from robustcalib.geometry.projection import RGB_MEAN, RGB_STD, build_pseudo_image
+from robustcalib.geometry.projection import RGB_MEAN, RGB_STD, build_pseudo_image, lidar_channels
 
 H, W = 375, 1242
 SHARED = Path(os.environ.get("ROBUSTCALIB_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
@@ -139,6 +141,12 @@ def main(argv=None):
         with torch.no_grad():
             return build_pseudo_image(rgb, pts_t, T_t, K_t)
 
+    lidar_out = torch.empty(1, 4, H, W)
+
+    def ours_lidar():  # the 4 LiDAR channels alone, into a kept buffer: what an iteration or a training step rebuilds
+        with torch.no_grad():
+            return lidar_channels(pts_t, T_t, K_t, out=lidar_out)
+
     with threadpool_limits(limits=args.threads):
         blas = sorted({f"{p['internal_api']} {p['num_threads']}" for p in threadpool_info()})
         a, b = ours()[0].numpy(), numpy_pseudo_image(rgb_np, pts, K, T)
@@ -147,7 +155,8 @@ def main(argv=None):
         # numpy's BLAS and torch's MKL may round x, y, z 1 ulp apart: then a handful of pixels may differ
         assert (hit_a != hit_b).sum() <= 5 and np.allclose(a[:, hit_a & hit_b], b[:, hit_a & hit_b], rtol=1e-5, atol=1e-5), \
             "numpy same-output baseline disagrees with build_pseudo_image"
-        t, c = interleaved_medians({"ours": ours, "numpy7": lambda: numpy_pseudo_image(rgb_np, pts, K, T),
+        t, c = interleaved_medians({"ours": ours, "lidar": ours_lidar,
+                                    "numpy7": lambda: numpy_pseudo_image(rgb_np, pts, K, T),
                                     "lccnet": lambda: lccnet_depth_projection(pts, K, T)}, repeats)
     load = os.getloadavg()[0]
     print(f"scan: {what}, {len(pts)} points -> {H}x{W} ({int(hit_a.sum())} pixels hit); torch threads "
@@ -156,11 +165,14 @@ def main(argv=None):
     print(f"numpy same-output baseline equals ours: {'exactly' if exact else 'to float rounding'}")
     print("                                                          wall (ms)   CPU (ms)")
     for k, label in (("ours", "ours: build_pseudo_image (7 channels, z-buffer)"),
+                     ("lidar", "ours: lidar_channels (x, y, z, intensity only)"),
                      ("numpy7", "numpy, same 7-channel z-buffered output (lexsort)"),
                      ("lccnet", "numpy, LCCNet-style depth only (1 channel, no z-buffer)")):
         print(f"{label + ':':58s}{t[k] * 1e3:8.2f}  {c[k] * 1e3:9.2f}")
     print(f"ratio ours / numpy same output: {t['ours'] / t['numpy7']:.2f} wall, {c['ours'] / c['numpy7']:.2f} CPU")
     print(f"ratio ours / LCCNet-style depth only: {t['ours'] / t['lccnet']:.2f} wall, {c['ours'] / c['lccnet']:.2f} CPU")
+    print(f"ratio ours LiDAR channels alone / LCCNet-style depth only: {t['lidar'] / t['lccnet']:.2f} wall, "
+          f"{c['lidar'] / c['lccnet']:.2f} CPU")
 
 
 if __name__ == "__main__":

@@ -1,9 +1,21 @@
-"""Simulator speed: one KITTI-like frame (1242x375 image + full 64-beam sweep), and training-sample throughput
-on the fly (SimulatedSource inside CalibrationDataset) versus from a disk cache written by `robustcalib simulate`.
+"""Simulator speed (issue 13 item 3): where `robustcalib simulate` spends its time at the training scale, the
+process pool against one process in the same run, one KITTI-like frame, and training-sample throughput on the
+fly versus from a disk cache.
 
-    .venv/bin/python benchmarks/bench_sim.py [--frames 5] [--samples 24] [--workers 2]
+Sections (``--sections``, default all):
 
-Prints medians (the CPU is shared, so medians, not means) and the ratio against the 1 s target.
+* ``split``: cProfile of ``robustcalib simulate``'s work (render + write) for ``--split-frames`` frames at
+  ``--scale`` (0.3, the training frames; 4 frames per street): street build (scene + BVH), LiDAR sweep (its ray
+  casting, the rest = intensity and dropout), camera (its ray casting incl. shadow rays, the rest = shading,
+  blur, noise), writing files.
+* ``pool``: frames/s of ``simulate_to_rig`` with 1 process and with ``--pool-workers`` (spawned, counted in
+  the time), the same frames, outputs compared byte for byte.
+* ``raycast``, ``frame``, ``throughput``: Embree vs a numpy slab test; one full-size frame; samples/s on the
+  fly vs from a disk cache.
+
+    python benchmarks/bench_sim.py [--sections split,pool] [--quick]
+
+Medians where repeated (the CPU is shared); the load average is printed.
 """
 
 from __future__ import annotations
@@ -62,21 +74,113 @@ def _bench_raycast():
           f"~{n_boxes} boxes (x{med_slab * n_boxes / boxes / med:.0f} Embree), before any shading")
 
 
+def _bench_split(n_frames: int, scale: float) -> None:
+    """Where `robustcalib simulate` spends its time (cProfile, cumulative times of the pipeline's functions)."""
+    import cProfile
+    import pstats
+
+    from robustcalib.sim.parallel import simulate_to_rig
+    from robustcalib.sim.source import SimulatedSource
+
+    src = SimulatedSource(seed=0, n_frames=n_frames, render_scale=scale, frames_per_scene=4)
+    prof = cProfile.Profile()
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        prof.enable()
+        simulate_to_rig(tmp, src, workers=1)
+        prof.disable()
+        total = time.perf_counter() - t
+    st = pstats.Stats(prof).stats  # (file, line, name) -> (cc, nc, tt, ct, callers)
+
+    def cum(name, module=None, caller=None):
+        out = 0.0
+        for (file, _, fn), (_, _, _, ct, callers) in st.items():
+            if fn != name or (module and not file.endswith(module)):
+                continue
+            if caller is None:
+                out += ct
+            else:
+                out += sum(v[3] for (cf, _, cn), v in callers.items() if cn == caller)
+        return out
+
+    scene = cum("generate_scene", "scene.py") + cum("__init__", "raycast.py")
+    lidar = cum("scan", "lidar.py")
+    lidar_rays = cum("intersect", "raycast.py", caller="scan")
+    camera = cum("render_image", "camera.py")
+    camera_rays = cum("intersect", "raycast.py", caller="render_image") + cum("occluded", "raycast.py", caller="render_image")
+    writing = cum("write_bin", "io.py") + cum("write_png", "io.py")
+    rays_setup = cum("camera_rays", "camera.py", caller="render_frame") + cum("directions", "lidar.py", caller="render_frame")
+    print(f"split of `robustcalib simulate --render-scale {scale} --frames-per-scene 4` over {n_frames} frames "
+          f"({total / n_frames:.3f} s/frame wall, cProfile on; cumulative CPU-side times per frame):")
+    rows = [("street build (scene + static BVH), amortised", scene),
+            ("LiDAR sweep: ray casting (Embree)", lidar_rays), ("LiDAR sweep: intensity, dropout, noise", lidar - lidar_rays),
+            ("camera: ray casting incl. shadow rays (Embree)", camera_rays), ("camera: shading, blur, noise", camera - camera_rays),
+            ("ray directions (once per process)", rays_setup), ("writing .bin + .png", writing)]
+    rows.append(("other (moving cars' BVH, poses, checks)", total - sum(v for _, v in rows)))
+    for label, v in rows:
+        print(f"  {label:50s} {v / n_frames:7.3f} s  ({100 * v / total:4.1f} %)")
+
+
+def _bench_pool(n_frames: int, scale: float, workers: int) -> None:
+    """Frames/s of one process vs a pool, same frames, outputs compared byte for byte."""
+    from robustcalib.sim.parallel import simulate_to_rig
+    from robustcalib.sim.source import SimulatedSource
+
+    src = SimulatedSource(seed=5, n_frames=n_frames, render_scale=scale, frames_per_scene=4)
+    rates, trees = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for w in (1, workers):
+            out = f"{tmp}/w{w}"
+            t = time.perf_counter()
+            simulate_to_rig(out, src, workers=w)
+            rates[w] = n_frames / (time.perf_counter() - t)
+            trees[w] = {p.relative_to(out): p.read_bytes() for p in sorted(__import__("pathlib").Path(out).rglob("*"))
+                        if p.is_file()}
+    same = trees[1] == trees[workers]
+    print(f"pool: {n_frames} frames at render scale {scale} (4 per street): 1 process {rates[1]:.2f} frames/s, "
+          f"{workers} workers {rates[workers]:.2f} frames/s (worker start-up included) -> ratio "
+          f"{rates[workers] / rates[1]:.2f}; outputs byte-identical: {same}")
+    if not same:
+        raise SystemExit("pool output differs from the serial output")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sections", default="split,pool,raycast,frame,throughput")
+    ap.add_argument("--quick", action="store_true", help="few frames per section (checks the script)")
+    ap.add_argument("--scale", type=float, default=0.3, help="render scale of the split and pool sections")
+    ap.add_argument("--split-frames", type=int, default=16)
+    ap.add_argument("--pool-frames", type=int, default=24)
+    ap.add_argument("--pool-workers", type=int, default=2)
     ap.add_argument("--frames", type=int, default=5, help="frames timed per configuration")
     ap.add_argument("--samples", type=int, default=24, help="training samples timed per data path")
     ap.add_argument("--workers", type=int, default=2,
                     help="DataLoader workers for the throughput test (each runs torch with 1 thread, as in training)")
     ap.add_argument("--image-size", type=int, nargs=2, default=(128, 416), help="network input H W")
     args = ap.parse_args(argv)
+    sections = args.sections.split(",")
+    if args.quick:
+        args.split_frames, args.pool_frames, args.frames, args.samples = 4, 8, 2, 6
 
-    from robustcalib.data.rig import read_rig, write_rig_dataset
-    from robustcalib.data.samples import CalibrationDataset, collate_samples
+    import os
+
+    print(f"torch threads: {torch.get_num_threads()}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; "
+          f"{time.strftime('%Y-%m-%d')}")
+    if "split" in sections:
+        _bench_split(args.split_frames, args.scale)
+    if "pool" in sections:
+        _bench_pool(args.pool_frames, args.scale, args.pool_workers)
+    if "raycast" in sections:
+        _bench_raycast()
+    if "frame" in sections:
+        _bench_frame(args)
+    if "throughput" in sections:
+        _bench_throughput(args)
+
+
+def _bench_frame(args):
     from robustcalib.sim.source import SimulatedSource
 
-    print(f"torch threads: {torch.get_num_threads()}")
-    _bench_raycast()
     # --- one KITTI-like frame ------------------------------------------------------------------------
     results = {}
     for label, kwargs in [("full frame 1242x375 + 64-beam sweep, shadows", {}),
@@ -93,6 +197,12 @@ def main(argv=None):
     t = time.perf_counter()
     src[0]
     print(f"{'first frame of a new scene (scene + BVH build)':48s} {time.perf_counter() - t:6.3f} s")
+
+
+def _bench_throughput(args):
+    from robustcalib.data.rig import read_rig, write_rig_dataset
+    from robustcalib.data.samples import CalibrationDataset, collate_samples
+    from robustcalib.sim.source import SimulatedSource
 
     # --- training throughput: on the fly vs disk cache ------------------------------------------------
     n = args.samples
@@ -117,6 +227,7 @@ def main(argv=None):
             print(f"samples/s {label:40s} {rate:7.2f}   ({args.workers} workers, {H}x{W})")
         print(f"cache cost (render + write, once): {cache_write:.3f} s/frame at render_scale {scale}, "
               f"{cache_write_full:.3f} s/frame at full resolution")
+
 
 if __name__ == "__main__":
     main()

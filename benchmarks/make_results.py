@@ -14,7 +14,9 @@ multiframe the same model, k-frame SE(3) medians on another held-out street (see
 real       real frames of ../shared/data (kitti_object 000007, kitti_object_reduced 000134, nuScenes 6 cams),
            many fixed draws each, for the simulator-only model and the kitti_raw fine-tuned one
 ablation   the four variants of benchmarks/train_default.py (last step: same budget) on the held-out streets
-speed      pseudo-image build, PoseNet forward (torch / onnxruntime), single shot vs 5x iterative
+speed      pseudo-image vs two numpy baselines; PoseNet forward torch / onnxruntime, single shot vs 5x iterative
+           (each alone); training samples/s legacy vs default data path; simulator split and process pool
+           (``--speed projection,train`` picks some of SPEED_RUNS)
 methods    learned vs learned+refine vs classical, same perturbations, error and time per frame
 ========== ==================================================================================================
 
@@ -52,6 +54,22 @@ REPEATS = 7
 QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHOD_FRAMES": 2, "METHOD_DRAWS": 1,
          "REPEATS": 1}  # --quick: a smoke run of the whole script (minutes)
 SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods")
+
+
+def speed_runs(default: Path) -> dict:
+    """Speed measurements: stored output ``speed_<name>.txt`` -> (script, arguments). Each script pins its
+    threads and prints the load average (the CPU is shared: ratios measured in one run are the figures)."""
+    quick = REPEATS == 1
+    return {
+        "projection": ("bench_projection.py", "--repeats", 2 * REPEATS + 1 + (0 if quick else 16)),
+        "inference": ("bench_inference.py", "--checkpoint", default, "--repeats", REPEATS),
+        "inference_paper": ("bench_inference.py", "--config", "configs/kitti_paper.yaml", "--repeats", max(1, REPEATS // 2)),
+        "train": ("bench_train.py", "--bf16", *(["--quick"] if quick else ["--steps", 120])),
+        "sim": ("bench_sim.py", "--sections", "split,pool", *(["--quick"] if quick else [])),
+    }
+
+
+SPEED_ITEMS = ("projection", "inference", "inference_paper", "train", "sim")
 
 
 def rel(p: Path) -> str:
@@ -105,11 +123,9 @@ def measure(section: str) -> None:
             compare(f"ablation_{v}", ckpt, "--sets", "sim", "--methods", "learned", "--frames", SIM_FRAMES // 2,
                     "--sim-scale", SIM_SCALE)
     elif section == "speed":
-        run([PY, str(REPO / "benchmarks" / "bench_inference.py"), "--checkpoint", str(default), "--repeats", str(REPEATS)],
-            RESULTS / "speed_inference.txt")
-        run([PY, str(REPO / "benchmarks" / "bench_inference.py"), "--config", "configs/kitti_paper.yaml", "--repeats", str(max(1, REPEATS // 2))],
-            RESULTS / "speed_inference_paper.txt")
-        run([PY, str(REPO / "benchmarks" / "bench_projection.py"), "--repeats", str(2 * REPEATS + 1)], RESULTS / "speed_projection.txt")
+        for name in SPEED_ITEMS:
+            script, *args = speed_runs(default)[name]
+            run([PY, str(REPO / "benchmarks" / script), *map(str, args)], RESULTS / f"speed_{name}.txt")
     elif section == "methods":
         compare("methods", default, "--sets", "sim,kitti_object,kitti_object_reduced,nuscenes",
                 "--methods", "learned,learned+refine,classical", "--frames", METHOD_FRAMES, "--sim-scale", 0.5,
@@ -221,18 +237,25 @@ def assemble(total_s: float | None) -> tuple[str, str]:
         lines.append(f"| initial extrinsic | - | {first['t_mean_cm']:.3f} | {first['r_mean_deg']:.4f} | "
                      f"{first['t_median_cm']:.3f} | {first['r_median_deg']:.4f} | {first['success_2cm_0.2deg']:.2f} |")
         lines += cmd_block(RESULTS / f"ablation_{abl[0]}.txt")[:-1] + ["(and likewise for each variant)", ""]
-    speed = [p for p in ("speed_inference", "speed_inference_paper", "speed_projection") if (RESULTS / f"{p}.txt").is_file()]
+    speed_labels = {
+        "speed_projection": "120k-point KITTI scan -> 375×1242 7-channel pseudo-image with z-buffer",
+        "speed_inference": "shipped model, 64×192", "speed_inference_paper": "paper config, ResNet-50 at 256×512, "
+        "random weights", "speed_train": "training, configs/default_sim.yaml", "speed_sim": "simulator at the "
+        "training scale"}
+    speed = [p for p in speed_labels if (RESULTS / f"{p}.txt").is_file()]
     if speed:
-        lines += ["", "## 4. Speed on this CPU (medians)", ""]
+        lines += ["", "## 4. Speed on this CPU (medians; ratios measured in the same run)", "",
+                  "The 2 cores are shared with other jobs (each output states the load average): absolute times "
+                  "vary from run to run, the ratios against a baseline measured in the same run are the figures. "
+                  "CPU-time columns exclude the time other processes held the core."]
         for p in speed:
             text = (RESULTS / f"{p}.txt").read_text().split("\n", 2)[2]
+            if p == "speed_train":  # the operator table is kept in the stored output only
+                text = text.split("\ntorch.profiler")[0]
             lines += cmd_block(RESULTS / f"{p}.txt") + ["```", text.strip(), "```"]
-            label = {"speed_inference": "shipped model, 64×192", "speed_inference_paper": "paper config, ResNet-50 "
-                     "at 256×512, random weights", "speed_projection": "120k-point KITTI scan -> 375×1242 7-channel "
-                     "pseudo-image with z-buffer, vs a numpy LCCNet-style depth-only projection"}[p]
             for line in text.splitlines():
-                if re.match(r"(single shot|ratio torch|ratio 5x|ratio ours)", line):
-                    readme.append(f"* {label}: {' '.join(line.split())} (`{command_of(RESULTS / f'{p}.txt')[0]}`)")
+                if re.match(r"(ratio |single shot|pool:)", line):
+                    readme.append(f"* {speed_labels[p]}: {' '.join(line.split())} (`{command_of(RESULTS / f'{p}.txt')[0]}`)")
     lines += reach_section()
     if (RESULTS / "methods.md").is_file():
         lines += ["", "## 5. learned vs learned+refine vs classical"] + cmd_block(RESULTS / "methods.txt")
@@ -293,6 +316,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--only", default=",".join(SECTIONS), help=f"sections to (re)measure: {','.join(SECTIONS)}")
     ap.add_argument("--assemble-only", action="store_true", help="rebuild RESULTS.md from the saved outputs")
+    ap.add_argument("--speed", default=",".join(SPEED_ITEMS), help=f"speed items to measure: {','.join(SPEED_ITEMS)}")
     ap.add_argument("--quick", action="store_true", help="tiny counts, outputs under benchmarks/results/quick "
                                                           "(checks the script; the numbers mean nothing)")
     args = ap.parse_args()
@@ -301,6 +325,11 @@ def main() -> None:
         globals().update(QUICK)
         RESULTS = RESULTS / "quick"
         PERTURBATIONS = RESULTS / "perturbations"
+    global SPEED_ITEMS
+    SPEED_ITEMS = tuple(args.speed.split(","))
+    unknown = set(SPEED_ITEMS) - set(speed_runs(WEIGHTS / "default.pt"))
+    if unknown:
+        raise SystemExit(f"unknown speed item(s) {sorted(unknown)} (known: {', '.join(speed_runs(WEIGHTS))})")
     RESULTS.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     if not args.assemble_only:

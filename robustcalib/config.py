@@ -45,6 +45,7 @@ DEFAULTS = {
         "val_frames": None,          # cap on validation samples (null: all)
         "val_perturbations": None,   # CSV of fixed validation perturbations (null: drawn from seed)
         "num_workers": 2,
+        "fast_path": True,           # per-(frame, camera) cache of the resized image, K and a point superset
     },
     "model": {
         "coord_scale": 10.0,         # metres per unit for the pseudo-image x, y, z channels inside the nets
@@ -87,6 +88,8 @@ DEFAULTS = {
         "ckpt_every": 1000,
         "device": "auto",            # auto | cpu | cuda
         "threads": None,             # torch CPU threads (null: torch's default; 1 is best on a busy CPU)
+        "channels_last": True,       # NHWC activations and weights (faster convolutions on CPU and GPU)
+        "cpu_bf16": False,           # bfloat16 autocast on CPU (AMX / AVX512-BF16): faster, not fp32-identical
         "progress": True,
     },
 }

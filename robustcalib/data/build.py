@@ -145,7 +145,7 @@ def build_dataset(cfg: dict, split: str, source=None) -> CalibrationDataset:
 
     d = cfg["data"]
     source = build_source(d, split) if source is None else source
-    kw = dict(image_size=d["image_size"], cameras=d["cameras"], max_points=d["max_points"],
+    kw = dict(image_size=d["image_size"], cameras=d["cameras"], max_points=d["max_points"], fast_path=d["fast_path"],
               max_translation=d["max_translation"], max_rotation_deg=d["max_rotation_deg"], max_depth=d["max_depth"])
     if split == "train":
         return CalibrationDataset(source, seed=cfg["seed"], **kw)

@@ -49,18 +49,76 @@ def make_sample(frame: Frame, camera_name: str, perturbation, image_size: tuple[
         rng: seed or generator for the point subset.
         T_gt: override of the camera's ``T_cam_lidar`` as ground truth (rarely needed).
     """
+    return sample_from_prepared(prepare_view(frame, camera_name, image_size, T_gt), perturbation, max_points,
+                                margin, max_depth, rng)
+
+
+def prepare_view(frame: Frame, camera_name: str, image_size: tuple[int, int], T_gt=None,
+                 superset: tuple[float, float, float, float] | None = None) -> dict:
+    """What a sample of ``(frame, camera)`` needs that does not depend on the perturbation: the image resized
+    to ``image_size`` in [0, 1], the scaled ``K``, the distortion, ``T_gt`` and the points.
+
+    ``superset = (max_translation_norm m, max_rotation_angle rad, margin, max_depth)``: keep only the points
+    that can pass :func:`sample_from_prepared`'s pre-filter under **some** decalibration within that range
+    (a conservative bound, so a sample built from the kept points equals one built from all of them; it is
+    what :class:`CalibrationDataset` caches per (frame, camera)). ``None``: every point.
+    """
     cam = frame.camera(camera_name)
     image = frame.image(camera_name)
     T_gt = cam.T_cam_lidar if T_gt is None else np.asarray(T_gt, dtype=np.float64)
-    T_init = apply_perturbation(T_gt, perturbation)
     H, W = image_size
     rgb = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0)
     rgb = resize_image(rgb[None], (H, W))[0].clamp_(0.0, 1.0)
     K = resize_intrinsics(torch.from_numpy(cam.K), cam.image_size, (H, W)).float()
     dist = torch.zeros(5, dtype=torch.float32)
     dist[: cam.distortion.size] = torch.from_numpy(cam.distortion).float()
+    points = np.ascontiguousarray(frame.points, dtype=np.float32)
+    if superset is not None:
+        points = points[_reachable(points, T_gt, K.double().numpy(), bool(dist.abs().sum() > 0), image_size,
+                                   *superset)]
+    return {"rgb": rgb, "points": torch.from_numpy(points), "K": K, "distortion": dist, "T_gt": T_gt,
+            "frame": frame.name, "camera": camera_name}
 
-    points = torch.from_numpy(np.ascontiguousarray(frame.points, dtype=np.float32))
+
+def _reachable(points: np.ndarray, T_gt: np.ndarray, K: np.ndarray, distorted: bool, image_size, t_max: float,
+               angle_max: float, margin: float, max_depth: float) -> np.ndarray:
+    """``(N,)`` bool: points that a decalibration ``T_init = dT @ T_gt`` with ``|dt| <= t_max`` and rotation angle
+    ``<= angle_max`` can bring in front of the camera (``0.1 < z < max_depth + 1``) and, for a pinhole camera,
+    into the image grown by ``margin`` (interval bounds; with distortion only the depth test is applied).
+
+    A camera-frame point ``p`` moves to ``dR p + dt``, at most ``e = angle_max |p| + t_max`` away
+    (``|dR p - p| = 2 sin(angle / 2) |p|``); ``x / z`` then lies between the corner ratios of
+    ``[x - e, x + e] / [z - e, z + e]`` when ``z - e > 0``, else is unbounded (kept).
+    """
+    H, W = image_size
+    p = points[:, :3].astype(np.float64) @ T_gt[:3, :3].T + T_gt[:3, 3]
+    e = (angle_max * np.linalg.norm(p, axis=1) + t_max) * 1.001 + 1e-4  # slack for float32 rounding
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    keep = (z + e > 0.1) & (z - e < max_depth + 1.0)
+    if distorted:
+        return keep
+    lo_z, hi_z = z - e, z + e
+    bounded = lo_z > 1e-6
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = lambda a: np.stack([(a - e) / lo_z, (a - e) / hi_z, (a + e) / lo_z, (a + e) / hi_z])  # noqa: E731
+        rx, ry = ratios(x), ratios(y)
+    xn_lo, xn_hi, yn_lo, yn_hi = rx.min(0), rx.max(0), ry.min(0), ry.max(0)
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    u_lo = fx * xn_lo + np.minimum(s * yn_lo, s * yn_hi) + cx
+    u_hi = fx * xn_hi + np.maximum(s * yn_lo, s * yn_hi) + cx
+    v_lo, v_hi = fy * yn_lo + cy, fy * yn_hi + cy
+    mu, mv = margin * W, margin * H
+    in_window = (u_hi >= -mu - 1) & (u_lo < W + mu + 1) & (v_hi >= -mv - 1) & (v_lo < H + mv + 1)
+    return keep & (~bounded | in_window)
+
+
+def sample_from_prepared(view: dict, perturbation, max_points: int | None = None, margin: float = 0.1,
+                         max_depth: float = 80.0, rng: np.random.Generator | int | None = 0) -> dict:
+    """One sample of a :func:`prepare_view` result under ``perturbation`` (see :func:`make_sample`)."""
+    H, W = view["rgb"].shape[-2:]
+    T_gt = view["T_gt"]
+    T_init = apply_perturbation(T_gt, perturbation)
+    points, K, dist = view["points"], view["K"], view["distortion"]
     proj = project_lidar(points[None], torch.from_numpy(T_init).float()[None], K[None], dist[None],
                          image_size=None, max_depth=max_depth + 1.0)
     uv = proj["uv"][0]
@@ -68,20 +126,20 @@ def make_sample(frame: Frame, camera_name: str, perturbation, image_size: tuple[
     keep = proj["valid"][0] & (uv[:, 0] >= -mu) & (uv[:, 0] < W + mu) & (uv[:, 1] >= -mv) & (uv[:, 1] < H + mv)
     idx = keep.nonzero(as_tuple=True)[0]
     if len(idx) == 0:
-        raise fail(frame.name, f"no point in front of camera {camera_name} (within {max_depth:g} m, near its image)")
+        raise fail(view["frame"], f"no point in front of camera {view['camera']} (within {max_depth:g} m, near its image)")
     if max_points is not None and len(idx) > max_points:
         gen = np.random.default_rng(rng)
         idx = idx[torch.from_numpy(np.sort(gen.choice(len(idx), max_points, replace=False)))]
     return {
-        "rgb": rgb,
+        "rgb": view["rgb"],
         "points": points[idx],
         "K": K,
         "distortion": dist,
         "T_gt": torch.from_numpy(T_gt).float(),
         "T_init": torch.from_numpy(T_init).float(),
         "perturbation": torch.as_tensor(np.asarray(perturbation, dtype=np.float32)),
-        "frame": frame.name,
-        "camera": camera_name,
+        "frame": view["frame"],
+        "camera": view["camera"],
     }
 
 
@@ -109,6 +167,13 @@ class CalibrationDataset(torch.utils.data.Dataset):
     fixed table is given (evaluation), else it is drawn from ``seed``, ``epoch`` and ``i``, so that every
     epoch sees new decalibrations and a resumed run sees exactly the ones it would have seen.
 
+    ``fast_path`` (``data.fast_path``, default on): the part of a sample that does not depend on the
+    perturbation -- resized image, scaled K, distortion and the points that any decalibration of the range can
+    bring near the image (:func:`prepare_view`'s ``superset``, typically a fifth of a 360-degree scan) -- is
+    computed once per pair and kept (per process: each DataLoader worker holds its own); every sample then
+    only projects that superset. The samples are those of the legacy path (``fast_path=False``: everything
+    from the full frame each time), point for point (``tests/test_fast_path.py``).
+
     Args:
         source: a frame source (``len``, ``[i] -> Frame``); cameras: names to use (``None``: every camera
             of each frame that has an image).
@@ -119,15 +184,16 @@ class CalibrationDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, source, image_size, cameras=None, max_points=None, max_translation=0.10,
-                 max_rotation_deg=1.0, perturbations=None, seed=0, max_depth=80.0):
+                 max_rotation_deg=1.0, perturbations=None, seed=0, max_depth=80.0, fast_path=True):
         self.source, self.image_size, self.max_points = source, tuple(image_size), max_points
         self.max_translation, self.max_rotation_deg, self.seed = max_translation, max_rotation_deg, seed
-        self.max_depth, self.epoch = max_depth, 0
+        self.max_depth, self.epoch, self.fast_path = max_depth, 0, bool(fast_path)
         names = list(cameras) if cameras else list(source.camera_names)
         self.pairs = [(i, c) for i in range(len(source)) for c in names]
         self.perturbations = None if perturbations is None else np.asarray(perturbations, dtype=np.float64)
         if self.perturbations is not None and len(self.perturbations) < len(self.pairs):
             raise ValueError(f"perturbation table has {len(self.perturbations)} rows, need {len(self.pairs)}")
+        self._views = {}
 
     def set_epoch(self, epoch: int):
         self.epoch = int(epoch)
@@ -135,14 +201,40 @@ class CalibrationDataset(torch.utils.data.Dataset):
     def __len__(self):
         return len(self.pairs)
 
+    def __getstate__(self):  # DataLoader workers: ship the recipe, not the cache
+        state = dict(self.__dict__)
+        state["_views"] = {}
+        return state
+
     def perturbation(self, index: int) -> np.ndarray:
         if self.perturbations is not None:
             return self.perturbations[index]
         rng = np.random.default_rng([self.seed, self.epoch, index])
         return sample_perturbations(1, self.max_translation, self.max_rotation_deg, rng)[0]
 
+    def decalibration_bounds(self) -> tuple[float, float]:
+        """``(max |dt| in m, max rotation angle in rad)`` over every perturbation this dataset can draw (the
+        rotation angle of XYZ Euler angles is at most the sum of their magnitudes)."""
+        if self.perturbations is not None:
+            p = self.perturbations
+            return float(np.linalg.norm(p[:, :3], axis=1).max()), float(np.abs(p[:, 3:]).sum(1).max())
+        return float(np.sqrt(3) * self.max_translation), float(3 * np.radians(self.max_rotation_deg))
+
+    def view(self, pair: int) -> dict:
+        """The cached :func:`prepare_view` of pair ``pair``."""
+        if pair not in self._views:
+            frame_idx, cam = self.pairs[pair]
+            t_max, angle_max = self.decalibration_bounds()
+            self._views[pair] = prepare_view(self.source[frame_idx], cam, self.image_size,
+                                             superset=(t_max, angle_max, 0.1, self.max_depth))
+        return self._views[pair]
+
     def __getitem__(self, index):
         frame_idx, cam = self.pairs[index]
+        rng = [self.seed, self.epoch, index, 1]
+        if self.fast_path:
+            return sample_from_prepared(self.view(index), self.perturbation(index), self.max_points,
+                                        max_depth=self.max_depth, rng=rng)
         frame = self.source[frame_idx]
         return make_sample(frame, cam, self.perturbation(index), self.image_size, self.max_points,
-                           max_depth=self.max_depth, rng=[self.seed, self.epoch, index, 1])
+                           max_depth=self.max_depth, rng=rng)

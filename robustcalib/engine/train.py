@@ -71,7 +71,8 @@ def resolve_device(kind: str, local_rank: int) -> torch.device:
 
 def build_optimizer(cfg: dict, params):
     t = cfg["train"]
-    opt = torch.optim.SGD(params, lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"])
+    # foreach: one kernel call per update step instead of several per parameter (same arithmetic, same bits)
+    opt = torch.optim.SGD(params, lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"], foreach=True)
     warm = min(t["warmup_iterations"], t["iterations"] - 1)
     if t["scheduler"] == "cosine":
         main = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, t["iterations"] - warm))
@@ -147,9 +148,12 @@ class Trainer:
             raise fail(config_name, f"the training set has {len(self.train_set)} samples, fewer than "
                                     f"train.batch_size = {t['batch_size']}")
         self.model = build_model(cfg).to(self.device)
+        self.memory_format = torch.channels_last if t["channels_last"] else torch.contiguous_format
+        self.model.to(memory_format=self.memory_format)  # NHWC: oneDNN's / cuDNN's native layout, no reorders
         self.criterion = build_criterion(cfg)
         self.optimizer, self.scheduler = build_optimizer(cfg, self.model.parameters())
         self.amp = bool(t["amp"]) and self.device.type == "cuda"
+        self.cpu_bf16 = bool(t["cpu_bf16"]) and self.device.type == "cpu"  # bfloat16 autocast, no scaler needed
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.step, self.best, self.bad_steps, self.history = 0, math.inf, 0, []
         if resume:
@@ -213,8 +217,8 @@ class Trainer:
         t, dcfg = self.cfg["train"], self.cfg["data"]
         batch = to_device(batch, self.device)
         self.criterion.pred_branch_factor = float(self.step >= self.cfg["loss"]["pred_branch_start"])
-        pseudo = make_pseudo_image(batch, dcfg["max_depth"])
-        with torch.autocast(self.device.type, enabled=self.amp):
+        pseudo = make_pseudo_image(batch, dcfg["max_depth"]).contiguous(memory_format=self.memory_format)
+        with torch.autocast(self.device.type, enabled=self.amp or self.cpu_bf16):
             out = self.ddp(pseudo, batch["T_init"])
         losses = self.criterion(out, batch)
         loss = losses["loss"]
@@ -222,7 +226,7 @@ class Trainer:
         self.scaler.scale(loss).backward()  # always: every DDP rank must join the gradient all-reduce
         self.scaler.unscale_(self.optimizer)
         clip = t["grad_clip"] if t["grad_clip"] > 0 else math.inf
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip)
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip, foreach=True)
         finite = D.all_true(bool(torch.isfinite(loss)) and (self.amp or bool(torch.isfinite(grad_norm))), self.device)
         if finite:
             self.scaler.step(self.optimizer)

@@ -1,0 +1,210 @@
+"""Training throughput (issue 13 item 2): samples/s of ``robustcalib train`` for a config, the legacy data path
+(``data.fast_path=false``) against the default one, measured in ONE run on the same machine, and where a
+step's time goes.
+
+Data: a small simulated set (``--frames`` frames at the training scale 0.3, 4 frames per street, like
+``benchmarks/train_default.py``) written once to ``~/.cache/robustcalib/bench_data`` with the same code as
+``robustcalib simulate``. Each variant is a full :class:`~robustcalib.engine.train.Trainer` (its own loader,
+model, optimiser; same seed). After one warm-up epoch (the frame caches fill), the variants run in alternating
+chunks of ``--chunk`` steps, so that a change of load on the shared CPU hits both alike; samples/s = batch /
+median step time (step time = waiting for the batch + ``Trainer.train_step``). The split of the step comes from
+timers around the pieces (hooks on the networks, the criterion and the optimiser; backward = the rest of
+``train_step``), and a torch.profiler table of the top operators of a few steps of the default path.
+
+    python benchmarks/bench_train.py [--config configs/default_sim.yaml] [--steps 240] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import statistics
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import torch
+
+CACHE = Path(os.environ.get("ROBUSTCALIB_CACHE", Path.home() / ".cache" / "robustcalib")) / "bench_data"
+PHASES = ("data", "pseudo-image", "posenet fwd", "dense nets fwd", "loss (sampling)", "backward + clip", "optimizer")
+
+
+def ensure_data(frames: int, scale: float = 0.3) -> Path:
+    """``CACHE/train_<frames>/rig.yaml``, simulated once (seed 0, 4 frames per street)."""
+    from robustcalib.data.rig import write_rig_dataset
+    from robustcalib.sim.source import SimulatedSource
+
+    out = CACHE / f"train_{frames}_s{scale}"
+    if not (out / "rig.yaml").is_file():
+        src = SimulatedSource(0, frames, render_scale=scale, frames_per_scene=4)
+        write_rig_dataset(out, (src[i] for i in range(frames)), cameras=src.cameras)
+    return out / "rig.yaml"
+
+
+class Timers:
+    """Accumulates this thread's CPU time per phase of the current step (``begin``/``end`` pairs, not nested).
+    CPU, not wall time: on a shared CPU the wall time also counts the time other processes held the core."""
+
+    def __init__(self):
+        self.t, self._start = defaultdict(float), {}
+
+    def begin(self, key):
+        self._start[key] = time.thread_time()
+
+    def end(self, key):
+        self.t[key] += time.thread_time() - self._start.pop(key)
+
+    @contextlib.contextmanager
+    def span(self, key):
+        self.begin(key)
+        try:
+            yield
+        finally:
+            self.end(key)
+
+
+def instrument(trainer, timers: Timers) -> None:
+    """Timers around the pieces of ``train_step`` (hooks: no change to what runs)."""
+    import robustcalib.engine.train as train_mod
+
+    model = trainer.model
+    for name, key in (("posenet", "posenet fwd"), ("intensitynet", "dense nets fwd"), ("depthnet", "dense nets fwd")):
+        net = getattr(model, name, None)
+        if net is not None:
+            net.register_forward_pre_hook(lambda *_, k=key: timers.begin(k))
+            net.register_forward_hook(lambda *_, k=key: timers.end(k))
+    trainer.criterion.register_forward_pre_hook(lambda *_: timers.begin("loss (sampling)"))
+    trainer.criterion.register_forward_hook(lambda *_: timers.end("loss (sampling)"))
+    trainer.optimizer.register_step_pre_hook(lambda *_: timers.begin("optimizer"))
+    trainer.optimizer.register_step_post_hook(lambda *_: timers.end("optimizer"))
+    if not getattr(train_mod, "_bench_wrapped", False):
+        inner = train_mod.make_pseudo_image
+
+        def timed(*a, **k):
+            with train_mod._bench_timers.span("pseudo-image"):
+                return inner(*a, **k)
+        train_mod.make_pseudo_image, train_mod._bench_wrapped = timed, True
+    trainer._bench_timers = timers
+
+
+def batches(trainer):
+    """Endless batches of the trainer's own loader (epoch after epoch, as ``Trainer.run`` iterates)."""
+    epoch = 0
+    while True:
+        yield from trainer._loader(epoch, 0)
+        epoch += 1
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="configs/default_sim.yaml")
+    ap.add_argument("--steps", type=int, default=240, help="timed steps per variant")
+    ap.add_argument("--chunk", type=int, default=20, help="steps per variant before switching")
+    ap.add_argument("--frames", type=int, default=48, help="simulated training frames")
+    ap.add_argument("--profile-steps", type=int, default=10)
+    ap.add_argument("--quick", action="store_true", help="40 timed steps per variant (checks the script)")
+    ap.add_argument("--bf16", action="store_true", help="also time the opt-in bfloat16 autocast (train.cpu_bf16)")
+    ap.add_argument("overrides", nargs="*", help="config overrides for both variants (key=value)")
+    args = ap.parse_args(argv)
+    steps = 40 if args.quick else args.steps
+
+    import robustcalib.engine.train as train_mod
+    from robustcalib.config import load_config
+    from robustcalib.engine.train import Trainer
+
+    rig = ensure_data(args.frames)
+    variants = {"legacy (data.fast_path=false train.channels_last=false)": ["data.fast_path=false", "train.channels_last=false"],
+                "default (data.fast_path=true train.channels_last=true)": []}
+    if args.bf16:
+        variants["opt-in (default + train.cpu_bf16=true)"] = ["train.cpu_bf16=true"]
+    trainers, timers, times, walls = {}, {}, defaultdict(list), defaultdict(list)
+    split = defaultdict(lambda: defaultdict(list))
+    tmp = tempfile.TemporaryDirectory()
+    for label, extra in variants.items():
+        cfg = load_config(args.config, ["train.val_every=0", "train.image_every=0", "train.progress=false",
+                                        "train.ckpt_every=1000000", *args.overrides, *extra])
+        cfg["data"]["train"] = {"path": str(rig), "cache": True}
+        cfg["data"]["val"] = {}
+        trainers[label] = Trainer(cfg, Path(tmp.name) / label.split()[0], config_name=args.config)
+        timers[label] = Timers()
+        instrument(trainers[label], timers[label])
+    cfg = next(iter(trainers.values())).cfg
+    batch_size = cfg["train"]["batch_size"]
+    iters = {k: batches(t) for k, t in trainers.items()}
+    losses = defaultdict(list)
+
+    def one_step(label, record: bool):
+        tr, tm = trainers[label], timers[label]
+        train_mod._bench_timers = tm
+        tm.t.clear()
+        t0, c0 = time.perf_counter(), time.thread_time()
+        with tm.span("data"):
+            batch = next(iters[label])
+        res = tr.train_step(batch)
+        tr.step += 1
+        wall, total = time.perf_counter() - t0, time.thread_time() - c0
+        losses[label].append(float(res["stats"]["loss"]))
+        if record:
+            times[label].append(total)
+            walls[label].append(wall)
+            named = sum(v for k, v in tm.t.items())
+            tm.t["backward + clip"] = total - named
+            for k in PHASES:
+                split[label][k].append(tm.t.get(k, 0.0))
+
+    warm = len(trainers[next(iter(trainers))].train_set) // batch_size + 2  # one epoch: the caches fill
+    for label in trainers:
+        for _ in range(warm):
+            one_step(label, False)
+    t_start = time.time()
+    done = 0
+    while done < steps:
+        n = min(args.chunk, steps - done)
+        for label in trainers:
+            for _ in range(n):
+                one_step(label, True)
+        done += n
+    elapsed = time.time() - t_start
+
+    label_new = list(trainers)[1]
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(args.profile_steps):
+            one_step(label_new, False)
+    table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15, max_name_column_width=40)
+
+    d, t = cfg["data"], cfg["train"]
+    print(f"config {args.config}: batch {batch_size}, {d['image_size'][0]}x{d['image_size'][1]}, max_points "
+          f"{d['max_points']}, posenet {cfg['model']['posenet']['backbone']}, data.num_workers {d['num_workers']}, "
+          f"train.threads {t['threads']} (torch threads {torch.get_num_threads()}, interop "
+          f"{torch.get_num_interop_threads()}); data: {args.frames} simulated frames at scale 0.3 ({rig})")
+    print(f"{steps} timed steps per variant after {warm} warm-up steps, alternating chunks of {args.chunk}; "
+          f"{elapsed:.0f} s; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; "
+          f"{time.strftime('%Y-%m-%d')}")
+    rates, wall_rates = {}, {}
+    for label in trainers:
+        med, wmed = statistics.median(times[label]), statistics.median(walls[label])
+        rates[label], wall_rates[label] = batch_size / med, batch_size / wmed
+        print(f"\n{label}: median step {med * 1e3:.1f} ms CPU -> {rates[label]:.2f} samples/s per CPU-second; "
+              f"wall {wmed * 1e3:.1f} ms -> {wall_rates[label]:.2f} samples/s")
+        for k in PHASES:
+            m = statistics.mean(split[label][k])
+            print(f"  {k:18s} {m * 1e3:8.1f} ms CPU ({100 * m / statistics.mean(times[label]):4.1f} % of the mean step)")
+    old = list(trainers)[0]
+    for label in list(trainers)[1:]:
+        print(f"\nratio samples/s {label.split()[0]} / legacy: {rates[label] / rates[old]:.2f} (CPU time), "
+              f"{wall_rates[label] / wall_rates[old]:.2f} (wall time)")
+    ref = losses[old][:warm]
+    for label in list(trainers)[1:]:
+        diff = max(abs(a - b) / max(abs(a), 1e-12) for a, b in zip(ref, losses[label][:warm]))
+        print(f"same seed, first {warm} steps (the warm-up, same initial weights and samples): max relative loss "
+              f"difference {label.split()[0]} vs legacy {diff:.1e} (first step {abs(ref[0] - losses[label][0]):.1e} abs)")
+    print(f"\ntorch.profiler, {args.profile_steps} steps of the default path, top operators by self CPU time:\n{table}")
+    tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()

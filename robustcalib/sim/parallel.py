@@ -1,0 +1,75 @@
+"""Simulate many frames on all cores: a process pool over whole streets, output byte-identical to one process.
+
+Frame ``i`` of a :class:`~robustcalib.sim.source.SimulatedSource` depends only on ``(seed, i)`` and the
+source's options, never on which frames were rendered before it in the same process (the per-process
+caches -- a street's BVH, ray directions -- hold only what is derived from those). So the pool gives each
+worker whole streets (``frames_per_scene`` consecutive frames: the street and its BVH are built once per
+worker and street, as in one process), the frames come back in order and the parent writes them with the
+same :func:`~robustcalib.data.rig.write_rig_dataset` as the serial run: same files, same bytes
+(``tests/test_sim_parallel.py``).
+
+Workers are started with ``spawn`` (no fork of a process that may hold OpenMP or Embree threads), each with
+one torch thread, and get the source by pickle (its caches are dropped, see ``SimulatedSource.__getstate__``).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Callable, Iterator
+
+_SOURCE = None  # the worker's own SimulatedSource (and so its own caches)
+
+
+def _init_worker(source) -> None:
+    global _SOURCE
+    import torch
+
+    torch.set_num_threads(1)  # the pool is the parallelism
+    _SOURCE = source
+
+
+def _render(indices: range) -> list:
+    return [_SOURCE[i] for i in indices]
+
+
+def street_chunks(n_frames: int, frames_per_scene: int) -> list[range]:
+    """Frame index ranges, one per street (the last may be shorter).
+
+    >>> street_chunks(10, 4)
+    [range(0, 4), range(4, 8), range(8, 10)]
+    """
+    return [range(s, min(s + frames_per_scene, n_frames)) for s in range(0, n_frames, frames_per_scene)]
+
+
+def frames_in_order(source, workers: int = 1) -> Iterator:
+    """Every frame of ``source`` in index order, rendered by ``workers`` processes (1: in this process)."""
+    if workers <= 1:
+        yield from (source[i] for i in range(len(source)))
+        return
+    chunks = street_chunks(len(source), source.frames_per_scene)
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx, initializer=_init_worker,
+                             initargs=(source,)) as pool:
+        for frames in pool.map(_render, chunks):
+            yield from frames
+
+
+def simulate_to_rig(out_dir, source, workers: int = 1, progress: Callable | None = None) -> Path:
+    """Render every frame of ``source`` with ``workers`` processes and write them as a rig (``rig.yaml``).
+
+    Args:
+        out_dir: output folder; source: a :class:`~robustcalib.sim.source.SimulatedSource`.
+        workers: processes (1: this one); progress: optional wrapper of the frame iterator (e.g. ``tqdm``).
+
+    Returns:
+        Path of the written ``rig.yaml``.
+    """
+    from robustcalib.data.rig import write_rig_dataset
+    from robustcalib.errors import fail
+
+    if workers < 1:
+        raise fail("--workers", f"must be >= 1, got {workers}")
+    frames = frames_in_order(source, workers)
+    return write_rig_dataset(out_dir, progress(frames) if progress else frames, cameras=source.cameras)
