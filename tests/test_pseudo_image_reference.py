@@ -88,3 +88,11 @@ def test_ties_go_to_the_lower_index_and_nearest_wins():
 def test_lidar_channels_needs_a_size():
     with pytest.raises(ValueError, match="out or image_size"):
         lidar_channels(torch.zeros(1, 2, 4), torch.eye(4)[None], torch.eye(3)[None])
+
+
+def test_no_points_or_all_masked_gives_empty_lidar_channels():
+    rgb, T, K = torch.rand(2, 3, 4, 5), torch.eye(4).repeat(2, 1, 1), torch.eye(3).repeat(2, 1, 1)
+    assert build_pseudo_image(rgb, torch.zeros(2, 0, 4), T, K)[:, 3:].abs().sum() == 0
+    pts = torch.tensor([[[0.0, 0.0, 5.0, 1.0]]]).repeat(2, 1, 1)
+    assert build_pseudo_image(rgb, pts, T, K)[:, 5].abs().sum() == 10  # both items hit, then all masked:
+    assert build_pseudo_image(rgb, pts, T, K, point_mask=torch.zeros(2, 1, dtype=torch.bool))[:, 3:].abs().sum() == 0

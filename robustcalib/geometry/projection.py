@@ -65,16 +65,19 @@ def _distort_xy(x: torch.Tensor, y: torch.Tensor, d: torch.Tensor):
 
 
 def _project_xyz(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, K: torch.Tensor, distortion: torch.Tensor | None,
-                 min_depth: float):
+                 min_depth: float | None):
     """:func:`project_points` on columns: camera-frame ``x, y, z`` of one shape, ``K (..., 3, 3)`` and
-    ``distortion (..., D)`` broadcasting against them once indexed. Returns ``(u, v, valid)``; elementwise."""
-    in_front = z > min_depth
-    zz = torch.where(in_front, z, torch.ones_like(z))
-    x, y = x / zz, y / zz
-    valid = in_front
+    ``distortion (..., D)`` broadcasting against them once indexed. Returns ``(u, v, valid)``; elementwise.
+    ``min_depth=None``: every point is known to be in front (then ``valid`` is None without distortion)."""
+    if min_depth is None:
+        valid = None
+    else:
+        valid = z > min_depth
+        z = torch.where(valid, z, torch.ones_like(z))
+    x, y = x / z, y / z
     if distortion is not None and distortion.shape[-1] > 0:
         x, y, monotonic = _distort_xy(x, y, distortion.to(x.dtype))
-        valid = in_front & monotonic
+        valid = monotonic if valid is None else valid & monotonic
     u = K[..., 0, 0] * x + K[..., 0, 1] * y + K[..., 0, 2]
     v = K[..., 1, 1] * y + K[..., 1, 2]
     return u, v, valid
@@ -213,6 +216,20 @@ def flat_nonzero(mask: torch.Tensor) -> torch.Tensor:
     return mask.nonzero(as_tuple=True)[0]
 
 
+def _select(mask: torch.Tensor | None, *ranges) -> torch.Tensor:
+    """Ascending flat indices where ``mask`` (or all, if None) and every ``(x, lo, hi[, closed_lo])`` holds:
+    ``lo < x < hi`` (``lo <= x < hi`` when ``closed_lo``). On the CPU the comparisons run in numpy (the same
+    float32 comparisons; torch's bool-output kernels are several times slower here), on CUDA in torch."""
+    cpu = all(r[0].device.type == "cpu" for r in ranges)
+    keep = None if mask is None else (mask.reshape(-1).numpy() if cpu else mask.reshape(-1))
+    for x, lo, hi, *closed in ranges:
+        x = x.detach().reshape(-1)
+        x = x.numpy() if cpu else x
+        k = ((x >= lo) if closed and closed[0] else (x > lo)) & (x < hi)
+        keep = k if keep is None else keep & k
+    return torch.from_numpy(np.flatnonzero(keep)) if cpu else keep.nonzero(as_tuple=True)[0]
+
+
 def _flat_pixels(uv: torch.Tensor, b_idx: torch.Tensor | None, image_size: tuple[int, int]) -> torch.Tensor:
     """``(M, 2)`` pixel coordinates (inside the image) of batch ``b_idx (M,)`` (``None``: all 0) -> flat
     ``(b * H + v) * W + u``."""
@@ -316,37 +333,39 @@ def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Ten
         out = torch.empty(B, 4, *image_size, dtype=points.dtype, device=points.device)
     H, W = out.shape[-2:]
     out.zero_()
+    if N == 0:
+        return out
     T = T_cam_lidar.to(points.dtype)
     rotated = points[..., :3] @ T[..., :3, :3].transpose(-1, -2)  # transform_points before its "+ t"
     t = T[:, :3, 3]
     z = rotated[..., 2] + t[:, 2:3]
-    keep = (z > min_depth) & (z < max_depth)
-    if point_mask is not None:
-        keep &= point_mask
-    idx = flat_nonzero(keep.reshape(-1))
-    rows = rotated.reshape(-1, 3).index_select(0, idx)
+    idx = _select(point_mask, (z, min_depth, max_depth))  # (M,) flat b * N + n, in front and in range
+    flat_xyz = rotated.reshape(-1)
+    x, y = (flat_xyz.index_select(0, idx * 3 + i) for i in (0, 1))
+    z = z.reshape(-1).index_select(0, idx)
     if B == 1:  # K, t and the distortion broadcast: nothing to gather
-        b_idx, Kp, tp, dp = None, K[0], t[0], None if distortion is None else distortion[0]
+        b_idx, Kp, dp = None, K[0], None if distortion is None else distortion[0]
+        x, y = x + t[0, 0], y + t[0, 1]  # = transform_points(...)[..., i]: the same additions, the same bits
     else:  # each point with its item's K, t and distortion
         b_idx = idx // N
-        Kp, tp = K.index_select(0, b_idx), t.index_select(0, b_idx)
+        Kp = K.index_select(0, b_idx)
         dp = None if distortion is None else distortion.index_select(0, b_idx)
-    x, y, z = (rows[:, i] + tp[..., i] for i in range(3))  # = transform_points(...)[..., i], same bits
-    u, v, ok = _project_xyz(x, y, z, Kp.to(points.dtype), dp, min_depth)
-    sel = flat_nonzero(ok & _inside(u, v, (H, W)))
+        x, y = x + t[:, 0].index_select(0, b_idx), y + t[:, 1].index_select(0, b_idx)
+    u, v, ok = _project_xyz(x, y, z, Kp.to(points.dtype), dp, None)  # in front: selected above
+    sel = _select(ok, (u, -0.5, W - 0.5, True), (v, -0.5, H - 0.5, True))
     idx, x, y, z, u, v = (a.index_select(0, sel) for a in (idx, x, y, z, u, v))
     px_u, px_v = torch.round(u.detach()).long().clamp_(0, W - 1), torch.round(v.detach()).long().clamp_(0, H - 1)
     pix = px_v * W + px_u
     flat = pix if b_idx is None else b_idx.index_select(0, sel) * (H * W) + pix
     won = _nearest_wins(flat, z.detach(), idx if B == 1 else idx % N, B * H * W)
     intensity = points.reshape(B * N, -1)[:, 3].index_select(0, idx.index_select(0, won))
-    channels = [a.index_select(0, won) for a in (x, y, z)] + [intensity]
+    values = torch.stack([a.index_select(0, won) for a in (x, y, z)] + [intensity]).to(out.dtype)  # (4, M)
     flat = flat.index_select(0, won)
-    for c, values in enumerate(channels):  # only the hit pixels are written, one flat write per channel
-        if B == 1:
-            out[0, c].view(-1).index_copy_(0, flat, values.to(out.dtype))
-        else:
-            out[:, c].view(B, H * W).index_put_((flat // (H * W), flat % (H * W)), values.to(out.dtype))
+    if B == 1:  # only the hit pixels are written: one indexed copy for the four channels
+        out[0].view(4, H * W).index_copy_(1, flat, values)
+    else:
+        for c in range(4):
+            out[:, c].view(B, H * W).index_put_((flat // (H * W), flat % (H * W)), values[c])
     return out
 
 
