@@ -138,7 +138,8 @@ def _bench_pool(n_frames: int, scale: float, workers: int) -> None:
                         if p.is_file()}
     same = trees[1] == trees[workers]
     print(f"pool: {n_frames} frames at render scale {scale} (4 per street): 1 process {rates[1]:.2f} frames/s, "
-          f"{workers} workers {rates[workers]:.2f} frames/s (worker start-up included) -> ratio "
+          f"{workers} workers {rates[workers]:.2f} frames/s (start-up included; load average "
+          f"{__import__('os').getloadavg()[0]:.1f} on {__import__('os').cpu_count()} CPUs) -> ratio "
           f"{rates[workers] / rates[1]:.2f}; outputs byte-identical: {same}")
     if not same:
         raise SystemExit("pool output differs from the serial output")
@@ -150,7 +151,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="few frames per section (checks the script)")
     ap.add_argument("--scale", type=float, default=0.3, help="render scale of the split and pool sections")
     ap.add_argument("--split-frames", type=int, default=16)
-    ap.add_argument("--pool-frames", type=int, default=24)
+    ap.add_argument("--pool-frames", type=int, default=64, help="enough to amortise the workers' start-up")
     ap.add_argument("--pool-workers", type=int, default=2)
     ap.add_argument("--frames", type=int, default=5, help="frames timed per configuration")
     ap.add_argument("--samples", type=int, default=24, help="training samples timed per data path")

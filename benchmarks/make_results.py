@@ -62,7 +62,7 @@ def speed_runs(default: Path) -> dict:
     quick = REPEATS == 1
     return {
         "projection": ("bench_projection.py", "--repeats", 2 * REPEATS + 1 + (0 if quick else 16)),
-        "inference": ("bench_inference.py", "--checkpoint", default, "--repeats", REPEATS),
+        "inference": ("bench_inference.py", "--checkpoint", default, "--repeats", 3 * REPEATS),
         "inference_paper": ("bench_inference.py", "--config", "configs/kitti_paper.yaml", "--repeats", max(1, REPEATS // 2)),
         "train": ("bench_train.py", "--bf16", *(["--quick"] if quick else ["--steps", 120])),
         "sim": ("bench_sim.py", "--sections", "split,pool", *(["--quick"] if quick else [])),
@@ -254,7 +254,7 @@ def assemble(total_s: float | None) -> tuple[str, str]:
                 text = text.split("\ntorch.profiler")[0]
             lines += cmd_block(RESULTS / f"{p}.txt") + ["```", text.strip(), "```"]
             for line in text.splitlines():
-                if re.match(r"(ratio |single shot|pool:)", line):
+                if re.match(r"(ratio |pool:)", line):  # ratios measured in one run: the comparable figures
                     readme.append(f"* {speed_labels[p]}: {' '.join(line.split())} (`{command_of(RESULTS / f'{p}.txt')[0]}`)")
     lines += reach_section()
     if (RESULTS / "methods.md").is_file():
@@ -313,6 +313,7 @@ def reach_section() -> list:
 
 
 def main() -> None:
+    global SPEED_ITEMS
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--only", default=",".join(SECTIONS), help=f"sections to (re)measure: {','.join(SECTIONS)}")
     ap.add_argument("--assemble-only", action="store_true", help="rebuild RESULTS.md from the saved outputs")
@@ -325,11 +326,11 @@ def main() -> None:
         globals().update(QUICK)
         RESULTS = RESULTS / "quick"
         PERTURBATIONS = RESULTS / "perturbations"
-    global SPEED_ITEMS
-    SPEED_ITEMS = tuple(args.speed.split(","))
-    unknown = set(SPEED_ITEMS) - set(speed_runs(WEIGHTS / "default.pt"))
+    speed_items = tuple(args.speed.split(","))
+    unknown = set(speed_items) - set(speed_runs(WEIGHTS / "default.pt"))
     if unknown:
         raise SystemExit(f"unknown speed item(s) {sorted(unknown)} (known: {', '.join(speed_runs(WEIGHTS))})")
+    SPEED_ITEMS = speed_items
     RESULTS.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     if not args.assemble_only:

@@ -8,8 +8,10 @@ worker and street, as in one process), the frames come back in order and the par
 same :func:`~robustcalib.data.rig.write_rig_dataset` as the serial run: same files, same bytes
 (``tests/test_sim_parallel.py``).
 
-Workers are started with ``spawn`` (no fork of a process that may hold OpenMP or Embree threads), each with
-one torch thread, and get the source by pickle (its caches are dropped, see ``SimulatedSource.__getstate__``).
+Workers are forked from a ``forkserver`` that imported the simulator once (never a fork of this process, which
+may hold OpenMP or Embree threads; and not ``spawn``, where every worker pays the imports again: several CPU
+seconds each), each with one torch thread; they get the source by pickle (its caches are dropped, see
+``SimulatedSource.__getstate__``).
 """
 
 from __future__ import annotations
@@ -49,7 +51,8 @@ def frames_in_order(source, workers: int = 1) -> Iterator:
         yield from (source[i] for i in range(len(source)))
         return
     chunks = street_chunks(len(source), source.frames_per_scene)
-    ctx = multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["robustcalib.sim.source"])  # imported once, in the server
     with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx, initializer=_init_worker,
                              initargs=(source,)) as pool:
         for frames in pool.map(_render, chunks):
