@@ -21,6 +21,12 @@ in front of the camera whose projection falls inside the image grown by ``margin
 points which are just outside under ``T_init`` but inside under ``T_gt`` still reach the losses. Then at
 most ``max_points`` are kept by a seeded random subset (dense LiDARs give far more than a 256x512 image
 needs; LCCNet keeps all, we cap for speed and memory).
+
+:class:`CalibrationDataset` caches, per (frame, camera), what does not depend on the perturbation
+(:func:`prepare_view`: resized image, K, distortion, and the points any decalibration of its range can bring
+near the image), so that a sample costs one projection of that superset; the samples are the same as
+:func:`make_sample`'s from the full frame. The superset is bounded around ``T_gt``, but it contains every point
+the ``T_init`` pre-filter can keep, so nothing of ``T_gt`` reaches a sample.
 """
 
 from __future__ import annotations

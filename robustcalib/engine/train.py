@@ -2,8 +2,9 @@
 
 One step: a batch of samples (CPU workers: frame loading, resizing, decalibration, point sub-sampling) is
 moved to the device, where the 7-channel pseudo-image is built (z-buffer splatting is a scatter -- fastest
-on the accelerator, and it keeps the workers' output small); PoseNet, IntensityNet and DepthNet run under
-``torch.autocast`` (CUDA, ``train.amp``), the consistency losses in float32; SGD with momentum and a cosine
+on the accelerator, and it keeps the workers' output small); PoseNet, IntensityNet and DepthNet run in
+``channels_last`` (``train.channels_last``) under ``torch.autocast`` (CUDA ``train.amp``; CPU bfloat16 only with
+``train.cpu_bf16``), the consistency losses in float32; SGD with momentum and a cosine
 schedule (paper Sec. 4.2). Every ``val_every`` steps rank 0 runs PoseNet alone on the validation set and
 prints the metric table (initial vs corrected); ``best.pt`` keeps the best validation score, ``last.pt``
 the latest state. All of this runs unchanged under ``torchrun`` (DDP, see :mod:`robustcalib.engine.distributed`).
