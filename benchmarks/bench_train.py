@@ -32,14 +32,14 @@ PHASES = ("data", "pseudo-image", "posenet fwd", "dense nets fwd", "loss (sampli
 
 
 def ensure_data(frames: int, scale: float = 0.3) -> Path:
-    """``CACHE/train_<frames>/rig.yaml``, simulated once (seed 0, 4 frames per street)."""
-    from robustcalib.data.rig import write_rig_dataset
+    """``CACHE/train_<frames>_s<scale>/rig.yaml``, simulated once (seed 0, 4 frames per street), i.e.
+    ``robustcalib simulate --seed 0 --frames N --render-scale 0.3 --frames-per-scene 4 --workers 2``."""
+    from robustcalib.sim.parallel import simulate_to_rig
     from robustcalib.sim.source import SimulatedSource
 
     out = CACHE / f"train_{frames}_s{scale}"
     if not (out / "rig.yaml").is_file():
-        src = SimulatedSource(0, frames, render_scale=scale, frames_per_scene=4)
-        write_rig_dataset(out, (src[i] for i in range(frames)), cameras=src.cameras)
+        simulate_to_rig(out, SimulatedSource(0, frames, render_scale=scale, frames_per_scene=4), workers=2)
     return out / "rig.yaml"
 
 
