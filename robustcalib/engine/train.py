@@ -2,8 +2,9 @@
 
 One step: a batch of samples (CPU workers: frame loading, resizing, decalibration, point sub-sampling) is
 moved to the device, where the 7-channel pseudo-image is built (z-buffer splatting is a scatter -- fastest
-on the accelerator, and it keeps the workers' output small); PoseNet, IntensityNet and DepthNet run under
-``torch.autocast`` (CUDA, ``train.amp``), the consistency losses in float32; SGD with momentum and a cosine
+on the accelerator, and it keeps the workers' output small); PoseNet, IntensityNet and DepthNet run in
+``channels_last`` (``train.channels_last``) under ``torch.autocast`` (CUDA ``train.amp``; CPU bfloat16 only with
+``train.cpu_bf16``), the consistency losses in float32; SGD with momentum and a cosine
 schedule (paper Sec. 4.2). Every ``val_every`` steps rank 0 runs PoseNet alone on the validation set and
 prints the metric table (initial vs corrected); ``best.pt`` keeps the best validation score, ``last.pt``
 the latest state. All of this runs unchanged under ``torchrun`` (DDP, see :mod:`robustcalib.engine.distributed`).
@@ -71,10 +72,11 @@ def resolve_device(kind: str, local_rank: int) -> torch.device:
 
 def build_optimizer(cfg: dict, params):
     t = cfg["train"]
+    # foreach: one kernel call per update step instead of several per parameter (same arithmetic, same bits)
     if t["optimizer"] == "adamw":  # momentum is unused: Adam's own moments take its place
-        opt = torch.optim.AdamW(params, lr=t["lr"], weight_decay=t["weight_decay"])
+        opt = torch.optim.AdamW(params, lr=t["lr"], weight_decay=t["weight_decay"], foreach=True)
     else:
-        opt = torch.optim.SGD(params, lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"])
+        opt = torch.optim.SGD(params, lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"], foreach=True)
     warm = min(t["warmup_iterations"], t["iterations"] - 1)
     if t["scheduler"] == "cosine":
         main = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, t["iterations"] - warm))
@@ -150,9 +152,12 @@ class Trainer:
             raise fail(config_name, f"the training set has {len(self.train_set)} samples, fewer than "
                                     f"train.batch_size = {t['batch_size']}")
         self.model = build_model(cfg).to(self.device)
+        self.memory_format = torch.channels_last if t["channels_last"] else torch.contiguous_format
+        self.model.to(memory_format=self.memory_format)  # NHWC: oneDNN's / cuDNN's native layout, no reorders
         self.criterion = build_criterion(cfg)
         self.optimizer, self.scheduler = build_optimizer(cfg, self.model.parameters())
         self.amp = bool(t["amp"]) and self.device.type == "cuda"
+        self.cpu_bf16 = bool(t["cpu_bf16"]) and self.device.type == "cpu"  # bfloat16 autocast, no scaler needed
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.step, self.best, self.bad_steps, self.history = 0, math.inf, 0, []
         if resume:
@@ -216,8 +221,8 @@ class Trainer:
         t, dcfg = self.cfg["train"], self.cfg["data"]
         batch = to_device(batch, self.device)
         self.criterion.pred_branch_factor = float(self.step >= self.cfg["loss"]["pred_branch_start"])
-        pseudo = make_pseudo_image(batch, dcfg["max_depth"])
-        with torch.autocast(self.device.type, enabled=self.amp):
+        pseudo = make_pseudo_image(batch, dcfg["max_depth"]).contiguous(memory_format=self.memory_format)
+        with torch.autocast(self.device.type, enabled=self.amp or self.cpu_bf16):
             out = self.ddp(pseudo, batch["T_init"])
         losses = self.criterion(out, batch)
         loss = losses["loss"]
@@ -225,7 +230,7 @@ class Trainer:
         self.scaler.scale(loss).backward()  # always: every DDP rank must join the gradient all-reduce
         self.scaler.unscale_(self.optimizer)
         clip = t["grad_clip"] if t["grad_clip"] > 0 else math.inf
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip)
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip, foreach=True)
         finite = D.all_true(bool(torch.isfinite(loss)) and (self.amp or bool(torch.isfinite(grad_norm))), self.device)
         if finite:
             self.scaler.step(self.optimizer)
