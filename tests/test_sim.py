@@ -274,3 +274,20 @@ def test_random_rig_per_scene_varies_far_more_than_the_decalibration():
     assert len({r.lidar.n_rings for r in rigs}) > 1 and len({r.cameras["cam"].height for r in rigs}) > 10
     with pytest.raises(Exception, match="unknown key"):
         SimulatedSource(seed=0, n_frames=1, rig="random", rig_ranges={"fov": 3})[0]
+
+
+def test_cli_random_rig_writes_one_rig_per_street(tmp_path):
+    """simulate --rig random: each street has its own calibration, so each gets its own rig.yaml, and each
+    rig.yaml holds that street's true extrinsic (not scene 0's)."""
+    from robustcalib.cli import main
+    from robustcalib.data.rig import read_rig
+
+    assert main(["simulate", "--out", str(tmp_path / "r"), "--seed", "4", "--frames", "4", "--rig", "random",
+                 "--render-scale", "0.08", "--frames-per-scene", "2", "--no-shadows"]) == 0
+    src = SimulatedSource(seed=4, n_frames=4, rig="random", render_scale=0.08, frames_per_scene=2, shadows=False)
+    for scene in (0, 1):
+        rig = read_rig(tmp_path / "r" / f"scene_{scene:04d}" / "rig.yaml")
+        assert len(rig) == 2
+        np.testing.assert_allclose(rig.cameras["cam"].T_cam_lidar, src.rig_of_scene(scene).cameras["cam"].T_cam_lidar,
+                                   atol=1e-9)
+        np.testing.assert_array_equal(rig[1].points, src[2 * scene + 1].points)

@@ -16,6 +16,7 @@ seconds each), each with one torch thread; they get the source by pickle (its ca
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -67,7 +68,8 @@ def simulate_to_rig(out_dir, source, workers: int = 1, progress: Callable | None
         workers: processes (1: this one); progress: optional wrapper of the frame iterator (e.g. ``tqdm``).
 
     Returns:
-        Path of the written ``rig.yaml``.
+        Path of the written ``rig.yaml``; with ``rig="random"`` (a rig per street, and a rig.yaml holds one
+        calibration) one rig folder per street, ``out_dir/scene_NNNN/rig.yaml``, and the path of ``out_dir``.
     """
     from robustcalib.data.rig import write_rig_dataset
     from robustcalib.errors import fail
@@ -75,4 +77,10 @@ def simulate_to_rig(out_dir, source, workers: int = 1, progress: Callable | None
     if workers < 1:
         raise fail("--workers", f"must be >= 1, got {workers}")
     frames = frames_in_order(source, workers)
-    return write_rig_dataset(out_dir, progress(frames) if progress else frames, cameras=source.cameras)
+    frames = progress(frames) if progress else frames
+    if not getattr(source, "random_rig", False):
+        return write_rig_dataset(out_dir, frames, cameras=source.cameras)
+    for scene, group in itertools.groupby(enumerate(frames), key=lambda item: item[0] // source.frames_per_scene):
+        write_rig_dataset(Path(out_dir) / f"scene_{scene:04d}", (f for _, f in group),
+                          cameras=source.rig_of_scene(scene).cameras)
+    return Path(out_dir)
