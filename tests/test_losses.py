@@ -82,6 +82,15 @@ def test_pose_gradient_is_nonzero_and_points_to_gt(weights):
     cos = -(grad * to_gt).sum() / (grad.norm() * to_gt.norm())
     # a small step along -grad shortens the distance to the true correction (6-vector, m and rad)
     assert cos > 0.1, f"descent direction is not toward T_gt (cos = {cos:.3f})"
+    # each block on its own: the whole-vector cosine is dominated by one block (the rotation gradient is
+    # ~10x larger) and stays positive with the other removed. Measured: rotation 0.68 / 0.87 / 0.77,
+    # translation 0.62 / -0.21 / 0.48 (intensity / depth / both): on one slanted surface the depth term alone
+    # does not point the translation to T_gt, the appearance term does.
+    cos_r = -(grad[0, 3:] * to_gt[0, 3:]).sum() / (grad[0, 3:].norm() * to_gt[0, 3:].norm())
+    assert cos_r > 0.5, f"rotation descent direction is not toward T_gt (cos = {cos_r:.3f})"
+    if weights["intensity"] > 0:
+        cos_t = -(grad[0, :3] * to_gt[0, :3]).sum() / (grad[0, :3].norm() * to_gt[0, :3].norm())
+        assert cos_t > 0.3, f"translation descent direction is not toward T_gt (cos = {cos_t:.3f})"
 
 
 def test_gradient_descent_on_pose_reaches_gt():
@@ -123,6 +132,34 @@ def test_points_leaving_the_image_under_T_pred_are_left_out():
     assert zeros({"T_pred": T_pred, "intensity_logits": logits}, batch)["n_points_pred"] == 50
     with pytest.raises(ValueError, match="loss.outside"):
         ConsistencyCriterion({"intensity": 1.0}, outside="clamp")
+
+
+def test_pred_term_uses_only_points_valid_under_both_projections():
+    """Points outside the image under T_gt (no label there) stay out of the T_pred term even where T_pred sees
+    them: the mask is valid(T_gt) & valid(T_pred), not valid(T_pred) alone."""
+    batch, logits, depth = scene(n=50)
+    shifted = pose_to_matrix(torch.tensor([[0.5, 0, 0, 0, 0, 0]], dtype=torch.float64)) @ T_GT
+    batch = {**batch, "T_gt": shifted}  # under this "truth" the points near the right border fall outside
+    gt_valid = project_lidar(batch["points"], shifted, K, image_size=(H, W))["valid"][0]
+    pred_valid = project_lidar(batch["points"], T_GT, K, image_size=(H, W))["valid"][0]
+    only_pred = pred_valid & ~gt_valid
+    assert pred_valid.all() and 0 < int(only_pred.sum()) < 50
+    for rule in ("drop", "zeros", "border"):
+        crit = ConsistencyCriterion({"intensity": 1.0, "depth": 1.0}, intensity_threshold=0.5, outside=rule)
+        out = crit({"T_pred": T_GT, "intensity_logits": logits, "depth": depth}, batch)
+        assert out["n_points_pred"] == int(gt_valid.sum()), rule
+        flipped = {**batch, "points": batch["points"].clone()}
+        flipped["points"][0, only_pred, 3] = 0.85 - flipped["points"][0, only_pred, 3]  # flip their labels
+        out2 = crit({"T_pred": T_GT, "intensity_logits": logits, "depth": depth}, flipped)
+        assert torch.allclose(out["loss_intensity_pred"], out2["loss_intensity_pred"]), rule
+        # and by hand: the mean CE over the points visible under both projections
+        uv = project_lidar(batch["points"], T_GT, K, image_size=(H, W))["uv"]
+        from robustcalib.geometry.projection import sample_at_pixels
+
+        both = gt_valid & pred_valid
+        label = (batch["points"][0, both, 3] > 0.5).long()
+        ce = torch.nn.functional.cross_entropy(sample_at_pixels(logits, uv)[0, both], label)
+        assert torch.allclose(out["loss_intensity_pred"], ce, atol=1e-9), rule
 
 
 def test_outside_border_keeps_points_leaving_the_image_and_reads_the_border():
