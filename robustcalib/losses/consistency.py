@@ -22,9 +22,10 @@ Design decisions the paper leaves open (see ``docs/training.md``):
   ``T_pred`` mean (which averages over the points valid under both projections); ``"border"`` keeps them
   and reads the nearest border pixel; ``"zeros"`` keeps them and reads zero (logit 0, depth 0), a pull back
   into the image. "drop" can reward pushing a high-loss point out, "border" makes leaving free, "zeros"
-  punishes it; on the overfitting test of ``tests/test_engine.py`` (4 frames, 60 steps) the rotation error
-  fell 0.444 -> 0.141 deg with "drop", 0.183 with "zeros" and only 0.379 with "border", whose vertical
-  translation error grew 4.9 -> 15.5 cm; hence the default.
+  punishes it. The three on the overfitting test of ``tests/test_engine.py`` (4 frames, 60 steps):
+  ``benchmarks/compare_outside_rules.py``, stored in ``benchmarks/results/outside_rules.txt`` -- "border"
+  barely corrects rotation and lets t_y grow; "drop" and "zeros" are close (zeros slightly ahead there), so
+  this one small test does not single out the default.
 * **Detaching.** In the ``T_pred`` term the maps are detached by default
   (``detach_dense_in_pred_branch``): the dense nets are trained only to be right at ``T_gt``, and PoseNet is
   trained to move the samples to where the (fixed) maps agree with the labels. Without it the dense nets
