@@ -182,8 +182,12 @@ def test_cli_reports_config_errors(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_tiny_model_overfits_a_handful_of_frames(tmp_path):
-    """Pure consistency learning on 4 frames with fixed decalibrations: the losses fall and the pose error on
-    those samples falls below the initial one."""
+    """Pure consistency learning on 4 frames with fixed decalibrations: the losses fall, the rotation error falls
+    on every axis and the image-plane translation errors (t_x, t_y) fall. The forward translation t_z is *not*
+    corrected: it grows (2.60 -> 19.99 cm in the stored run, so the mean translation error rises 4.61 -> 9.82 cm;
+    ``benchmarks/results/outside_rules.txt``, row ``drop``, written by ``benchmarks/compare_outside_rules.py``
+    with this config). Shifting the points along the optical axis barely moves their projections, so pure
+    consistency leaves t_z weakly constrained (see docs/training.md); this test does not assert on it."""
     src = ToyPlanes(3, 4, 800)
     cfg = cfg_with("train.batch_size=4", f"train.iterations={OVERFIT_STEPS}", f"train.val_every={OVERFIT_STEPS}",
                    "train.lr=0.02", "train.scheduler=constant", "train.image_every=0", "train.log_every=1",
@@ -194,10 +198,11 @@ def test_tiny_model_overfits_a_handful_of_frames(tmp_path):
     losses = [h[1]["loss_depth_gt"] + h[1]["loss_intensity_gt"] for h in trainer.loss_history]
     assert sum(losses[-5:]) < 0.7 * sum(losses[:5]), losses
     v0, v = result["val"]["initial"], result["val"]["corrected"]
-    # rotation and the image-plane translations (x, y) must improve; the forward translation z barely moves the
-    # projections, so pure consistency leaves it weakly constrained (see docs/training.md)
-    assert v["r_mean_deg"] < 0.8 * v0["r_mean_deg"], (v0, v)
-    assert v["t_x_cm"] + v["t_y_cm"] < v0["t_x_cm"] + v0["t_y_cm"], (v0, v)
+    # stored run: roll 0.366 -> 0.202, pitch 0.453 -> 0.254, yaw 0.512 -> 0.207 deg; t_x 6.30 -> 5.27, t_y 4.91 -> 4.20 cm
+    for axis in ("r_roll_deg", "r_pitch_deg", "r_yaw_deg"):
+        assert v[axis] < 0.8 * v0[axis], (axis, v0, v)
+    for axis in ("t_x_cm", "t_y_cm"):
+        assert v[axis] < v0[axis], (axis, v0, v)
 
 
 OVERFIT_STEPS = 60
