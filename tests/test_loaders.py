@@ -49,6 +49,49 @@ def test_kitti_raw():
     assert_gt_beats_perturbations(f, "image_02")
 
 
+def _calib_lines(path):
+    """The calib file's numeric lines, parsed here independently of the loader."""
+    out = {}
+    for line in path.read_text().splitlines():
+        key, _, value = line.partition(":")
+        try:
+            out[key] = np.array([float(x) for x in value.split()])
+        except ValueError:
+            pass
+    return out
+
+
+def test_kitti_raw_camera2_matches_the_devkit_formula():
+    """Camera 2's K and extrinsic against values derived by hand from the calib files: the rectified projection
+    of the devkit, ``x ~ P_rect_02 @ R_rect_00 @ [R|T]_velo_to_cam @ X``. Dropping camera 2's offset
+    (``K^-1 P_rect_02[:, 3]``, 6 cm) or ``R_rect_00`` (0.6 deg) moves the pixels by pixels, far beyond the tolerance."""
+    date = shared_subdir("kitti_raw") / "2011_09_26"
+    cc, vc = _calib_lines(date / "calib_cam_to_cam.txt"), _calib_lines(date / "calib_velo_to_cam.txt")
+    P2 = cc["P_rect_02"].reshape(3, 4)
+    R0 = np.eye(4)
+    R0[:3, :3] = cc["R_rect_00"].reshape(3, 3)
+    Tv = np.eye(4)
+    Tv[:3, :3], Tv[:3, 3] = vc["R"].reshape(3, 3), vc["T"]
+    cam = read_kitti_raw(date).cameras["image_02"]
+    np.testing.assert_allclose(cam.K, P2[:, :3], atol=1e-12)
+    assert (cam.width, cam.height) == (1242, 375)
+    # camera 2 sits 5.96 cm to the left of camera 0: t2 = K^-1 P_rect_02[:, 3], by hand from the file's numbers
+    t2 = np.array([(44.85728 - 609.5593 * 0.002745884) / 721.5377, (0.2163791 - 172.854 * 0.002745884) / 721.5377,
+                   0.002745884])
+    expected = np.eye(4)
+    expected[:3, 3] = t2
+    expected = expected @ R0 @ Tv
+    np.testing.assert_allclose(cam.T_cam_lidar, expected, atol=1e-9)
+    # the same through the projection: pixels of the devkit formula
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(5, 40, 200), rng.uniform(-10, 10, 200), rng.uniform(-2, 2, 200), np.ones(200)])
+    x = (P2 @ R0 @ Tv @ X.T).T
+    uv_devkit = x[:, :2] / x[:, 2:3]
+    proj = project_lidar(torch.as_tensor(X[None, :, :3]), torch.as_tensor(cam.T_cam_lidar)[None],
+                         torch.as_tensor(cam.K)[None])
+    np.testing.assert_allclose(proj["uv"][0].numpy(), uv_devkit, atol=1e-6)
+
+
 @pytest.mark.slow  # ~5-10 s on the shared 2-core CPU: 9 alignment scores on full scans
 def test_kitti_object_full_and_reduced():
     full = read_kitti_object(shared_subdir("kitti_object") / "testing")
