@@ -1,0 +1,89 @@
+"""The shipped model ``robustcalib/weights/default.pt`` end to end: it loads without unpickling code
+(``weights_only=True``), its PoseNet runs on a frame with finite, correctly shaped, deterministic output, and
+``robustcalib calibrate`` with it (the default model) corrects a rig and writes a finite result."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from toy_frames import ToyPlanes  # noqa: E402
+
+from robustcalib.cli import main as cli_main  # noqa: E402
+from robustcalib.data.rig import write_rig_dataset  # noqa: E402
+from robustcalib.engine.checkpoint import load_checkpoint, load_posenet  # noqa: E402
+from robustcalib.evaluation.calibrate import read_result  # noqa: E402
+from robustcalib.geometry.perturbation import apply_perturbation  # noqa: E402
+from robustcalib.geometry.projection import build_pseudo_image, resize_image, resize_intrinsics  # noqa: E402
+from robustcalib.geometry.transforms import check_rigid  # noqa: E402
+
+SHIPPED = Path(__file__).resolve().parents[1] / "robustcalib" / "weights" / "default.pt"
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def test_shipped_checkpoint_loads_with_weights_only():
+    raw = torch.load(SHIPPED, map_location="cpu", weights_only=True)  # raises on any pickled code object
+    assert isinstance(raw, dict) and "posenet" in raw["model"]
+    ck = load_checkpoint(SHIPPED)
+    assert "optimizer" not in ck and ck["config"]["data"]["image_size"] == [64, 192]
+
+
+def _pseudo_input(posenet_cfg, frame, T_init):
+    H, W = posenet_cfg["data"]["image_size"]
+    cam = frame.camera("cam")
+    rgb = torch.as_tensor(frame.image("cam")).permute(2, 0, 1)[None].float() / 255.0
+    K = resize_intrinsics(torch.as_tensor(cam.K)[None], cam.image_size, (H, W)).float()
+    pts = torch.as_tensor(frame.points)[None]
+    return build_pseudo_image(resize_image(rgb, (H, W)), pts, torch.as_tensor(T_init)[None].float(), K)
+
+
+def test_shipped_posenet_runs_on_a_frame_deterministically():
+    posenet, cfg = load_posenet(SHIPPED)
+    assert not posenet.training
+    frame = ToyPlanes(5, 1, 2000)[0]
+    T_init = apply_perturbation(frame.camera("cam").T_cam_lidar, [0.05, -0.03, 0.02, 0.01, -0.008, 0.012])
+    pseudo = _pseudo_input(cfg, frame, T_init)
+    assert pseudo.shape == (1, 7, 64, 192)
+    with torch.no_grad():
+        a = posenet(pseudo, torch.as_tensor(T_init)[None].float())
+        b = posenet(pseudo.clone(), torch.as_tensor(T_init)[None].float())
+    assert a["pose"].shape == (1, 6) and a["T_delta"].shape == (1, 4, 4) and a["T_pred"].shape == (1, 4, 4)
+    assert all(torch.isfinite(v).all() for v in a.values())
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # a trained model: the correction is not zero, and of the order of the decalibration range (< 0.5 m, < 5 deg)
+    pose = a["pose"][0]
+    assert pose.abs().sum() > 0 and pose[:3].abs().max() < 0.5 and pose[3:].abs().max() < np.radians(5)
+    check_rigid(a["T_pred"][0].double().numpy(), "T_pred")
+
+
+def test_calibrate_cli_with_the_shipped_model(tmp_path):
+    frames = [ToyPlanes(6, 2, 2000)[i] for i in range(2)]
+    truth = frames[0].camera("cam").T_cam_lidar
+    decal = apply_perturbation(truth, [0.06, -0.04, 0.03, 0.012, -0.01, 0.008])
+    for f in frames:
+        f.cameras["cam"].T_cam_lidar = decal
+    rig = write_rig_dataset(tmp_path / "rig", frames)
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"result{k}.yaml"
+        assert cli_main(["calibrate", str(rig), "--out", str(out)]) == 0  # no --checkpoint: the shipped model
+        outs.append(read_result(out))
+    cam = outs[0]["cameras"]["cam"]
+    assert cam["status"] == "ok" and cam["frames_used"] == 2
+    T = np.asarray(cam["T_cam_lidar"])
+    assert T.shape == (4, 4) and np.isfinite(T).all()
+    np.testing.assert_allclose(np.asarray(cam["T_cam_lidar_initial"]), decal, atol=1e-6)
+    assert not np.allclose(T, decal, atol=1e-9)  # the model did correct something
+    np.testing.assert_array_equal(T, np.asarray(outs[1]["cameras"]["cam"]["T_cam_lidar"]))  # deterministic
