@@ -21,6 +21,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from robustcalib.errors import fail
+from robustcalib.geometry.shapes import expect_shapes
 from robustcalib.geometry.transforms import transform_points
 
 #: ImageNet statistics used to normalise the RGB channels of the pseudo-image.
@@ -28,6 +30,13 @@ RGB_MEAN = (0.485, 0.456, 0.406)
 RGB_STD = (0.229, 0.224, 0.225)
 #: Channel order of the pseudo-image.
 PSEUDO_IMAGE_CHANNELS = ("r", "g", "b", "x", "y", "z", "intensity")
+
+
+def _check_distortion(where: str, distortion) -> None:
+    """``distortion`` is ``None`` or ``(B, D)`` with ``D`` in {0, 4, 5} (shapes themselves: :func:`expect_shapes`)."""
+    if distortion is not None and distortion.shape[-1] not in (0, 4, 5):
+        raise fail(where, f"distortion must hold 0, 4 or 5 OpenCV coefficients (k1 k2 p1 p2 [k3]), got shape "
+                          f"{tuple(distortion.shape)}")
 
 
 def distort_normalized(xy: torch.Tensor, distortion: torch.Tensor | None):
@@ -74,6 +83,8 @@ def project_points(points_cam: torch.Tensor, K: torch.Tensor, distortion: torch.
     >>> uv[0, 0].tolist(), z[0].tolist(), ok[0].tolist()
     ([60.0, 30.0], [10.0, -1.0], [True, False])
     """
+    expect_shapes("project_points", points_cam=(points_cam, "B,N,3"), K=(K, "B,3,3"), distortion=(distortion, "B,D"))
+    _check_distortion("project_points", distortion)
     z = points_cam[..., 2]
     in_front = z > min_depth
     xy = points_cam[..., :2] / torch.where(in_front, z, torch.ones_like(z)).unsqueeze(-1)
@@ -100,6 +111,9 @@ def project_lidar(points_lidar: torch.Tensor, T_cam_lidar: torch.Tensor, K: torc
     Returns:
         dict with ``"points_cam" (B, N, 3)``, ``"uv" (B, N, 2)``, ``"depth" (B, N)``, ``"valid" (B, N)`` bool.
     """
+    expect_shapes("project_lidar", points_lidar=(points_lidar, "B,N,>=3"), T_cam_lidar=(T_cam_lidar, "B,4,4"),
+                  K=(K, "B,3,3"), distortion=(distortion, "B,D"), point_mask=(point_mask, "B,N"))
+    _check_distortion("project_lidar", distortion)
     points_cam = transform_points(T_cam_lidar.to(points_lidar.dtype), points_lidar[..., :3])
     uv, depth, valid = project_points(points_cam, K, distortion, min_depth=min_depth)
     valid = valid & (depth < max_depth)
@@ -132,6 +146,7 @@ def sample_at_pixels(image: torch.Tensor, uv: torch.Tensor, mode: str = "bilinea
     Positions outside the image read zeros (``padding_mode="zeros"``; callers mask them out) or the nearest
     border pixel (``"border"``).
     """
+    expect_shapes("sample_at_pixels", image=(image, "B,C,H,W"), uv=(uv, "B,N,2"))
     grid = pixels_to_grid(uv.to(image.dtype), image.shape[-2:])
     out = F.grid_sample(image, grid, mode=mode, padding_mode=padding_mode, align_corners=True)
     return out.squeeze(-1).transpose(1, 2)
@@ -157,6 +172,7 @@ def zbuffer_splat(uv: torch.Tensor, depth: torch.Tensor, values: torch.Tensor, v
     >>> img[0, 0].tolist(), hit[0].tolist()
     ([[3.0, 2.0]], [[True, True]])
     """
+    expect_shapes("zbuffer_splat", uv=(uv, "B,N,2"), depth=(depth, "B,N"), values=(values, "B,N,C"), valid=(valid, "B,N"))
     B = depth.shape[0]
     H, W = image_size
     C = values.shape[-1]
@@ -216,6 +232,8 @@ def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: tor
     Returns:
         ``(B, 7, H, W)`` with channels :data:`PSEUDO_IMAGE_CHANNELS` (x, y, z in metres, intensity in [0, 1]).
     """
+    expect_shapes("build_pseudo_image", rgb=(rgb, "B,3,H,W"), points=(points, "B,N,>=4"),
+                  T_cam_lidar=(T_cam_lidar, "B,4,4"), K=(K, "B,3,3"), point_mask=(point_mask, "B,N"))
     B, _, H, W = rgb.shape
     proj = project_lidar(points, T_cam_lidar, K, distortion, (H, W), max_depth, min_depth, point_mask)
     out = torch.empty(B, 7, H, W, dtype=rgb.dtype, device=rgb.device)
@@ -236,6 +254,7 @@ def resize_intrinsics(K: torch.Tensor, src_size: tuple[int, int], dst_size: tupl
             [ 0.0000, 50.0000, 12.0000],
             [ 0.0000,  0.0000,  1.0000]])
     """
+    expect_shapes("resize_intrinsics", K=(K, "...,3,3"))
     sy = dst_size[0] / src_size[0]
     sx = dst_size[1] / src_size[1]
     out = K.clone()

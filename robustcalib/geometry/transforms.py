@@ -24,6 +24,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from robustcalib.errors import fail
+from robustcalib.geometry.shapes import expect_shapes
 
 EULER_CONVENTION = "XYZ"  # intrinsic x, then y, then z: R = Rx @ Ry @ Rz
 
@@ -36,6 +37,7 @@ def euler_to_matrix(angles: torch.Tensor) -> torch.Tensor:
     >>> torch.allclose(R @ torch.tensor([1.0, 0.0, 0.0]), torch.tensor([0.0, 1.0, 0.0]), atol=1e-6)
     True
     """
+    expect_shapes("euler_to_matrix", angles=(angles, "...,3"))
     return roma.euler_to_rotmat(EULER_CONVENTION, angles)
 
 
@@ -48,6 +50,7 @@ def matrix_to_euler(R: torch.Tensor) -> torch.Tensor:
     >>> torch.allclose(matrix_to_euler(euler_to_matrix(a)), a)
     True
     """
+    expect_shapes("matrix_to_euler", R=(R, "...,3,3"))
     return roma.rotmat_to_euler(EULER_CONVENTION, R)
 
 
@@ -58,16 +61,19 @@ def pose_to_matrix(pose: torch.Tensor) -> torch.Tensor:
     >>> T[:3, 3].tolist(), T[3].tolist()
     ([1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0])
     """
+    expect_shapes("pose_to_matrix", pose=(pose, "...,6"))
     return rt_to_matrix(euler_to_matrix(pose[..., 3:6]), pose[..., 0:3])
 
 
 def matrix_to_pose(T: torch.Tensor) -> torch.Tensor:
     """Transforms ``(..., 4, 4)`` -> 6-vector poses ``(..., 6)`` = ``(tx, ty, tz, rx, ry, rz)``."""
+    expect_shapes("matrix_to_pose", T=(T, "...,4,4"))
     return torch.cat([T[..., :3, 3], matrix_to_euler(T[..., :3, :3])], dim=-1)
 
 
 def rt_to_matrix(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """Rotation ``(..., 3, 3)`` and translation ``(..., 3)`` -> transform ``(..., 4, 4)``."""
+    expect_shapes("rt_to_matrix", R=(R, "...,3,3"), t=(t, "...,3"))
     top = torch.cat([R, t.unsqueeze(-1)], dim=-1)
     bottom = torch.zeros(top.shape[:-2] + (1, 4), dtype=top.dtype, device=top.device)
     bottom[..., 0, 3] = 1.0
@@ -81,25 +87,39 @@ def invert(T: torch.Tensor) -> torch.Tensor:
     >>> torch.allclose(invert(T) @ T, torch.eye(4, dtype=torch.float64))
     True
     """
+    expect_shapes("invert", T=(T, "...,4,4"))
     Rt = T[..., :3, :3].transpose(-1, -2)
     return rt_to_matrix(Rt, -(Rt @ T[..., :3, 3:4]).squeeze(-1))
 
 
 def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Apply transforms ``(..., 4, 4)`` to points ``(..., N, 3)`` -> ``(..., N, 3)``."""
+    _check_transform_points("transform_points", T, points)
     return points @ T[..., :3, :3].transpose(-1, -2) + T[..., None, :3, 3]
+
+
+def _check_transform_points(where: str, T, points) -> None:
+    """``T (..., 4, 4)``, ``points (..., N, 3)`` with broadcastable leading dimensions."""
+    expect_shapes(where, T=(T, "...,4,4"), points=(points, "...,N,3"))
+    try:
+        torch.broadcast_shapes(tuple(T.shape[:-2]), tuple(points.shape[:-2]))
+    except RuntimeError:
+        raise fail(where, f"the batch dimensions of T {tuple(T.shape)} and points {tuple(points.shape)} do not "
+                          "broadcast") from None
 
 
 # ----------------------------------------------------------------------------------------- numpy
 def euler_to_matrix_np(angles) -> np.ndarray:
     """Numpy twin of :func:`euler_to_matrix`: ``(..., 3)`` rad -> ``(..., 3, 3)`` float64."""
     angles = np.asarray(angles, dtype=np.float64)
+    expect_shapes("euler_to_matrix_np", angles=(angles, "...,3"))
     return Rotation.from_euler(EULER_CONVENTION, angles.reshape(-1, 3)).as_matrix().reshape(angles.shape[:-1] + (3, 3))
 
 
 def matrix_to_euler_np(R) -> np.ndarray:
     """Numpy twin of :func:`matrix_to_euler`: ``(..., 3, 3)`` -> ``(..., 3)`` rad float64."""
     R = np.asarray(R, dtype=np.float64)
+    expect_shapes("matrix_to_euler_np", R=(R, "...,3,3"))
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_euler(EULER_CONVENTION).reshape(R.shape[:-2] + (3,))
 
 
@@ -111,6 +131,7 @@ def pose_to_matrix_np(pose) -> np.ndarray:
     [0.1, 1.0, 0.0, 1.0]
     """
     pose = np.asarray(pose, dtype=np.float64)
+    expect_shapes("pose_to_matrix_np", pose=(pose, "...,6"))
     T = np.zeros(pose.shape[:-1] + (4, 4))
     T[..., :3, :3] = euler_to_matrix_np(pose[..., 3:6])
     T[..., :3, 3] = pose[..., :3]
@@ -121,12 +142,14 @@ def pose_to_matrix_np(pose) -> np.ndarray:
 def matrix_to_pose_np(T) -> np.ndarray:
     """Numpy twin of :func:`matrix_to_pose`: ``(..., 4, 4)`` -> ``(..., 6)``."""
     T = np.asarray(T, dtype=np.float64)
+    expect_shapes("matrix_to_pose_np", T=(T, "...,4,4"))
     return np.concatenate([T[..., :3, 3], matrix_to_euler_np(T[..., :3, :3])], axis=-1)
 
 
 def invert_np(T) -> np.ndarray:
     """Numpy twin of :func:`invert`."""
     T = np.asarray(T, dtype=np.float64)
+    expect_shapes("invert_np", T=(T, "...,4,4"))
     out = np.zeros_like(T)
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
     out[..., :3, :3] = Rt
@@ -137,7 +160,8 @@ def invert_np(T) -> np.ndarray:
 
 def transform_points_np(T, points) -> np.ndarray:
     """Numpy twin of :func:`transform_points`: ``(4, 4)`` and ``(N, 3)`` -> ``(N, 3)``."""
-    T = np.asarray(T)
+    T, points = np.asarray(T), np.asarray(points)
+    expect_shapes("transform_points_np", T=(T, "4,4"), points=(points, "N,3"))
     return points @ T[:3, :3].T + T[:3, 3]
 
 
