@@ -1,8 +1,9 @@
 """Overlays (paper Fig. 1): LiDAR points drawn on a camera image with a given extrinsic.
 
 Uses the project's one projection (:func:`robustcalib.geometry.projection.project_lidar`, distortion
-included). Points are drawn far-to-near so that near points stay on top; colours come from a small built-in
-colormap table (a coarse "turbo"), so no plotting library is needed.
+included) and its one z-buffer (:func:`~robustcalib.geometry.projection.zbuffer_winners`: where drawn points
+overlap, the nearest wins); colours come from a small built-in colormap table (a coarse "turbo"), so no
+plotting library is needed.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import numpy as np
 import torch
 
 from robustcalib.errors import fail
-from robustcalib.geometry.projection import project_lidar
+from robustcalib.geometry.projection import project_lidar, zbuffer_winners
 
 # Anchor colours of Google's "turbo" colormap at 0, 1/8, ..., 1 (linearly interpolated in between).
 _TURBO = np.array([[48, 18, 59], [70, 107, 227], [40, 187, 236], [50, 241, 152], [164, 252, 60],
@@ -70,15 +71,16 @@ def draw_overlay(image: np.ndarray, points: np.ndarray, camera, T_cam_lidar=None
         colours = colormap(1.0 - depth / scale)
     else:
         colours = colormap(np.asarray(points)[valid, 3])
-    order = np.argsort(-depth, kind="stable")  # far first, near last (on top)
-    uv, colours = uv[order], colours[order]
-    out = np.array(image, dtype=np.uint8, copy=True)
+    # every point covers a (2r+1)^2 square; where squares overlap the nearest point wins, by the projection's
+    # own z-buffer (ties: lower point index), so overlays show what the pseudo-image sees
     r = int(point_radius)
-    for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            x, y = uv[:, 0] + dx, uv[:, 1] + dy
-            ok = (x >= 0) & (x < W) & (y >= 0) & (y < H)
-            out[y[ok], x[ok]] = colours[ok]  # later (nearer) points overwrite earlier ones
+    offsets = np.stack(np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="xy"), -1).reshape(-1, 1, 2)
+    cover = (uv[None] + offsets).reshape(-1, 2)  # (squares x points, 2), offset-major
+    inside = (cover[:, 0] >= 0) & (cover[:, 0] < W) & (cover[:, 1] >= 0) & (cover[:, 1] < H)
+    _, pix, idx = zbuffer_winners(torch.as_tensor(cover, dtype=torch.float64)[None],
+                                  torch.as_tensor(np.tile(depth, len(offsets)))[None], torch.as_tensor(inside)[None], (H, W))
+    out = np.array(image, dtype=np.uint8, copy=True)
+    out.reshape(-1, 3)[pix.numpy()] = colours[idx.numpy() % len(uv)]
     return out
 
 

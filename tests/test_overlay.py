@@ -24,6 +24,20 @@ def test_near_points_drawn_on_top():
     assert int((out.sum(axis=2) > 0).sum()) == 1
 
 
+def test_overlapping_squares_nearest_wins_in_either_order():
+    """radius 1: two points one pixel apart cover overlapping 3x3 squares; the shared pixels show the nearer
+    point, whichever is listed first (the projection's z-buffer, not the drawing order)."""
+    cam = Camera("c", 20, 10, [[10.0, 0, 9.5], [0, 10.0, 4.5], [0, 0, 1]], np.eye(4))
+    near = [0.1, -0.1, 2, 1.0]         # (u, v) = (10, 4)
+    far = [1.2, -0.4, 8, 0.0]          # (u, v) = (11, 4): columns 10..12 of its square, 10 and 11 shared
+    c_near, c_far = colormap(np.array([1.0]))[0].tolist(), colormap(np.array([0.0]))[0].tolist()
+    for pts in (np.array([near, far], np.float32), np.array([far, near], np.float32)):
+        out = draw_overlay(np.zeros((10, 20, 3), np.uint8), pts, cam, color_by="intensity", point_radius=1)
+        assert out[4, 11].tolist() == c_near and out[3, 10].tolist() == c_near  # shared columns: the near point
+        assert out[4, 12].tolist() == c_far and out[5, 12].tolist() == c_far and out[4, 9].tolist() == c_near
+        assert int((out.sum(axis=2) > 0).sum()) == 9 + 3  # near square + the far square's unshared column
+
+
 def test_perturbation_moves_points():
     cam = Camera("c", 40, 30, [[30.0, 0, 20.0], [0, 30.0, 15.0], [0, 0, 1]], np.eye(4))
     pts = np.array([[0.0, 0, 5, 0.5]], np.float32)
