@@ -34,6 +34,8 @@ import sys
 import time
 from pathlib import Path
 
+from robustcalib.sim.materials import INTENSITY_THRESHOLD
+
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "default_sim.yaml"
 DATA = REPO / "runs" / "data"
@@ -52,7 +54,7 @@ VARIANTS = {
 #: checkpoint is selected on any frame used for evaluation)
 FINETUNE = ["data.train.path=runs/data/kitti_raw/rig.yaml", "data.val.path=runs/data/kitti_raw/rig.yaml",
             "train.iterations=600", "train.lr=0.002", "train.warmup_iterations=0", "loss.pred_branch_start=0",
-            "train.val_every=100", "data.intensity_threshold=0.12"]
+            "train.val_every=100", f"data.intensity_threshold={INTENSITY_THRESHOLD}"]
 
 
 def simulate_data() -> None:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import yaml
 
+from robustcalib.constants import KITTI_INTENSITY_THRESHOLD, MAX_ROTATION_DEG, MAX_TRANSLATION_M, ONE_DEGREE
 from robustcalib.errors import fail
 
 DEFAULTS = {
@@ -38,10 +39,10 @@ DEFAULTS = {
         "cameras": None,             # camera names to use (null: all of the source)
         "image_size": [256, 512],    # network input (H, W); multiples of 32
         "max_points": 8192,          # points kept per sample (random subset)
-        "max_translation": 0.10,     # decalibration range (m) ...
-        "max_rotation_deg": 1.0,     # ... and degrees, per axis
+        "max_translation": MAX_TRANSLATION_M,  # decalibration range (m) ...
+        "max_rotation_deg": MAX_ROTATION_DEG,  # ... and degrees, per axis
         "max_depth": 80.0,           # m, the LCCNet / paper range
-        "intensity_threshold": 0.118,  # binary intensity label on the [0, 1] scale (KITTI: 30/255)
+        "intensity_threshold": KITTI_INTENSITY_THRESHOLD,  # binary intensity label on the [0, 1] scale (30/255)
         "val_frames": None,          # cap on validation samples (null: all)
         "val_perturbations": None,   # CSV of fixed validation perturbations (null: drawn from seed)
         "num_workers": 2,
@@ -54,7 +55,7 @@ DEFAULTS = {
             "num_layers": 3, "dim_feedforward": 1024, "dropout": 0.1,
             "encoder_stages": 4,         # ResNet layers kept (3: stride 16, for small CPU inputs)
             "translation_scale": 0.1,    # m per unit of the translation head output
-            "rotation_scale": 0.0174533,  # rad per unit of the rotation head output (1 deg)
+            "rotation_scale": ONE_DEGREE,  # rad per unit of the rotation head output
         },
         "dense": {
             "backbone": "resnet18", "pretrained": None, "decoder_channels": [256, 128, 64, 32, 16],

@@ -39,6 +39,8 @@ def test_hand_computed_rx_ry_rz():
 def test_round_trip_against_scipy():
     rng = np.random.default_rng(0)
     angles = rng.uniform(-1.4, 1.4, (200, 3))
+    # scipy's "XYZ" (intrinsic) written out here on purpose: the oracle the project's constant must match
+    assert tf.EULER_CONVENTION == "XYZ"
     R = Rotation.from_euler("XYZ", angles).as_matrix()
     np.testing.assert_allclose(tf.euler_to_matrix_np(angles), R, atol=1e-12)
     np.testing.assert_allclose(tf.matrix_to_euler_np(R), angles, atol=1e-10)

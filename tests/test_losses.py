@@ -205,7 +205,7 @@ def test_pose_term_and_ablation_switches():
     assert out_gt["loss"].abs() < 1e-6
     T = (pose_to_matrix(DELTA) @ T_GT).requires_grad_(True)
     out = crit({"T_pred": T}, batch)
-    units = DELTA.new_tensor([0.10] * 3 + [0.0174533] * 3)  # the default pose_scale
+    units = DELTA.new_tensor([0.10] * 3 + [math.radians(1.0)] * 3)  # the default pose_scale (10 cm, 1 deg)
     assert torch.allclose(out["loss"], (DELTA / units).abs().mean(), rtol=1e-3)
     out["loss"].backward()
     assert T.grad.abs().sum() > 0

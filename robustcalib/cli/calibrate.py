@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from robustcalib.evaluation.calibrate import METHODS
+from robustcalib.evaluation.calibrate import CHECK_THRESHOLD_CM, CHECK_THRESHOLD_DEG, METHODS
 
 
 def add_arguments(p):
@@ -20,8 +20,8 @@ def add_arguments(p):
     p.add_argument("--cameras", nargs="+", help="calibrate only these cameras (default: all)")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     p.add_argument("--ground-truth", help="a rig whose T_cam_lidar are the true extrinsics: adds per-camera errors")
-    p.add_argument("--threshold-cm", type=float, default=2.0, help="miscalibration check: translation floor (cm)")
-    p.add_argument("--threshold-deg", type=float, default=0.2, help="miscalibration check: rotation floor (deg)")
+    p.add_argument("--threshold-cm", type=float, default=CHECK_THRESHOLD_CM, help="miscalibration check: translation floor (cm)")
+    p.add_argument("--threshold-deg", type=float, default=CHECK_THRESHOLD_DEG, help="miscalibration check: rotation floor (deg)")
 
 
 def open_rig(path):

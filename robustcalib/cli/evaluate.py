@@ -12,6 +12,8 @@ from pathlib import Path
 
 import yaml
 
+from robustcalib.constants import MAX_ROTATION_DEG, MAX_TRANSLATION_M
+
 
 def add_arguments(p):
     p.add_argument("target", metavar="CONFIG_OR_RIG", help="training config (.yaml with a data section) or rig")
@@ -42,19 +44,6 @@ def is_config(path) -> bool:
     return isinstance(data, dict) and "cameras" not in data and any(k in data for k in ("data", "model", "train"))
 
 
-class FirstFrames:
-    """The first ``n`` frames of a source."""
-
-    def __init__(self, source, n):
-        self.source, self.n, self.camera_names = source, min(n, len(source)), list(source.camera_names)
-
-    def __len__(self):
-        return self.n
-
-    def __getitem__(self, i):
-        return self.source[i]
-
-
 def run(args) -> int:
     from robustcalib.evaluation.calibrate import load_context
     from robustcalib.evaluation.evaluate import (evaluate_model, format_evaluation, summarize_evaluation,
@@ -75,10 +64,12 @@ def run(args) -> int:
         data_cfg = ctx.cfg["data"]
         source = open_rig(args.target)
     if args.frames:
-        source = FirstFrames(source, args.frames)
+        from robustcalib.data.build import SubsetSource
+
+        source = SubsetSource(source, range(min(args.frames, len(source))))
     cameras = args.cameras or data_cfg.get("cameras") or list(source.camera_names)
-    max_t = args.max_translation if args.max_translation is not None else data_cfg.get("max_translation", 0.10)
-    max_r = args.max_rotation_deg if args.max_rotation_deg is not None else data_cfg.get("max_rotation_deg", 1.0)
+    max_t = args.max_translation if args.max_translation is not None else data_cfg.get("max_translation", MAX_TRANSLATION_M)
+    max_r = args.max_rotation_deg if args.max_rotation_deg is not None else data_cfg.get("max_rotation_deg", MAX_ROTATION_DEG)
     n_pairs = len(source) * len(cameras)
     pert_path = args.perturbations or (data_cfg.get("val_perturbations") if is_config(args.target) else None)
     if not pert_path:

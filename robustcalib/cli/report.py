@@ -7,6 +7,7 @@ errors. The same is available from Python as :func:`robustcalib.evaluation.repor
 
 from __future__ import annotations
 
+from robustcalib.constants import KITTI_INTENSITY_THRESHOLD
 from robustcalib.evaluation.calibrate import METHODS
 
 
@@ -21,7 +22,7 @@ def add_arguments(p):
     p.add_argument("--frames", type=int, default=3, help="frames with overlays (default 3)")
     p.add_argument("--calibrate-frames", type=int, help="frames used to calibrate with --checkpoint (default all)")
     p.add_argument("--intensity-threshold", type=float,
-                   help="binary intensity threshold on [0, 1] (default: the checkpoint's, else 30/255)")
+                   help="binary intensity threshold on [0, 1] (default: the checkpoint's, else 30/255 as in the paper)")
     p.add_argument("--device", default="cpu")
 
 
@@ -46,6 +47,6 @@ def run(args) -> int:
     if gt:
         add_ground_truth(result, gt)
     path = write_report(args.out, source, result, gt, args.frames,
-                        30 / 255 if threshold is None else threshold)
+                        KITTI_INTENSITY_THRESHOLD if threshold is None else threshold)
     print(f"wrote {path}")
     return 0

@@ -32,7 +32,7 @@ import yaml
 
 from robustcalib.errors import RobustCalibError, fail
 from robustcalib.evaluation.aggregate import aggregate_transforms
-from robustcalib.geometry.transforms import check_rigid, invert_np, matrix_to_euler_np
+from robustcalib.geometry.transforms import EULER_CONVENTION, check_rigid, invert_np, matrix_to_euler_np
 
 #: Where the shipped default model lives (used when no checkpoint is given).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "default.pt"
@@ -175,7 +175,7 @@ def miscalibration_check(correction: dict, spread: dict, frames_used: int, thres
     from scipy.spatial.transform import Rotation
 
     t = float(np.linalg.norm(correction["translation_cm"]))
-    r = float(np.degrees(np.linalg.norm(Rotation.from_euler("XYZ", np.radians(correction["rotation_deg"])).as_rotvec())))
+    r = float(np.degrees(np.linalg.norm(Rotation.from_euler(EULER_CONVENTION, np.radians(correction["rotation_deg"])).as_rotvec())))
     root_n = np.sqrt(max(frames_used, 1))
     limit_t = max(threshold_cm, k * spread["translation_cm"] / root_n)
     limit_r = max(threshold_deg, k * spread["rotation_deg"] / root_n)

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from robustcalib.constants import KITTI_INTENSITY_THRESHOLD
 from robustcalib.geometry.transforms import check_rigid, pose_to_matrix_np
 
 COLORS = {"initial": "#d62728", "corrected": "#2ca02c", "ground truth": "#1f77b4"}
@@ -182,7 +183,7 @@ def _camera_table(result: dict) -> str:
 
 
 def write_report(out, source, result: dict, ground_truth: dict | None = None, frames: int = 3,
-                 intensity_threshold: float | None = 30 / 255, title: str | None = None, image_width: int = 560) -> Path:
+                 intensity_threshold: float | None = KITTI_INTENSITY_THRESHOLD, title: str | None = None, image_width: int = 560) -> Path:
     """Write the HTML report of ``result`` (from :func:`~robustcalib.evaluation.calibrate.calibrate_rig` or
     :func:`~robustcalib.evaluation.calibrate.read_result`) for the frames of ``source``.
 

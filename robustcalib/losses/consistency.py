@@ -44,6 +44,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from robustcalib.constants import KITTI_INTENSITY_THRESHOLD, MAX_TRANSLATION_M, ONE_DEGREE
 from robustcalib.geometry.projection import project_lidar, sample_at_pixels
 from robustcalib.geometry.transforms import invert, matrix_to_pose
 
@@ -75,9 +76,9 @@ class ConsistencyCriterion(nn.Module):
     and ``"n_points_pred"`` (mean number of points in the ``T_pred`` term, for logging).
     """
 
-    def __init__(self, weight_dict: dict, intensity_threshold: float = 30 / 255, detach_dense_in_pred_branch: bool = True,
+    def __init__(self, weight_dict: dict, intensity_threshold: float = KITTI_INTENSITY_THRESHOLD, detach_dense_in_pred_branch: bool = True,
                  pyramid_levels: int = 1, max_depth: float = 80.0, min_depth: float = 0.1,
-                 pose_scale: tuple = (0.10, 0.0174533), outside: str = "drop"):
+                 pose_scale: tuple = (MAX_TRANSLATION_M, ONE_DEGREE), outside: str = "drop"):
         super().__init__()
         unknown = set(weight_dict) - set(LOSS_NAMES)
         if unknown:

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from robustcalib.constants import KITTI_INTENSITY_THRESHOLD
 from robustcalib.errors import fail
 from robustcalib.geometry.projection import build_pseudo_image, project_lidar, sample_at_pixels
 from robustcalib.geometry.transforms import check_rigid, pose_to_matrix
@@ -137,7 +138,7 @@ def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict,
     data, loss_cfg = cfg.get("data", {}), cfg.get("loss", {})
     weights = {"intensity": float(loss_cfg.get("intensity", 1.0)) if "intensitynet" in nets else 0.0,
                "depth": float(loss_cfg.get("depth", 1.0)) if "depthnet" in nets else 0.0}
-    threshold = float(data.get("intensity_threshold", 30 / 255))
+    threshold = float(data.get("intensity_threshold", KITTI_INTENSITY_THRESHOLD))
     levels, max_depth = int(loss_cfg.get("pyramid_levels", 1)), float(data.get("max_depth", 80.0))
     items = []
     for frame in frames:

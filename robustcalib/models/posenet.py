@@ -19,6 +19,7 @@ import math
 import torch
 import torch.nn as nn
 
+from robustcalib.constants import ONE_DEGREE
 from robustcalib.geometry.transforms import pose_to_matrix
 from robustcalib.models.backbone import PseudoImageNorm, ResNetEncoder
 
@@ -58,7 +59,7 @@ class PoseNet(nn.Module):
     def __init__(self, backbone: str = "resnet50", d_model: int = 256, nhead: int = 8, num_queries: int = 16,
                  num_layers: int = 3, dim_feedforward: int = 1024, dropout: float = 0.1,
                  coord_scale: float = 10.0, pretrained: str | None = None, translation_scale: float = 0.1,
-                 rotation_scale: float = 0.0174533, encoder_stages: int = 4):
+                 rotation_scale: float = ONE_DEGREE, encoder_stages: int = 4):
         super().__init__()
         self.norm = PseudoImageNorm(coord_scale, "pseudo_image")
         self.encoder = ResNetEncoder(backbone, self.norm.out_channels, pretrained, encoder_stages)
