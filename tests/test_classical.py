@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from robustcalib.data.frame import Camera, Frame
-from robustcalib.errors import RobustCalibError
-from robustcalib.evaluation.metrics import calibration_errors
-from robustcalib.geometry.perturbation import apply_perturbation
-from robustcalib.geometry.transforms import invert_np, pose_to_matrix_np
-from robustcalib.methods.classical import NIDCost, calibrate_classical, nid, soft_joint_histogram, visible_mask
+sys.path.insert(0, str(Path(__file__).parent))
+from conftest import shared_subdir  # noqa: E402
+from robustcalib.data.frame import Camera, Frame  # noqa: E402
+from robustcalib.data.kitti import read_kitti_raw  # noqa: E402
+from robustcalib.errors import RobustCalibError  # noqa: E402
+from robustcalib.evaluation.metrics import calibration_errors  # noqa: E402
+from robustcalib.geometry.perturbation import apply_perturbation  # noqa: E402
+from robustcalib.geometry.transforms import invert_np, pose_to_matrix_np  # noqa: E402
+from robustcalib.methods.classical import NIDCost, calibrate_classical, nid, soft_joint_histogram, visible_mask  # noqa: E402
 
 # LiDAR (x forward, y left, z up) -> camera (x right, y down, z forward), plus a small offset.
 T_GT = pose_to_matrix_np([0.05, -0.08, -0.1, 0.02, -0.01, 0.015]) @ np.array(
@@ -57,42 +63,10 @@ def toy_frame(seed: int = 0, width: int = 192, height: int = 128, n_points: int 
     return Frame(points, {"cam": image}, {"cam": cam}, name=f"toy{seed}").check()
 
 
-def kitti_raw_frames(shared_data, n: int, step: int = 4) -> list:
-    """``n`` KITTI raw frames (every ``step``-th) of the shared drive, camera image_02.
-
-    Temporary minimal parser until the data loader lands (README recipe: ``T(t2) R_rect_00 T_velo_to_cam``).
-    """
-    from PIL import Image
-
-    root = shared_data / "kitti_raw" / "2011_09_26"
-    if not root.is_dir():
-        pytest.skip(f"{root} is absent")
-
-    def read(path):
-        out = {}
-        for line in open(path):
-            key, _, val = line.partition(":")
-            try:
-                out[key] = np.array([float(x) for x in val.split()])
-            except ValueError:
-                pass
-        return out
-
-    c, v = read(root / "calib_cam_to_cam.txt"), read(root / "calib_velo_to_cam.txt")
-    P = c["P_rect_02"].reshape(3, 4)
-    K = P[:, :3]
-    R0, Tv, T2 = np.eye(4), np.eye(4), np.eye(4)
-    R0[:3, :3] = c["R_rect_00"].reshape(3, 3)
-    Tv[:3, :3], Tv[:3, 3] = v["R"].reshape(3, 3), v["T"]
-    T2[:3, 3] = np.linalg.solve(K, P[:, 3])
-    drive = next(root.glob("*_sync"))
-    frames = []
-    for png in sorted((drive / "image_02" / "data").glob("*.png"))[: n * step: step]:
-        img = np.asarray(Image.open(png).convert("RGB"))
-        pts = np.fromfile(drive / "velodyne_points" / "data" / f"{png.stem}.bin", np.float32).reshape(-1, 4)
-        cam = Camera("image_02", img.shape[1], img.shape[0], K, T2 @ R0 @ Tv)
-        frames.append(Frame(pts, {"image_02": img}, {"image_02": cam}, name=str(png)).check())
-    return frames
+def kitti_raw_frames(n: int, step: int = 4) -> list:
+    """``n`` KITTI raw frames (every ``step``-th) of the shared drive, camera image_02, read by the loader."""
+    source = read_kitti_raw(shared_subdir("kitti_raw") / "2011_09_26")
+    return [source[i] for i in range(0, n * step, step)]
 
 
 def test_nid_and_histogram_basics():
@@ -120,9 +94,9 @@ def test_recovers_known_perturbation_on_toy_frames():
     assert set(out) >= {"T", "cost", "iterations", "time_s"} and out["T"].shape == (4, 4)
 
 
-def test_kitti_raw_cost_prefers_ground_truth(shared_data):
+def test_kitti_raw_cost_prefers_ground_truth():
     """Real data: on KITTI raw the NID at the ground truth is lower than at a 1 degree rotation error."""
-    frames = kitti_raw_frames(shared_data, 4)
+    frames = kitti_raw_frames(4)
     cam = next(iter(frames[0].images))
     T_gt = frames[0].camera(cam).T_cam_lidar
     cost = NIDCost(frames, cam, T_gt, max_points=None)

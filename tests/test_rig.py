@@ -11,6 +11,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from conftest import shared_subdir  # noqa: E402
 from robustcalib.cli import main  # noqa: E402
 from robustcalib.data.frame import Camera, Frame  # noqa: E402
+from robustcalib.errors import RobustCalibError  # noqa: E402
 from robustcalib.data.rig import read_rig, write_rig_dataset  # noqa: E402
 from robustcalib.data.sources import open_source  # noqa: E402
 from robustcalib.geometry.transforms import pose_to_matrix_np  # noqa: E402
@@ -88,3 +89,26 @@ def test_convert_kitti_object_groups_by_calibration(tmp_path):
     rigs = sorted((tmp_path / "out").glob("calib_*/rig.yaml"))
     assert [p.parent.name for p in rigs] == ["calib_000", "calib_001"]
     assert [len(read_rig(p)) for p in rigs] == [1, 1]
+
+
+def test_write_rig_with_extrinsics_replaces_only_the_named_camera(tmp_path):
+    from robustcalib.data.rig import write_rig_with_extrinsics
+    from robustcalib.geometry.transforms import pose_to_matrix_np
+
+    _, frames = make_frames(2)
+    src = write_rig_dataset(tmp_path / "truth", frames)
+    truth = read_rig(src)
+    name = truth.camera_names[0]
+    new_T = pose_to_matrix_np([0.05, -0.02, 0.01, 0.01, -0.02, 0.015]) @ truth[0].camera(name).T_cam_lidar
+    out = write_rig_with_extrinsics(src, tmp_path / "elsewhere" / "decal", {name: new_T})
+    decal = read_rig(out)
+    assert len(decal) == len(truth) and decal.camera_names == truth.camera_names
+    np.testing.assert_allclose(decal[0].camera(name).T_cam_lidar, new_T, atol=1e-12)
+    for other in truth.camera_names[1:]:
+        np.testing.assert_array_equal(decal[0].camera(other).T_cam_lidar, truth[0].camera(other).T_cam_lidar)
+    np.testing.assert_array_equal(decal[1].points, truth[1].points)  # same frame files, paths rewritten
+    np.testing.assert_array_equal(decal[1].image(name), truth[1].image(name))
+    with pytest.raises(RobustCalibError, match="no camera 'nope'"):
+        write_rig_with_extrinsics(src, tmp_path / "x", {"nope": new_T})
+    with pytest.raises(RobustCalibError, match="new T_cam_lidar of .*not orthonormal"):
+        write_rig_with_extrinsics(src, tmp_path / "x", {name: np.diag([2.0, 1, 1, 1])})

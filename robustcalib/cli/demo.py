@@ -9,11 +9,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
-import yaml
+
+from robustcalib.constants import MAX_ROTATION_DEG, MAX_TRANSLATION_M
 
 #: The demo's scene seed: far from every training seed (training uses seeds < 10_000).
 DEMO_SEED = 20_261
@@ -25,34 +25,17 @@ def add_arguments(p):
     p.add_argument("--checkpoint", help="model to use (default: the shipped robustcalib/weights/default.pt)")
     p.add_argument("--frames", type=int, default=4, help="frames to simulate / use (default: 4)")
     p.add_argument("--seed", type=int, default=DEMO_SEED, help="scene and perturbation seed")
-    p.add_argument("--max-translation-cm", type=float, default=10.0, help="decalibration range (cm, per axis)")
-    p.add_argument("--max-rotation-deg", type=float, default=1.0, help="decalibration range (deg, per axis)")
-
-
-def decalibrated_rig(truth_rig: Path, out_dir: Path, perturbations: dict) -> Path:
-    """Write ``out_dir/rig.yaml``: ``truth_rig`` with each camera's ``T_cam_lidar`` perturbed, same frames."""
-    from robustcalib.geometry.perturbation import apply_perturbation
-
-    doc = yaml.safe_load(truth_rig.read_text())
-    out_dir.mkdir(parents=True, exist_ok=True)
-    rel = Path(os.path.relpath(truth_rig.parent.resolve(), out_dir.resolve()))
-    for name, cam in doc["cameras"].items():
-        cam["T_cam_lidar"] = apply_perturbation(cam["T_cam_lidar"], perturbations[name]).tolist()
-    for frame in doc["frames"]:
-        frame["lidar"] = str(rel / frame["lidar"])
-        frame["images"] = {c: str(rel / p) for c, p in frame.get("images", {}).items()}
-    path = out_dir / "rig.yaml"
-    path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=200))
-    return path
+    p.add_argument("--max-translation-cm", type=float, default=MAX_TRANSLATION_M * 100, help="decalibration range (cm, per axis)")
+    p.add_argument("--max-rotation-deg", type=float, default=MAX_ROTATION_DEG, help="decalibration range (deg, per axis)")
 
 
 def run(args) -> int:
-    from robustcalib.data.rig import write_rig_dataset
+    from robustcalib.data.rig import write_rig_dataset, write_rig_with_extrinsics
     from robustcalib.data.sources import open_source
     from robustcalib.evaluation.calibrate import (add_ground_truth, calibrate_rig, format_summary, load_context,
                                                   write_result)
     from robustcalib.evaluation.report import write_report
-    from robustcalib.geometry.perturbation import sample_perturbations
+    from robustcalib.geometry.perturbation import apply_perturbation, sample_perturbations
 
     out = Path(args.out)
     ctx = load_context(args.checkpoint)  # fail early (clear message) when no model is available
@@ -76,7 +59,8 @@ def run(args) -> int:
     for name, p in perturbations.items():
         print(f"  decalibrating {name}: t [{', '.join(f'{x * 100:+.2f}' for x in p[:3])}] cm, "
               f"r [{', '.join(f'{np.degrees(x):+.3f}' for x in p[3:])}] deg")
-    decal_rig = decalibrated_rig(truth_rig, out / "decalibrated", perturbations)
+    decal_rig = write_rig_with_extrinsics(truth_rig, out / "decalibrated",
+                                          {n: apply_perturbation(T, perturbations[n]) for n, T in truth.items()})
     decal_source = open_source(decal_rig)
     print(f"calibrating {decal_rig} with {ctx.checkpoint} ...")
     result = calibrate_rig(decal_source, "learned", ctx, frames=args.frames)

@@ -214,3 +214,33 @@ def write_rig_dataset(out_dir, frames: Iterable, cameras: dict | None = None) ->
     if not entries:
         raise fail(out_dir, "no frames to write")
     return write_rig(out_dir, cameras, entries)
+
+
+def write_rig_with_extrinsics(src_rig, out_dir, extrinsics: dict) -> Path:
+    """Write ``out_dir/rig.yaml``: the rig ``src_rig`` with the ``T_cam_lidar`` of the cameras named in
+    ``extrinsics`` (camera name -> 4x4) replaced; the same frames, their paths rewritten relative to
+    ``out_dir`` (no frame file is copied); every other key kept. Used by ``robustcalib demo`` to write a
+    decalibrated copy of a rig. Returns the new rig.yaml path.
+    """
+    import os
+
+    src_rig = Path(src_rig)
+    if src_rig.is_dir():
+        src_rig = src_rig / RIG_FILE
+    if not src_rig.is_file():
+        raise fail(src_rig, "rig file not found")
+    doc = yaml.safe_load(src_rig.read_text())
+    unknown = sorted(set(extrinsics) - set(doc.get("cameras") or {}))
+    if unknown:
+        raise fail(src_rig, f"no camera {unknown[0]!r} to replace (cameras: {sorted(doc.get('cameras') or {})})")
+    for name, T in extrinsics.items():
+        doc["cameras"][name]["T_cam_lidar"] = check_rigid(T, f"new T_cam_lidar of {name}").tolist()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rel = Path(os.path.relpath(src_rig.parent.resolve(), out_dir.resolve()))
+    for frame in doc.get("frames") or []:
+        frame["lidar"] = str(rel / frame["lidar"])
+        frame["images"] = {c: str(rel / p) for c, p in (frame.get("images") or {}).items()}
+    path = out_dir / RIG_FILE
+    path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=200))
+    return path

@@ -34,10 +34,6 @@ def init_distributed(device_kind: str) -> tuple[int, int, int]:
     return rank, local_rank, world
 
 
-def is_main() -> bool:
-    return not dist.is_initialized() or dist.get_rank() == 0
-
-
 def world_size() -> int:
     return dist.get_world_size() if dist.is_initialized() else 1
 

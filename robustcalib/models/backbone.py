@@ -122,11 +122,6 @@ def load_imagenet_weights(net: nn.Module, path) -> None:
     net.load_state_dict(state, strict=False)
 
 
-def build_backbone(cfg: dict, in_channels: int) -> ResNetEncoder:
-    """``cfg``: ``{"name": "resnet50", "pretrained": None | path}``."""
-    return ResNetEncoder(cfg.get("name", "resnet50"), in_channels, cfg.get("pretrained"))
-
-
 class PseudoImageNorm(nn.Module):
     """Scale the pseudo-image channels to O(1) inside the model, so checkpoints carry their own preprocessing.
 
