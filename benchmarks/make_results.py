@@ -18,6 +18,10 @@ speed      pseudo-image build, PoseNet forward (torch / onnxruntime), single sho
 methods    learned vs learned+refine vs classical, same perturbations, error and time per frame
 ========== ==================================================================================================
 
+Section 6 of RESULTS.md publishes the stored output of ``benchmarks/mutation_test.py`` (run separately, not here).
+A missing checkpoint or stored output is a one-line error and exit status 1: RESULTS.md is never assembled
+from a partial set or silently from an earlier run's file.
+
 The trained runs (``runs/default/<variant>/{best,last}.pt``) come from ``benchmarks/train_default.py``; the shipped
 weights from its ``--ship``. Decalibration everywhere: uniform +-10 cm / +-1 deg per axis, from the fixed
 perturbation files in ``benchmarks/perturbations/``.
@@ -37,6 +41,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
+MUTATION = REPO / "benchmarks" / "results"   # written by benchmarks/mutation_test.py (not by this script)
 PERTURBATIONS = REPO / "benchmarks" / "perturbations"   # fixed files, created once and reused
 WEIGHTS = REPO / "robustcalib" / "weights"
 RUNS = REPO / "runs" / "default"
@@ -82,8 +87,15 @@ def compare(name: str, checkpoint: Path, *args) -> None:
          "--name", name, "--perturbations", str(PERTURBATIONS), *map(str, args)], RESULTS / f"{name}.txt")
 
 
+def need(path: Path, how: str) -> Path:
+    """``path`` or a one-line error (exit status 1): never fall back to a stored output of an earlier run."""
+    if not path.is_file():
+        raise SystemExit(f"make_results.py: {rel(path)}: missing; {how}")
+    return path
+
+
 def measure(section: str) -> None:
-    default = WEIGHTS / "default.pt"
+    default = need(WEIGHTS / "default.pt", "run benchmarks/train_default.py --ship first")
     finetuned = WEIGHTS / "kitti_raw_finetuned.pt"
     if section == "sim":
         compare("sim_single", default, "--sets", "sim", "--methods", "learned", "--frames", SIM_FRAMES,
@@ -93,15 +105,13 @@ def measure(section: str) -> None:
              "--frames", str(MF_FRAMES), "--draws", str(MF_DRAWS), "--render-scale", str(SIM_SCALE), "--perturbations",
              str(PERTURBATIONS / f"multiframe_t0.1_r1_{MF_DRAWS}draws.csv")], RESULTS / "multiframe.txt")
     elif section == "real":
+        need(finetuned, "run benchmarks/train_default.py --finetune-kitti, then --ship")
         for name, ckpt in (("real_default", default), ("real_finetuned", finetuned)):
-            if ckpt.is_file():
-                compare(name, ckpt, "--sets", "kitti_object,kitti_object_reduced,nuscenes", "--methods", "learned",
-                        "--real-frames", 1, "--draws", REAL_DRAWS, "--frames", 0)
+            compare(name, ckpt, "--sets", "kitti_object,kitti_object_reduced,nuscenes", "--methods", "learned",
+                    "--real-frames", 1, "--draws", REAL_DRAWS, "--frames", 0)
     elif section == "ablation":
         for v in VARIANT_LABELS:
-            ckpt = RUNS / v / "last.pt"   # the same budget for every variant (best.pt may be an early step)
-            if not ckpt.is_file():
-                raise SystemExit(f"{ckpt}: missing; run benchmarks/train_default.py first")
+            ckpt = need(RUNS / v / "last.pt", "run benchmarks/train_default.py first")  # same budget for every variant
             compare(f"ablation_{v}", ckpt, "--sets", "sim", "--methods", "learned", "--frames", SIM_FRAMES // 2,
                     "--sim-scale", SIM_SCALE)
     elif section == "speed":
@@ -122,14 +132,15 @@ def load(name: str) -> dict:
 
 def table(rows: dict, keys=("initial", "learned")) -> list:
     """Paper-style table + medians and success rates for the rows of one set."""
-    out = ["| extrinsic | n | t mean (cm) | X | Y | Z | r mean (deg) | roll | pitch | yaw | t median (cm) | "
-           "r median (deg) | < 1 cm & 0.1 deg | < 2 cm & 0.2 deg |", "|---" * 14 + "|"]
+    out = ["| extrinsic | n | failed | t mean (cm) | X | Y | Z | r mean (deg) | roll | pitch | yaw | t median (cm) | "
+           "r median (deg) | < 1 cm & 0.1 deg | < 2 cm & 0.2 deg |", "|---" * 15 + "|"]
     for k in keys:
         if k not in rows:
             continue
         s = rows[k]
         label = "initial" if k == "initial" else ("corrected" if k == "learned" else k)
-        out.append(f"| {label} | {s['n']} | {s['t_mean_cm']:.3f} | {s['t_x_cm']:.3f} | {s['t_y_cm']:.3f} | "
+        failed = "-" if k == "initial" else s.get("failures", "not recorded")
+        out.append(f"| {label} | {s['n']} | {failed} | {s['t_mean_cm']:.3f} | {s['t_x_cm']:.3f} | {s['t_y_cm']:.3f} | "
                    f"{s['t_z_cm']:.3f} | {s['r_mean_deg']:.4f} | {s['r_roll_deg']:.4f} | {s['r_pitch_deg']:.4f} | "
                    f"{s['r_yaw_deg']:.4f} | {s['t_median_cm']:.3f} | {s['r_median_deg']:.4f} | "
                    f"{s['success_1cm_0.1deg']:.2f} | {s['success_2cm_0.2deg']:.2f} |")
@@ -149,8 +160,32 @@ def model_card_facts(path: Path) -> dict:
             "val": ck.get("metrics", {}), "size_mb": path.stat().st_size / 1e6}
 
 
+def stored_outputs() -> list:
+    """Every stored output RESULTS.md is assembled from, with the section that writes it."""
+    out = [("sim", "sim_single.json"), ("sim", "sim_single.txt"), ("multiframe", "multiframe.txt"),
+           ("methods", "methods.md"), ("methods", "methods.txt")]
+    out += [("real", f"{n}.{e}") for n in ("real_default", "real_finetuned") for e in ("json", "txt")]
+    out += [("ablation", f"ablation_{v}.{e}") for v in VARIANT_LABELS for e in ("json", "txt")]
+    out += [("speed", f"{p}.txt") for p in ("speed_inference", "speed_inference_paper", "speed_projection")]
+    return out
+
+
+def check_stored_outputs() -> None:
+    """A missing stored output is a one-line error, not a silently shorter (or older) RESULTS.md."""
+    for section, name in stored_outputs():
+        if not (RESULTS / name).is_file():
+            raise SystemExit(f"make_results.py: {rel(RESULTS / name)}: stored output missing; rerun "
+                             f"benchmarks/make_results.py --only {section}")
+    for name in ("mutation.md", "mutation.txt"):
+        if not (MUTATION / name).is_file():
+            raise SystemExit(f"make_results.py: {rel(MUTATION / name)}: stored output missing; run "
+                             "benchmarks/mutation_test.py")
+
+
 def assemble(total_s: float | None) -> tuple[str, str]:
     import torch
+
+    check_stored_outputs()
 
     cpu = platform.processor() or platform.machine()
     lines = ["# Measured results", "",
@@ -189,7 +224,10 @@ def assemble(total_s: float | None) -> tuple[str, str]:
                                                         "(`kitti_raw_finetuned.pt`)")) if (RESULTS / f"{n}.json").is_file()]
     if real:
         lines += ["", "## 2. Real frames", "",
-                  f"Each (frame, camera) pair perturbed {REAL_DRAWS} times from the set's fixed file. `kitti_object` "
+                  "Each (frame, camera) pair is perturbed many times from the set's fixed file, so `n` counts "
+                  "perturbation draws of ONE frame per set (the line under each table says how many draws of how many "
+                  "(frame, camera) pairs), not independent frames. `failed`: estimates that raised an error "
+                  "(those samples keep the initial extrinsic in the errors). `kitti_object` "
                   "000007 shares the 2011_09_26 extrinsic (and drive date) of the kitti_raw frames used for "
                   "fine-tuning; `kitti_object_reduced` 000134 has the 2011_09_30 extrinsic; nuScenes: the 6 cameras "
                   "of one keyframe."]
@@ -197,10 +235,14 @@ def assemble(total_s: float | None) -> tuple[str, str]:
             d = load(n)
             lines += ["", f"### {lab}"] + cmd_block(RESULTS / f"{n}.txt")
             for set_name, rows in d["results"].items():
-                lines += [f"**{set_name}**", ""] + table(rows) + [""]
+                n, draws = rows["initial"]["n"], d["draws"]
+                lines += [f"**{set_name}**", ""] + table(rows) + [
+                    "", f"n = {n}: {draws} perturbation draws of each of {n // draws} (frame, camera) pair(s) of one "
+                        f"frame{'' if n // draws == 1 else f' ({n // draws} cameras)'}; not {n} independent frames.", ""]
                 i, c = rows["initial"], rows["learned"]
                 readme.append(f"* {set_name}, {lab.split(' (')[0]}: {i['t_mean_cm']:.2f} cm / {i['r_mean_deg']:.3f} deg "
-                              f"-> {c['t_mean_cm']:.2f} cm / {c['r_mean_deg']:.3f} deg ({c['n']} draws)")
+                              f"-> {c['t_mean_cm']:.2f} cm / {c['r_mean_deg']:.3f} deg ({c['n']} perturbation draws of "
+                              f"one frame, {c.get('failures', 'unrecorded')} failed)")
     abl = [v for v in VARIANT_LABELS if (RESULTS / f"ablation_{v}.json").is_file()]
     if abl:
         lines += ["", "## 3. Ablations (same data, steps and seeds; `benchmarks/train_default.py`)", "",
@@ -215,7 +257,9 @@ def assemble(total_s: float | None) -> tuple[str, str]:
             rows = next(iter(load(f"ablation_{v}")["results"].values()))
             first = first or rows["initial"]
             s = rows["learned"]
-            step = load_checkpoint(RUNS / v / "last.pt")["step"] if (RUNS / v / "last.pt").is_file() else "?"
+            d_v = load(f"ablation_{v}")
+            step = d_v.get("step") or (load_checkpoint(RUNS / v / "last.pt")["step"] if (RUNS / v / "last.pt").is_file()
+                                       else "not recorded")
             lines.append(f"| {VARIANT_LABELS[v]} | {step} | {s['t_mean_cm']:.3f} | {s['r_mean_deg']:.4f} | "
                          f"{s['t_median_cm']:.3f} | {s['r_median_deg']:.4f} | {s['success_2cm_0.2deg']:.2f} |")
         lines.append(f"| initial extrinsic | - | {first['t_mean_cm']:.3f} | {first['r_mean_deg']:.4f} | "
@@ -237,7 +281,30 @@ def assemble(total_s: float | None) -> tuple[str, str]:
     if (RESULTS / "methods.md").is_file():
         lines += ["", "## 5. learned vs learned+refine vs classical"] + cmd_block(RESULTS / "methods.txt")
         lines += [(RESULTS / "methods.md").read_text().split("\n", 1)[1].strip(), ""]
+    lines += mutation_section()
     return "\n".join(lines) + "\n", "\n".join(readme)
+
+
+def mutation_section() -> list:
+    """The stored mutmut run (``benchmarks/mutation_test.py``, not part of CI): counts, and where mutants survive."""
+    md = (MUTATION / "mutation.md").read_text()
+    head = re.search(r"<!-- benchmarks/mutation_test.py: (.*) -->", md)
+    survivors = re.findall(r"^## (\S+): (survived|no tests)$", (MUTATION / "mutation.txt").read_text(), flags=re.M)
+    per_function: dict = {}
+    for name, _ in survivors:
+        fn = re.sub(r"__mutmut_\d+$", "", name).replace(".x_", ".").replace(".x\u01c1", ".")
+        per_function[fn] = per_function.get(fn, 0) + 1
+    top = sorted(per_function.items(), key=lambda kv: -kv[1])
+    out = ["", "## 6. Mutation testing of the geometric core", "",
+           "Small code changes (mutmut's mutants) that no fast test notices, over `geometry/`, `losses/`, "
+           "`evaluation/metrics.py` and `evaluation/aggregate.py`: "
+           f"`python benchmarks/mutation_test.py` ({head.group(1) if head else 'see benchmarks/results/mutation.md'}). "
+           "Every surviving mutant with its diff: `benchmarks/results/mutation.txt`.", "",
+           md.split("-->", 1)[-1].strip(), ""]
+    if top:
+        out += ["Functions with the most surviving (or untested) mutants: "
+                + ", ".join(f"`{fn}` {k}" for fn, k in top[:12]) + ".", ""]
+    return out
 
 
 def reach_section() -> list:

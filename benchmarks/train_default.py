@@ -139,13 +139,18 @@ def write_model_card(scores: dict) -> None:
         cfg, m = ck["config"], ck.get("metrics", {})
         pn, d, lo, t = cfg["model"]["posenet"], cfg["data"], cfg["loss"], cfg["train"]
         n_params = sum(v.numel() for net in ck["model"].values() for v in net.values() if v.is_floating_point())
+        # a run "validated" on its own training frames has no validation set: call the check what it is
+        own_frames = d["val"] == d["train"]
+        check = "training-frame check (its own training frames, not held out)" if own_frames else "validation"
         lines += [f"## `{f.name}` ({f.stat().st_size / 1e6:.1f} MB, {n_params / 1e6:.2f} M values)", ""]
         if f.name != "default.pt":
             lines += ["Not committed (the repository ships only `default.pt`); `python benchmarks/train_default.py "
                       "--finetune-kitti` then `--ship` rebuilds it (about 5 minutes on a 2-core CPU).", ""]
         lines += [
                   f"* variant: `{ck.get('export', {}).get('variant', '?')}`; nets: {', '.join(ck['model'])}",
-                  f"* data: train `{d['train'].get('path', d['train'])}`, validation `{d['val'].get('path', d['val'])}`; "
+                  f"* data: train `{d['train'].get('path', d['train'])}`, "
+                  + ("monitored on the same frames" if own_frames else f"validation `{d['val'].get('path', d['val'])}`")
+                  + "; "
                   f"decalibration +-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input "
                   f"{d['image_size'][0]}x{d['image_size'][1]}; {d['max_points']} points per sample",
                   f"* model: PoseNet {pn['backbone']} ({pn['encoder_stages']} stages), transformer d_model "
@@ -160,7 +165,7 @@ def write_model_card(scores: dict) -> None:
                   + (f" (init from `{Path(t['init_weights']).name}`)" if t.get("init_weights") else ""),
                   ]
         if m:
-            lines.append(f"* validation at that step ({m.get('n', '?')} samples): t mean {m['t_mean_cm']:.3f} cm, "
+            lines.append(f"* {check} at that step ({m.get('n', '?')} samples): t mean {m['t_mean_cm']:.3f} cm, "
                          f"r mean {m['r_mean_deg']:.4f} deg")
         lines.append("")
     if scores:

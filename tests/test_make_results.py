@@ -1,0 +1,49 @@
+"""benchmarks/make_results.py fails loudly (one line, non-zero exit) instead of republishing old outputs."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture()
+def make_results(monkeypatch, tmp_path):
+    spec = importlib.util.spec_from_file_location("make_results", REPO / "benchmarks" / "make_results.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_missing_stored_output_is_a_one_line_error(make_results, tmp_path, monkeypatch):
+    monkeypatch.setattr(make_results, "RESULTS", tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        make_results.check_stored_outputs()
+    msg = str(exc.value)
+    assert "sim_single.json: stored output missing; rerun benchmarks/make_results.py --only sim" in msg and "\n" not in msg
+    # every stored output but one present: that one is named
+    for _, name in make_results.stored_outputs():
+        (tmp_path / name).write_text("x")
+    (tmp_path / "speed_projection.txt").unlink()
+    with pytest.raises(SystemExit, match="speed_projection.txt: stored output missing; .*--only speed"):
+        make_results.check_stored_outputs()
+    (tmp_path / "speed_projection.txt").write_text("x")
+    monkeypatch.setattr(make_results, "MUTATION", tmp_path / "nowhere")
+    with pytest.raises(SystemExit, match="mutation.md: stored output missing; run benchmarks/mutation_test.py"):
+        make_results.check_stored_outputs()
+
+
+def test_missing_checkpoint_stops_the_measurement(make_results, tmp_path, monkeypatch):
+    monkeypatch.setattr(make_results, "WEIGHTS", tmp_path)
+    monkeypatch.setattr(make_results, "run", lambda *a, **k: pytest.fail("must not measure without the checkpoint"))
+    with pytest.raises(SystemExit, match="default.pt: missing; run benchmarks/train_default.py --ship first"):
+        make_results.measure("sim")
+    (tmp_path / "default.pt").write_bytes(b"")
+    with pytest.raises(SystemExit, match="kitti_raw_finetuned.pt: missing; run benchmarks/train_default.py --finetune-kitti"):
+        make_results.measure("real")
+    monkeypatch.setattr(make_results, "RUNS", tmp_path / "runs")
+    with pytest.raises(SystemExit, match="full/last.pt: missing; run benchmarks/train_default.py first"):
+        make_results.measure("ablation")
