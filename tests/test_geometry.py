@@ -79,6 +79,17 @@ def test_torch_numpy_twins_and_batched_shapes():
     assert tf.euler_to_matrix(torch.zeros(5, 3, dtype=torch.float32)).dtype == torch.float32
 
 
+def test_numpy_twins_take_any_batch_shape():
+    rng = np.random.default_rng(5)
+    poses = np.concatenate([rng.normal(size=(2, 3, 3)), rng.uniform(-1, 1, (2, 3, 3))], axis=-1)
+    T = tf.pose_to_matrix_np(poses)
+    assert T.shape == (2, 3, 4, 4)
+    np.testing.assert_allclose(tf.matrix_to_pose_np(T), poses, atol=1e-10)
+    np.testing.assert_allclose(tf.matrix_to_pose_np(T[0, 1]), poses[0, 1], atol=1e-10)
+    np.testing.assert_allclose(tf.invert_np(T)[1, 2], np.linalg.inv(T[1, 2]), atol=1e-10)
+    np.testing.assert_allclose(tf.matrix_to_euler_np(tf.euler_to_matrix_np(poses[..., 3:])), poses[..., 3:], atol=1e-10)
+
+
 def test_gradients_flow():
     pose = torch.tensor([0.1, -0.2, 0.3, 0.05, -0.1, 0.2], dtype=torch.float64, requires_grad=True)
     pts = torch.tensor([[1.0, 2.0, 3.0], [-1.0, 0.5, 4.0]], dtype=torch.float64)

@@ -226,3 +226,17 @@ def test_pyramid_widens_the_basin():
     crit({"T_pred": pose_to_matrix(pose) @ T_init, "depth": depth}, batch)["loss"].backward()
     g = pose.grad[0, :2]
     assert -(g * to_gt[0, :2]).sum() > 0
+
+
+def test_build_criterion_reads_the_config():
+    from robustcalib.config import load_config
+    from robustcalib.losses.consistency import build_criterion
+
+    cfg = load_config(None, ["loss.intensity=0.7", "loss.depth=0.3", "loss.pose=2", "data.intensity_threshold=0.25",
+                             "loss.detach_dense_in_pred_branch=false", "loss.pyramid_levels=3", "data.max_depth=40",
+                             "data.max_translation=0.2", "data.max_rotation_deg=2", "loss.outside=border"])
+    crit = build_criterion(cfg)
+    assert crit.weight_dict == {"intensity": 0.7, "depth": 0.3, "pose": 2.0}
+    assert crit.intensity_threshold == 0.25 and crit.detach is False and crit.pyramid_levels == 3
+    assert crit.max_depth == 40.0 and crit.min_depth == 0.1 and crit.outside == "border"
+    assert crit.pose_scale == (0.2,) * 3 + (math.radians(2.0),) * 3

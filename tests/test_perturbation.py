@@ -52,7 +52,32 @@ def test_csv_bit_identical_round_trip(tmp_path):
 ])
 def test_malformed_csv(tmp_path, text, msg):
     (tmp_path / "bad.csv").write_text(text)
-    with pytest.raises(RobustCalibError, match=msg):
+    with pytest.raises(RobustCalibError, match=f"bad.csv: .*{msg}"):  # names the file, then the problem
         read_perturbations(tmp_path / "bad.csv")
-    with pytest.raises(RobustCalibError, match="not found"):
+    with pytest.raises(RobustCalibError, match="missing.csv: perturbation file not found"):
         read_perturbations(tmp_path / "missing.csv")
+
+
+def test_defaults_and_both_signs():
+    """The defaults are the paper's +-10 cm / +-1 deg, and every axis is drawn on both sides of zero."""
+    p = sample_perturbations(4000, rng=2)
+    assert np.abs(p[:, :3]).max() <= 0.10 and np.abs(p[:, :3]).max() > 0.098
+    assert np.abs(p[:, 3:]).max() <= np.radians(1.0) and np.abs(p[:, 3:]).max() > 0.98 * np.radians(1.0)
+    assert (p.min(axis=0) < -0.9 * np.array([0.1] * 3 + [np.radians(1.0)] * 3)).all()
+    assert (p.max(axis=0) > 0.9 * np.array([0.1] * 3 + [np.radians(1.0)] * 3)).all()
+
+
+def test_created_file_is_the_seeded_draw_in_the_asked_range(tmp_path):
+    a = load_or_create_perturbations(tmp_path / "deep" / "er" / "p.csv", 50, 0.5, 5.0, seed=11)  # folders created
+    np.testing.assert_array_equal(a, sample_perturbations(50, 0.5, 5.0, rng=11))
+    assert np.abs(a[:, :3]).max() > 0.4 and np.abs(a[:, 3:]).max() > np.radians(4.0)
+
+
+def test_ids_and_blank_lines(tmp_path):
+    p = sample_perturbations(3, rng=1)
+    path = write_perturbations(tmp_path / "p.csv", p, ids=["a", "b", "c"])
+    assert read_perturbations(path)[0] == ["a", "b", "c"]
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:2] + [""] + lines[2:]) + "\n")  # a blank line between rows is skipped
+    ids, q = read_perturbations(path)
+    assert ids == ["a", "b", "c"] and q.tobytes() == p.tobytes()

@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from robustcalib.geometry.projection import (PSEUDO_IMAGE_CHANNELS, RGB_MEAN, RGB_STD, build_pseudo_image,
-                                             project_lidar, project_points, resize_intrinsics, zbuffer_splat)
+                                             normalize_rgb, project_lidar, project_points, resize_image,
+                                             resize_intrinsics, zbuffer_splat)
 from robustcalib.geometry.transforms import pose_to_matrix
 
 K = torch.tensor([[[500.0, 0, 320], [0, 400.0, 240], [0, 0, 1]]], dtype=torch.float64)
@@ -90,3 +91,118 @@ def test_project_lidar_is_differentiable_in_extrinsic():
     out = project_lidar(torch.tensor([[[1.0, 0.5, 10.0]]], dtype=torch.float64), pose_to_matrix(pose), K)
     out["uv"].sum().backward()
     assert torch.isfinite(pose.grad).all() and pose.grad.abs().sum() > 0
+
+
+def test_normalize_rgb_both_paths():
+    rgb = torch.rand(2, 3, 4, 5, dtype=torch.float64)
+    mean, std = torch.tensor(RGB_MEAN, dtype=torch.float64), torch.tensor(RGB_STD, dtype=torch.float64)
+    ref = (rgb - mean.view(1, 3, 1, 1)) / std.view(1, 3, 1, 1)
+    out = normalize_rgb(rgb)
+    assert out.dtype == torch.float64 and out.shape == rgb.shape
+    torch.testing.assert_close(out, ref)
+    buf = torch.empty_like(rgb)
+    assert normalize_rgb(rgb, out=buf) is buf
+    torch.testing.assert_close(buf, ref)
+
+
+def _reference_pseudo(rgb, pts, T, Kp, dist=None, mask=None, max_depth=80.0, min_depth=0.1):
+    """The pseudo-image from its parts: project_lidar + zbuffer_splat (the independent, slow path)."""
+    H, W = rgb.shape[-2:]
+    proj = project_lidar(pts, T, Kp, dist, (H, W), max_depth, min_depth, mask)
+    values = torch.cat([proj["points_cam"], pts[..., 3:4]], -1).to(rgb.dtype)
+    lidar, _ = zbuffer_splat(proj["uv"], proj["depth"], values, proj["valid"], (H, W))
+    return torch.cat([normalize_rgb(rgb), lidar], 1)
+
+
+def test_pseudo_image_filters_mask_distortion_range_and_extra_columns():
+    """Point mask, distortion, the image bounds, the default depth range (0.1-80 m) and extra point columns
+    (nuScenes' ring) each change which points land where; the fused pseudo-image agrees with its parts."""
+    g = torch.Generator().manual_seed(0)
+    H, W = 12, 16
+    Kp = torch.tensor([[[10.0, 0, 7.5], [0, 10.0, 5.5], [0, 0, 1]]])
+    n = 400
+    z = torch.rand(n, generator=g) * 3 + 0.2
+    xy = (torch.rand(n, 2, generator=g) - 0.5) * 2.4 * z[:, None]  # some points outside the image
+    pts = torch.cat([xy, z[:, None], torch.rand(n, 1, generator=g), torch.full((n, 1), 7.0)], 1)[None]  # 5 columns
+    pts[0, :5, 2] = torch.tensor([0.05, 0.5, 79.5, 80.5, 0.15])  # around both default depth limits
+    pts[0, :5, :2] = 0.0
+    mask = torch.rand(1, n, generator=g) > 0.3
+    dist = torch.tensor([[-0.3, 0.1, 0.001, -0.002, 0.0]])
+    rgb = torch.rand(1, 3, H, W, generator=g)
+    T = torch.eye(4)[None]
+    for kwargs in ({}, {"distortion": dist}, {"point_mask": mask}, {"distortion": dist, "point_mask": mask}):
+        out = build_pseudo_image(rgb, pts, T, Kp, **kwargs)
+        ref = _reference_pseudo(rgb, pts, T, Kp, kwargs.get("distortion"), kwargs.get("point_mask"))
+        torch.testing.assert_close(out, ref)
+    out = build_pseudo_image(rgb, pts, T, Kp, point_mask=mask)
+    assert not torch.equal(out, build_pseudo_image(rgb, pts, T, Kp))  # the mask matters here
+    assert not torch.equal(build_pseudo_image(rgb, pts, T, Kp, dist), build_pseudo_image(rgb, pts, T, Kp))
+    # the depth limits: of the five points on the optical axis, 0.5 m wins pixel (8, 6) (0.15 m is nearer but
+    # another draw may cover it: check through the reference of the unmasked image instead)
+    full = build_pseudo_image(rgb, pts, T, Kp)
+    zs = full[0, 5][full[0, 5] > 0]
+    assert zs.min() >= 0.1 and zs.max() < 80.0 and (full[0, 6][full[0, 5] > 0] <= 1.0).all()  # intensity, not ring
+    # nothing leaks onto the border from points outside the image
+    outside = ~project_lidar(pts, T, Kp, image_size=(H, W))["valid"][0] & (pts[0, :, 2] > 0.1)
+    assert outside.sum() > 50
+    only_out = build_pseudo_image(rgb, pts[:, outside], T, Kp)
+    assert (only_out[0, 3:] == 0).all()
+
+
+def test_pseudo_image_zeroes_pixels_without_points():
+    """The LiDAR channels of empty pixels are exactly 0 even when the output's memory held other values."""
+    Kp = torch.tensor([[[4.0, 0, 3.5], [0, 4.0, 2.5], [0, 0, 1]]])
+    pts = torch.tensor([[[0.5, 0.3, 5.0, 0.25]]])  # x, y, z and intensity all non-zero
+    for _ in range(5):  # freed blocks of the same size are handed out again by the allocator
+        junk = torch.full((1, 7, 6, 8), 3.0)
+        del junk
+        out = build_pseudo_image(torch.zeros(1, 3, 6, 8), pts, torch.eye(4)[None], Kp)
+        assert int((out[0, 3:] != 0).sum()) == 4  # only the one hit pixel, in all four LiDAR channels
+
+
+def test_zbuffer_orders_by_depth_across_exponents_and_below_one_metre():
+    """The packed (depth bits, index) key must order depths of any size: 0.3 vs 0.6 m, 1.5 vs 3 m, 40 vs 70 m."""
+    for near, far in ((0.3, 0.6), (1.5, 3.0), (40.0, 70.0), (0.9, 1.1)):
+        uv = torch.tensor([[[1.0, 1.0], [1.1, 0.9]]])
+        for order in ((far, near), (near, far)):
+            img, _ = zbuffer_splat(uv, torch.tensor([order]), torch.tensor([[[order[0]], [order[1]]]]),
+                                   torch.ones(1, 2, dtype=torch.bool), (3, 3))
+            assert img[0, 0, 1, 1] == near, (near, far, order)
+
+
+def test_zbuffer_splat_batch_and_channels():
+    """B = 2 images of 3 channels from N = 5 points each: the output is (B, C, H, W), each batch its own."""
+    uv = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [2.0, 1.0], [0.0, 1.0], [3.0, 1.0]]] * 2)
+    depth = torch.ones(2, 5)
+    values = torch.arange(30.0).view(2, 5, 3)
+    valid = torch.tensor([[True, True, True, True, True], [True, False, False, False, False]])
+    img, hit = zbuffer_splat(uv, depth, values, valid, (2, 4))
+    assert img.shape == (2, 3, 2, 4) and hit.shape == (2, 2, 4)
+    assert img[0, :, 1, 3].tolist() == [12.0, 13.0, 14.0] and img[1, :, 0, 0].tolist() == [15.0, 16.0, 17.0]
+    assert int(hit[0].sum()) == 5 and int(hit[1].sum()) == 1
+
+
+def test_resize_intrinsics_scales_skew_and_batches():
+    Ks = torch.tensor([[[100.0, 2.0, 49.5], [0, 80.0, 24.5], [0, 0, 1]]]).expand(3, 3, 3)
+    out = resize_intrinsics(Ks, (50, 100), (25, 200))
+    assert out.shape == (3, 3, 3)
+    torch.testing.assert_close(out[1], torch.tensor([[200.0, 4.0, 99.5], [0, 40.0, 12.0], [0, 0, 1]]))
+
+
+def test_resize_image_convention_and_antialiasing():
+    """resize_image follows resize_intrinsics' pixel-centre convention (a blob at pixel c lands at
+    (c + 0.5) s - 0.5) and antialiases (a 1-pixel checkerboard shrunk 4x is flat grey, not aliased)."""
+    H, W = 64, 96
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    cu, cv = 37.0, 21.0
+    blob = torch.exp(-((u - cu) ** 2 + (v - cv) ** 2) / (2 * 4.0 ** 2))[None, None].expand(1, 3, H, W)
+    small = resize_image(blob, (16, 24))[0, 0]
+    vs, us = torch.meshgrid(torch.arange(16.0, dtype=torch.float64), torch.arange(24.0, dtype=torch.float64), indexing="ij")
+    w = small / small.sum()
+    assert float((w * us).sum()) == pytest.approx((cu + 0.5) / 4 - 0.5, abs=0.02)
+    assert float((w * vs).sum()) == pytest.approx((cv + 0.5) / 4 - 0.5, abs=0.02)
+    checker = (((u + v) % 2)[None, None].expand(1, 3, H, W)).float()
+    grey = resize_image(checker, (16, 24))
+    assert grey.shape == (1, 3, 16, 24) and float((grey - 0.5).abs().max()) < 0.05
+    same = torch.rand(1, 3, 8, 8)
+    assert resize_image(same, (8, 8)) is same
