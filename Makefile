@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 # TORCH_SPEC for another platform, e.g. `make test TORCH_SPEC="torch torchvision"`.
 TORCH_SPEC ?= torch==2.14.1 torchvision==0.29.1
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test mutation bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,11 @@ demo: $(VENV)/.installed
 
 test: $(VENV)/.installed
 	$(PY) -m pytest
+
+# mutation testing of geometry/, losses/, metrics and aggregate (time-boxed; writes benchmarks/results/mutation.*)
+mutation: $(VENV)/.installed
+	$(VENV)/bin/pip install -q -e '.[mutation]'
+	$(PY) benchmarks/mutation_test.py --max-minutes 20
 
 clean:
 	rm -rf $(VENV) demo_out
