@@ -237,8 +237,8 @@ def assemble(total_s: float | None) -> tuple[str, str]:
             for set_name, rows in d["results"].items():
                 n, draws = rows["initial"]["n"], d["draws"]
                 lines += [f"**{set_name}**", ""] + table(rows) + [
-                    "", f"n = {n}: {draws} perturbation draws of each of {n // draws} (frame, camera) pair(s) of one "
-                        f"frame{'' if n // draws == 1 else f' ({n // draws} cameras)'}; not {n} independent frames.", ""]
+                    "", f"n = {n} = {draws} perturbation draws x {n // draws} (frame, camera) pair(s) of one frame"
+                        f"{'' if n // draws == 1 else f' ({n // draws} cameras)'}; not {n} independent frames.", ""]
                 i, c = rows["initial"], rows["learned"]
                 readme.append(f"* {set_name}, {lab.split(' (')[0]}: {i['t_mean_cm']:.2f} cm / {i['r_mean_deg']:.3f} deg "
                               f"-> {c['t_mean_cm']:.2f} cm / {c['r_mean_deg']:.3f} deg ({c['n']} perturbation draws of "
