@@ -69,13 +69,13 @@ def prepare(work: Path, targets, tests) -> None:
     (work / "pyproject.toml").write_text(mutmut_config(targets, selection))
 
 
-def run_mutmut(work: Path, max_minutes: float, children: int) -> tuple[float, bool]:
+def run_mutmut(work: Path, max_minutes: float, children: int, names=()) -> tuple[float, bool]:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
            "PYTHONPATH": ""}  # mutmut puts its mutants/ copy first on the path; never the repository's tree
     mutmut = shutil.which("mutmut", path=str(Path(sys.executable).parent)) or "mutmut"
     t0 = time.monotonic()
     log = open(work / "mutmut.log", "w")
-    proc = subprocess.Popen([mutmut, "run", "--max-children", str(children)], cwd=work, env=env, stdout=log,
+    proc = subprocess.Popen([mutmut, "run", "--max-children", str(children), *names], cwd=work, env=env, stdout=log,
                             stderr=subprocess.STDOUT, start_new_session=True)
     try:
         proc.wait(timeout=max_minutes * 60)
@@ -175,6 +175,9 @@ def main() -> int:
     ap.add_argument("--work", default=str(Path.home() / ".cache" / "robustcalib" / "mutation"),
                     help="working copy (default ~/.cache/robustcalib/mutation)")
     ap.add_argument("--collect-only", action="store_true", help="rewrite the results from an earlier run's work folder")
+    ap.add_argument("--recheck", action="store_true",
+                    help="in an earlier run's work folder, copy the current tests in and rerun only its surviving "
+                         "mutants (same mutants as that run, new tests: what the new tests killed)")
     args = ap.parse_args()
     try:
         import mutmut  # noqa: F401
@@ -184,7 +187,15 @@ def main() -> int:
     targets = QUICK_TARGETS if args.quick else TARGETS
     work = Path(args.work)
     seconds, finished = 0.0, False
-    if not args.collect_only:
+    if args.recheck:
+        before = collect(work)
+        names = sorted(n for n, v in before.items() if v in ("survived", "no tests"))
+        for t in FAST_TESTS + TEST_HELPERS:  # mutmut runs the tests from its mutants/ copy
+            for dst in (work / t, work / "mutants" / t):
+                if (REPO / t).is_file():
+                    shutil.copy2(REPO / t, dst)
+        seconds, finished = run_mutmut(work, args.max_minutes, args.children, names)
+    elif not args.collect_only:
         prepare(work, targets, FAST_TESTS)
         seconds, finished = run_mutmut(work, args.max_minutes, args.children)
     status = collect(work)
@@ -193,7 +204,8 @@ def main() -> int:
         return 2
     # mutants that were generated but not reached before the time limit have no exit code yet
     status = {k: ("not checked" if v in ("not checked", "None") else v) for k, v in status.items()}
-    label = ("quick" if args.quick else "full") + (", collected from an earlier run" if args.collect_only else "")
+    label = ("quick" if args.quick else "full") + (", collected from an earlier run" if args.collect_only else "") + (
+        ", its survivors rechecked with the current tests" if args.recheck else "")
     write_results(status, work, targets, seconds, finished, label)
     return 0
 

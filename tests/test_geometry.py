@@ -100,7 +100,16 @@ def test_gradients_flow():
 def test_check_rigid():
     assert tf.check_rigid(tf.pose_to_matrix_np([1, 2, 3, 0.1, 0.2, 0.3])).shape == (4, 4)
     assert tf.check_rigid(np.eye(4)[:3]).shape == (4, 4)
-    for bad, msg in ((np.diag([1.0, 1, -1, 1]), "reflection"), (np.diag([2.0, 1, 1, 1]), "not orthonormal"),
-                     (np.full((4, 4), np.nan), "NaN"), (np.eye(3), "4x4")):
-        with pytest.raises(RobustCalibError, match=msg):
+    last = np.eye(4)
+    last[3, 0] = 0.01
+    near = tf.pose_to_matrix_np([0, 0, 0, 0.1, 0, 0])
+    near[:3, :3] *= 1.002  # 2e-3 off orthonormal: beyond the default tolerance of 1e-3
+    for bad, msg in ((np.diag([1.0, 1, -1, 1]), r"rotation part is a reflection \(det R = -1\)"),
+                     (np.diag([2.0, 1, 1, 1]), "rotation part is not orthonormal"),
+                     (np.full((4, 4), np.nan), "contains NaN or Inf"), (np.eye(3), r"must be a 4x4 matrix, got shape \(3, 3\)"),
+                     ([["a"] * 4] * 4, "is not a numeric 4x4 matrix"), (last, r"last row must be \[0, 0, 0, 1\], got \[0.01"),
+                     (near, r"rotation part is not orthonormal \(max \|R\^T R - I\| = 0.004\)")):
+        with pytest.raises(RobustCalibError, match=f"^x: {msg}"):  # the object named first, then the problem
             tf.check_rigid(bad, "x")
+    with pytest.raises(RobustCalibError, match="^extrinsic: "):
+        tf.check_rigid(np.eye(3))

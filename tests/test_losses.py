@@ -240,3 +240,4 @@ def test_build_criterion_reads_the_config():
     assert crit.intensity_threshold == 0.25 and crit.detach is False and crit.pyramid_levels == 3
     assert crit.max_depth == 40.0 and crit.min_depth == 0.1 and crit.outside == "border"
     assert crit.pose_scale == (0.2,) * 3 + (math.radians(2.0),) * 3
+    assert build_criterion(load_config(None, [])).detach is True  # the default

@@ -97,3 +97,25 @@ def test_compound_small_decalibration_table():
     assert s["r_roll_deg"] == pytest.approx(0.5, abs=1e-9)
     assert s["r_pitch_deg"] == pytest.approx(0.65, abs=1e-9)
     assert s["r_yaw_deg"] == pytest.approx(0.6, abs=1e-9)
+
+
+def test_summary_keys_per_axis_and_threshold_edges():
+    """Distinct per-axis values (so no axis can stand in for another), the norm and geodesic summaries, and the
+    success thresholds as strict inequalities (exactly 1 cm or 0.1 deg is not a success)."""
+    errors = {"t_cm": np.array([[1.0, 2.0, 4.0], [3.0, 6.0, 8.0]]), "r_deg": np.array([[0.1, 0.05, 0.0], [0.3, 0.15, 0.6]]),
+              "t_norm_cm": np.array([1.0, 3.0]), "geodesic_deg": np.array([0.2, 0.4])}
+    s = summarize_errors(errors)
+    assert (s["t_x_cm"], s["t_y_cm"], s["t_z_cm"]) == (2.0, 4.0, 6.0)
+    assert (s["r_roll_deg"], s["r_pitch_deg"], s["r_yaw_deg"]) == pytest.approx((0.2, 0.1, 0.3))
+    assert s["t_norm_mean_cm"] == 2.0 and s["t_norm_median_cm"] == 2.0
+    assert s["geodesic_mean_deg"] == pytest.approx(0.3) and s["geodesic_median_deg"] == pytest.approx(0.3)
+    edge = summarize_errors({"t_cm": np.array([[1.0, 0, 0], [0.5, 0, 0]]), "r_deg": np.array([[0.0, 0, 0], [0.1, 0, 0]]),
+                             "t_norm_cm": np.ones(2), "geodesic_deg": np.ones(2)})
+    assert edge["success_1cm_0.1deg"] == 0.0 and edge["success_2cm_0.2deg"] == 1.0
+
+
+def test_format_table_marks_missing_values():
+    from robustcalib.evaluation.metrics import format_table
+
+    row = format_table({"x": {"t_mean_cm": 1.0}}).splitlines()[-1]
+    assert row == "| x | 1.000 | - | - | - | - | - | - | - |"

@@ -44,11 +44,11 @@ def test_csv_bit_identical_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("text,msg", [
-    ("id,tx,ty\n0,1,2\n", "header"),
+    ("id,tx,ty\n0,1,2\n", "header must be id,tx,ty,tz,rx,ry,rz"),
     ("id,tx,ty,tz,rx,ry,rz\n0,1,2,3\n", "line 2: expected 7 columns"),
     ("id,tx,ty,tz,rx,ry,rz\n0,1,2,3,4,5,abc\n", "line 2: non-numeric"),
     ("id,tx,ty,tz,rx,ry,rz\n0,1,2,3,4,5,nan\n", "NaN"),
-    ("id,tx,ty,tz,rx,ry,rz\n", "no perturbations"),
+    ("id,tx,ty,tz,rx,ry,rz\n", "no perturbations in file$"),
 ])
 def test_malformed_csv(tmp_path, text, msg):
     (tmp_path / "bad.csv").write_text(text)

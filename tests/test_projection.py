@@ -99,10 +99,10 @@ def test_normalize_rgb_both_paths():
     ref = (rgb - mean.view(1, 3, 1, 1)) / std.view(1, 3, 1, 1)
     out = normalize_rgb(rgb)
     assert out.dtype == torch.float64 and out.shape == rgb.shape
-    torch.testing.assert_close(out, ref)
+    assert torch.equal(out, ref)  # bit-exact: the constants are used in the image's own precision
     buf = torch.empty_like(rgb)
     assert normalize_rgb(rgb, out=buf) is buf
-    torch.testing.assert_close(buf, ref)
+    torch.testing.assert_close(buf, ref, rtol=0, atol=1e-15)
 
 
 def _reference_pseudo(rgb, pts, T, Kp, dist=None, mask=None, max_depth=80.0, min_depth=0.1):
@@ -128,10 +128,11 @@ def test_pseudo_image_filters_mask_distortion_range_and_extra_columns():
     pts[0, :5, :2] = 0.0
     mask = torch.rand(1, n, generator=g) > 0.3
     dist = torch.tensor([[-0.3, 0.1, 0.001, -0.002, 0.0]])
-    rgb = torch.rand(1, 3, H, W, generator=g)
+    rgb = torch.rand(1, 3, H, W, generator=g, dtype=torch.float64)  # the output follows the image's dtype
     T = torch.eye(4)[None]
     for kwargs in ({}, {"distortion": dist}, {"point_mask": mask}, {"distortion": dist, "point_mask": mask}):
         out = build_pseudo_image(rgb, pts, T, Kp, **kwargs)
+        assert out.dtype == rgb.dtype
         ref = _reference_pseudo(rgb, pts, T, Kp, kwargs.get("distortion"), kwargs.get("point_mask"))
         torch.testing.assert_close(out, ref)
     out = build_pseudo_image(rgb, pts, T, Kp, point_mask=mask)
@@ -201,8 +202,9 @@ def test_resize_image_convention_and_antialiasing():
     w = small / small.sum()
     assert float((w * us).sum()) == pytest.approx((cu + 0.5) / 4 - 0.5, abs=0.02)
     assert float((w * vs).sum()) == pytest.approx((cv + 0.5) / 4 - 0.5, abs=0.02)
-    checker = (((u + v) % 2)[None, None].expand(1, 3, H, W)).float()
-    grey = resize_image(checker, (16, 24))
-    assert grey.shape == (1, 3, 16, 24) and float((grey - 0.5).abs().max()) < 0.05
+    # 63x96 -> 21x32 (3x): without antialiasing the bilinear taps fall on pixel centres and read pure 0 or 1
+    checker = (((u + v) % 2)[None, None, :63].expand(1, 3, 63, W)).float()
+    grey = resize_image(checker, (21, 32))
+    assert grey.shape == (1, 3, 21, 32) and float((grey - 0.5).abs().max()) < 0.05
     same = torch.rand(1, 3, 8, 8)
     assert resize_image(same, (8, 8)) is same
