@@ -35,7 +35,8 @@ TARGETS = ["robustcalib/geometry/*", "robustcalib/losses/*", "robustcalib/evalua
 QUICK_TARGETS = ["robustcalib/geometry/transforms.py", "robustcalib/evaluation/metrics.py"]
 #: the fast tests of those modules (seconds each); mutmut picks, per mutant, those that call the function
 FAST_TESTS = ["tests/test_geometry.py", "tests/test_projection.py", "tests/test_perturbation.py",
-              "tests/test_losses.py", "tests/test_metrics.py", "tests/test_aggregate.py", "tests/test_shapes.py"]
+              "tests/test_losses.py", "tests/test_metrics.py", "tests/test_aggregate.py", "tests/test_shapes.py",
+              "tests/test_constants.py"]
 TEST_HELPERS = ["tests/conftest.py", "tests/toy_frames.py"]
 STATUSES = ("killed", "survived", "timeout", "no tests", "not checked", "suspicious", "skipped", "segfault")
 
@@ -170,10 +171,12 @@ def write_results(status: dict, work: Path, targets, seconds: float, finished: b
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="geometry/transforms.py and evaluation/metrics.py only")
+    ap.add_argument("--targets", nargs="+", help="mutate only these (globs relative to the repository; default: all)")
     ap.add_argument("--max-minutes", type=float, default=20.0, help="stop mutmut after this long (default 20)")
     ap.add_argument("--children", type=int, default=2, help="parallel mutant runs (default 2)")
-    ap.add_argument("--work", default=str(Path.home() / ".cache" / "robustcalib" / "mutation"),
-                    help="working copy (default ~/.cache/robustcalib/mutation)")
+    ap.add_argument("--work", nargs="+", default=[str(Path.home() / ".cache" / "robustcalib" / "mutation")],
+                    help="working copy (default ~/.cache/robustcalib/mutation); with --collect-only several, merged "
+                         "(a mutant checked in any of them counts as checked)")
     ap.add_argument("--collect-only", action="store_true", help="rewrite the results from an earlier run's work folder")
     ap.add_argument("--recheck", action="store_true",
                     help="in an earlier run's work folder, copy the current tests in and rerun only its surviving "
@@ -184,8 +187,8 @@ def main() -> int:
     except ImportError:
         print("mutation_test.py: mutmut is not installed (pip install '.[mutation]')", file=sys.stderr)
         return 2
-    targets = QUICK_TARGETS if args.quick else TARGETS
-    work = Path(args.work)
+    targets = args.targets or (QUICK_TARGETS if args.quick else TARGETS)
+    work = Path(args.work[0])
     seconds, finished = 0.0, False
     if args.recheck:
         before = collect(work)
@@ -198,7 +201,11 @@ def main() -> int:
     elif not args.collect_only:
         prepare(work, targets, FAST_TESTS)
         seconds, finished = run_mutmut(work, args.max_minutes, args.children)
-    status = collect(work)
+    status = {}
+    for w in map(Path, args.work if args.collect_only else [work]):
+        for name, st in collect(w).items():
+            if status.get(name) in (None, "not checked", "None"):
+                status[name] = st
     if not status:
         print(f"mutation_test.py: {work / 'mutmut.log'}: mutmut produced no results (see that log)", file=sys.stderr)
         return 2

@@ -54,3 +54,33 @@ def test_one_estimate_is_returned_with_zero_spread():
     assert agg["spread_translation_cm"] == 0.0 and agg["spread_rotation_deg"] == 0.0 and agg["n"] == 1
     with pytest.raises(ValueError, match="at least one"):
         aggregate_transforms(np.zeros((0, 4, 4)))
+
+
+def test_two_estimates_have_a_spread():
+    T = pose_to_matrix_np([[0.0, 0, 0, 0, 0, 0], [0.02, 0, 0, 0, 0, np.radians(0.2)]])
+    agg = aggregate_transforms(T)
+    assert agg["spread_translation_cm"] == pytest.approx(1.0, abs=1e-6)  # the median of 1 cm and 1 cm
+    assert agg["spread_rotation_deg"] == pytest.approx(0.1, abs=1e-6)
+
+
+def test_weiszfeld_iterates_to_the_fermat_point():
+    """Non-collinear estimates: the geometric / geodesic median is not any input nor the coordinate-wise start,
+    so the iteration has to run; checked against a generic minimiser of the summed distances."""
+    from scipy.optimize import minimize
+
+    from robustcalib.evaluation.aggregate import geometric_median, rotation_median
+
+    pts = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [1.0, 3.0, 0.0], [2.0, 1.0, 2.0]])
+    ref = minimize(lambda x: np.linalg.norm(pts - x, axis=1).sum(), pts.mean(0), method="Nelder-Mead",
+                   options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 20000}).x
+    np.testing.assert_allclose(geometric_median(pts), ref, atol=1e-5)
+    assert np.linalg.norm(geometric_median(pts) - np.median(pts, axis=0)) > 0.1
+    rv = np.radians([[0.0, 0, 0], [2.0, 0, 0], [0.5, 1.5, 0], [0.4, 0.3, 1.2]])
+    Rs = Rotation.from_rotvec(rv)
+
+    def cost(v):
+        return (Rotation.from_rotvec(v).inv() * Rs).magnitude().sum()
+
+    ref_r = minimize(cost, rv.mean(0), method="Nelder-Mead", options={"xatol": 1e-12, "fatol": 1e-14, "maxiter": 20000}).x
+    got = Rotation.from_matrix(rotation_median(Rs.as_matrix()))
+    assert np.degrees((got.inv() * Rotation.from_rotvec(ref_r)).magnitude()) < 1e-3

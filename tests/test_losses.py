@@ -241,3 +241,108 @@ def test_build_criterion_reads_the_config():
     assert crit.max_depth == 40.0 and crit.min_depth == 0.1 and crit.outside == "border"
     assert crit.pose_scale == (0.2,) * 3 + (math.radians(2.0),) * 3
     assert build_criterion(load_config(None, [])).detach is True  # the default
+
+
+def _outputs(logits, depth, T):
+    return {"T_pred": T, "intensity_logits": logits, "depth": depth}
+
+
+def test_all_loss_keys_exist_and_disabled_terms_are_zero():
+    batch, logits, depth = scene(n=100)
+    T = pose_to_matrix(DELTA) @ T_GT
+    crit = ConsistencyCriterion({"intensity": 1.0})
+    assert crit.weight_dict == {"intensity": 1.0, "depth": 0.0, "pose": 0.0}
+    assert (crit.max_depth, crit.min_depth, crit.pyramid_levels, crit.outside) == (80.0, 0.1, 1, "drop")
+    out = crit({"T_pred": T, "intensity_logits": logits}, batch)
+    for k in ("depth", "pose", "depth_pred", "depth_gt"):
+        assert out[f"loss_{k}"] == 0, k
+    assert torch.allclose(out["loss_intensity"], out["loss_intensity_pred"] + out["loss_intensity_gt"])
+    assert torch.allclose(out["loss"], out["loss_intensity"])
+    both = ConsistencyCriterion({"intensity": 0.5, "depth": 2.0}, intensity_threshold=0.5)(_outputs(logits, depth, T), batch)
+    assert torch.allclose(both["loss_depth"], both["loss_depth_pred"] + both["loss_depth_gt"])
+    assert torch.allclose(both["loss"], 0.5 * both["loss_intensity"] + 2.0 * both["loss_depth"])
+    with pytest.raises(KeyError, match="intensity_logits"):
+        ConsistencyCriterion({"intensity": 0.0, "depth": 1.0})({"T_pred": T}, batch)
+
+
+def test_padding_out_of_range_and_distortion_are_honoured():
+    """point_mask (padding), the depth range and the camera's distortion reach both projections of the loss."""
+    batch, logits, depth = scene(n=100)
+    T = pose_to_matrix(DELTA) @ T_GT
+    crit = ConsistencyCriterion({"intensity": 1.0, "depth": 1.0}, intensity_threshold=0.5, max_depth=5.6)
+    ref = crit(_outputs(logits, depth, T), batch)
+    # padding: masked points may hold anything
+    padded = {**batch, "points": batch["points"].clone(), "point_mask": batch["point_mask"].clone()}
+    padded["point_mask"][0, :30] = False
+    base = crit(_outputs(logits, depth, T), padded)
+    padded["points"][0, :30, 3] = 0.85 - padded["points"][0, :30, 3]
+    for k in ("loss_intensity_pred", "loss_intensity_gt", "loss_depth_pred", "loss_depth_gt", "n_points_pred"):
+        assert torch.allclose(base[k], crit(_outputs(logits, depth, T), padded)[k]), k
+    assert base["n_points_pred"] < ref["n_points_pred"]
+    # depth range: points beyond max_depth (5.6 m here; the scene spans 4-8 m) are left out
+    far = batch["points"][0, :, 0] > 5.6 + 0.05  # LiDAR x forward ~ camera depth (small lever arm)
+    assert 10 < int(far.sum()) < 90
+    flipped = {**batch, "points": batch["points"].clone()}
+    flipped["points"][0, far, 3] = 0.85 - flipped["points"][0, far, 3]
+    assert torch.allclose(ref["loss_intensity_gt"], crit(_outputs(logits, depth, T), flipped)["loss_intensity_gt"])
+    wide = ConsistencyCriterion({"intensity": 1.0, "depth": 1.0}, intensity_threshold=0.5)
+    assert wide(_outputs(logits, depth, T), batch)["n_points_pred"] > ref["n_points_pred"]
+    # distortion moves the projections, hence the samples
+    distorted = {**batch, "distortion": torch.tensor([[-0.2, 0.05, 0.0, 0.0, 0.0]], dtype=torch.float64)}
+    assert not torch.allclose(ref["loss_depth_gt"], crit(_outputs(logits, depth, T), distorted)["loss_depth_gt"])
+
+
+def test_label_threshold_is_strict_and_single_point_means():
+    """intensity == threshold is the low class; with one visible point the mean is that point's loss."""
+    batch, logits, depth = scene(n=1, seed=3)
+    batch = {**batch, "points": batch["points"].clone()}
+    batch["points"][0, 0, 3] = 0.5
+    out = ConsistencyCriterion({"intensity": 1.0}, intensity_threshold=0.5)({"T_pred": T_GT, "intensity_logits": logits}, batch)
+    from robustcalib.geometry.projection import sample_at_pixels
+
+    uv = project_lidar(batch["points"], T_GT, K, image_size=(H, W))["uv"]
+    ce = torch.nn.functional.cross_entropy(sample_at_pixels(logits, uv)[0], torch.tensor([0]))
+    assert torch.allclose(out["loss_intensity_gt"], ce) and torch.allclose(out["loss_intensity_pred"], ce)
+
+
+def test_n_points_pred_is_per_sample_and_half_precision_is_promoted():
+    batch, logits, depth = scene(n=80)
+    two = {k: (torch.cat([v, v]) if torch.is_tensor(v) else v) for k, v in batch.items()}
+    two["point_mask"] = two["point_mask"].clone()
+    two["point_mask"][1, :40] = False
+    crit = ConsistencyCriterion({"depth": 1.0})
+    out = crit({"T_pred": torch.cat([T_GT, T_GT]), "depth": torch.cat([depth, depth])}, two)
+    assert out["n_points_pred"] == (80 + 40) / 2
+    # AMP outputs (float16) are promoted before the geometry: the loss matches the full-precision one
+    T = pose_to_matrix(DELTA) @ T_GT
+    full = crit({"T_pred": T, "depth": depth.float()}, batch)["loss"]
+    half = crit({"T_pred": T.half(), "depth": depth.half()}, batch)["loss"]
+    assert torch.isfinite(half) and abs(float(half) - float(full)) < 2e-3 * float(full)
+
+
+def test_pred_branch_factor_and_pyramid_average():
+    """The T_pred term is scaled by pred_branch_factor and averaged (not summed) over pyramid levels: on a
+    linear depth ramp every level samples the same value (away from the border), so 1 and 3 levels give the
+    same loss."""
+    g = torch.Generator().manual_seed(0)
+    h, w = 31, 45
+    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    ramp = (4.0 + 0.05 * u + 0.02 * v)[None, None]
+    Kr = torch.tensor([[[40.0, 0, 22.0], [0, 40.0, 15.0], [0, 0, 1]]], dtype=torch.float64)
+    n = 200
+    # interior points: near the border the pooled levels blend in the zero padding (not a linear map there)
+    uu = 8 + torch.rand(n, generator=g, dtype=torch.float64) * (w - 24)
+    vv = 8 + torch.rand(n, generator=g, dtype=torch.float64) * (h - 20)
+    z = 4.0 + 0.05 * uu + 0.02 * vv
+    cam = torch.stack([(uu - 22.0) / 40.0 * z, (vv - 15.0) / 40.0 * z, z], -1)
+    pts = torch.cat([cam, torch.full((n, 1), 0.3, dtype=torch.float64)], -1)[None]
+    batch = {"points": pts, "point_mask": torch.ones(1, n, dtype=torch.bool), "K": Kr,
+             "distortion": torch.zeros(1, 5, dtype=torch.float64), "T_gt": torch.eye(4, dtype=torch.float64)[None]}
+    T = pose_to_matrix(torch.tensor([[0.02, -0.01, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64))
+    one = ConsistencyCriterion({"depth": 1.0}, pyramid_levels=1)({"T_pred": T, "depth": ramp}, batch)
+    three = ConsistencyCriterion({"depth": 1.0}, pyramid_levels=3)({"T_pred": T, "depth": ramp}, batch)
+    assert one["loss_depth_pred"] > 0.001
+    assert torch.allclose(one["loss_depth_pred"], three["loss_depth_pred"], rtol=0.02), (one, three)
+    off = ConsistencyCriterion({"depth": 1.0}, pyramid_levels=3)
+    off.pred_branch_factor = 0.0
+    assert off({"T_pred": T, "depth": ramp}, batch)["loss_depth_pred"] == 0
