@@ -292,7 +292,7 @@ def mutation_section() -> list:
     survivors = re.findall(r"^## (\S+): (survived|no tests)$", (MUTATION / "mutation.txt").read_text(), flags=re.M)
     per_function: dict = {}
     for name, _ in survivors:
-        fn = re.sub(r"__mutmut_\d+$", "", name).replace(".x_", ".").replace(".x\u01c1", ".")
+        fn = re.sub(r"__mutmut_\d+$", "", name).replace(".x_", ".").replace(".x\u01c1", ".").replace("\u01c1", ".")
         per_function[fn] = per_function.get(fn, 0) + 1
     top = sorted(per_function.items(), key=lambda kv: -kv[1])
     out = ["", "## 6. Mutation testing of the geometric core", "",

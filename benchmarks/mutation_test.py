@@ -143,8 +143,9 @@ def write_results(status: dict, work: Path, targets, seconds: float, finished: b
     total = Counter()
     for c in per_file.values():
         total.update(c)
-    head = (f"mutmut over {', '.join(targets)}; fast tests {', '.join(FAST_TESTS)}; "
-            f"{seconds / 60:.1f} min, {'finished' if finished else 'stopped at the time limit'} ({label})")
+    run = (f"{seconds / 60:.1f} min, {'finished' if finished else 'stopped at the time limit'}" if seconds else
+           "time-boxed runs and rechecks")
+    head = f"mutmut over {', '.join(targets)}; fast tests {', '.join(FAST_TESTS)}; {run} ({label})"
     cols = [s for s in STATUSES if total.get(s)]
     md = [f"<!-- benchmarks/mutation_test.py: {head} -->", "",
           "| file | mutants | " + " | ".join(cols) + " | killed share of checked |",
@@ -211,7 +212,8 @@ def main() -> int:
         return 2
     # mutants that were generated but not reached before the time limit have no exit code yet
     status = {k: ("not checked" if v in ("not checked", "None") else v) for k, v in status.items()}
-    label = ("quick" if args.quick else "full") + (", collected from an earlier run" if args.collect_only else "") + (
+    label = ("quick" if args.quick else "full") + (
+        f", merged from {len(args.work)} earlier work folder(s)" if args.collect_only else "") + (
         ", its survivors rechecked with the current tests" if args.recheck else "")
     write_results(status, work, targets, seconds, finished, label)
     return 0
