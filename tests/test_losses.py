@@ -258,8 +258,11 @@ def test_all_loss_keys_exist_and_disabled_terms_are_zero():
         assert out[f"loss_{k}"] == 0, k
     assert torch.allclose(out["loss_intensity"], out["loss_intensity_pred"] + out["loss_intensity_gt"])
     assert torch.allclose(out["loss"], out["loss_intensity"])
-    both = ConsistencyCriterion({"intensity": 0.5, "depth": 2.0}, intensity_threshold=0.5)(_outputs(logits, depth, T), batch)
+    # a biased depth map: both parts of the depth term are non-zero
+    both = ConsistencyCriterion({"intensity": 0.5, "depth": 2.0}, intensity_threshold=0.5)(_outputs(logits, depth + 0.3, T), batch)
+    assert both["loss_depth_gt"] > 0.2 and both["loss_depth_pred"] > 0.2 and both["loss_intensity_gt"] > 0
     assert torch.allclose(both["loss_depth"], both["loss_depth_pred"] + both["loss_depth_gt"])
+    assert torch.allclose(both["loss_intensity"], both["loss_intensity_pred"] + both["loss_intensity_gt"])
     assert torch.allclose(both["loss"], 0.5 * both["loss_intensity"] + 2.0 * both["loss_depth"])
     with pytest.raises(KeyError, match="intensity_logits"):
         ConsistencyCriterion({"intensity": 0.0, "depth": 1.0})({"T_pred": T}, batch)
@@ -287,6 +290,8 @@ def test_padding_out_of_range_and_distortion_are_honoured():
     assert torch.allclose(ref["loss_intensity_gt"], crit(_outputs(logits, depth, T), flipped)["loss_intensity_gt"])
     wide = ConsistencyCriterion({"intensity": 1.0, "depth": 1.0}, intensity_threshold=0.5)
     assert wide(_outputs(logits, depth, T), batch)["n_points_pred"] > ref["n_points_pred"]
+    near_cut = ConsistencyCriterion({"intensity": 1.0, "depth": 1.0}, intensity_threshold=0.5, min_depth=5.6)
+    assert near_cut(_outputs(logits, depth, T), batch)["n_points_pred"] < wide(_outputs(logits, depth, T), batch)["n_points_pred"]
     # distortion moves the projections, hence the samples
     distorted = {**batch, "distortion": torch.tensor([[-0.2, 0.05, 0.0, 0.0, 0.0]], dtype=torch.float64)}
     assert not torch.allclose(ref["loss_depth_gt"], crit(_outputs(logits, depth, T), distorted)["loss_depth_gt"])
@@ -339,10 +344,13 @@ def test_pred_branch_factor_and_pyramid_average():
     batch = {"points": pts, "point_mask": torch.ones(1, n, dtype=torch.bool), "K": Kr,
              "distortion": torch.zeros(1, 5, dtype=torch.float64), "T_gt": torch.eye(4, dtype=torch.float64)[None]}
     T = pose_to_matrix(torch.tensor([[0.02, -0.01, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64))
-    one = ConsistencyCriterion({"depth": 1.0}, pyramid_levels=1)({"T_pred": T, "depth": ramp}, batch)
-    three = ConsistencyCriterion({"depth": 1.0}, pyramid_levels=3)({"T_pred": T, "depth": ramp}, batch)
+    logits = torch.tensor([0.4, -0.3], dtype=torch.float64).view(1, 2, 1, 1).expand(1, 2, h, w)  # flat: same at every level
+    out = {"T_pred": T, "depth": ramp, "intensity_logits": logits}
+    one = ConsistencyCriterion({"depth": 1.0, "intensity": 1.0}, pyramid_levels=1)(out, batch)
+    three = ConsistencyCriterion({"depth": 1.0, "intensity": 1.0}, pyramid_levels=3)(out, batch)
     assert one["loss_depth_pred"] > 0.001
     assert torch.allclose(one["loss_depth_pred"], three["loss_depth_pred"], rtol=0.02), (one, three)
+    assert torch.allclose(one["loss_intensity_pred"], three["loss_intensity_pred"], rtol=1e-6)
     off = ConsistencyCriterion({"depth": 1.0}, pyramid_levels=3)
     off.pred_branch_factor = 0.0
     assert off({"T_pred": T, "depth": ramp}, batch)["loss_depth_pred"] == 0
