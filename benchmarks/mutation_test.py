@@ -136,7 +136,7 @@ def diffs(work: Path, names: list) -> dict:
         return {}
 
 
-def write_results(status: dict, work: Path, targets, seconds: float, finished: bool, label: str) -> None:
+def write_results(status: dict, origin: dict, targets, seconds: float, finished: bool, label: str) -> None:
     per_file: dict[str, Counter] = {}
     for name, st in status.items():
         per_file.setdefault(module_of(name), Counter())[st] += 1
@@ -161,7 +161,9 @@ def write_results(status: dict, work: Path, targets, seconds: float, finished: b
     survivors = sorted(n for n, s in status.items() if s in ("survived", "no tests"))
     txt = [f"# {head}", f"# {sum(total.values())} mutants: " + ", ".join(f"{k} {v}" for k, v in total.most_common()),
            f"# surviving (or untested) mutants: {len(survivors)}", ""]
-    diff = diffs(work, survivors)
+    diff = {}
+    for w in set(origin[n] for n in survivors):  # each mutant's diff from the work folder that checked it
+        diff.update(diffs(w, [n for n in survivors if origin[n] == w]))
     for name in survivors:
         txt += [f"## {name}: {status[name]}", diff.get(name, "(no diff)").strip(), ""]
     (RESULTS / "mutation.txt").write_text("\n".join(txt) + "\n")
@@ -202,11 +204,11 @@ def main() -> int:
     elif not args.collect_only:
         prepare(work, targets, FAST_TESTS)
         seconds, finished = run_mutmut(work, args.max_minutes, args.children)
-    status = {}
+    status, origin = {}, {}
     for w in map(Path, args.work if args.collect_only else [work]):
         for name, st in collect(w).items():
             if status.get(name) in (None, "not checked", "None"):
-                status[name] = st
+                status[name], origin[name] = st, w
     if not status:
         print(f"mutation_test.py: {work / 'mutmut.log'}: mutmut produced no results (see that log)", file=sys.stderr)
         return 2
@@ -215,7 +217,7 @@ def main() -> int:
     label = ("quick" if args.quick else "full") + (
         f", merged from {len(args.work)} earlier work folder(s)" if args.collect_only else "") + (
         ", its survivors rechecked with the current tests" if args.recheck else "")
-    write_results(status, work, targets, seconds, finished, label)
+    write_results(status, origin, targets, seconds, finished, label)
     return 0
 
 
