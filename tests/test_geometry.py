@@ -39,6 +39,8 @@ def test_hand_computed_rx_ry_rz():
 def test_round_trip_against_scipy():
     rng = np.random.default_rng(0)
     angles = rng.uniform(-1.4, 1.4, (200, 3))
+    # scipy's "XYZ" (intrinsic) written out here on purpose: the oracle the project's constant must match
+    assert tf.EULER_CONVENTION == "XYZ"
     R = Rotation.from_euler("XYZ", angles).as_matrix()
     np.testing.assert_allclose(tf.euler_to_matrix_np(angles), R, atol=1e-12)
     np.testing.assert_allclose(tf.matrix_to_euler_np(R), angles, atol=1e-10)
@@ -77,6 +79,17 @@ def test_torch_numpy_twins_and_batched_shapes():
     assert tf.euler_to_matrix(torch.zeros(5, 3, dtype=torch.float32)).dtype == torch.float32
 
 
+def test_numpy_twins_take_any_batch_shape():
+    rng = np.random.default_rng(5)
+    poses = np.concatenate([rng.normal(size=(2, 3, 3)), rng.uniform(-1, 1, (2, 3, 3))], axis=-1)
+    T = tf.pose_to_matrix_np(poses)
+    assert T.shape == (2, 3, 4, 4)
+    np.testing.assert_allclose(tf.matrix_to_pose_np(T), poses, atol=1e-10)
+    np.testing.assert_allclose(tf.matrix_to_pose_np(T[0, 1]), poses[0, 1], atol=1e-10)
+    np.testing.assert_allclose(tf.invert_np(T)[1, 2], np.linalg.inv(T[1, 2]), atol=1e-10)
+    np.testing.assert_allclose(tf.matrix_to_euler_np(tf.euler_to_matrix_np(poses[..., 3:])), poses[..., 3:], atol=1e-10)
+
+
 def test_gradients_flow():
     pose = torch.tensor([0.1, -0.2, 0.3, 0.05, -0.1, 0.2], dtype=torch.float64, requires_grad=True)
     pts = torch.tensor([[1.0, 2.0, 3.0], [-1.0, 0.5, 4.0]], dtype=torch.float64)
@@ -87,7 +100,16 @@ def test_gradients_flow():
 def test_check_rigid():
     assert tf.check_rigid(tf.pose_to_matrix_np([1, 2, 3, 0.1, 0.2, 0.3])).shape == (4, 4)
     assert tf.check_rigid(np.eye(4)[:3]).shape == (4, 4)
-    for bad, msg in ((np.diag([1.0, 1, -1, 1]), "reflection"), (np.diag([2.0, 1, 1, 1]), "not orthonormal"),
-                     (np.full((4, 4), np.nan), "NaN"), (np.eye(3), "4x4")):
-        with pytest.raises(RobustCalibError, match=msg):
+    last = np.eye(4)
+    last[3, 0] = 0.01
+    near = tf.pose_to_matrix_np([0, 0, 0, 0.1, 0, 0])
+    near[:3, :3] *= 1.002  # 2e-3 off orthonormal: beyond the default tolerance of 1e-3
+    for bad, msg in ((np.diag([1.0, 1, -1, 1]), r"rotation part is a reflection \(det R = -1\)"),
+                     (np.diag([2.0, 1, 1, 1]), "rotation part is not orthonormal"),
+                     (np.full((4, 4), np.nan), "contains NaN or Inf"), (np.eye(3), r"must be a 4x4 matrix, got shape \(3, 3\)"),
+                     ([["a"] * 4] * 4, "is not a numeric 4x4 matrix"), (last, r"last row must be \[0, 0, 0, 1\], got \[0.01"),
+                     (near, r"rotation part is not orthonormal \(max \|R\^T R - I\| = 0.004\)")):
+        with pytest.raises(RobustCalibError, match=f"^x: {msg}"):  # the object named first, then the problem
             tf.check_rigid(bad, "x")
+    with pytest.raises(RobustCalibError, match="^extrinsic: "):
+        tf.check_rigid(np.eye(3))
