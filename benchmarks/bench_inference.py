@@ -49,7 +49,7 @@ def main(argv=None):
 
     from robustcalib.config import load_config
     from robustcalib.data.samples import collate_samples, make_sample
-    from robustcalib.evaluation.calibrate import predict_batch
+    from robustcalib.models.inference import predict_batch
     from robustcalib.export import OnnxPoseNet, export_onnx
     from robustcalib.geometry.projection import build_pseudo_image
     from robustcalib.models import build_posenet_from_config

@@ -1,21 +1,22 @@
 """``robustcalib calibrate [--checkpoint CKPT] RIG [--out result.yaml]``: correct every camera of a rig.
 
-Exit status: 0 when at least one camera was calibrated (failed cameras are reported in the summary and in
-``result.yaml`` with ``status: failed``), 2 when every camera failed or the input is unusable.
+Exit status: 0 when at least one camera did not fail (failed cameras are reported in the summary and in
+``result.yaml`` with ``status: failed``; a camera whose correction is not applied, ``status: unobservable``
+etc., keeps its initial extrinsic and counts as done), 2 when every camera failed or the input is unusable.
 """
 
 from __future__ import annotations
 
-import sys
-
-from robustcalib.evaluation.calibrate import METHODS
+from robustcalib.methods.registry import METHODS
 
 
 def add_arguments(p):
     p.add_argument("rig", help="rig.yaml (or a folder holding one) whose T_cam_lidar are the current extrinsics")
     p.add_argument("--checkpoint", help="trained checkpoint (default: the built-in model robustcalib/weights/default.pt)")
     p.add_argument("--out", default="result.yaml", help="where to write the result (default: result.yaml)")
-    p.add_argument("--method", choices=METHODS, default="learned", help="estimator per frame (default: learned)")
+    p.add_argument("--method", choices=METHODS, default=None,
+                   help="pipeline (default: learned for one frame, learned+joint for a sequence; docs/methods.md)")
+    p.add_argument("--joint-frames", type=int, default=12, help="joint refinement: at most N selected frames (default 12)")
     p.add_argument("--frames", type=int, help="use the first N frames (default: all)")
     p.add_argument("--cameras", nargs="+", help="calibrate only these cameras (default: all)")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
@@ -26,10 +27,8 @@ def add_arguments(p):
 
 def open_rig(path):
     """A frame source for ``path`` (the rig format, or any format the data loaders recognise)."""
-    try:
-        from robustcalib.data.sources import open_source
-    except ImportError:
-        from robustcalib.data.rig import read_rig as open_source
+    from robustcalib.data.sources import open_source
+
     return open_source(path)
 
 
@@ -42,24 +41,24 @@ def run(args) -> int:
     from robustcalib.errors import fail
     from robustcalib.evaluation.calibrate import (MethodContext, add_ground_truth, calibrate_rig, format_summary,
                                                   load_context, write_result)
+    from robustcalib.methods.registry import default_method, get_pipeline
 
     source = open_rig(args.rig)
-    if args.method == "classical" and not args.checkpoint:
+    n = len(source) if args.frames is None else min(args.frames, len(source))
+    method = args.method or default_method(n)
+    if not get_pipeline(method).needs_model and not args.checkpoint:
         ctx = MethodContext(device=args.device)
     else:
         ctx = load_context(args.checkpoint, args.device)
     check = {"threshold_cm": args.threshold_cm, "threshold_deg": args.threshold_deg}
-    result = calibrate_rig(source, args.method, ctx, args.frames, args.cameras, check)
+    result = calibrate_rig(source, method, ctx, args.frames, args.cameras, check, joint_frames=args.joint_frames)
     result["rig"] = str(args.rig)
     if args.ground_truth:
         add_ground_truth(result, ground_truth_of(args.ground_truth))
     write_result(args.out, result)
     print(format_summary(result))
     print(f"wrote {args.out}")
-    if not any(e.get("status") == "ok" for e in result["cameras"].values()):
+    if all(e.get("status") == "failed" for e in result["cameras"].values()):
         raise fail(args.rig, "every camera failed to calibrate (see above)")
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(0)

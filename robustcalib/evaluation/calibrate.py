@@ -1,63 +1,55 @@
-"""Correct the extrinsics of a rig: every camera, single-shot per frame, robustly aggregated over frames.
+"""Correct the extrinsics of a rig: every camera, from every frame, with the pipeline ``method`` orchestrated here.
 
-The rig's ``T_cam_lidar`` are taken as the current, possibly wrong, extrinsics (``T_init``). Per camera:
+The rig's ``T_cam_lidar`` are taken as the current, possibly wrong, extrinsics (``T_init``). Per camera, a
+pipeline (:mod:`robustcalib.methods.registry`) runs up to two stages:
 
-1. each frame gives one estimate (:func:`estimate_frame`, method ``learned``: PoseNet single-shot,
-   ``T_pred = T_delta @ T_init``); a frame without an image for the camera, or with fewer than
-   ``min_points`` LiDAR points projecting into it, is skipped for that camera and counted;
-2. the estimates are aggregated by the SE(3) geometric median (:mod:`robustcalib.evaluation.aggregate`),
-   with their spread;
-3. the **miscalibration check** flags the camera when the correction ``T @ inv(T_init)`` is larger than
-   ``max(threshold, k * spread / sqrt(frames_used))`` in translation (cm) or rotation (deg): larger than what
-   the network's own frame-to-frame scatter explains, and larger than what matters.
+1. **per frame** (methods ``learned``, ``learned+refine``, ``classical``): each frame gives one estimate; a
+   frame without an image for the camera, or with fewer than ``min_points`` LiDAR points projecting into it,
+   is skipped for that camera and counted. The estimates are aggregated by the SE(3) geometric median
+   (:mod:`robustcalib.evaluation.aggregate`), with their spread, and the **miscalibration check** flags the
+   camera when the correction ``T @ inv(T_init)`` is larger than ``max(threshold, k * spread / sqrt(n))``;
+2. **joint** (methods ``joint``, ``learned+joint``): one extrinsic fitted to all selected frames at once
+   (:mod:`robustcalib.methods.joint`), started from ``T_init`` and from stage 1's answer, with per-axis
+   sigmas and the cross-validated verdict. The camera's ``status`` is then the verdict: ``ok`` (the
+   correction is applied) or ``unobservable`` / ``no_improvement`` / ``inconsistent_frames``, in which case
+   ``T_cam_lidar`` stays ``T_init`` and the candidate is written beside it (``T_cam_lidar_candidate``).
+   ``miscalibrated`` is true exactly when the correction is applied: the check reports the same verdict.
 
+Without a method, :func:`~robustcalib.methods.registry.default_method` picks by the number of frames.
 A camera that fails (non-rigid extrinsic, no usable frame) is reported with ``status: failed`` and its
 one-line ``error``; the other cameras are still calibrated.
-
-Methods (the ``method`` argument of :func:`calibrate_camera`): ``learned`` (here), ``learned+refine``
-(``robustcalib.methods.refine``) and ``classical`` (``robustcalib.methods.classical``). A plug-in module
-provides ``estimate_frame(frame, camera, T_init, context) -> (4, 4)`` where ``context`` is a
-:class:`MethodContext`; the classical baseline is wrapped here.
 """
 
 from __future__ import annotations
 
-import importlib
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 import yaml
+from scipy.spatial.transform import Rotation
 
+from robustcalib.engine.checkpoint import load_posenet
 from robustcalib.errors import RobustCalibError, fail
 from robustcalib.evaluation.aggregate import aggregate_transforms
-from robustcalib.geometry.transforms import check_rigid, invert_np, matrix_to_euler_np
+from robustcalib.evaluation.metrics import calibration_errors
+from robustcalib.geometry.transforms import EULER_CONVENTION, check_rigid, invert_np, matrix_to_euler_np
+from robustcalib.methods.base import MethodContext
+from robustcalib.methods.joint import refine_joint, select_frames
+from robustcalib.methods.joint_cost import JointCost, prepare_frame
+from robustcalib.methods.registry import METHODS, default_method, get_pipeline
+
+__all__ = ["MethodContext", "METHODS", "calibrate_camera", "calibrate_rig", "load_context", "write_result",
+           "read_result", "format_summary", "add_ground_truth"]
 
 #: Where the shipped default model lives (used when no checkpoint is given).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "default.pt"
-METHODS = ("learned", "learned+refine", "classical")
 #: Miscalibration check defaults: flag above max(threshold, k * spread / sqrt(n)).
 CHECK_THRESHOLD_CM, CHECK_THRESHOLD_DEG, CHECK_K = 2.0, 0.2, 3.0
-
-
-@dataclass
-class MethodContext:
-    """What a per-frame estimator may use: the loaded PoseNet and its config, device, checkpoint path."""
-
-    posenet: torch.nn.Module | None = None
-    cfg: dict = field(default_factory=dict)
-    device: str = "cpu"
-    checkpoint: str | None = None
-    min_points: int = 20
-    seed: int = 0
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        return tuple(self.cfg.get("data", {}).get("image_size", (256, 512)))
-
-    def data(self, key, default=None):
-        return self.cfg.get("data", {}).get(key, default)
+#: Joint refinement: frames kept for the joint cost (selection cap), and frames prepared at most per camera
+#: (a uniform stride over a longer sequence; each prepared frame holds ~10k points and 6 small images).
+JOINT_FRAMES, JOINT_CANDIDATES = 12, 60
+#: Status values of a camera entry besides the joint verdicts.
+FAILED = "failed"
 
 
 def resolve_checkpoint(checkpoint) -> Path:
@@ -77,79 +69,15 @@ def load_context(checkpoint=None, device: str = "cpu", expect: dict | None = Non
     ``expect`` (e.g. ``{"image_size": [256, 512]}``) is checked against the checkpoint; the 7-channel
     pseudo-image is always required, so a checkpoint for another channel count is a one-line error.
     """
-    from robustcalib.engine.checkpoint import load_posenet
-
     path = resolve_checkpoint(checkpoint)
     posenet, cfg = load_posenet(path, device, expect={"in_channels": 7, **(expect or {})})
     posenet.eval()
     return MethodContext(posenet=posenet, cfg=cfg, device=device, checkpoint=str(path), **kwargs)
 
 
-# ----------------------------------------------------------------------------------- per frame
-def frame_sample(frame, camera: str, T_init: np.ndarray, ctx: MethodContext) -> dict:
-    """The network input of ``camera`` in ``frame`` with ``T_init`` as the extrinsic (no perturbation)."""
-    from robustcalib.data.samples import make_sample
-
-    return make_sample(frame, camera, np.zeros(6), ctx.image_size, ctx.data("max_points"),
-                       max_depth=ctx.data("max_depth", 80.0), rng=ctx.seed, T_gt=T_init)
-
-
-@torch.no_grad()
-def predict_batch(posenet, batch: dict, device: str = "cpu", iterations: int = 1, max_depth: float = 80.0):
-    """PoseNet on a :func:`~robustcalib.data.samples.collate_samples` batch -> ``T_pred (B, 4, 4)`` float64 numpy.
-
-    ``iterations > 1`` applies the network again with the pseudo-image rebuilt from the current estimate
-    (LCCNet-style iterative refinement); the paper's method is ``iterations = 1`` (single shot).
-    """
-    from robustcalib.geometry.projection import build_pseudo_image
-
-    rgb, pts = batch["rgb"].to(device), batch["points"].to(device)
-    K, dist, mask = batch["K"].to(device), batch["distortion"].to(device), batch["point_mask"].to(device)
-    T = batch["T_init"].to(device).double()  # composed in float64: an untrained net returns T_init exactly
-    for _ in range(iterations):
-        pseudo = build_pseudo_image(rgb, pts, T.float(), K, dist, mask, max_depth=max_depth)
-        T = posenet(pseudo, T.float())["T_delta"].double() @ T
-    return T.cpu().numpy()
-
-
-def estimate_frame_learned(frame, camera: str, T_init: np.ndarray, ctx: MethodContext) -> np.ndarray:
-    """PoseNet single-shot estimate ``(4, 4)`` for one frame (method ``learned``)."""
-    from robustcalib.data.samples import collate_samples
-
-    if ctx.posenet is None:
-        raise fail("calibrate", "method 'learned' needs a PoseNet checkpoint")
-    sample = frame_sample(frame, camera, T_init, ctx)
-    n = len(sample["points"])
-    if n < ctx.min_points:
-        raise fail(frame.name, f"camera {camera}: only {n} LiDAR points project into the image "
-                               f"(need {ctx.min_points})")
-    return predict_batch(ctx.posenet, collate_samples([sample]), ctx.device, max_depth=ctx.data("max_depth", 80.0))[0]
-
-
-def estimate_frame_classical(frame, camera: str, T_init: np.ndarray, ctx: MethodContext) -> np.ndarray:
-    """The training-free NID baseline (:mod:`robustcalib.methods.classical`) on one frame."""
-    from robustcalib.methods.classical import calibrate_classical
-
-    return calibrate_classical([frame], camera, T_init, seed=ctx.seed)["T"]
-
-
 def method_estimator(method: str):
-    """The per-frame estimator of ``method``; a clear error for an unknown or not installed method."""
-    if method == "learned":
-        return estimate_frame_learned
-    if method == "classical":
-        try:
-            importlib.import_module("robustcalib.methods.classical")
-        except ImportError as exc:
-            raise fail(f"--method {method}", f"not available in this installation ({exc})") from None
-        return estimate_frame_classical
-    if method == "learned+refine":
-        try:
-            module = importlib.import_module("robustcalib.methods.refine")
-        except ImportError as exc:
-            raise fail(f"--method {method}", f"not available in this installation ({exc})") from None
-        return module.estimate_frame
-    raise fail("--method", f"unknown method '{method}' (choose from {', '.join(METHODS)})")
+    """The per-frame estimator of ``method`` (``None`` for a joint-only pipeline); one-line error when unknown."""
+    return get_pipeline(method).estimate_frame
 
 
 # ----------------------------------------------------------------------------------- per camera
@@ -172,10 +100,8 @@ def miscalibration_check(correction: dict, spread: dict, frames_used: int, thres
     ...                      {"translation_cm": 6.0, "rotation_deg": 0.0}, 9)["miscalibrated"]
     False
     """
-    from scipy.spatial.transform import Rotation
-
     t = float(np.linalg.norm(correction["translation_cm"]))
-    r = float(np.degrees(np.linalg.norm(Rotation.from_euler("XYZ", np.radians(correction["rotation_deg"])).as_rotvec())))
+    r = float(np.degrees(np.linalg.norm(Rotation.from_euler(EULER_CONVENTION, np.radians(correction["rotation_deg"])).as_rotvec())))
     root_n = np.sqrt(max(frames_used, 1))
     limit_t = max(threshold_cm, k * spread["translation_cm"] / root_n)
     limit_r = max(threshold_deg, k * spread["rotation_deg"] / root_n)
@@ -185,20 +111,24 @@ def miscalibration_check(correction: dict, spread: dict, frames_used: int, thres
 
 
 class CameraCalibration:
-    """Collects one camera's per-frame estimates (:meth:`add`) and aggregates them (:meth:`result`).
+    """Collects one camera's per-frame estimates and prepared joint frames (:meth:`add`), then runs the
+    aggregation and the joint refinement (:meth:`result`).
 
-    Frames are consumed one at a time, so a long sequence of a 6-camera rig never sits in memory.
+    Frames are consumed one at a time, so a long sequence of a 6-camera rig never sits in memory: the joint
+    stage keeps a prepared copy (points subset, small images) of every ``stride``-th frame only.
     ``T_init`` defaults to the camera's calibration in the first frame that has it.
     """
 
-    def __init__(self, camera: str, method: str = "learned", ctx: MethodContext | None = None, T_init=None):
+    def __init__(self, camera: str, method: str = "learned", ctx: MethodContext | None = None, T_init=None,
+                 joint_frames: int | None = JOINT_FRAMES, stride: int = 1):
         self.camera, self.method, self.ctx = camera, method, ctx or MethodContext()
-        self.estimator = method_estimator(method)
+        self.pipeline = get_pipeline(method)
         self.T_init = None if T_init is None else check_rigid(T_init, f"camera {camera} T_cam_lidar")
         self.estimates, self.names, self.skipped, self.seen = [], [], {}, 0
+        self.prepared, self.joint_frames, self.stride = [], joint_frames, max(1, int(stride))
 
     def add(self, frame) -> None:
-        """Estimate from one frame; a frame that cannot be used is recorded in ``skipped`` with the reason.
+        """Use one frame; a frame that cannot be used is recorded in ``skipped`` with the reason.
         A non-rigid extrinsic raises (the camera cannot be calibrated at all)."""
         if self.camera not in frame.cameras:
             return
@@ -209,78 +139,139 @@ class CameraCalibration:
             self.skipped[frame.name] = "no image"
             return
         try:
-            T = self.estimator(frame, self.camera, self.T_init, self.ctx)
-            self.estimates.append(check_rigid(T, f"{frame.name} estimate"))
-            self.names.append(frame.name)
+            if self.pipeline.estimate_frame is not None:
+                T = self.pipeline.estimate_frame(frame, self.camera, self.T_init, self.ctx)
+                self.estimates.append(check_rigid(T, f"{frame.name} estimate"))
+                self.names.append(frame.name)
+            if self.pipeline.joint and (self.seen - 1) % self.stride == 0:
+                self.prepared.append(prepare_frame(frame, self.camera, self.T_init, seed=self.ctx.seed + self.seen))
         except RobustCalibError as exc:
             self.skipped[frame.name] = str(exc)
 
     def result(self, check: dict | None = None) -> dict:
-        """The camera's ``result.yaml`` entry (plain lists) plus ``"T_per_frame" (n, 4, 4)`` and ``"frame_names"``;
-        raises :class:`RobustCalibError` when no frame was usable."""
+        """The camera's ``result.yaml`` entry (plain lists; keys in docs/evaluation.md) plus
+        ``"T_per_frame" (n, 4, 4)`` and ``"frame_names"``; raises :class:`RobustCalibError` when no frame was usable."""
         camera, T_init = self.camera, self.T_init
         if T_init is None:
             raise fail(f"camera {camera}", "is in no frame of the rig")
-        if not self.estimates:
-            reasons = "; ".join(sorted(set(self.skipped.values())))[:300]
-            raise fail(f"camera {camera}", f"no usable frame out of {self.seen} ({reasons})")
+        entry = {"T_cam_lidar_initial": T_init.tolist(), "method": self.method}
+        if self.pipeline.estimate_frame is not None:
+            if not self.estimates:
+                reasons = "; ".join(sorted(set(self.skipped.values())))[:300]
+                raise fail(f"camera {camera}", f"no usable frame out of {self.seen} ({reasons})")
+            entry.update(self._single_shot(check))
+        if self.pipeline.joint:
+            entry.update(self._joint(entry.get("T_cam_lidar")))
+        entry["frames_skipped"] = len(self.skipped)
+        entry["skipped"] = dict(self.skipped)
+        return entry
+
+    def _single_shot(self, check) -> dict:
         estimates = np.stack(self.estimates)
         agg = aggregate_transforms(estimates)
         spread = {"translation_cm": agg["spread_translation_cm"], "rotation_deg": agg["spread_rotation_deg"]}
-        correction = correction_of(agg["T"], T_init)
+        correction = correction_of(agg["T"], self.T_init)
         verdict = miscalibration_check(correction, spread, len(estimates), **(check or {}))
         return {
             "T_cam_lidar": agg["T"].tolist(),
-            "T_cam_lidar_initial": T_init.tolist(),
             "correction": correction,
             "frames_used": len(estimates),
             "spread": spread,
             "status": "ok",
-            "method": self.method,
             "miscalibrated": verdict["miscalibrated"],
             "check": {"correction_norm": verdict["correction_norm"], "limit": verdict["limit"]},
-            "frames_skipped": len(self.skipped),
-            "skipped": dict(self.skipped),
-            "per_frame": [dict(frame=n, **correction_of(T, T_init)) for n, T in zip(self.names, estimates)],
+            "per_frame": [dict(frame=n, **correction_of(T, self.T_init)) for n, T in zip(self.names, estimates)],
             "T_per_frame": estimates,
             "frame_names": list(self.names),
         }
 
+    def _joint(self, T_single) -> dict:
+        """The joint stage's entry keys; the single-shot answer (if any) is kept under ``single_shot``."""
+        T_init = self.T_init
+        idx, dropped = select_frames(self.prepared, self.joint_frames)
+        single = None
+        if T_single is not None:
+            single = {"T_cam_lidar": T_single, "correction": correction_of(T_single, T_init)}
+        out = {"single_shot": single, "frames_dropped": dropped,
+               "frames_prepared": len(self.prepared)}
+        if not idx:
+            why = "no frame with texture and enough LiDAR points" if self.prepared or self.seen else "no frame"
+            out.update(_not_applied(T_init, T_init, "unobservable", why))
+            out.update(frames_used=0, frames_selected=[])
+            return out
+        cost = JointCost([self.prepared[i] for i in idx])
+        res = refine_joint(cost, T_init, starts=[np.asarray(T_single)] if T_single is not None else [])
+        unc = res["uncertainty"]
+        axes = ("tx", "ty", "tz", "rx", "ry", "rz")
+        out.update({
+            "T_cam_lidar": res["T"].tolist(),
+            "T_cam_lidar_candidate": res["T_candidate"].tolist(),
+            "correction": correction_of(res["T"], T_init),
+            "candidate_correction": correction_of(res["T_candidate"], T_init),
+            "status": res["status"],
+            "reason": res["reason"],
+            "applied": res["applied"],
+            "miscalibrated": res["applied"],
+            "uncertainty": {"sigma_cm": unc["sigma_cm"], "sigma_deg": unc["sigma_deg"],
+                            "observable": dict(zip(axes, unc["observable"])),
+                            "weakest_direction": unc["weakest_direction"],
+                            **{k: unc[k] for k in ("sigma_sandwich_cm", "sigma_sandwich_deg", "sigma_jackknife_cm",
+                                                   "sigma_jackknife_deg") if k in unc}},
+            "heldout": {"improvement": res["heldout"]["improvement"], "stderr": res["heldout"]["stderr"]},
+            "folds": res["folds"],
+            "cost": {"initial": res["cost_initial"], "candidate": res["cost_candidate"]},
+            "start": "initial" if res["start"] == 0 else "single_shot",
+            "frames_used": len(idx),
+            "frames_selected": [self.prepared[i].name for i in idx],
+            "time_s": res["time_s"],
+        })
+        return out
+
+
+def _not_applied(T_init, T_candidate, status: str, reason: str) -> dict:
+    return {"T_cam_lidar": np.asarray(T_init).tolist(), "T_cam_lidar_candidate": np.asarray(T_candidate).tolist(),
+            "correction": correction_of(T_init, T_init), "status": status, "reason": reason, "applied": False,
+            "miscalibrated": False}
+
 
 def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodContext | None = None,
-                     T_init=None, check: dict | None = None) -> dict:
-    """Estimate one camera's extrinsic from ``frames``; ``method`` is dispatched in :func:`method_estimator`.
+                     T_init=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES) -> dict:
+    """Estimate one camera's extrinsic from ``frames`` with the pipeline ``method``.
 
     Args:
-        frames: iterable of :class:`~robustcalib.data.frame.Frame` of one rig.
+        frames: iterable of :class:`~robustcalib.data.frame.Frame` of one rig (in time order).
         camera: camera name; T_init: ``(4, 4)`` current extrinsic (default: the first frame's calibration).
-        method: ``learned`` | ``learned+refine`` | ``classical``; ctx: model, config, device.
-        check: keyword overrides of :func:`miscalibration_check`.
+        method: a name of :data:`~robustcalib.methods.registry.METHODS`; ctx: model, config, device.
+        check: keyword overrides of :func:`miscalibration_check`; joint_frames: selection cap of the joint stage.
 
     Returns:
         :meth:`CameraCalibration.result`; raises :class:`RobustCalibError` when the camera cannot be calibrated.
     """
-    calib = CameraCalibration(camera, method, ctx, T_init)
+    calib = CameraCalibration(camera, method, ctx, T_init, joint_frames)
     for frame in frames:
         calib.add(frame)
     return calib.result(check)
 
 
 # ----------------------------------------------------------------------------------- the rig
-def calibrate_rig(source, method: str = "learned", ctx: MethodContext | None = None, frames: int | None = None,
-                  cameras=None, check: dict | None = None) -> dict:
+def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None = None, frames: int | None = None,
+                  cameras=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES) -> dict:
     """Calibrate every camera of ``source`` from its first ``frames`` frames (all when ``None``), reading each
     frame once; failures are recorded per camera, never raised (frames that fail to load are listed).
+    ``method=None``: :func:`~robustcalib.methods.registry.default_method` for the number of frames. Every
+    camera of a multi-camera rig uses the same LiDAR frames.
 
     Returns ``{"method", "frames_total", "frames_failed_to_load", "cameras": {name: entry}}`` where ``entry``
     is :meth:`CameraCalibration.result`, or ``{"status": "failed", "error": msg, "frames_used": 0,
-    "T_cam_lidar_initial"}``.
+    "T_cam_lidar_initial", "T_cam_lidar"}`` (the initial extrinsic, kept).
     """
     names = list(cameras) if cameras else list(source.camera_names)
-    method_estimator(method)  # an unknown or missing method is an error for the whole run
-    calibs = {cam: CameraCalibration(cam, method, ctx) for cam in names}
-    errors, failed = {}, {}
     n = len(source) if frames is None else min(int(frames), len(source))
+    method = default_method(n) if method is None else method
+    get_pipeline(method)  # an unknown method is an error for the whole run
+    stride = int(np.ceil(n / JOINT_CANDIDATES)) if n > JOINT_CANDIDATES else 1
+    calibs = {cam: CameraCalibration(cam, method, ctx, joint_frames=joint_frames, stride=stride) for cam in names}
+    errors, failed = {}, {}
     for i in range(n):
         try:
             frame = source[i]
@@ -300,23 +291,25 @@ def calibrate_rig(source, method: str = "learned", ctx: MethodContext | None = N
                 raise RobustCalibError(errors[cam])
             result["cameras"][cam] = calib.result(check)
         except RobustCalibError as exc:
-            T0 = calib.T_init
-            result["cameras"][cam] = {"status": "failed", "error": str(exc), "frames_used": 0,
-                                      "T_cam_lidar_initial": None if T0 is None else np.asarray(T0).tolist()}
+            T0 = None if calib.T_init is None else np.asarray(calib.T_init).tolist()
+            result["cameras"][cam] = {"status": FAILED, "error": str(exc), "frames_used": 0,
+                                      "T_cam_lidar_initial": T0, "T_cam_lidar": T0}
     if ctx is not None and ctx.checkpoint:
         result["checkpoint"] = ctx.checkpoint
     return result
 
 
 def add_ground_truth(result: dict, ground_truth: dict) -> dict:
-    """Add per-camera ``error`` (initial and corrected, per axis, cm / deg) against ``{camera: (4, 4)}``."""
-    from robustcalib.evaluation.metrics import calibration_errors
-
+    """Add per-camera ``error`` (initial, corrected = the recommendation, and the candidate when there is
+    one; per axis, cm / deg) against ``{camera: (4, 4)}``."""
     for cam, entry in result["cameras"].items():
-        if cam not in ground_truth or entry.get("status") != "ok":
+        if cam not in ground_truth or entry.get("status") == FAILED:
             continue
         err = {}
-        for label, key in (("initial", "T_cam_lidar_initial"), ("corrected", "T_cam_lidar")):
+        for label, key in (("initial", "T_cam_lidar_initial"), ("corrected", "T_cam_lidar"),
+                           ("candidate", "T_cam_lidar_candidate")):
+            if entry.get(key) is None:
+                continue
             e = calibration_errors(entry[key], ground_truth[cam])
             err[label] = {"translation_cm": e["t_cm"][0].tolist(), "rotation_deg": e["r_deg"][0].tolist(),
                           "translation_norm_cm": float(e["t_norm_cm"][0]), "rotation_angle_deg": float(e["geodesic_deg"][0])}
@@ -349,26 +342,38 @@ def read_result(path) -> dict:
     if not isinstance(data, dict) or not isinstance(data.get("cameras"), dict):
         raise fail(path, "no 'cameras' mapping (not a robustcalib result.yaml)")
     for cam, entry in data["cameras"].items():
-        if entry.get("status", "ok") == "ok":
+        if entry.get("status", "ok") != FAILED:
             for key in ("T_cam_lidar", "T_cam_lidar_initial"):
                 entry[key] = check_rigid(entry.get(key), f"{path} cameras.{cam}.{key}")
+            if entry.get("T_cam_lidar_candidate") is not None:
+                entry["T_cam_lidar_candidate"] = check_rigid(entry["T_cam_lidar_candidate"],
+                                                             f"{path} cameras.{cam}.T_cam_lidar_candidate")
     return data
 
 
 def format_summary(result: dict) -> str:
-    """A short human summary, one line per camera."""
+    """A short human summary, one line per camera (two for a joint verdict)."""
     lines = [f"method {result['method']}, {result['frames_total']} frame(s)"]
     for cam, e in result["cameras"].items():
-        if e.get("status") != "ok":
+        if e.get("status") == FAILED:
             lines.append(f"  {cam}: FAILED - {e['error']}")
             continue
-        c, s = e["correction"], e["spread"]
+        c = e["correction"] if e.get("applied", True) else e.get("candidate_correction", e["correction"])
         t = ", ".join(f"{x:+.2f}" for x in c["translation_cm"])
         r = ", ".join(f"{x:+.3f}" for x in c["rotation_deg"])
-        flag = "LOOKS MISCALIBRATED" if e["miscalibrated"] else "looks fine"
-        line = (f"  {cam}: correction t [{t}] cm, r [{r}] deg; spread {s['translation_cm']:.2f} cm / "
-                f"{s['rotation_deg']:.3f} deg over {e['frames_used']} frame(s)"
-                + (f" ({e['frames_skipped']} skipped)" if e["frames_skipped"] else "") + f" -> {flag}")
+        if "applied" in e:  # joint verdict
+            u = e.get("uncertainty", {})
+            word = "applied" if e["applied"] else f"NOT applied ({e['status']}: {e['reason']}), initial kept"
+            line = f"  {cam}: correction t [{t}] cm, r [{r}] deg over {e['frames_used']} frame(s) -> {word}"
+            if u:
+                line += ("\n      1-sigma t [" + ", ".join(f"{x:.2f}" for x in u["sigma_cm"]) + "] cm, r ["
+                         + ", ".join(f"{x:.3f}" for x in u["sigma_deg"]) + "] deg")
+        else:
+            s_ = e["spread"]
+            flag = "LOOKS MISCALIBRATED" if e["miscalibrated"] else "looks fine"
+            line = (f"  {cam}: correction t [{t}] cm, r [{r}] deg; spread {s_['translation_cm']:.2f} cm / "
+                    f"{s_['rotation_deg']:.3f} deg over {e['frames_used']} frame(s)"
+                    + (f" ({e['frames_skipped']} skipped)" if e["frames_skipped"] else "") + f" -> {flag}")
         if "error" in e:
             i, k = e["error"]["initial"], e["error"]["corrected"]
             line += (f"; error vs truth {i['translation_norm_cm']:.2f} -> {k['translation_norm_cm']:.2f} cm, "

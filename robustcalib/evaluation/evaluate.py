@@ -44,7 +44,7 @@ def evaluate_model(posenet, source, image_size, perturbations, cameras=None, max
     ``"T_gt"``, ``"T_init"``, ``"T_pred"`` ``(n, 4, 4)`` float64, ``"skipped"`` ``{"frame/camera": reason}``.
     """
     from robustcalib.data.samples import collate_samples, make_sample
-    from robustcalib.evaluation.calibrate import predict_batch
+    from robustcalib.models.inference import predict_batch
     from robustcalib.geometry.perturbation import apply_perturbation
 
     names = list(cameras) if cameras else list(source.camera_names)

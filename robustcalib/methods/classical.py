@@ -258,3 +258,8 @@ def calibrate_classical(frames: list, camera: str, T_init, bins: int = 32, level
     final_cost = cost(T, levels[-1][0])
     return {"T": T, "cost": final_cost, "initial_cost": initial_cost, "iterations": cost.evaluations,
             "time_s": time.perf_counter() - start, "points_used": cost.points_used}
+
+
+def estimate_frame(frame, camera: str, T_init: np.ndarray, ctx) -> np.ndarray:
+    """Plug-in of method ``classical`` (:mod:`robustcalib.methods.registry`): :func:`calibrate_classical` on one frame."""
+    return calibrate_classical([frame], camera, T_init, seed=ctx.seed)["T"]

@@ -32,9 +32,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from robustcalib.data.samples import collate_samples, make_sample
+from robustcalib.engine.checkpoint import load_dense_nets
 from robustcalib.errors import fail
-from robustcalib.geometry.projection import build_pseudo_image, project_lidar, sample_at_pixels
+from robustcalib.geometry.projection import project_lidar, sample_at_pixels
 from robustcalib.geometry.transforms import check_rigid, pose_to_matrix
+from robustcalib.methods import learned
+from robustcalib.models.inference import batch_pseudo_image
 
 #: Units of the optimised correction: 1 = 1 cm translation, 0.1 degree rotation (Adam's step is per unit).
 STEP_UNITS = (0.01, 0.01, 0.01, np.radians(0.1), np.radians(0.1), np.radians(0.1))
@@ -58,15 +62,14 @@ def unpack_nets(nets) -> dict:
 
 
 @torch.no_grad()
-def dense_predictions(nets: dict, sample: dict, device: str = "cpu") -> dict:
-    """Run the dense nets once on a sample's pseudo-image (built with its ``T_init``).
+def dense_predictions(nets: dict, sample: dict, device: str = "cpu", max_depth: float = 80.0) -> dict:
+    """Run the dense nets once on a sample's pseudo-image (built with its ``T_init``, the same builder and
+    depth range as training and PoseNet, :func:`~robustcalib.models.inference.batch_pseudo_image`).
 
     Returns ``{"intensity_logits": (1, 2, H, W), "depth": (1, 1, H, W)}`` (those the nets provide), float32.
     """
-    rgb = sample["rgb"][None].to(device)
-    pts = sample["points"][None].to(device)
-    pseudo = build_pseudo_image(rgb, pts, sample["T_init"][None].to(device), sample["K"][None].to(device),
-                                sample["distortion"][None].to(device))
+    batch = {k: v.to(device) for k, v in collate_samples([sample]).items() if torch.is_tensor(v)}
+    pseudo = batch_pseudo_image(batch, batch["T_init"], max_depth)
     out = {}
     if "intensitynet" in nets:
         out["intensity_logits"] = nets["intensitynet"](pseudo).float()
@@ -129,8 +132,6 @@ def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict,
         dict ``T`` ``(4, 4)`` float64 (lowest cost seen), ``losses`` (cost per step, before each update, plus
         the final one), ``initial_loss``, ``time_s``.
     """
-    from robustcalib.data.samples import make_sample
-
     start = time.perf_counter()
     T_start = check_rigid(T_start, f"refine_with_consistency T_start ({camera})")
     nets = unpack_nets(nets)
@@ -144,7 +145,7 @@ def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict,
         sample = make_sample(frame, camera, np.zeros(6), tuple(data.get("image_size", (256, 512))),
                              data.get("max_points"), max_depth=max_depth, rng=seed, T_gt=T_start)
         if len(sample["points"]):
-            items.append((dense_predictions(nets, sample, device), {k: sample[k].to(device) for k in
+            items.append((dense_predictions(nets, sample, device, max_depth), {k: sample[k].to(device) for k in
                                                                     ("points", "K", "distortion")}))
     if not items:
         raise fail(camera, "no LiDAR point projects into the image in any frame: nothing to refine")
@@ -187,12 +188,9 @@ _DENSE_CACHE: dict = {}
 
 
 def estimate_frame(frame, camera: str, T_init: np.ndarray, ctx) -> np.ndarray:
-    """Plug-in for :func:`robustcalib.evaluation.calibrate.calibrate_camera` (method ``learned+refine``):
-    PoseNet single-shot, then :func:`refine_with_consistency` with the dense nets of the same checkpoint."""
-    from robustcalib.engine.checkpoint import load_dense_nets
-    from robustcalib.evaluation.calibrate import estimate_frame_learned
-
-    T_learned = estimate_frame_learned(frame, camera, T_init, ctx)
+    """Plug-in of method ``learned+refine`` (:mod:`robustcalib.methods.registry`): PoseNet single shot, then
+    :func:`refine_with_consistency` with the dense nets of the same checkpoint. Returns the refined ``(4, 4)``."""
+    T_learned = learned.estimate_frame(frame, camera, T_init, ctx)
     if ctx.checkpoint is None:
         raise fail("calibrate", "method 'learned+refine' needs a training checkpoint with IntensityNet/DepthNet")
     key = (str(ctx.checkpoint), str(ctx.device))

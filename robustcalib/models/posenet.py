@@ -21,6 +21,7 @@ import torch.nn as nn
 
 from robustcalib.geometry.transforms import pose_to_matrix
 from robustcalib.models.backbone import PseudoImageNorm, ResNetEncoder
+from robustcalib.models.inference import compose_correction
 
 
 def sine_position_encoding(h: int, w: int, dim: int, device=None, dtype=torch.float32,
@@ -104,7 +105,7 @@ class PoseNet(nn.Module):
         pose = torch.cat([self.translation_scale * self.translation_head(pooled),
                           self.rotation_scale * self.rotation_head(pooled)], dim=-1).float()
         T_delta = pose_to_matrix(pose)
-        return {"pose": pose, "T_delta": T_delta, "T_pred": T_delta @ T_init.to(T_delta.dtype)}
+        return {"pose": pose, "T_delta": T_delta, "T_pred": compose_correction(T_delta, T_init)}
 
 
 def build_posenet(cfg: dict) -> PoseNet:

@@ -1,0 +1,327 @@
+"""Joint multi-frame refinement of one camera's extrinsic, with per-axis uncertainty and a held-out verdict.
+
+One correction ``x = (tx, ty, tz, rx, ry, rz)`` of the extrinsic, ``T(x) = pose_to_matrix(x) @ T_init``
+(left-multiplied, camera frame), is fitted to ALL selected frames at once by minimising the mean of the
+per-frame cross-modal costs of :class:`~robustcalib.methods.joint_cost.JointCost` (NID of LiDAR intensity vs
+grey value, minus a depth-edge term).
+
+**Optimiser: a quadratic-model trust region** (model-based derivative-free optimisation). Each iteration
+evaluates the cost at a fixed central-composite design of 73 poses around the current ``x`` (the centre,
+the 12 axis points and the 60 pairwise diagonals, scaled by the radius ``r``; one batched call), fits the
+full 6-D quadratic (28 coefficients) by least squares, and takes the Newton step of the model (clipped to
+twice the radius); the radius halves when the step falls inside the sampled region. The least-squares fit
+averages out the pixel-scale noise of a histogram cost (which defeats gradients), its cross terms follow a
+valley (rz against translation, see below) instead of zig-zagging, and it needs ~10-20 batched calls where
+Nelder-Mead needs over a thousand sequential evaluations. Coarse to fine: image blur 2 px, then 1 px.
+Units: 1 cm and 0.1 deg (:data:`UNITS`), so one radius suits both.
+
+**Multi-start.** From ``T_init`` and from every other start given (the learned single-shot answer): the
+lowest cost over all frames wins. Starting from the learned answer alone would be wrong when the model
+does not read the image (the shipped one, issue 10).
+
+**Uncertainty (per axis, 1 sigma).** At the answer, the same design (radius :data:`SIGMA_RADIUS`) gives one
+quadratic per frame: gradient ``g_f`` and Hessian ``H_f``. The answer minimises the mean cost, so by the
+sandwich (M-estimator) formula ``Cov(x) = H^-1 S H^-1 / F`` with ``H = mean H_f`` and ``S`` the covariance
+of the ``g_f`` over frames: the spread comes from the frames' disagreement, not from an assumed noise
+model. An axis is **observable** when its sigma is below :data:`OBSERVABLE_LIMIT` and ``H`` is positive
+definite. The weakest direction (smallest eigenvalue of ``H``) is reported: on the ground plane a rotation
+about the optical axis (rz) shifts points like a lateral translation ``tx = -rz * camera height``, the
+valley the issue measured; frames with vertical structure at several depths break it.
+
+**Verdict (never silently worse).** The frames are split into contiguous folds (in time order); each fold's
+correction is fitted on the other folds only and scored on the held-back fold by the per-frame improvement
+``d_f = c_f(T_init) - c_f(T_fold)``. The correction is applied only if the mean of ``d_f`` over all frames
+exceeds :data:`VERDICT_Z` times its standard error. Status: ``ok`` (applied), ``unobservable`` (fewer than
+:data:`MIN_FRAMES` usable frames, or an axis not observable), ``no_improvement`` (held-back frames do not
+improve beyond their noise), ``inconsistent_frames`` (the folds' corrections disagree beyond their sigmas).
+Anything but ``ok`` keeps ``T_init`` as the recommendation, with the candidate beside it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+
+from robustcalib.errors import fail
+from robustcalib.geometry.transforms import check_rigid, invert_np, matrix_to_pose_np, pose_to_matrix_np
+from robustcalib.methods.joint_cost import JointCost
+
+#: One unit of the optimised 6-vector: 1 cm of translation, 0.1 deg of rotation.
+UNITS = np.array([0.01] * 3 + [np.radians(0.1)] * 3)
+#: Coarse-to-fine schedule ``(blur sigma px, start radius, end radius)`` (radii in :data:`UNITS`).
+SCHEDULE = ((4.0, 8.0, 2.0), (2.0, 2.0, 1.0), (1.0, 1.0, 0.25))
+#: Largest correction searched, per axis, in units (15 cm, 1.5 deg): 1.5x the +-10 cm / +-1 deg protocol.
+MAX_CORRECTION = np.array([15.0] * 3 + [15.0] * 3)
+#: Extra starts from T_init rotated about the optical axis (units: +-0.8 deg), against the rz valley.
+RZ_STARTS = (-8.0, 8.0)
+#: Radius (units) of the design used for the per-frame quadratics of the uncertainty.
+SIGMA_RADIUS = 1.0
+#: An axis is observable when its 1-sigma is below this: (cm, deg).
+OBSERVABLE_LIMIT = (2.0, 0.2)
+#: Fewest usable frames for a verdict (the cross-validation needs three folds of one frame).
+MIN_FRAMES = 3
+#: Held-back improvement must exceed this many standard errors.
+VERDICT_Z = 2.0
+STATUSES = ("ok", "unobservable", "no_improvement", "inconsistent_frames")
+
+
+def design() -> np.ndarray:
+    """The central-composite design ``(73, 6)``: centre, +-axis points, pairwise diagonals (norm 1)."""
+    rows = [np.zeros(6)]
+    eye = np.eye(6)
+    rows += [s * eye[i] for i in range(6) for s in (1, -1)]
+    for i, j in itertools.combinations(range(6), 2):
+        for si, sj in itertools.product((1, -1), repeat=2):
+            rows.append((si * eye[i] + sj * eye[j]) / np.sqrt(2))
+    return np.array(rows)
+
+
+DESIGN = design()
+_PAIRS = [(i, j) for i in range(6) for j in range(i, 6)]
+
+
+def fit_quadratic(Z: np.ndarray, C: np.ndarray):
+    """Least-squares quadratic ``c(z) = a + g.z + z.H.z / 2`` through ``C (M,)`` or ``(M, F)`` at ``Z (M, 6)``.
+
+    Returns ``(g (6,[F]), H (6, 6,[F]))``.
+
+    >>> Z = DESIGN * 0.5
+    >>> g, H = fit_quadratic(Z, 1 + Z[:, 0] + 0.5 * (3 * Z[:, 1] ** 2) + Z[:, 0] * Z[:, 2])
+    >>> np.round(g, 6).tolist(), float(np.round(H[1, 1], 6)), float(np.round(H[0, 2], 6))
+    ([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], 3.0, 1.0)
+    """
+    A = np.concatenate([np.ones((len(Z), 1)), Z, np.stack([Z[:, i] * Z[:, j] for i, j in _PAIRS], 1)], 1)
+    coef = np.linalg.lstsq(A, C, rcond=None)[0]
+    g = coef[1:7]
+    H = np.zeros((6, 6) + coef.shape[1:])
+    for k, (i, j) in enumerate(_PAIRS):
+        H[i, j] = H[j, i] = coef[7 + k] * (2.0 if i == j else 1.0)
+    return g, H
+
+
+def _poses(T_init: np.ndarray, X: np.ndarray) -> np.ndarray:
+    return pose_to_matrix_np(np.atleast_2d(X) * UNITS) @ T_init
+
+
+def _newton_step(g: np.ndarray, H: np.ndarray, limit: float) -> np.ndarray:
+    """Newton step of a quadratic model, each coordinate within ``limit``; negative or tiny curvature is
+    replaced by its magnitude (floored), so a saddle or a flat direction is crossed downhill."""
+    lam, V = np.linalg.eigh(0.5 * (H + H.T))
+    lam = np.maximum(np.abs(lam), 1e-3 * max(np.abs(lam).max(), 1e-12))
+    step = -V @ ((V.T @ g) / lam)
+    n = np.abs(step).max()
+    return step * (limit / n) if n > limit else step
+
+
+def minimise(cost: JointCost, T_init: np.ndarray, starts=(np.zeros(6),), schedule=SCHEDULE, max_iter: int = 10,
+             bound=MAX_CORRECTION) -> dict:
+    """Minimise the mean cost over ``x`` (units) from each of ``starts`` (units, through all levels, coarse
+    to fine); the lowest final cost wins. Returns ``{"x", "cost", "iterations", "start"}``.
+
+    ``bound``: the correction stays within +-bound (units, per axis) of ``T_init``: a histogram cost has
+    spurious minima far away (poses that change which points fall into the image). The choice between
+    starts is made at the finest level: the coarse blur can prefer the wrong end of the rz valley.
+    """
+    bound = np.broadcast_to(np.asarray(bound, dtype=np.float64), (6,))
+    calls, best = 0, None
+    for k, x0 in enumerate(starts):
+        x = np.asarray(x0, dtype=np.float64).copy()
+        for sigma, r0, r_end in schedule:
+            x, c_x, _, n = _trust_region(cost, T_init, x, sigma, r0, r_end, max_iter, bound)
+            calls += n
+        if best is None or c_x < best[1]:
+            best = (x, c_x, k)
+    return {"x": best[0], "cost": best[1], "iterations": calls, "start": best[2]}
+
+
+def _trust_region(cost, T_init, x, sigma, r, r_end, max_iter, bound=np.inf):
+    """One level of the quadratic-model trust region -> ``(x, cost at x, last model Hessian, calls)``."""
+    best, H, calls = (np.inf, x.copy()), None, 0
+    for _ in range(max_iter):
+        C = cost.per_frame(_poses(T_init, x + r * DESIGN), sigma).mean(1)
+        calls += 1
+        if C[0] < best[0]:
+            best = (float(C[0]), x.copy())
+        g, H = fit_quadratic(DESIGN, C - C[0])
+        H = H / r ** 2
+        step = _newton_step(g / r, H, 2.0 * r)
+        x = np.clip(x + step, -bound, bound)
+        if np.abs(step).max() < r:  # the model's minimum lies inside the sampled region: zoom in
+            r *= 0.5
+            if r < r_end:
+                break
+    final = float(cost.per_frame(_poses(T_init, x), sigma).mean())
+    calls += 1
+    if final > best[0]:  # the last step went uphill (noise): keep the best centre seen
+        return best[1], best[0], H, calls
+    return x, final, H, calls
+
+
+def uncertainty(cost: JointCost, T_init: np.ndarray, x: np.ndarray, sigma: float = SCHEDULE[-1][0],
+                radius: float = SIGMA_RADIUS) -> dict:
+    """Per-axis 1-sigma of the answer ``x`` from the frames' disagreement (sandwich formula, module docstring).
+
+    Returns ``sigma_cm (3)``, ``sigma_deg (3)``, ``observable (6 bool)``, ``covariance (6, 6)`` (units),
+    ``weakest_direction (6)`` (unit vector in units) and ``positive_definite``.
+    """
+    C = cost.per_frame(_poses(T_init, x + radius * DESIGN), sigma)            # (73, F)
+    g, H = fit_quadratic(DESIGN, C - C[:1])                                   # (6, F), (6, 6, F)
+    g, H = g / radius, H / radius ** 2
+    F_ = C.shape[1]
+    Hm = H.mean(-1)
+    lam, V = np.linalg.eigh(0.5 * (Hm + Hm.T))
+    pd = bool(lam.min() > 1e-12 * max(abs(lam).max(), 1e-30))
+    S = np.cov(g) if F_ > 1 else np.full((6, 6), np.nan)
+    if pd and F_ > 1:
+        Hi = np.linalg.inv(Hm)
+        cov = Hi @ S @ Hi / F_
+    else:
+        cov = np.full((6, 6), np.inf)
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    sd_phys = sd * np.array([1, 1, 1, 0.1, 0.1, 0.1])                          # cm, deg
+    limit = np.array([OBSERVABLE_LIMIT[0]] * 3 + [OBSERVABLE_LIMIT[1]] * 3)
+    return {"sigma_cm": sd_phys[:3].tolist(), "sigma_deg": sd_phys[3:].tolist(),
+            "observable": [bool(pd and np.isfinite(s) and s <= lim) for s, lim in zip(sd_phys, limit)],
+            "covariance": cov, "weakest_direction": V[:, 0].tolist(), "positive_definite": pd}
+
+
+def folds(n: int, k: int = 3) -> list:
+    """``k`` contiguous folds of ``range(n)`` (frames in time order; neighbours are alike, so they stay together).
+
+    >>> folds(7)
+    [[0, 1], [2, 3], [4, 5, 6]]
+    """
+    k = min(k, n)
+    return [list(range(j * n // k, (j + 1) * n // k)) for j in range(k)]
+
+
+def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter: int = 10, schedule=SCHEDULE,
+                 rz_starts=RZ_STARTS) -> dict:
+    """Joint refinement of one camera over the frames of ``cost``, with uncertainty and verdict.
+
+    Args:
+        cost: the prepared frames (:class:`~robustcalib.methods.joint_cost.JointCost`), in time order.
+        T_init: ``(4, 4)`` current extrinsic (the one kept unless the verdict is ``ok``).
+        starts: further ``(4, 4)`` starting extrinsics (e.g. the learned single-shot answer).
+        k_folds: cross-validation folds; max_iter: trust-region iterations per level; schedule: levels
+            (:data:`SCHEDULE`); rz_starts: extra starts from ``T_init`` rotated about the optical axis (units).
+
+    Returns:
+        dict ``status`` (:data:`STATUSES`), ``reason`` (one line), ``applied`` (bool), ``T`` (recommended
+        ``(4, 4)``: the candidate if applied, else ``T_init``), ``T_candidate``, ``cost_initial``,
+        ``cost_candidate``, ``start`` (0: from ``T_init``, with or without an rz offset; k: the k-th of ``starts``), ``uncertainty``
+        (:func:`uncertainty`, with ``sigma_*`` the larger of the sandwich and the folds' jackknife spread),
+        ``heldout`` (``improvement``, ``stderr``, ``per_frame``), ``folds`` (each fold's correction, cm /
+        deg), ``frames``, ``evaluations`` (batched cost calls), ``time_s``.
+    """
+    t0 = time.perf_counter()
+    T_init = check_rigid(T_init, "joint refinement T_init")
+    F_ = len(cost)
+    fine = SCHEDULE[-1][0]
+    x_learned = [matrix_to_pose_np(check_rigid(T, "joint refinement start") @ invert_np(T_init)) / UNITS
+                 for T in starts]
+    x_starts = [np.zeros(6)] + [off * np.eye(6)[5] for off in rz_starts] + x_learned
+    run = minimise(cost, T_init, x_starts, schedule, max_iter)
+    x, calls = run["x"], run["iterations"]
+    win = 0 if run["start"] <= len(rz_starts) else 1 + run["start"] - len(rz_starts) - 1
+    T_cand = _poses(T_init, x)[0]
+    unc = uncertainty(cost, T_init, x)
+    calls += 1
+    base = cost.per_frame(np.stack([T_init, T_cand]), fine)
+    out = {"T_candidate": T_cand, "cost_initial": float(base[0].mean()), "cost_candidate": float(base[1].mean()),
+           "start": win, "frames": F_}
+
+    # Cross-validation over frames. Each fold is fitted on the other folds from T_init (no rz multi-start)
+    # and from the full answer; the training frames' own cost picks between the two. The second start
+    # lets a fold reach the basin that all frames found when its fewer frames could not from T_init alone.
+    fold_x, d, fold_gain = [], np.full(F_, np.nan), []
+    parts = folds(F_, k_folds) if F_ >= MIN_FRAMES else []
+    for held in parts:
+        train = cost.subset([i for i in range(F_) if i not in held])
+        fit = minimise(train, T_init, (np.zeros(6), x), schedule, max_iter)
+        calls += fit["iterations"]
+        xf = fit["x"]
+        fold_x.append(xf)
+        c = cost.subset(held).per_frame(np.stack([T_init, _poses(T_init, xf)[0]]), fine)
+        d[held] = c[0] - c[1]
+        fold_gain.append((float(np.mean(c[0] - c[1])),
+                          float(np.std(c[0] - c[1], ddof=1) / np.sqrt(len(held))) if len(held) > 1 else np.inf))
+    improvement = float(np.mean(d)) if parts else float("nan")
+    stderr = float(np.std(d, ddof=1) / np.sqrt(F_)) if parts else float("nan")
+    out["heldout"] = {"improvement": improvement, "stderr": stderr, "per_frame": d.tolist()}
+    out["folds"] = [{"frames": [held[0], held[-1]], "translation_cm": (fx[:3] * UNITS[:3] * 100).tolist(),
+                     "rotation_deg": np.degrees(fx[3:] * UNITS[3:]).tolist()} for fx, held in zip(fold_x, parts)]
+    if len(fold_x) > 1:  # delete-a-group jackknife spread of the folds' answers, in cm / deg
+        fx = np.stack(fold_x) * np.array([1, 1, 1, 0.1, 0.1, 0.1])
+        jk = np.sqrt((len(fx) - 1) / len(fx) * ((fx - fx.mean(0)) ** 2).sum(0))
+        unc["sigma_sandwich_cm"], unc["sigma_sandwich_deg"] = unc["sigma_cm"], unc["sigma_deg"]
+        unc["sigma_jackknife_cm"], unc["sigma_jackknife_deg"] = jk[:3].tolist(), jk[3:].tolist()
+        sd = np.maximum(np.r_[unc["sigma_cm"], unc["sigma_deg"]], jk)
+        unc["sigma_cm"], unc["sigma_deg"] = sd[:3].tolist(), sd[3:].tolist()
+        limit = np.array([OBSERVABLE_LIMIT[0]] * 3 + [OBSERVABLE_LIMIT[1]] * 3)
+        unc["observable"] = [bool(o and s <= lim) for o, s, lim in zip(unc["observable"], sd, limit)]
+    out["uncertainty"] = unc
+
+    axes = ("tx", "ty", "tz", "rx", "ry", "rz")
+    status, reason = "ok", "held-back frames improve beyond their noise"
+    worse = [held for held, (gain, se) in zip(parts, fold_gain) if gain < -VERDICT_Z * se]
+    if F_ < MIN_FRAMES:
+        status, reason = "unobservable", f"{F_} usable frame(s); cross-validation needs {MIN_FRAMES}"
+    elif not all(unc["observable"]):
+        bad = [a for a, ok in zip(axes, unc["observable"]) if not ok]
+        status, reason = "unobservable", f"axes {', '.join(bad)} not observable (sigma above limit or flat cost)"
+    elif worse:
+        status, reason = "inconsistent_frames", (f"held-back frames {worse[0][0]}-{worse[0][-1]} get worse with the "
+                                                 f"correction fitted on the others")
+    elif not (improvement > VERDICT_Z * stderr and improvement > 0):
+        status, reason = "no_improvement", (f"held-back cost improvement {improvement:.2e} is within "
+                                            f"{VERDICT_Z:g} x its standard error {stderr:.2e}")
+    applied = status == "ok"
+    out.update(status=status, reason=reason, applied=applied, T=T_cand if applied else T_init,
+               evaluations=calls, time_s=time.perf_counter() - t0)
+    return out
+
+
+def select_frames(frames: list, cap: int | None = 12, min_grey_std: float = 2.0) -> tuple[list, dict]:
+    """Pick at most ``cap`` informative frames of ``frames`` (prepared :class:`FrameData`, in time order).
+
+    A frame is dropped when its image is flat (grey std below ``min_grey_std`` of 255: grey, black,
+    saturated). The rest are scored by texture (mean image gradient), structure (fraction of depth-edge
+    points), range spread (10-90 % depth range) and, with ``ego_pose``, minus the ego speed (motion
+    distortion), each standardised; the sequence is cut into ``cap`` equal segments and the best frame of
+    each is kept (spread over the drive: neighbouring frames add little). Returns ``(indices, dropped)``,
+    ``dropped`` mapping frame names to the reason.
+    """
+    dropped = {f.name: "flat image (no texture)" for f in frames if f.features["grey_std"] < min_grey_std}
+    keep = [i for i, f in enumerate(frames) if f.name not in dropped]
+    if not keep:
+        return [], dropped
+    feats = np.array([[frames[i].features[k] for k in ("texture", "structure", "range_spread")] for i in keep])
+    speed = _ego_speed([frames[i] for i in keep])
+    if speed is not None:
+        feats = np.concatenate([feats, -speed[:, None]], 1)
+    spread = feats.std(0)
+    score = ((feats - feats.mean(0)) / np.where(spread > 0, spread, 1.0)).sum(1)
+    if cap is None or len(keep) <= cap:
+        return keep, dropped
+    chosen = []
+    for seg in np.array_split(np.arange(len(keep)), cap):
+        chosen.append(keep[int(seg[np.argmax(score[seg])])])
+    return chosen, dropped
+
+
+def _ego_speed(frames: list):
+    """Metres between consecutive ``ego_pose`` (per frame, the larger of its two gaps), or ``None``."""
+    if len(frames) < 2 or any(f.ego_pose is None for f in frames):
+        return None
+    pos = np.stack([f.ego_pose[:3, 3] for f in frames])
+    gap = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    return np.maximum(np.r_[gap[:1], gap], np.r_[gap, gap[-1:]])
+
+
+def correction_cm_deg(T: np.ndarray, T_init: np.ndarray) -> np.ndarray:
+    """``(6,)`` correction ``T @ inv(T_init)``: cm and deg (Euler XYZ)."""
+    p = matrix_to_pose_np(np.asarray(T) @ invert_np(T_init))
+    return np.r_[p[:3] * 100, np.degrees(p[3:])]

@@ -1,0 +1,260 @@
+"""The joint multi-frame cross-modal cost, vectorised over frames, points *and* candidate poses.
+
+Per frame (prepared once, :func:`prepare_frame`, reused by every evaluation, level and fold):
+
+* the LiDAR points that reach the image near ``T_ref`` (the window grown by ``margin``), not hidden behind
+  nearer points (:func:`~robustcalib.methods.classical.visible_mask`), capped at ``max_points``;
+* their rank-equalised intensity, already split over its two soft histogram bins (fixed per point);
+* the depth-edge points (foreground silhouettes, :func:`~robustcalib.evaluation.alignment.depth_edge_mask`);
+* per blur level: the rank-equalised grey image and the normalised gradient magnitude.
+
+:class:`JointCost` stacks the frames of one camera into padded tensors and evaluates, for ``P`` candidate
+extrinsics at once, the per-frame cost
+
+    ``c_f(T) = NID(intensity, grey(uv_f(T))) - edge_weight * edge_score_f(T)``        -> ``(P, F)``
+
+with ONE batched projection of all ``P x F x N`` points (:func:`~robustcalib.geometry.projection.project_points`),
+one ``grid_sample`` per image kind and one ``index_add`` for all ``P x F`` joint histograms: no Python loop
+over frames or poses. The objective is the classical baseline's (:mod:`robustcalib.methods.classical`,
+same histogram, NID and edge score), so the two agree to float32 precision (``tests/test_joint.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numba import njit, prange
+from scipy import ndimage, special
+
+from robustcalib.errors import fail
+from robustcalib.evaluation.alignment import depth_edge_mask, image_gradient
+from robustcalib.geometry.projection import project_lidar
+from robustcalib.methods.classical import equalize, visible_mask
+
+#: Blur levels (px) whose images every prepared frame holds (the optimiser's coarse-to-fine schedule).
+SIGMAS = (4.0, 2.0, 1.0)
+#: A frame with fewer usable points than this gives no histogram worth the name (and is not used).
+MIN_POINTS = 500
+#: Points nearer than this (m) are dropped, as in :func:`~robustcalib.geometry.projection.project_lidar`.
+MIN_DEPTH = 0.1
+
+
+@dataclass
+class FrameData:
+    """One frame's prepared data for one camera (numpy; see the module docstring)."""
+
+    name: str
+    points: np.ndarray        # (n, 3) float32 LiDAR frame
+    intensity: np.ndarray     # (n,) equalised to [0, 1]
+    edges: np.ndarray         # (n,) bool, depth-edge points at T_ref
+    grey: dict                # sigma -> (H, W) float32 equalised grey image
+    gradient: dict            # sigma -> (H, W) float32 gradient / its mean
+    K: np.ndarray             # (3, 3)
+    distortion: np.ndarray    # (D,)
+    image_size: tuple         # (H, W)
+    features: dict            # texture, structure, range_spread, points (frame selection)
+    ego_pose: np.ndarray | None = None
+
+
+def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max_depth: float = 80.0,
+                  margin: float = -0.03, occlusion_cell: int = 4, sigmas=SIGMAS, seed: int = 0) -> FrameData:
+    """Prepare ``frame`` for ``camera`` around the extrinsic ``T_ref (4, 4)``; a one-line error when fewer than
+    :data:`MIN_POINTS` points reach the image (the frame is then skipped by the caller).
+
+    ``margin < 0`` (default) keeps only points inside the image *shrunk* by that fraction at ``T_ref``: then
+    nearly the same points stay in the histogram for every candidate nearby. The histogram estimate of NID
+    depends on how many points it holds, so a set that changes with the pose biases the cost towards poses
+    that push points out (measured on kitti_raw: a 24-frame optimum 20 cm away at a cost below the truth's).
+    """
+    cam = frame.camera(camera)
+    image = frame.image(camera)
+    pts = np.asarray(frame.points, dtype=np.float64)
+    K = torch.as_tensor(cam.K)[None]
+    dist = torch.as_tensor(cam.distortion)[None] if cam.distortion.size else None
+    H, W = cam.image_size
+    proj = project_lidar(torch.as_tensor(pts)[None], torch.as_tensor(np.asarray(T_ref, dtype=np.float64))[None],
+                         K, dist, None, max_depth=max_depth)
+    uv, ok, depth = proj["uv"][0].numpy(), proj["valid"][0].numpy(), proj["depth"][0].numpy()
+    ok &= (uv[:, 0] > -margin * W) & (uv[:, 0] < (1 + margin) * W) & (uv[:, 1] > -margin * H) & (uv[:, 1] < (1 + margin) * H)
+    if occlusion_cell:
+        ok &= visible_mask(uv, depth, ok, (H, W), occlusion_cell)
+    idx = np.flatnonzero(ok)
+    if len(idx) < MIN_POINTS:
+        raise fail(frame.name, f"camera {camera}: only {len(idx)} LiDAR points reach the image (need {MIN_POINTS})")
+    if max_points is not None and len(idx) > max_points:
+        idx = np.sort(np.random.default_rng(seed).choice(idx, max_points, replace=False))
+    # in image-row order: the evaluation loop then reads the images nearly sequentially (cache friendly)
+    idx = idx[np.lexsort((uv[idx, 0], np.round(uv[idx, 1])))]
+    gray = np.asarray(image, dtype=np.float64).mean(axis=2)
+    grey, gradient = {}, {}
+    for s in sigmas:
+        g = ndimage.gaussian_filter(gray, s) if s > 0 else gray
+        grey[s] = equalize(np.round(g.ravel(), 2)).reshape(g.shape).astype(np.float32)
+        gm = image_gradient(image, max(s, 0.5)).astype(np.float64)
+        gradient[s] = (gm / max(gm.mean(), 1e-12)).astype(np.float32)
+    edges = depth_edge_mask(uv[idx], depth[idx])
+    inside = (uv[idx, 0] >= 0) & (uv[idx, 0] < W) & (uv[idx, 1] >= 0) & (uv[idx, 1] < H)
+    d_in = depth[idx][inside]
+    texture = float(image_gradient(image, 1.0).mean())
+    features = {"texture": texture, "structure": float(edges.mean()),
+                "range_spread": float(np.subtract(*np.percentile(d_in, [90, 10]))) if len(d_in) else 0.0,
+                "points": int(inside.sum()), "grey_std": float(gray.std())}
+    return FrameData(frame.name, pts[idx, :3].astype(np.float32), equalize(pts[idx, 3]).astype(np.float32),
+                     edges, grey, gradient, np.asarray(cam.K, dtype=np.float64),
+                     np.asarray(cam.distortion, dtype=np.float64), (H, W), features,
+                     None if frame.ego_pose is None else np.asarray(frame.ego_pose, dtype=np.float64))
+
+
+class JointCost:
+    """``cost.per_frame(T (P, 4, 4), sigma) -> (P, F)`` float64: the per-frame costs of ``P`` candidate
+    extrinsics over the ``F`` prepared frames (see the module docstring); ``cost(T, sigma)`` is their mean
+    over frames for one ``(4, 4)`` extrinsic. ``evaluations`` counts candidate extrinsics evaluated."""
+
+    def __init__(self, frames: list, bins: int = 32, edge_weight: float = 0.005, max_depth: float = 80.0):
+        if not frames:
+            raise fail("joint cost", "needs at least one prepared frame")
+        sizes = {f.image_size for f in frames}
+        if len(sizes) != 1:
+            raise fail("joint cost", f"frames of one camera must share one image size, got {sorted(sizes)}")
+        self.frames, self.bins, self.edge_weight, self.max_depth = frames, bins, float(edge_weight), max_depth
+        F_, N = len(frames), max(len(f.points) for f in frames)
+        self.points = np.zeros((F_, N, 3), np.float32)
+        self.n_points = np.array([len(f.points) for f in frames], np.int64)
+        inten = np.zeros((F_, N), np.float64)
+        self.edges = np.zeros((F_, N), bool)
+        for i, f in enumerate(frames):
+            self.points[i, :len(f.points)] = f.points
+            inten[i, :len(f.points)] = f.intensity
+            self.edges[i, :len(f.points)] = f.edges
+        self.has_edges = self.edges.any(1)
+        fa = np.clip(inten, 0, 1) * (bins - 1)   # the intensity's soft bins are fixed per point
+        self.ia = np.minimum(fa.astype(np.int32), bins - 2)
+        self.wa = fa - self.ia
+        self.K = np.stack([f.K for f in frames]).astype(np.float64)
+        self.dist = np.zeros((F_, 5))
+        for i, f in enumerate(frames):
+            self.dist[i, :len(f.distortion)] = f.distortion
+        self.grey = {s: np.ascontiguousarray(np.stack([f.grey[s] for f in frames])) for s in frames[0].grey}
+        self.gradient = {s: np.ascontiguousarray(np.stack([f.gradient[s] for f in frames])) for s in frames[0].gradient}
+        self.evaluations = 0
+
+    def __len__(self):
+        return len(self.frames)
+
+    def subset(self, index) -> "JointCost":
+        """The same cost over the frames ``index``."""
+        return JointCost([self.frames[i] for i in index], self.bins, self.edge_weight, self.max_depth)
+
+    def __call__(self, T, sigma: float = 1.0) -> float:
+        return float(self.per_frame(np.asarray(T)[None], sigma)[0].mean())
+
+    def per_frame(self, T, sigma: float = 1.0) -> np.ndarray:
+        T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
+        self.evaluations += len(T)
+        hist, count, esum, ecount = _accumulate(
+            np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]), self.points, self.n_points,
+            self.ia, self.wa, self.edges, self.K, self.dist, self.grey[sigma], self.gradient[sigma],
+            float(self.max_depth), MIN_DEPTH, self.bins)
+        value = 1.0 - _nid_complement(hist)
+        value = np.where(count < 10, 1.0, value)
+        if self.edge_weight:
+            score = np.where(ecount > 0, esum / np.maximum(ecount, 1), 0.0)
+            score = np.where(self.has_edges[None], score, 1.0)
+            value = value - self.edge_weight * score
+        return value
+
+
+@njit(cache=True)
+def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, max_depth, min_depth, bins):
+    """The fused per-point loop: transform, project (pinhole + OpenCV distortion), bilinear grey sample
+    (``grid_sample`` with zeros padding), soft joint histogram, edge-gradient sum.
+
+    Returns ``hist (P, F, bins, bins)``, ``count (P, F)`` points inside, ``esum, ecount (P, F)`` edge terms.
+    """
+    P, F_ = R.shape[0], points.shape[0]
+    H, W = grey.shape[1], grey.shape[2]
+    hist = np.zeros((P, F_, bins, bins))
+    count = np.zeros((P, F_), np.int64)
+    esum = np.zeros((P, F_))
+    ecount = np.zeros((P, F_), np.int64)
+    for job in range(P * F_):
+        p, f = job // F_, job % F_
+        r00, r01, r02, r10, r11, r12 = R[p, 0, 0], R[p, 0, 1], R[p, 0, 2], R[p, 1, 0], R[p, 1, 1], R[p, 1, 2]
+        r20, r21, r22, t0, t1, t2 = R[p, 2, 0], R[p, 2, 1], R[p, 2, 2], t[p, 0], t[p, 1], t[p, 2]
+        fx, s_, cx, fy, cy = K[f, 0, 0], K[f, 0, 1], K[f, 0, 2], K[f, 1, 1], K[f, 1, 2]
+        k1, k2, p1, p2, k3 = dist[f, 0], dist[f, 1], dist[f, 2], dist[f, 3], dist[f, 4]
+        distorted = k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0
+        img, grd = grey[f], gradient[f]
+        h = np.zeros((bins, bins))
+        c, es, ec = 0, 0.0, 0
+        for n in range(n_points[f]):
+            X, Y, Z = np.float64(points[f, n, 0]), np.float64(points[f, n, 1]), np.float64(points[f, n, 2])
+            z = r20 * X + r21 * Y + r22 * Z + t2
+            if z <= min_depth or z >= max_depth:
+                continue
+            x = (r00 * X + r01 * Y + r02 * Z + t0) / z
+            y = (r10 * X + r11 * Y + r12 * Z + t1) / z
+            if distorted:
+                r2 = x * x + y * y
+                if 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3)) <= 0.0:
+                    continue
+                radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+                y = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+                x = xd
+            u = fx * x + s_ * y + cx
+            v = fy * y + cy
+            if u < -0.5 or u >= W - 0.5 or v < -0.5 or v >= H - 0.5:
+                continue
+            g = _bilinear(img, u, v, H, W)
+            fb = min(max(g, 0.0), 1.0) * (bins - 1)
+            ib = min(int(fb), bins - 2)
+            wb = fb - ib
+            a, w = ia[f, n], wa[f, n]
+            h[a, ib] += (1.0 - w) * (1.0 - wb)
+            h[a, ib + 1] += (1.0 - w) * wb
+            h[a + 1, ib] += w * (1.0 - wb)
+            h[a + 1, ib + 1] += w * wb
+            c += 1
+            if edges[f, n]:
+                es += _bilinear(grd, u, v, H, W)
+                ec += 1
+        hist[p, f] = h
+        count[p, f], esum[p, f], ecount[p, f] = c, es, ec
+    return hist, count, esum, ecount
+
+
+@njit(cache=True, inline="always")
+def _bilinear(img, u, v, H, W):
+    """``img (H, W)`` at pixel ``(u, v)``, bilinear, zero outside (``grid_sample(align_corners=True)``)."""
+    x0, y0 = int(np.floor(u)), int(np.floor(v))
+    wx, wy = u - x0, v - y0
+    if x0 >= 0 and y0 >= 0 and x0 < W - 1 and y0 < H - 1:
+        return ((1.0 - wy) * ((1.0 - wx) * img[y0, x0] + wx * img[y0, x0 + 1])
+                + wy * ((1.0 - wx) * img[y0 + 1, x0] + wx * img[y0 + 1, x0 + 1]))
+    out = 0.0
+    for dy in range(2):
+        yy = y0 + dy
+        if yy < 0 or yy >= H:
+            continue
+        wyy = wy if dy else 1.0 - wy
+        for dx in range(2):
+            xx = x0 + dx
+            if xx < 0 or xx >= W:
+                continue
+            out += wyy * (wx if dx else 1.0 - wx) * img[yy, xx]
+    return out
+
+
+def _nid_complement(hist: np.ndarray) -> np.ndarray:
+    """``MI / H_joint`` of ``(..., bins, bins)`` histograms (1 - NID; 0 for an empty histogram)."""
+    p = hist / np.maximum(hist.sum((-2, -1), keepdims=True), 1e-12)
+
+    def entropy(q, axes):
+        return -special.xlogy(q, q).sum(axes)
+
+    h_joint = entropy(p, (-2, -1))
+    mi = entropy(p.sum(-1), -1) + entropy(p.sum(-2), -1) - h_joint
+    return np.where(h_joint > 0, mi / np.maximum(h_joint, 1e-12), 0.0)

@@ -1,0 +1,187 @@
+"""Joint multi-frame refinement: the vectorised cost equals the per-frame loop, the optimiser recovers a known
+decalibration, the verdict never applies a correction on adversarial rigs, frame selection, plug-in layout."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+from types import SimpleNamespace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robustcalib.data.frame import Camera, Frame
+from robustcalib.errors import RobustCalibError
+from robustcalib.evaluation.calibrate import calibrate_camera
+from robustcalib.evaluation.metrics import calibration_errors
+from robustcalib.geometry.perturbation import apply_perturbation
+from robustcalib.methods import joint as J
+from robustcalib.methods.base import MethodContext
+from robustcalib.methods.classical import NIDCost
+from robustcalib.methods.joint_cost import JointCost, prepare_frame
+from robustcalib.methods.registry import default_method, get_pipeline
+
+
+def _load_sibling(name):
+    """Tests run with ``--import-mode=importlib``: load the toy scene of test_classical.py by path."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"_rc_{name}", Path(__file__).with_name(f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_toy = _load_sibling("test_classical")
+T_GT, toy_frame = _toy.T_GT, _toy.toy_frame
+PERT = [0.03, -0.02, 0.025, np.radians(0.35), -np.radians(0.3), np.radians(0.4)]
+FAST = dict(schedule=((2.0, 4.0, 1.0), (1.0, 1.0, 0.5)), max_iter=6)
+
+
+@pytest.fixture(scope="module")
+def toy_frames():
+    return [toy_frame(s, width=160, height=112, n_points=5000) for s in range(4)]
+
+
+def joint(frames, T_init, starts=(), **kw):
+    cost = JointCost([prepare_frame(f, "cam", T_init, max_points=3000, seed=i) for i, f in enumerate(frames)])
+    return J.refine_joint(cost, T_init, starts, **{**FAST, **kw})
+
+
+def test_vectorised_cost_equals_the_per_frame_loop(toy_frames):
+    """Same points, same histogram, same edge term as the classical per-frame loop, for several poses at once,
+    with and without lens distortion (catches a wrong projection, bin, bilinear sample or edge score)."""
+    frames = list(toy_frames[:2])
+    cam = frames[1].camera("cam")
+    distorted = Camera("cam", cam.width, cam.height, cam.K, cam.T_cam_lidar, [-0.05, 0.01, 0.001, -0.002, 0.003])
+    frames[1] = dataclasses.replace(frames[1], cameras={"cam": distorted})
+    poses = np.stack([apply_perturbation(T_GT, np.array(PERT) * s) for s in (0.0, 1.0, -0.6)])
+    for f in frames:
+        ref = NIDCost([f], "cam", T_GT, max_points=None, edge_weight=0.005)
+        cost = JointCost([prepare_frame(f, "cam", T_GT, max_points=None, margin=0.2)], edge_weight=0.005)
+        for sigma in (2.0, 1.0):
+            np.testing.assert_allclose(cost.per_frame(poses, sigma)[:, 0], [ref(T, sigma) for T in poses], atol=1e-6)
+    both = JointCost([prepare_frame(f, "cam", T_GT, max_points=None, margin=0.2) for f in frames])
+    assert both.per_frame(poses, 1.0).shape == (3, 2) and both.evaluations == 3
+
+
+def test_quadratic_fit_and_newton_step_find_a_tilted_valley():
+    """A quadratic with a strong rz-tx coupling (a valley): fit exactly, and the Newton step lands on its minimum."""
+    A = np.diag([1.0, 2, 3, 4, 5, 6])
+    A[0, 5] = A[5, 0] = 2.3                     # valley along (tx, rz)
+    x_min = np.array([0.3, -0.2, 0.1, 0.0, 0.25, -0.4])
+    Z = J.DESIGN * 0.7
+    C = 0.5 * np.einsum("mi,ij,mj->m", Z - x_min, A, Z - x_min)
+    g, H = J.fit_quadratic(Z, C)
+    np.testing.assert_allclose(H, A, atol=1e-9)
+    np.testing.assert_allclose(J._newton_step(g, H, 10.0), x_min, atol=1e-9)
+    assert np.abs(J._newton_step(g, H, 0.1)).max() == pytest.approx(0.1)
+
+
+def test_recovers_a_known_decalibration_and_applies_it(toy_frames):
+    T_init = apply_perturbation(T_GT, PERT)
+    out = joint(toy_frames, T_init)
+    before, after = calibration_errors(T_init, T_GT), calibration_errors(out["T_candidate"], T_GT)
+    assert after["t_norm_cm"][0] < 0.4 * before["t_norm_cm"][0]
+    assert after["geodesic_deg"][0] < 0.3 * before["geodesic_deg"][0]
+    assert out["status"] == "ok" and out["applied"] and np.allclose(out["T"], out["T_candidate"])
+    assert out["heldout"]["improvement"] > 2 * out["heldout"]["stderr"] > 0
+    unc = out["uncertainty"]
+    assert all(unc["observable"]) and all(0 < s < 2 for s in unc["sigma_cm"]) and len(out["folds"]) == 3
+
+
+def test_a_correct_extrinsic_is_not_changed(toy_frames):
+    """No miscalibration: whatever tiny candidate the cost finds, the result is ``T_init`` or within noise."""
+    out = joint(toy_frames, T_GT)
+    err = calibration_errors(out["T"], T_GT)
+    assert err["t_norm_cm"][0] < 0.5 and err["geodesic_deg"][0] < 0.05
+
+
+# ------------------------------------------------------------------------------------- adversarial rigs
+def _with_images(frames, make):
+    return [dataclasses.replace(f, images={"cam": make(i, f.images["cam"])}) for i, f in enumerate(frames)]
+
+
+@pytest.mark.parametrize("case", ["other_scene", "grey", "night", "overexposed"])
+def test_adversarial_images_never_get_a_correction(toy_frames, case):
+    rng = np.random.default_rng(3)
+    others = [toy_frame(50 + s, width=160, height=112, n_points=10).images["cam"] for s in range(4)]
+    make = {"other_scene": lambda i, img: others[i],
+            "grey": lambda i, img: np.full_like(img, 128),
+            "night": lambda i, img: np.clip(rng.normal(3, 1, img.shape), 0, 255).astype(np.uint8),
+            "overexposed": lambda i, img: np.clip(rng.normal(254, 0.8, img.shape), 0, 255).astype(np.uint8)}[case]
+    T_init = apply_perturbation(T_GT, PERT)
+    frames = _with_images([dataclasses.replace(f, points=f.points[:2500]) for f in toy_frames], make)
+    entry = calibrate_camera(frames, "cam", "joint", MethodContext(), T_init=T_init)
+    assert entry["status"] in ("unobservable", "no_improvement", "inconsistent_frames"), entry["reason"]
+    assert entry["applied"] is False and entry["miscalibrated"] is False
+    np.testing.assert_array_equal(entry["T_cam_lidar"], T_init)            # nothing of the initial one is lost
+    np.testing.assert_array_equal(entry["T_cam_lidar_initial"], T_init)
+    assert "T_cam_lidar_candidate" in entry and entry["reason"]
+
+
+def test_too_few_points_is_unobservable_and_keeps_the_initial(toy_frames):
+    sparse = [dataclasses.replace(f, points=f.points[:200]) for f in toy_frames]
+    T_init = apply_perturbation(T_GT, PERT)
+    entry = calibrate_camera(sparse, "cam", "joint", MethodContext(), T_init=T_init)
+    assert entry["status"] == "unobservable" and entry["frames_used"] == 0
+    assert entry["frames_skipped"] == 4 and "LiDAR points reach the image (need 500)" in next(iter(entry["skipped"].values()))
+    np.testing.assert_array_equal(entry["T_cam_lidar"], T_init)
+
+
+def test_two_frames_are_too_few_for_the_verdict(toy_frames):
+    out = joint(toy_frames[:2], apply_perturbation(T_GT, PERT))
+    assert out["status"] == "unobservable" and "cross-validation needs 3" in out["reason"] and not out["applied"]
+
+
+# ------------------------------------------------------------------------------------- frame selection
+def _prepared(name, texture, structure, spread, grey_std=50.0, x=0.0):
+    """A stand-in for a prepared frame: only what selection reads (name, features, ego_pose)."""
+    pose = np.eye(4)
+    pose[0, 3] = x
+    features = {"texture": texture, "structure": structure, "range_spread": spread, "points": 1000,
+                "grey_std": grey_std}
+    return SimpleNamespace(name=name, features=features, ego_pose=pose)
+
+
+def test_frame_selection_drops_flat_images_spreads_and_caps():
+    frames = [_prepared(f"f{i}", texture=1.0 + (i == 2), structure=0.1, spread=10.0, x=i) for i in range(6)]
+    frames[4].features["grey_std"] = 0.5                                   # a grey image
+    idx, dropped = J.select_frames(frames, cap=2)
+    assert dropped == {"f4": "flat image (no texture)"}
+    assert len(idx) == 2 and 2 in idx                                    # the textured one wins its half
+    assert idx[1] >= 3                                                   # one from each half of the drive
+    idx, _ = J.select_frames(frames, cap=None)
+    assert idx == [0, 1, 2, 3, 5]
+
+
+def test_frame_selection_prefers_slow_frames():
+    xs = [0.0, 0.5, 1.0, 4.0, 7.0, 10.0]                                 # the car speeds up
+    frames = [_prepared(f"f{i}", 1.0, 0.1, 10.0, x=x) for i, x in enumerate(xs)]
+    idx, _ = J.select_frames(frames, cap=1)
+    assert idx in ([0], [1])
+
+
+# ------------------------------------------------------------------------------------- plug-in layout
+def test_registry_and_default():
+    assert default_method(1) == "learned" and default_method(39) == "learned+joint"
+    assert get_pipeline("joint").estimate_frame is None and get_pipeline("learned+joint").joint
+    with pytest.raises(RobustCalibError, match="unknown method 'magic'"):
+        get_pipeline("magic")
+
+
+def test_methods_never_import_calibrate_and_import_at_the_top():
+    """Methods are plug-ins that calibrate orchestrates: no import of evaluation.calibrate, and no
+    function-level project imports hiding a cycle, in methods/ and models/inference.py."""
+    root = Path(__file__).resolve().parents[1] / "robustcalib"
+    files = sorted((root / "methods").glob("*.py")) + [root / "models" / "inference.py"]
+    for path in files:
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                name = node.module if isinstance(node, ast.ImportFrom) else node.names[0].name
+                assert "evaluation.calibrate" not in (name or ""), f"{path.name} imports calibrate"
+        for fn in [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]:
+            inner = [n for n in ast.walk(fn) if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("robustcalib")]
+            assert not inner, f"{path.name}:{fn.name} imports {inner[0].module} inside a function"
