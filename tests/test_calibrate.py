@@ -284,3 +284,59 @@ def test_shipped_default_model():
     net, cfg = load_posenet(DEFAULT_CHECKPOINT)
     dense, _ = load_dense_nets(DEFAULT_CHECKPOINT)
     assert set(dense) == {"intensitynet", "depthnet"} and cfg["data"]["image_size"] == [64, 192]
+
+
+# ----------------------------------------------------------------------------- one composition, the joint entry
+def test_one_composition_with_nonzero_heads():
+    """PoseNet's ``T_pred`` and ``predict_batch`` (calibrate, evaluate, benchmarks) compose ``T_delta @ T_init``
+    through one function: with non-zero heads both equal ``pose_to_matrix(pose) @ T_init``, and the other
+    order ``T_init @ T_delta`` (a different matrix here) is not what they return."""
+    from robustcalib.data.samples import collate_samples
+    from robustcalib.geometry.projection import build_pseudo_image
+    from robustcalib.methods.learned import frame_sample
+    from robustcalib.models.inference import predict_batch
+    from robustcalib.models.posenet import PoseNet
+
+    torch.manual_seed(0)
+    net = PoseNet("resnet18", d_model=32, nhead=2, num_queries=4, num_layers=1, dim_feedforward=32).eval()
+    with torch.no_grad():
+        net.translation_head.bias.copy_(torch.tensor([0.3, -0.2, 0.5]))
+        net.rotation_head.bias.copy_(torch.tensor([1.0, -2.0, 1.5]))
+    T_init = pose_to_matrix_np([0.1, -0.2, 0.3, 0.2, -0.1, 0.3]) @ T_BASE
+    ctx = ctx_for(net)
+    batch = collate_samples([frame_sample(make_frame(0, {"cam": make_camera("cam", T_init)}), "cam", T_init, ctx)])
+    with torch.no_grad():
+        out = net(build_pseudo_image(batch["rgb"], batch["points"], batch["T_init"], batch["K"], batch["distortion"],
+                                     batch["point_mask"]), batch["T_init"])
+    D = pose_to_matrix_np(out["pose"][0].double().numpy())
+    np.testing.assert_allclose(out["T_pred"][0].numpy(), D @ T_init, atol=1e-5)
+    assert np.abs(D @ T_init - T_init @ D).max() > 0.01           # 1000x the tolerance: the order matters
+    np.testing.assert_allclose(predict_batch(net, batch)[0], D @ T_init, atol=1e-5)
+
+
+def test_joint_entry_in_result_yaml(tmp_path):
+    """Method ``joint`` on a 4-frame toy rig: the verdict, the candidate, per-axis sigmas and the selected
+    frames reach result.yaml and read back; the summary says whether the correction was applied."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("_rc_toy", Path(__file__).with_name("test_classical.py"))
+    toy = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(toy)
+    from robustcalib.geometry.perturbation import apply_perturbation
+
+    T_init = apply_perturbation(toy.T_GT, [0.03, -0.02, 0.02, 0.006, -0.005, 0.007])
+    frames = []
+    for s in range(4):
+        f = toy.toy_frame(s, width=160, height=112, n_points=3000)
+        cam = f.cameras["cam"]
+        frames.append(Frame(f.points, f.images, {"cam": Camera("cam", cam.width, cam.height, cam.K, T_init)}, f.name))
+    result = calibrate_rig(ListSource(frames), "joint", MethodContext())
+    back = read_result(write_result(tmp_path / "r.yaml", result))["cameras"]["cam"]
+    assert back["status"] == "ok" and back["applied"] and back["miscalibrated"]
+    np.testing.assert_allclose(back["T_cam_lidar"], back["T_cam_lidar_candidate"])
+    np.testing.assert_allclose(back["T_cam_lidar_initial"], T_init, atol=1e-9)
+    assert len(back["uncertainty"]["sigma_cm"]) == 3 and set(back["uncertainty"]["observable"]) == {
+        "tx", "ty", "tz", "rx", "ry", "rz"}
+    assert back["frames_selected"] == ["toy0", "toy1", "toy2", "toy3"] and back["frames_used"] == 4
+    assert "applied" in format_summary(result) and "1-sigma" in format_summary(result)

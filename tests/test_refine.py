@@ -141,6 +141,14 @@ def test_calibrate_dispatch_runs_refine_and_classical_on_two_cameras(tmp_path):
     ctx = load_context(ckpt)
     entry = calibrate_camera([frame], "cam", "learned+refine", ctx, T_init=T_init)
     assert entry["status"] == "ok" and entry["method"] == "learned+refine" and entry["frames_used"] == 1
+    # the answer is the refined one, not the learned one it starts from
+    from robustcalib.engine.checkpoint import load_dense_nets
+    from robustcalib.methods.learned import estimate_frame as learned_frame
+
+    T_learned = learned_frame(frame, "cam", T_init, ctx)
+    T_refined = refine_with_consistency(load_dense_nets(ckpt)[0], [frame], "cam", T_learned, ctx.cfg)["T"]
+    np.testing.assert_allclose(entry["T_cam_lidar"], T_refined, atol=1e-9)
+    assert np.abs(np.asarray(entry["T_cam_lidar"]) - T_learned).max() > 1e-6
     entry = calibrate_camera([frame], "cam2", "classical", MethodContext(), T_init=T_init)
     after = calibration_errors(np.asarray(entry["T_cam_lidar"]), T_GT)
     assert after["geodesic_deg"][0] < 0.5 * calibration_errors(T_init, T_GT)["geodesic_deg"][0]
