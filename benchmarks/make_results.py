@@ -16,6 +16,8 @@ real       real frames of ../shared/data (kitti_object 000007, kitti_object_redu
 ablation   the four variants of benchmarks/train_default.py (last step: same budget) on the held-out streets
 speed      pseudo-image build, PoseNet forward (torch / onnxruntime), single shot vs 5x iterative
 methods    learned vs learned+refine vs classical, same perturbations, error and time per frame
+joint      the default pipeline on recorded drives (kitti_raw, radiate_fog, tri_dgp, a simulated sequence), per
+           axis, with its verdicts and sigmas; the joint cost's speed vs the per-frame loop
 ========== ==================================================================================================
 
 The trained runs (``runs/default/<variant>/{best,last}.pt``) come from ``benchmarks/train_default.py``; the shipped
@@ -50,8 +52,9 @@ MF_FRAMES, MF_DRAWS = 9, 20
 METHOD_FRAMES, METHOD_DRAWS = 12, 4
 REPEATS = 7
 QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHOD_FRAMES": 2, "METHOD_DRAWS": 1,
-         "REPEATS": 1}  # --quick: a smoke run of the whole script (minutes)
-SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods")
+         "REPEATS": 1, "JOINT_DRAWS": 1, "JOINT_OTHER_DRAWS": 1}  # --quick: a smoke run of the whole script (minutes)
+JOINT_DRAWS, JOINT_OTHER_DRAWS = 10, 2
+SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "joint")
 
 
 def rel(p: Path) -> str:
@@ -114,6 +117,15 @@ def measure(section: str) -> None:
         compare("methods", default, "--sets", "sim,kitti_object,kitti_object_reduced,nuscenes",
                 "--methods", "learned,learned+refine,classical", "--frames", METHOD_FRAMES, "--sim-scale", 0.5,
                 "--real-frames", 1, "--draws", METHOD_DRAWS)
+    elif section == "joint":
+        run([PY, str(REPO / "benchmarks" / "bench_joint_cost.py"), "--frames", "8", "--repeats", str(2 * REPEATS + 1),
+             "--out", str(RESULTS / "speed_joint_cost")], RESULTS / "speed_joint_cost.txt")
+        for name, sets, draws in (("joint_kitti_raw", "kitti_raw", JOINT_DRAWS),
+                                  ("joint_other_real", "radiate_fog,tri_dgp", JOINT_OTHER_DRAWS),
+                                  ("joint_sim", "sim", JOINT_OTHER_DRAWS)):
+            run([PY, str(REPO / "benchmarks" / "joint_refinement.py"), "--sets", sets, "--draws", str(draws),
+                 "--out", str(RESULTS), "--name", name, "--perturbations", str(PERTURBATIONS / "joint_t0.1_r1.csv")],
+                RESULTS / f"{name}.txt")
 
 
 def load(name: str) -> dict:
@@ -233,11 +245,45 @@ def assemble(total_s: float | None) -> tuple[str, str]:
             for line in text.splitlines():
                 if re.match(r"(single shot|ratio torch|ratio 5x|ratio ours)", line):
                     readme.append(f"* {label}: {' '.join(line.split())} (`{command_of(RESULTS / f'{p}.txt')[0]}`)")
+    lines += joint_section(readme)
     lines += reach_section()
     if (RESULTS / "methods.md").is_file():
         lines += ["", "## 5. learned vs learned+refine vs classical"] + cmd_block(RESULTS / "methods.txt")
         lines += [(RESULTS / "methods.md").read_text().split("\n", 1)[1].strip(), ""]
     return "\n".join(lines) + "\n", "\n".join(readme)
+
+
+def joint_section(readme: list) -> list:
+    """Section 6 from the joint benchmarks' stored outputs; fails loudly when one of them is missing."""
+    names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_sim")
+    present = [n for n in names if (RESULTS / f"{n}.json").is_file()]
+    if not present:
+        return []
+    missing = [n for n in names if n not in present]
+    if missing:
+        raise SystemExit(f"joint section: {', '.join(missing)} missing in {rel(RESULTS)}; run --only joint")
+    out = ["", "## 6. Joint refinement of a recorded drive (the default for a sequence)", "",
+           "`robustcalib calibrate RIG` without `--method` on a sequence runs `learned+joint` (docs/methods.md). "
+           "Each table: the fixed draws of `benchmarks/perturbations/joint_t0.1_r1.csv` (+-10 cm / +-1 deg per axis) "
+           "of every camera, all frames of the set.", ""]
+    speed = json.loads((RESULTS / "speed_joint_cost.json").read_text())
+    out += ["```", (RESULTS / "speed_joint_cost.txt").read_text().split("\n", 2)[2].strip(), "```", ""]
+    readme.append(f"* joint cost, {speed['frames']} {speed['set']} frames, same points: per-frame loop / fused ratio "
+                  f"{speed['ratio_batched']:.1f} (`{speed['command']}`)")
+    for n in names[1:]:
+        data = json.loads((RESULTS / f"{n}.json").read_text())
+        out += [(RESULTS / f"{n}.md").read_text().strip(), ""]
+        if n == "joint_kitti_raw":
+            import numpy as np
+
+            rows = data["rows"]
+            i = np.mean([r["initial"] for r in rows], 0)
+            k = np.mean([r["recommended"] for r in rows], 0)
+            applied = sum(r["status"] == "ok" for r in rows)
+            readme.append(f"* kitti_raw drive ({rows[0]['frames']} frames), default command, {len(rows)} draws: "
+                          f"{i[:3].mean():.2f} cm / {i[3:].mean():.3f} deg -> {k[:3].mean():.2f} cm / {k[3:].mean():.3f} deg "
+                          f"(mean per axis; correction applied in {applied} of {len(rows)}) (`{data['meta']['command']}`)")
+    return out
 
 
 def reach_section() -> list:

@@ -176,7 +176,10 @@ def test_cli_calibrate_untrained_keeps_extrinsic(sim_rig, small_ckpt, tmp_path, 
     out = tmp_path / "result.yaml"
     assert main(["calibrate", "--checkpoint", str(small_ckpt), str(decal), "--out", str(out),
                  "--ground-truth", str(truth)]) == 0
-    entry = read_result(out)["cameras"]["cam_front"]
+    result = read_result(out)
+    entry = result["cameras"]["cam_front"]
+    # A 2-frame sequence without --method: single shot + joint refinement, whose verdict needs 3 frames.
+    assert result["method"] == "learned+joint" and entry["status"] == "unobservable" and not entry["applied"]
     # An untrained PoseNet predicts no correction: the result is the initial extrinsic, error unchanged (6 cm, 0.8 deg).
     np.testing.assert_allclose(entry["T_cam_lidar"], entry["T_cam_lidar_initial"], atol=1e-6)
     assert entry["frames_used"] == 2 and not entry["miscalibrated"]

@@ -1,0 +1,171 @@
+"""Accuracy of calibrating a recorded drive with the default pipeline (single shot + joint refinement).
+
+For each of ``--draws`` decalibrations (a fixed perturbation file, +-10 cm / +-1 deg per axis) of every camera
+of a multi-frame set, ``calibrate_camera`` runs the method that ``robustcalib calibrate RIG`` picks without
+``--method`` (``default_method``: ``learned+joint`` for a sequence) and the recommendation (``T_cam_lidar``:
+the candidate if the verdict applied it, else the initial extrinsic) and the candidate are scored against the
+truth, per axis. For the simulated sequences the per-axis sigmas are checked: ``|error| / sigma`` of the
+candidate (its median should be near 0.67 for honest Gaussian sigmas) and the coverage of the 2-sigma interval.
+
+    .venv/bin/python benchmarks/joint_refinement.py --sets kitti_raw --draws 10
+    .venv/bin/python benchmarks/joint_refinement.py --sets radiate_fog,tri_dgp,sim --draws 4
+    .venv/bin/python benchmarks/joint_refinement.py --quick          # 1 draw of kitti_raw on 6 frames
+
+Writes ``<out>/<name>.json`` (every draw) and ``<out>/<name>.md`` (the tables).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("ROBUSTCALIB_SHARED_DATA", REPO.parent / "shared" / "data"))
+AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
+
+
+def sets_of(name: str, sim_frames: int):
+    """``[(label, frames)]`` of one set name; frames are loaded once (every draw reuses them)."""
+    from robustcalib.data.sources import open_source
+
+    if name == "kitti_raw":
+        src = open_source(f"kitti-raw:{SHARED / 'kitti_raw' / '2011_09_26'}")
+        return [("kitti_raw", [src[i] for i in range(len(src))])]
+    if name == "radiate_fog":
+        src = open_source(SHARED / "radiate_fog")
+        return [("radiate_fog", [src[i] for i in range(len(src))])]
+    if name == "tri_dgp":
+        out = []
+        for rig in sorted((SHARED / "tri_dgp").glob("scene_*/CAMERA_*")):
+            src = open_source(rig)
+            out.append((f"tri_dgp/{rig.parent.name}/{rig.name}", [src[i] for i in range(len(src))]))
+        return out
+    if name == "sim":
+        from robustcalib.sim.source import SimulatedSource
+
+        src = SimulatedSource(seed=10_002, n_frames=sim_frames, render_scale=0.5)  # held-out seed range
+        return [("sim (seed 10002)", [src[i] for i in range(len(src))])]
+    raise SystemExit(f"unknown set {name}")
+
+
+def decalibrate(frames, cam: str, T_init):
+    import dataclasses
+
+    from robustcalib.data.frame import Camera
+
+    out = []
+    for f in frames:
+        c = f.cameras[cam]
+        out.append(dataclasses.replace(f, cameras={**f.cameras, cam: Camera(c.name, c.width, c.height, c.K, T_init,
+                                                                             c.distortion)}))
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sets", default="kitti_raw", help="comma list: kitti_raw, radiate_fog, tri_dgp, sim")
+    p.add_argument("--draws", type=int, default=10)
+    p.add_argument("--frames", type=int, help="use the first N frames of each set (default: all)")
+    p.add_argument("--sim-frames", type=int, default=12)
+    p.add_argument("--checkpoint", help="PoseNet checkpoint (default: the shipped model)")
+    p.add_argument("--method", help="pipeline (default: what `calibrate` picks for the input)")
+    p.add_argument("--perturbations", default=str(REPO / "benchmarks" / "perturbations" / "joint_t0.1_r1.csv"))
+    p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
+    p.add_argument("--name", default="joint_refinement")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--quick", action="store_true", help="1 draw, 6 frames (a smoke run)")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.draws, args.frames = 1, args.frames or 6
+    import numba
+    import torch
+
+    torch.set_num_threads(args.threads)
+    numba.set_num_threads(args.threads)
+    from robustcalib.evaluation.calibrate import calibrate_camera, load_context
+    from robustcalib.evaluation.metrics import calibration_errors
+    from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations
+    from robustcalib.methods.registry import default_method
+
+    perts = load_or_create_perturbations(args.perturbations, max(args.draws, 10), 0.10, 1.0, seed=2026)
+    ctx = load_context(args.checkpoint)
+    rows, started = [], time.perf_counter()
+    for set_name in args.sets.split(","):
+        for label, frames in sets_of(set_name, args.sim_frames):
+            frames = frames[: args.frames] if args.frames else frames
+            method = args.method or default_method(len(frames))
+            for cam in frames[0].images:
+                T_gt = frames[0].cameras[cam].T_cam_lidar
+                for d in range(args.draws):
+                    T_init = apply_perturbation(T_gt, perts[d])
+                    t0 = time.perf_counter()
+                    e = calibrate_camera(decalibrate(frames, cam, T_init), cam, method, ctx)
+                    dt = time.perf_counter() - t0
+                    err = {k: calibration_errors(np.asarray(e[key]), T_gt) for k, key in
+                           (("initial", "T_cam_lidar_initial"), ("recommended", "T_cam_lidar"),
+                            ("candidate", "T_cam_lidar_candidate"))}
+                    row = {"set": label, "camera": cam, "draw": d, "method": method, "status": e["status"],
+                           "reason": e.get("reason", ""), "frames": len(frames), "frames_used": e["frames_used"],
+                           "time_s": dt, "time_per_frame_s": dt / len(frames)}
+                    for k, v in err.items():
+                        row[k] = np.r_[np.abs(v["t_cm"][0]), np.abs(v["r_deg"][0])].tolist()
+                    if "uncertainty" in e:
+                        row["sigma"] = e["uncertainty"]["sigma_cm"] + e["uncertainty"]["sigma_deg"]
+                        row["observable"] = list(e["uncertainty"]["observable"].values())
+                    rows.append(row)
+                    print(f"{label} {cam} draw {d}: {row['status']:>19} | start "
+                          + " ".join(f"{x:.2f}" for x in row["initial"]) + " | rec "
+                          + " ".join(f"{x:.2f}" for x in row["recommended"]) + " | cand "
+                          + " ".join(f"{x:.2f}" for x in row["candidate"]) + f" | {dt:.0f} s", flush=True)
+                    md = write(rows, args, started)   # after every draw: a cut-short run keeps what it measured
+    print(md)
+
+
+def write(rows: list, args, started: float) -> str:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
+            "machine": platform.processor() or platform.machine(), "threads": args.threads,
+            "total_s": time.perf_counter() - started, "perturbations": os.path.relpath(args.perturbations, REPO)}
+    (out / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    md = format_tables(rows, meta)
+    (out / f"{args.name}.md").write_text(md)
+    return md
+
+
+def format_tables(rows: list, meta: dict) -> str:
+    """Per set: mean |error| per axis (cm, deg) of the start, the recommendation and the candidate; the
+    verdicts; time per frame and camera; on sets with sigmas, the |error| / sigma spread and 2-sigma coverage."""
+    lines = [f"Command: `{meta['command']}` ({meta['threads']} thread(s), total {meta['total_s']:.0f} s). "
+             "`n` counts decalibration draws x cameras; errors are mean |error| per axis over them; "
+             "'recommended' is the extrinsic result.yaml recommends (the candidate only where the verdict applied it).", ""]
+    for label in dict.fromkeys(r["set"] for r in rows):
+        rs = [r for r in rows if r["set"] == label]
+        lines += [f"**{label}** ({rs[0]['frames']} frames, method `{rs[0]['method']}`, n = {len(rs)})", "",
+                  "| | t mean cm | r mean deg | " + " | ".join(AXES) + " |", "|---|---|---|" + "---|" * 6]
+        for key in ("initial", "recommended", "candidate"):
+            m = np.mean([r[key] for r in rs], 0)
+            lines.append(f"| {key} | {m[:3].mean():.2f} | {m[3:].mean():.3f} | "
+                         + " | ".join(f"{x:.2f}" if i < 3 else f"{x:.3f}" for i, x in enumerate(m)) + " |")
+        status = {s: sum(r["status"] == s for r in rs) for s in dict.fromkeys(r["status"] for r in rs)}
+        lines += ["", "verdicts: " + ", ".join(f"{k} {v}" for k, v in status.items())
+                  + f"; time per frame and camera: median {np.median([r['time_per_frame_s'] for r in rs]):.2f} s", ""]
+        with_sigma = [r for r in rs if "sigma" in r and np.all(np.isfinite(r["sigma"]))]
+        if with_sigma:
+            ratio = np.array([np.array(r["candidate"]) / np.maximum(r["sigma"], 1e-9) for r in with_sigma])
+            lines += ["| candidate | " + " | ".join(AXES) + " |", "|---|" + "---|" * 6,
+                      "| median 1-sigma | " + " | ".join(f"{x:.3f}" for x in np.median([r["sigma"] for r in with_sigma], 0)) + " |",
+                      "| median abs(error)/sigma | " + " | ".join(f"{x:.2f}" for x in np.median(ratio, 0)) + " |",
+                      "| inside 2 sigma | " + " | ".join(f"{x:.0%}" for x in (ratio <= 2).mean(0)) + " |", ""]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()
