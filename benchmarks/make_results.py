@@ -52,8 +52,8 @@ MF_FRAMES, MF_DRAWS = 9, 20
 METHOD_FRAMES, METHOD_DRAWS = 12, 4
 REPEATS = 7
 QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHOD_FRAMES": 2, "METHOD_DRAWS": 1,
-         "REPEATS": 1, "JOINT_DRAWS": 1, "JOINT_OTHER_DRAWS": 1}  # --quick: a smoke run of the whole script (minutes)
-JOINT_DRAWS, JOINT_OTHER_DRAWS = 10, 2
+         "REPEATS": 1, "JOINT_DRAWS": 1, "JOINT_OTHER_DRAWS": 1, "JOINT_SIM_DRAWS": 1}  # --quick: a smoke run of the whole script (minutes)
+JOINT_DRAWS, JOINT_OTHER_DRAWS, JOINT_SIM_DRAWS = 10, 2, 3
 SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "joint")
 
 
@@ -122,7 +122,7 @@ def measure(section: str) -> None:
              "--out", str(RESULTS / "speed_joint_cost")], RESULTS / "speed_joint_cost.txt")
         for name, sets, draws in (("joint_kitti_raw", "kitti_raw", JOINT_DRAWS),
                                   ("joint_other_real", "radiate_fog,tri_dgp", JOINT_OTHER_DRAWS),
-                                  ("joint_sim", "sim", JOINT_OTHER_DRAWS)):
+                                  ("joint_sim", "sim", JOINT_SIM_DRAWS)):
             run([PY, str(REPO / "benchmarks" / "joint_refinement.py"), "--sets", sets, "--draws", str(draws),
                  "--out", str(RESULTS), "--name", name, "--perturbations", str(PERTURBATIONS / "joint_t0.1_r1.csv")],
                 RESULTS / f"{name}.txt")
@@ -267,7 +267,8 @@ def joint_section(readme: list) -> list:
            "Each table: the fixed draws of `benchmarks/perturbations/joint_t0.1_r1.csv` (+-10 cm / +-1 deg per axis) "
            "of every camera, all frames of the set.", ""]
     speed = json.loads((RESULTS / "speed_joint_cost.json").read_text())
-    out += ["```", (RESULTS / "speed_joint_cost.txt").read_text().split("\n", 2)[2].strip(), "```", ""]
+    text = [ln for ln in (RESULTS / "speed_joint_cost.txt").read_text().splitlines() if not ln.startswith(("$", "#"))]
+    out += ["```", "\n".join(text).strip(), "```", ""]
     readme.append(f"* joint cost, {speed['frames']} {speed['set']} frames, same points: per-frame loop / fused ratio "
                   f"{speed['ratio_batched']:.1f} (`{speed['command']}`)")
     for n in names[1:]:

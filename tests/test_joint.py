@@ -185,3 +185,38 @@ def test_methods_never_import_calibrate_and_import_at_the_top():
         for fn in [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]:
             inner = [n for n in ast.walk(fn) if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("robustcalib")]
             assert not inner, f"{path.name}:{fn.name} imports {inner[0].module} inside a function"
+
+
+class QuadraticFrames:
+    """A stand-in cost: frame f is the quadratic ``(x - m_f) A (x - m_f) / 2`` of the correction ``x`` (units)."""
+
+    def __init__(self, T_init, minima, A):
+        self.T_init, self.m, self.A = T_init, np.asarray(minima), A
+
+    def __len__(self):
+        return len(self.m)
+
+    def per_frame(self, T, sigma=1.0):
+        x = J.matrix_to_pose_np(np.asarray(T) @ J.invert_np(self.T_init)) / J.UNITS     # (P, 6)
+        d = x[:, None, :] - self.m[None]                                                # (P, F, 6)
+        return 0.5 * np.einsum("pfi,ij,pfj->pf", d, self.A, d)
+
+    def subset(self, index):
+        return QuadraticFrames(self.T_init, self.m[index], self.A)
+
+
+def test_minimise_and_sandwich_sigma_on_known_quadratics():
+    """Frames whose minima scatter around m: the optimiser finds their mean (through a coupled valley), and the
+    sandwich sigma equals the standard error of the mean, std(m_f) / sqrt(F), per axis (catches a missing
+    1/F, a wrong radius scaling or a dropped cross term)."""
+    rng = np.random.default_rng(0)
+    A = np.diag([2.0, 1.0, 0.5, 3.0, 2.0, 1.0])
+    A[0, 5] = A[5, 0] = 1.2
+    minima = rng.normal([3.0, -2.0, 1.0, 4.0, -3.0, 5.0], [0.5, 0.3, 0.8, 0.2, 0.4, 0.6], (9, 6))
+    cost = QuadraticFrames(T_GT, minima, A)
+    x = J.minimise(cost, T_GT, (np.zeros(6),), schedule=((1.0, 4.0, 0.25),), max_iter=30)["x"]
+    np.testing.assert_allclose(x, minima.mean(0), atol=0.05)
+    unc = J.uncertainty(cost, T_GT, minima.mean(0))
+    expected = minima.std(0, ddof=1) / np.sqrt(len(minima)) * np.array([1, 1, 1, 0.1, 0.1, 0.1])
+    np.testing.assert_allclose(np.r_[unc["sigma_cm"], unc["sigma_deg"]], expected, rtol=0.02)
+    assert unc["positive_definite"] and all(unc["observable"])
