@@ -35,9 +35,9 @@ from robustcalib.engine.checkpoint import (load_checkpoint, load_state_checked, 
 from robustcalib.engine.logging import TrainLogger
 from robustcalib.errors import fail
 from robustcalib.evaluation.metrics import calibration_errors, format_table, summarize_errors
-from robustcalib.geometry.projection import build_pseudo_image
 from robustcalib.losses.consistency import build_criterion
 from robustcalib.models import build_model
+from robustcalib.models.inference import batch_pseudo_image
 
 TENSOR_KEYS = ("rgb", "points", "point_mask", "K", "distortion", "T_gt", "T_init", "perturbation")
 NETS = ("posenet", "intensitynet", "depthnet")
@@ -92,8 +92,7 @@ def to_device(batch: dict, device) -> dict:
 def make_pseudo_image(batch: dict, max_depth: float) -> torch.Tensor:
     """The network input, projected with ``T_init`` (never the ground truth), on the batch's device."""
     with torch.no_grad():
-        return build_pseudo_image(batch["rgb"], batch["points"], batch["T_init"], batch["K"], batch["distortion"],
-                                  batch["point_mask"], max_depth=max_depth)
+        return batch_pseudo_image(batch, batch["T_init"], max_depth)
 
 
 def validation_score(initial: dict, corrected: dict) -> float:
