@@ -11,12 +11,14 @@ the 12 axis points and the 60 pairwise diagonals, scaled by the radius ``r``; on
 full 6-D quadratic (28 coefficients) by least squares, and takes the Newton step of the model (clipped to
 twice the radius); the radius halves when the step falls inside the sampled region. The least-squares fit
 averages out the pixel-scale noise of a histogram cost (which defeats gradients), its cross terms follow a
-valley (rz against translation, see below) instead of zig-zagging, and it needs ~10-20 batched calls where
-Nelder-Mead needs over a thousand sequential evaluations. Coarse to fine: image blur 2 px, then 1 px.
-Units: 1 cm and 0.1 deg (:data:`UNITS`), so one radius suits both.
+valley (rz against translation, see below) instead of zig-zagging, and one batched call replaces 73
+sequential evaluations (Nelder-Mead needs over a thousand). Coarse to fine (:data:`SCHEDULE`): image blur
+4, 2, then 1 px. Units: 1 cm and 0.1 deg (:data:`UNITS`), so one radius suits both. The correction is bounded
+to :data:`MAX_CORRECTION` per axis.
 
-**Multi-start.** From ``T_init`` and from every other start given (the learned single-shot answer): the
-lowest cost over all frames wins. Starting from the learned answer alone would be wrong when the model
+**Multi-start.** From ``T_init``, from ``T_init`` rotated by :data:`RZ_STARTS` about the optical axis, and
+from every other start given (the learned single-shot answer), each through all levels: the lowest
+finest-level cost over all frames wins. Starting from the learned answer alone would be wrong when the model
 does not read the image (the shipped one, issue 10).
 
 **Uncertainty (per axis, 1 sigma).** At the answer, the same design (radius :data:`SIGMA_RADIUS`) gives one
@@ -28,12 +30,17 @@ definite. The weakest direction (smallest eigenvalue of ``H``) is reported: on t
 about the optical axis (rz) shifts points like a lateral translation ``tx = -rz * camera height``, the
 valley the issue measured; frames with vertical structure at several depths break it.
 
+The delete-a-group jackknife of the cross-validation folds' answers is a second estimate; the reported
+sigma per axis is the larger of the two (the sandwich alone was 10x too small on kitti_raw, where subsets
+of frames fall into different basins).
+
 **Verdict (never silently worse).** The frames are split into contiguous folds (in time order); each fold's
-correction is fitted on the other folds only and scored on the held-back fold by the per-frame improvement
-``d_f = c_f(T_init) - c_f(T_fold)``. The correction is applied only if the mean of ``d_f`` over all frames
-exceeds :data:`VERDICT_Z` times its standard error. Status: ``ok`` (applied), ``unobservable`` (fewer than
-:data:`MIN_FRAMES` usable frames, or an axis not observable), ``no_improvement`` (held-back frames do not
-improve beyond their noise), ``inconsistent_frames`` (the folds' corrections disagree beyond their sigmas).
+correction is fitted on the other folds (from ``T_init`` and from the full answer; the training frames' own
+cost picks) and scored on the held-back fold by the per-frame improvement ``d_f = c_f(T_init) - c_f(T_fold)``.
+The correction is applied only if the mean of ``d_f`` over all frames exceeds :data:`VERDICT_Z` times its
+standard error. Status: ``ok`` (applied), ``unobservable`` (fewer than :data:`MIN_FRAMES` usable frames, or
+an axis not observable), ``inconsistent_frames`` (one fold's held-back frames get worse beyond
+:data:`VERDICT_Z` standard errors), ``no_improvement`` (held-back frames do not improve beyond their noise).
 Anything but ``ok`` keeps ``T_init`` as the recommendation, with the candidate beside it.
 """
 
