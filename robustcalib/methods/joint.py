@@ -96,7 +96,7 @@ def fit_quadratic(Z: np.ndarray, C: np.ndarray):
 
     >>> Z = DESIGN * 0.5
     >>> g, H = fit_quadratic(Z, 1 + Z[:, 0] + 0.5 * (3 * Z[:, 1] ** 2) + Z[:, 0] * Z[:, 2])
-    >>> np.round(g, 6).tolist(), float(np.round(H[1, 1], 6)), float(np.round(H[0, 2], 6))
+    >>> (np.round(g, 6) + 0.0).tolist(), float(np.round(H[1, 1], 6)), float(np.round(H[0, 2], 6))
     ([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], 3.0, 1.0)
     """
     A = np.concatenate([np.ones((len(Z), 1)), Z, np.stack([Z[:, i] * Z[:, j] for i, j in _PAIRS], 1)], 1)

@@ -18,7 +18,7 @@ def compose_correction(T_delta: torch.Tensor, T_init: torch.Tensor) -> torch.Ten
     >>> from robustcalib.geometry.transforms import pose_to_matrix
     >>> D = pose_to_matrix(torch.tensor([[0.1, 0, 0, 0, 0, 1.5708]]))
     >>> T = pose_to_matrix(torch.tensor([[0, 0.2, 0, 0, 0, 0.0]]))
-    >>> compose_correction(D, T)[0, :2, 3].round(decimals=3).tolist()   # the init's y offset, rotated by D
+    >>> [round(float(v), 3) + 0.0 for v in compose_correction(D, T)[0, :2, 3]]   # T's y offset, rotated by D, + D's
     [-0.1, 0.0]
     """
     return T_delta @ T_init.to(T_delta.dtype)
