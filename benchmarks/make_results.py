@@ -53,7 +53,7 @@ METHOD_FRAMES, METHOD_DRAWS = 12, 4
 REPEATS = 7
 QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHOD_FRAMES": 2, "METHOD_DRAWS": 1,
          "REPEATS": 1, "JOINT_DRAWS": 1, "JOINT_OTHER_DRAWS": 1, "JOINT_SIM_DRAWS": 1}  # --quick: a smoke run of the whole script (minutes)
-JOINT_DRAWS, JOINT_OTHER_DRAWS, JOINT_SIM_DRAWS = 10, 2, 3
+JOINT_DRAWS, JOINT_OTHER_DRAWS, JOINT_SIM_DRAWS = 10, 1, 2
 SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "joint")
 
 

@@ -318,7 +318,7 @@ def test_one_composition_with_nonzero_heads():
 
 
 def test_joint_entry_in_result_yaml(tmp_path):
-    """Method ``joint`` on a 4-frame toy rig: the verdict, the candidate, per-axis sigmas and the selected
+    """Method ``joint`` on a 6-frame toy rig: the verdict, the candidate, per-axis sigmas and the selected
     frames reach result.yaml and read back; the summary says whether the correction was applied."""
     import importlib.util
     from pathlib import Path
@@ -330,7 +330,7 @@ def test_joint_entry_in_result_yaml(tmp_path):
 
     T_init = apply_perturbation(toy.T_GT, [0.03, -0.02, 0.02, 0.006, -0.005, 0.007])
     frames = []
-    for s in range(4):
+    for s in range(6):
         f = toy.toy_frame(s, width=160, height=112, n_points=3000)
         cam = f.cameras["cam"]
         frames.append(Frame(f.points, f.images, {"cam": Camera("cam", cam.width, cam.height, cam.K, T_init)}, f.name))
@@ -341,5 +341,5 @@ def test_joint_entry_in_result_yaml(tmp_path):
     np.testing.assert_allclose(back["T_cam_lidar_initial"], T_init, atol=1e-9)
     assert len(back["uncertainty"]["sigma_cm"]) == 3 and set(back["uncertainty"]["observable"]) == {
         "tx", "ty", "tz", "rx", "ry", "rz"}
-    assert back["frames_selected"] == ["toy0", "toy1", "toy2", "toy3"] and back["frames_used"] == 4
+    assert back["frames_selected"] == [f"toy{i}" for i in range(6)] and back["frames_used"] == 6
     assert "applied" in format_summary(result) and "1-sigma" in format_summary(result)

@@ -41,7 +41,7 @@ FAST = dict(schedule=((2.0, 4.0, 1.0), (1.0, 1.0, 0.5)), max_iter=6)
 
 @pytest.fixture(scope="module")
 def toy_frames():
-    return [toy_frame(s, width=160, height=112, n_points=5000) for s in range(4)]
+    return [toy_frame(s, width=160, height=112, n_points=4000) for s in range(6)]
 
 
 def joint(frames, T_init, starts=(), **kw):
@@ -106,7 +106,7 @@ def _with_images(frames, make):
 @pytest.mark.parametrize("case", ["other_scene", "grey", "night", "overexposed"])
 def test_adversarial_images_never_get_a_correction(toy_frames, case):
     rng = np.random.default_rng(3)
-    others = [toy_frame(50 + s, width=160, height=112, n_points=10).images["cam"] for s in range(4)]
+    others = [toy_frame(50 + s, width=160, height=112, n_points=10).images["cam"] for s in range(6)]
     make = {"other_scene": lambda i, img: others[i],
             "grey": lambda i, img: np.full_like(img, 128),
             "night": lambda i, img: np.clip(rng.normal(3, 1, img.shape), 0, 255).astype(np.uint8),
@@ -126,13 +126,13 @@ def test_too_few_points_is_unobservable_and_keeps_the_initial(toy_frames):
     T_init = apply_perturbation(T_GT, PERT)
     entry = calibrate_camera(sparse, "cam", "joint", MethodContext(), T_init=T_init)
     assert entry["status"] == "unobservable" and entry["frames_used"] == 0
-    assert entry["frames_skipped"] == 4 and "LiDAR points reach the image (need 500)" in next(iter(entry["skipped"].values()))
+    assert entry["frames_skipped"] == 6 and "LiDAR points reach the image (need 500)" in next(iter(entry["skipped"].values()))
     np.testing.assert_array_equal(entry["T_cam_lidar"], T_init)
 
 
-def test_two_frames_are_too_few_for_the_verdict(toy_frames):
-    out = joint(toy_frames[:2], apply_perturbation(T_GT, PERT))
-    assert out["status"] == "unobservable" and "cross-validation needs 3" in out["reason"] and not out["applied"]
+def test_five_frames_are_too_few_for_the_verdict(toy_frames):
+    out = joint(toy_frames[:5], apply_perturbation(T_GT, PERT))
+    assert out["status"] == "unobservable" and "cross-validation needs 6" in out["reason"] and not out["applied"]
 
 
 # ------------------------------------------------------------------------------------- frame selection

@@ -39,8 +39,8 @@ correction is fitted on the other folds (from ``T_init`` and from the full answe
 cost picks) and scored on the held-back fold by the per-frame improvement ``d_f = c_f(T_init) - c_f(T_fold)``.
 The correction is applied only if the mean of ``d_f`` over all frames exceeds :data:`VERDICT_Z` times its
 standard error. Status: ``ok`` (applied), ``unobservable`` (fewer than :data:`MIN_FRAMES` usable frames, or
-an axis not observable), ``inconsistent_frames`` (one fold's held-back frames get worse beyond
-:data:`VERDICT_Z` standard errors), ``no_improvement`` (held-back frames do not improve beyond their noise).
+an axis not observable), ``inconsistent_frames`` (one fold's held-back frames do not improve: every fold
+must agree), ``no_improvement`` (held-back frames do not improve beyond their noise, pooled).
 Anything but ``ok`` keeps ``T_init`` as the recommendation, with the candidate beside it.
 """
 
@@ -67,8 +67,9 @@ RZ_STARTS = (-8.0, 8.0)
 SIGMA_RADIUS = 1.0
 #: An axis is observable when its 1-sigma is below this: (cm, deg).
 OBSERVABLE_LIMIT = (2.0, 0.2)
-#: Fewest usable frames for a verdict (the cross-validation needs three folds of one frame).
-MIN_FRAMES = 3
+#: Fewest usable frames for a verdict: three folds of two. With folds of one frame a wrong candidate was
+#: applied (tri_dgp scene_01 CAMERA_06, 3 frames: 17 cm worse), its single held-back frame agreeing by chance.
+MIN_FRAMES = 6
 #: Held-back improvement must exceed this many standard errors.
 VERDICT_Z = 2.0
 STATUSES = ("ok", "unobservable", "no_improvement", "inconsistent_frames")
@@ -273,15 +274,15 @@ def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter:
 
     axes = ("tx", "ty", "tz", "rx", "ry", "rz")
     status, reason = "ok", "held-back frames improve beyond their noise"
-    worse = [held for held, (gain, se) in zip(parts, fold_gain) if gain < -VERDICT_Z * se]
+    worse = [held for held, (gain, se) in zip(parts, fold_gain) if gain <= 0]
     if F_ < MIN_FRAMES:
         status, reason = "unobservable", f"{F_} usable frame(s); cross-validation needs {MIN_FRAMES}"
     elif not all(unc["observable"]):
         bad = [a for a, ok in zip(axes, unc["observable"]) if not ok]
         status, reason = "unobservable", f"axes {', '.join(bad)} not observable (sigma above limit or flat cost)"
     elif worse:
-        status, reason = "inconsistent_frames", (f"held-back frames {worse[0][0]}-{worse[0][-1]} get worse with the "
-                                                 f"correction fitted on the others")
+        status, reason = "inconsistent_frames", (f"held-back frames {worse[0][0]}-{worse[0][-1]} do not improve with "
+                                                 f"the correction fitted on the others")
     elif not (improvement > VERDICT_Z * stderr and improvement > 0):
         status, reason = "no_improvement", (f"held-back cost improvement {improvement:.2e} is within "
                                             f"{VERDICT_Z:g} x its standard error {stderr:.2e}")
