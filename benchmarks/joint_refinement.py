@@ -81,7 +81,12 @@ def main(argv=None):
     p.add_argument("--name", default="joint_refinement")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="1 draw, 6 frames (a smoke run)")
+    p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
     args = p.parse_args(argv)
+    if args.tables_only:
+        data = json.loads((Path(args.out) / f"{args.name}.json").read_text())
+        (Path(args.out) / f"{args.name}.md").write_text(format_tables(data["rows"], data["meta"]))
+        return
     if args.quick:
         args.draws, args.frames = 1, args.frames or 6
     import numba
@@ -146,9 +151,11 @@ def format_tables(rows: list, meta: dict) -> str:
     lines = [f"Command: `{meta['command']}` ({meta['threads']} thread(s), total {meta['total_s']:.0f} s). "
              "`n` counts decalibration draws x cameras; errors are mean |error| per axis over them; "
              "'recommended' is the extrinsic result.yaml recommends (the candidate only where the verdict applied it).", ""]
-    for label in dict.fromkeys(r["set"] for r in rows):
-        rs = [r for r in rows if r["set"] == label]
-        lines += [f"**{label}** ({rs[0]['frames']} frames, method `{rs[0]['method']}`, n = {len(rs)})", "",
+    for label in dict.fromkeys(r["set"].split("/")[0] for r in rows):   # tri_dgp: its 9 rigs in one table
+        rs = [r for r in rows if r["set"].split("/")[0] == label]
+        rigs = len({r["set"] for r in rs})
+        frames = "/".join(str(f) for f in sorted({r["frames"] for r in rs}))
+        lines += [f"**{label}** ({rigs} rig(s), {frames} frames, method `{rs[0]['method']}`, n = {len(rs)})", "",
                   "| | t mean cm | r mean deg | " + " | ".join(AXES) + " |", "|---|---|---|" + "---|" * 6]
         for key in ("initial", "recommended", "candidate"):
             m = np.mean([r[key] for r in rs], 0)

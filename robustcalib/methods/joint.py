@@ -270,6 +270,8 @@ def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter:
         unc["sigma_cm"], unc["sigma_deg"] = sd[:3].tolist(), sd[3:].tolist()
         limit = np.array([OBSERVABLE_LIMIT[0]] * 3 + [OBSERVABLE_LIMIT[1]] * 3)
         unc["observable"] = [bool(o and s <= lim) for o, s, lim in zip(unc["observable"], sd, limit)]
+    if not parts:  # a 6x6 covariance from fewer frames than the verdict needs is rank-deficient: not estimated
+        unc.update(sigma_cm=[float("inf")] * 3, sigma_deg=[float("inf")] * 3, observable=[False] * 6)
     out["uncertainty"] = unc
 
     axes = ("tx", "ty", "tz", "rx", "ry", "rz")
