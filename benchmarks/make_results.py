@@ -21,9 +21,11 @@ methods    learned vs learned+refine vs classical, same perturbations, error and
 probe      image reliance of the shipped model (benchmarks/image_reliance.py): true vs wrong images, per axis,
            on simulated held-out frames and every real set; also written into robustcalib/weights/MODEL_CARD.md
 shortcut   can the training data's decalibration be read from the LiDAR alone (benchmarks/shortcut_check.py)
+joint      the default pipeline on recorded drives (kitti_raw, radiate_fog, tri_dgp, a simulated sequence), per
+           axis, with its verdicts and sigmas; the joint cost's speed vs the per-frame loop
 ========== ==================================================================================================
 
-Section 6 of RESULTS.md publishes the stored output of ``benchmarks/mutation_test.py`` (run separately, not here).
+Section 9 of RESULTS.md publishes the stored output of ``benchmarks/mutation_test.py`` (run separately, not here).
 A missing checkpoint or stored output is a one-line error and exit status 1: RESULTS.md is never assembled
 from a partial set or silently from an earlier run's file.
 
@@ -75,8 +77,10 @@ SHORTCUT_CONFIGS = {"default_sim": ("configs/default_sim.yaml", ["data.source=si
                                               f"data.train={{path: {KITTI_RIG}, homography_deg: 5}}"])}
 SHARED_KITTI_RAW = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26"
 QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHOD_FRAMES": 2, "METHOD_DRAWS": 1,
-         "REPEATS": 1, "SHORTCUT_SAMPLES": 60, "QUICK_RUN": True}  # --quick: a smoke run of the whole script (minutes)
-SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "probe", "shortcut")
+         "REPEATS": 1, "SHORTCUT_SAMPLES": 60, "QUICK_RUN": True, "JOINT_DRAWS": 1,
+         "JOINT_OTHER_DRAWS": 1, "JOINT_SIM_DRAWS": 1}  # --quick: a smoke run of the whole script (minutes)
+JOINT_DRAWS, JOINT_OTHER_DRAWS, JOINT_SIM_DRAWS = 10, 1, 2
+SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "joint", "probe", "shortcut")
 
 
 def speed_runs(default: Path) -> dict:
@@ -172,6 +176,15 @@ def measure(section: str) -> None:
                                 str(KITTI_RIG.parent)], cwd=REPO, check=True, stdout=subprocess.DEVNULL)
             run([PY, str(REPO / "benchmarks" / "shortcut_check.py"), "--config", config, "--name", name, "--out",
                  rel(RESULTS), "--samples", str(SHORTCUT_SAMPLES), *overrides], RESULTS / f"shortcut_{name}.txt")
+    elif section == "joint":
+        run([PY, str(REPO / "benchmarks" / "bench_joint_cost.py"), "--frames", "8", "--repeats", str(2 * REPEATS + 1),
+             "--out", str(RESULTS / "speed_joint_cost")], RESULTS / "speed_joint_cost.txt")
+        for name, sets, draws in (("joint_kitti_raw", "kitti_raw", JOINT_DRAWS),
+                                  ("joint_other_real", "radiate_fog,tri_dgp", JOINT_OTHER_DRAWS),
+                                  ("joint_sim", "sim", JOINT_SIM_DRAWS)):
+            run([PY, str(REPO / "benchmarks" / "joint_refinement.py"), "--sets", sets, "--draws", str(draws),
+                 "--out", str(RESULTS), "--name", name, "--perturbations", str(PERTURBATIONS / "joint_t0.1_r1.csv")],
+                RESULTS / f"{name}.txt")
 
 
 def load(name: str) -> dict:
@@ -336,7 +349,7 @@ def assemble(total_s: float | None) -> tuple[str, str]:
     if (RESULTS / "methods.md").is_file():
         lines += ["", "## 5. learned vs learned+refine vs classical"] + cmd_block(RESULTS / "methods.txt")
         lines += [(RESULTS / "methods.md").read_text().split("\n", 1)[1].strip(), ""]
-    lines += probe_section() + shortcut_section() + mutation_section()
+    lines += joint_section(readme) + probe_section() + shortcut_section() + mutation_section()
     return "\n".join(lines) + "\n", "\n".join(readme)
 
 
@@ -386,7 +399,7 @@ def probe_section() -> list:
         return []
     d = load("image_reliance_default")
     secs = sum(r.get("seconds", 0) for r in d["results"].values())
-    lines = ["", "## 6. Does the model calibrate from the image? (cross-modal probe)", "",
+    lines = ["", "## 7. Does the model calibrate from the image? (cross-modal probe)", "",
              "Same LiDAR, same T_init per draw, four images: the true one, the same turned 180 deg, another scene's, "
              "uniform grey. gain = start error - corrected error (mean over draws); image reliance = (gain with the "
              "true image - gain with a wrong one) / |gain with the true image|, here the mean over the three wrong "
@@ -406,7 +419,7 @@ def write_model_card_probe(d: dict) -> None:
     if not card.is_file() or RESULTS != REPO / "benchmarks" / "results":
         return
     block = ["<!-- probe:begin -->", "## Does `default.pt` use the camera? (written by `benchmarks/make_results.py`)", "",
-             "Image reliance per set (`benchmarks/image_reliance.py`, docs/RESULTS.md section 6): how much of the "
+             "Image reliance per set (`benchmarks/image_reliance.py`, docs/RESULTS.md section 7): how much of the "
              "model's correction disappears when the image is replaced by a wrong one (180 deg, another scene, grey) "
              "with the same LiDAR and T_init. A model whose corrections survive a wrong image is not calibrating: it "
              "reads the decalibration from the LiDAR channels alone (a remembered rig).", ""]
@@ -424,7 +437,7 @@ def shortcut_section() -> list:
     found = [n for n in SHORTCUT_CONFIGS if (RESULTS / f"shortcut_{n}.json").is_file()]
     if not found:
         return []
-    lines = ["", "## 7. Shortcut data check: is the decalibration readable from the LiDAR alone?", "",
+    lines = ["", "## 8. Shortcut data check: is the decalibration readable from the LiDAR alone?", "",
              "Over training samples of a config, LiDAR-only features under T_init (a RANSAC ground-plane fit of the "
              "camera-frame points: normal and offset; per-region occupancy and mean x, y, z, intensity of the "
              "pseudo-image) -> ridge regression -> held-out R² per decalibration axis (5 folds grouped by frame). "
@@ -452,7 +465,7 @@ def mutation_section() -> list:
         fn = re.sub(r"__mutmut_\d+$", "", name).replace(".x_", ".").replace(".x\u01c1", ".").replace("\u01c1", ".")
         per_function[fn] = per_function.get(fn, 0) + 1
     top = sorted(per_function.items(), key=lambda kv: -kv[1])
-    out = ["", "## 8. Mutation testing of the geometric core", "",
+    out = ["", "## 9. Mutation testing of the geometric core", "",
            "Small code changes (mutmut's mutants) that no fast test notices, over `geometry/`, `losses/`, "
            "`evaluation/metrics.py` and `evaluation/aggregate.py`: "
            f"`python benchmarks/mutation_test.py` ({head.group(1) if head else 'see benchmarks/results/mutation.md'}). "
@@ -461,6 +474,37 @@ def mutation_section() -> list:
     if top:
         out += ["Functions with the most surviving (or untested) mutants: "
                 + ", ".join(f"`{fn}` {k}" for fn, k in top[:12]) + ".", ""]
+def joint_section(readme: list) -> list:
+    """Section 6 from the joint benchmarks' stored outputs; fails loudly when one of them is missing."""
+    names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_sim")
+    present = [n for n in names if (RESULTS / f"{n}.json").is_file()]
+    if not present:
+        return []
+    missing = [n for n in names if n not in present]
+    if missing:
+        raise SystemExit(f"joint section: {', '.join(missing)} missing in {rel(RESULTS)}; run --only joint")
+    out = ["", "## 6. Joint refinement of a recorded drive (the default for a sequence)", "",
+           "`robustcalib calibrate RIG` without `--method` on a sequence runs `learned+joint` (docs/methods.md). "
+           "Each table: the fixed draws of `benchmarks/perturbations/joint_t0.1_r1.csv` (+-10 cm / +-1 deg per axis) "
+           "of every camera, all frames of the set.", ""]
+    speed = json.loads((RESULTS / "speed_joint_cost.json").read_text())
+    text = [ln for ln in (RESULTS / "speed_joint_cost.txt").read_text().splitlines() if not ln.startswith(("$", "#"))]
+    out += ["```", "\n".join(text).strip(), "```", ""]
+    readme.append(f"* joint cost, {speed['frames']} {speed['set']} frames, same points: per-frame loop / fused ratio "
+                  f"{speed['ratio_batched']:.1f} (`{speed['command']}`)")
+    for n in names[1:]:
+        data = json.loads((RESULTS / f"{n}.json").read_text())
+        out += [(RESULTS / f"{n}.md").read_text().strip(), ""]
+        if n == "joint_kitti_raw":
+            import numpy as np
+
+            rows = data["rows"]
+            i = np.mean([r["initial"] for r in rows], 0)
+            k = np.mean([r["recommended"] for r in rows], 0)
+            applied = sum(r["status"] == "ok" for r in rows)
+            readme.append(f"* kitti_raw drive ({rows[0]['frames']} frames), default command, {len(rows)} draws: "
+                          f"{i[:3].mean():.2f} cm / {i[3:].mean():.3f} deg -> {k[:3].mean():.2f} cm / {k[3:].mean():.3f} deg "
+                          f"(mean per axis; correction applied in {applied} of {len(rows)}) (`{data['meta']['command']}`)")
     return out
 
 
