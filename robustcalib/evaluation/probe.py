@@ -39,17 +39,13 @@ import torch
 
 from robustcalib.errors import RobustCalibError, fail
 from robustcalib.evaluation.metrics import calibration_errors
+from robustcalib.models.inference import predict_batch
 
 AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
 GROUPS = ("t", "r")  # mean of the three translation (cm) / rotation (deg) axes
 WRONG_CONDITIONS = ("rot180", "other", "grey")
 CONDITIONS = ("true",) + WRONG_CONDITIONS
 NO_GAIN_FRACTION = 0.05
-
-try:  # predict_batch is moving to robustcalib.models.inference; either location runs the same code
-    from robustcalib.models.inference import predict_batch
-except ImportError:  # pragma: no cover - depends on the tree
-    from robustcalib.evaluation.calibrate import predict_batch
 
 
 def _load(model_or_checkpoint, device: str) -> tuple[torch.nn.Module, dict]:
