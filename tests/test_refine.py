@@ -152,3 +152,29 @@ def test_calibrate_dispatch_runs_refine_and_classical_on_two_cameras(tmp_path):
     entry = calibrate_camera([frame], "cam2", "classical", MethodContext(), T_init=T_init)
     after = calibration_errors(np.asarray(entry["T_cam_lidar"]), T_GT)
     assert after["geodesic_deg"][0] < 0.5 * calibration_errors(T_init, T_GT)["geodesic_deg"][0]
+
+
+def test_refinement_cost_is_the_training_criterions_pred_term():
+    """One consistency objective: at T = T_gt (where training's depth label and refinement's agree) the
+    refinement cost of each term equals the training criterion's T_pred part, on every pyramid level count."""
+    from robustcalib.losses.consistency import ConsistencyCriterion
+    from robustcalib.methods.refine import consistency_cost
+
+    g = torch.Generator().manual_seed(3)
+    H, W = 24, 40
+    maps = {"intensity_logits": torch.randn(1, 2, H, W, generator=g, dtype=torch.float64),
+            "depth": 20 * torch.rand(1, 1, H, W, generator=g, dtype=torch.float64)}
+    pts = torch.cat([3 * torch.randn(200, 3, generator=g, dtype=torch.float64) + torch.tensor([0, 0, 10.0], dtype=torch.float64),
+                     torch.rand(200, 1, generator=g, dtype=torch.float64)], 1)
+    K = torch.tensor([[30.0, 0, 20], [0, 30, 12], [0, 0, 1]], dtype=torch.float64)
+    sample = {"points": pts, "K": K, "distortion": torch.zeros(5, dtype=torch.float64)}
+    T = torch.eye(4, dtype=torch.float64)
+    batch = {"points": pts[None], "point_mask": torch.ones(1, 200, dtype=torch.bool), "K": K[None],
+             "distortion": torch.zeros(1, 5, dtype=torch.float64), "T_gt": T[None]}
+    for levels in (1, 3):
+        for term, key in (("intensity", "loss_intensity_pred"), ("depth", "loss_depth_pred")):
+            crit = ConsistencyCriterion({term: 1.0}, intensity_threshold=0.5, pyramid_levels=levels, min_depth=0.0)
+            expected = crit({"T_pred": T[None], **maps}, batch)[key] * levels  # the criterion averages the levels
+            cost, n = consistency_cost(maps, sample, T, {term: 1.0}, 0.5, levels)
+            assert n > 50
+            torch.testing.assert_close(cost * levels, expected)

@@ -54,6 +54,31 @@ OUTSIDE_RULES = ("border", "zeros", "drop")
 PADDING = {"border": "border", "zeros": "zeros", "drop": "zeros"}
 
 
+def pyramid_samples(dense: torch.Tensor, uv: torch.Tensor, levels: int = 1, padding_mode: str = "zeros") -> list:
+    """Bilinear samples of ``dense (B, C, H, W)`` at ``uv (B, N, 2)`` on each pyramid level -> list of ``(B, N, C)``.
+
+    Level ``l`` samples the ``2^l`` average-pooled map at the same positions (pixel centres rescaled:
+    ``(uv + 0.5) / 2^l - 0.5``); level 0 is the map itself. The one home of the consistency sampling rule, used by
+    the training criterion and by test-time refinement (:mod:`robustcalib.methods.refine`).
+    """
+    out = []
+    for level in range(levels):
+        f = 2 ** level
+        m = F.avg_pool2d(dense, f, f, ceil_mode=True) if f > 1 else dense
+        out.append(sample_at_pixels(m, (uv + 0.5) / f - 0.5, padding_mode=padding_mode))
+    return out
+
+
+def intensity_term(sampled: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+    """Per-point cross-entropy of sampled intensity logits ``(B, N, 2)`` against the binary label ``(B, N)``."""
+    return F.cross_entropy(sampled.reshape(-1, 2), label.reshape(-1), reduction="none").view_as(label).to(sampled.dtype)
+
+
+def depth_term(sampled: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+    """Per-point L1 of sampled depth ``(B, N, 1)`` (m) against the depth label ``(B, N)`` (m)."""
+    return (sampled[..., 0] - depth).abs()
+
+
 class ConsistencyCriterion(nn.Module):
     """``criterion(outputs, batch) -> dict`` of losses.
 
@@ -98,12 +123,7 @@ class ConsistencyCriterion(nn.Module):
     def _sample_pred(self, dense: torch.Tensor, uv: torch.Tensor) -> list:
         """Samples of ``dense`` at ``uv`` on each pyramid level (level l: ``2^l`` average pooling)."""
         dense = dense.detach() if self.detach else dense
-        out = []
-        for level in range(self.pyramid_levels):
-            f = 2 ** level
-            m = F.avg_pool2d(dense, f, f, ceil_mode=True) if f > 1 else dense
-            out.append(sample_at_pixels(m, (uv + 0.5) / f - 0.5, padding_mode=PADDING[self.outside]))
-        return out
+        return pyramid_samples(dense, uv, self.pyramid_levels, PADDING[self.outside])
 
     def forward(self, outputs: dict, batch: dict) -> dict:
         w = self.weight_dict
@@ -136,7 +156,7 @@ class ConsistencyCriterion(nn.Module):
                 label = (points[..., 3] > self.intensity_threshold).long()
 
                 def ce(sampled):  # sampled (B, N, 2)
-                    return F.cross_entropy(sampled.reshape(-1, 2), label.reshape(-1), reduction="none").view_as(m_gt)
+                    return intensity_term(sampled, label)
 
                 l_gt = masked_mean(ce(sample_at_pixels(logits, gt["uv"].detach())), m_gt, n_gt)
                 l_pred = sum(masked_mean(ce(s), m_pred, n_pred) for s in self._sample_pred(logits, pred["uv"]))
@@ -147,7 +167,7 @@ class ConsistencyCriterion(nn.Module):
                 d_gt = gt["depth"].detach()
 
                 def l1(sampled):  # sampled (B, N, 1)
-                    return (sampled[..., 0] - d_gt).abs()
+                    return depth_term(sampled, d_gt)
 
                 l_gt = masked_mean(l1(sample_at_pixels(depth, gt["uv"].detach())), m_gt, n_gt)
                 l_pred = sum(masked_mean(l1(s), m_pred, n_pred) for s in self._sample_pred(depth, pred["uv"]))

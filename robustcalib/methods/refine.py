@@ -30,14 +30,14 @@ import time
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from robustcalib.constants import KITTI_INTENSITY_THRESHOLD
 from robustcalib.data.samples import collate_samples, make_sample
 from robustcalib.engine.checkpoint import load_dense_nets
 from robustcalib.errors import fail
-from robustcalib.geometry.projection import project_lidar, sample_at_pixels
+from robustcalib.geometry.projection import project_lidar
 from robustcalib.geometry.transforms import check_rigid, pose_to_matrix
+from robustcalib.losses.consistency import depth_term, intensity_term, pyramid_samples
 from robustcalib.methods import learned
 from robustcalib.models.inference import batch_pseudo_image
 
@@ -96,19 +96,14 @@ def consistency_cost(maps: dict, sample: dict, T: torch.Tensor, weights: dict, t
         return None, 0
     uv = proj["uv"][:, valid]
     cost = T.new_zeros(())
-    for level in range(pyramid_levels):
-        f = 2 ** level
-        uv_l = (uv + 0.5) / f - 0.5
-        if "intensity_logits" in maps and weights.get("intensity", 0) > 0:
-            m = maps["intensity_logits"].to(T.dtype)
-            m = F.avg_pool2d(m, f, f, ceil_mode=True) if f > 1 else m
-            label = (points[0, valid, 3] > threshold).long()
-            cost = cost + weights["intensity"] * F.cross_entropy(sample_at_pixels(m, uv_l)[0], label)
-        if "depth" in maps and weights.get("depth", 0) > 0:
-            m = maps["depth"].to(T.dtype)
-            m = F.avg_pool2d(m, f, f, ceil_mode=True) if f > 1 else m
-            residual = sample_at_pixels(m, uv_l)[0, :, 0] - proj["depth"][0, valid]
-            cost = cost + weights["depth"] * residual.abs().mean()
+    # the training criterion's sampling rule and per-point terms (losses.consistency), over the visible points
+    if "intensity_logits" in maps and weights.get("intensity", 0) > 0:
+        label = (points[:, valid, 3] > threshold).long()
+        for s in pyramid_samples(maps["intensity_logits"].to(T.dtype), uv, pyramid_levels):
+            cost = cost + weights["intensity"] * intensity_term(s, label).mean()
+    if "depth" in maps and weights.get("depth", 0) > 0:
+        for s in pyramid_samples(maps["depth"].to(T.dtype), uv, pyramid_levels):
+            cost = cost + weights["depth"] * depth_term(s, proj["depth"][:, valid]).mean()
     return cost / pyramid_levels, n
 
 
