@@ -474,6 +474,9 @@ def mutation_section() -> list:
     if top:
         out += ["Functions with the most surviving (or untested) mutants: "
                 + ", ".join(f"`{fn}` {k}" for fn, k in top[:12]) + ".", ""]
+    return out
+
+
 def joint_section(readme: list) -> list:
     """Section 6 from the joint benchmarks' stored outputs; fails loudly when one of them is missing."""
     names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_sim")
