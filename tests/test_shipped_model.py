@@ -78,7 +78,9 @@ def test_calibrate_cli_with_the_shipped_model(tmp_path):
     outs = []
     for k in range(2):
         out = tmp_path / f"result{k}.yaml"
-        assert cli_main(["calibrate", str(rig), "--out", str(out)]) == 0  # no --checkpoint: the shipped model
+        # no --checkpoint: the shipped model; --method learned: its single-shot answer (a 2-frame sequence
+        # would default to learned+joint, whose verdict needs 6 frames and keeps the initial extrinsic)
+        assert cli_main(["calibrate", str(rig), "--method", "learned", "--out", str(out)]) == 0
         outs.append(read_result(out))
     cam = outs[0]["cameras"]["cam"]
     assert cam["status"] == "ok" and cam["frames_used"] == 2
