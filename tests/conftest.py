@@ -29,3 +29,12 @@ def shared_subdir(name: str) -> Path:
     if not path.exists():
         pytest.skip(f"real data set {path} is absent")
     return path
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Small nets on a busy 2-core machine run fastest on one torch thread (used by the model/loss/engine tests)."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)

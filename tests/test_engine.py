@@ -19,13 +19,7 @@ from robustcalib.engine.train import Trainer, train  # noqa: E402
 from robustcalib.errors import RobustCalibError  # noqa: E402
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """A busy 2-core machine runs these small nets fastest on one thread."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def cfg_with(*overrides):

@@ -18,13 +18,7 @@ T_GT = (pose_to_matrix(torch.tensor([[0.05, -0.1, 0.2, 0.0, 0.0, 0.0]], dtype=to
         @ torch.tensor([[[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]]], dtype=torch.float64))
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """A busy 2-core machine runs these small nets fastest on one thread."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def ideal_maps():

@@ -24,13 +24,7 @@ def cfg():
     return load_config(None, TINY)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """A busy 2-core machine runs these small nets fastest on one thread."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def random_T(n, seed=0):

@@ -25,12 +25,7 @@ from robustcalib.geometry.transforms import check_rigid  # noqa: E402
 SHIPPED = Path(__file__).resolve().parents[1] / "robustcalib" / "weights" / "default.pt"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_shipped_checkpoint_loads_with_weights_only():

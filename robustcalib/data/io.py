@@ -32,6 +32,23 @@ def _require_file(path: Path, what: str) -> Path:
     return path
 
 
+def read_yaml_mapping(path, what: str = "file", expect: str = "must be a YAML mapping") -> dict:
+    """``yaml.safe_load`` of ``path`` that must give a mapping; one-line errors naming the file (missing, not
+    YAML, not a mapping: ``expect`` says what was expected). The one YAML reader of rig, result and bag files."""
+    import yaml  # PyYAML: safe_load never builds arbitrary objects
+
+    path = Path(path)
+    if not path.is_file():
+        raise fail(path, f"{what} not found")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise fail(path, f"not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise fail(path, expect)
+    return doc
+
+
 def read_bin(path, point_size: int = 4) -> np.ndarray:
     """Raw float32 scan with ``point_size`` values per point -> ``(N, point_size)`` float32."""
     path = _require_file(Path(path), "LiDAR file")

@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 
 from robustcalib.data.frame import Camera
-from robustcalib.data.io import FileFrameSource, write_bin, write_png
+from robustcalib.data.io import FileFrameSource, read_yaml_mapping, write_bin, write_png
 from robustcalib.errors import fail
 from robustcalib.geometry.transforms import check_rigid
 
@@ -94,14 +94,7 @@ def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True) -> 
     path = Path(path_or_dir)
     if path.is_dir():
         path = path / RIG_FILE
-    if not path.is_file():
-        raise fail(path, "rig file not found")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise fail(path, f"not valid YAML ({str(exc).splitlines()[0]})") from None
-    if not isinstance(doc, dict):
-        raise fail(path, "must be a mapping with keys lidar, cameras, frames")
+    doc = read_yaml_mapping(path, "rig file", "must be a mapping with keys lidar, cameras, frames")
     lidar = doc.get("lidar") or {}
     if not isinstance(lidar, dict):
         raise fail(f"{path}: lidar", "must be a mapping, e.g. {intensity_scale: 1.0}")

@@ -33,9 +33,9 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
-import yaml
 
 from robustcalib.data import pointcloud2 as pc2
+from robustcalib.data.io import read_yaml_mapping
 from robustcalib.errors import RobustCalibError, fail
 
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
@@ -139,15 +139,7 @@ def _matrix4(value, where) -> np.ndarray:
 
 
 def _load_yaml(path: Path) -> dict:
-    if not path.is_file():
-        raise fail(path, "file not found")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise fail(path, f"not valid YAML ({str(exc).splitlines()[0]})") from None
-    if not isinstance(doc, dict):
-        raise fail(path, "must be a YAML mapping")
-    return doc
+    return read_yaml_mapping(path, "file")
 
 
 def read_initial(path, names) -> dict:

@@ -28,6 +28,7 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
+from robustcalib.data.io import read_yaml_mapping
 from robustcalib.engine.checkpoint import load_posenet
 from robustcalib.errors import RobustCalibError, fail
 from robustcalib.evaluation.aggregate import aggregate_transforms
@@ -333,13 +334,8 @@ def write_result(path, result: dict) -> Path:
 def read_result(path) -> dict:
     """Read a ``result.yaml``; one-line errors for a missing or malformed file."""
     path = Path(path)
-    if not path.is_file():
-        raise fail(path, "result file not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise fail(path, f"not valid YAML ({str(exc).splitlines()[0]})") from None
-    if not isinstance(data, dict) or not isinstance(data.get("cameras"), dict):
+    data = read_yaml_mapping(path, "result file", "no 'cameras' mapping (not a robustcalib result.yaml)")
+    if not isinstance(data.get("cameras"), dict):
         raise fail(path, "no 'cameras' mapping (not a robustcalib result.yaml)")
     for cam, entry in data["cameras"].items():
         if entry.get("status", "ok") != FAILED:
