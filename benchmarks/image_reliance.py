@@ -78,6 +78,9 @@ def parse_args(argv=None):
     p.add_argument("--min-other", type=int, default=5, help="sets with fewer frames take 'other' images elsewhere")
     p.add_argument("--data", default=str(SHARED), help="real data folder")
     p.add_argument("--perturbations", default=str(REPO / "benchmarks" / "perturbations"))
+    p.add_argument("--range", nargs=2, type=float, metavar=("T_M", "R_DEG"), default=(0.10, 1.0),
+                   help="decalibration range of the fixed files (default 0.10 m, 1 deg: the evaluation range); "
+                        "another range probes a model at its own training range (files <set>_t<T>_r<R>.csv)")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--name", help="output stem suffix (default: the checkpoint's file stem)")
     p.add_argument("--quick", action="store_true", help="2 frames, 1 draw, at least 2 draws per set (smoke run)")
@@ -206,8 +209,9 @@ def main(argv=None) -> int:
         pairs = pairs_of(source, args)
         if len(pairs) > PERTURBATION_ROWS:
             raise SystemExit(f"{name}: {len(pairs)} draws asked, the perturbation files hold {PERTURBATION_ROWS}")
-        table = load_or_create_perturbations(Path(args.perturbations) / f"{file_stem}_t0.1_r1.csv",
-                                             PERTURBATION_ROWS, 0.10, 1.0, seed)
+        t_m, r_deg = args.range
+        table = load_or_create_perturbations(Path(args.perturbations) / f"{file_stem}_t{t_m:g}_r{r_deg:g}.csv",
+                                             PERTURBATION_ROWS, t_m, r_deg, seed)
         other, other_label = donor(name, source, args)
         start = time.time()
         res = image_reliance(args.checkpoint, source, table, pairs=pairs, other_source=other, device=args.device)
@@ -220,7 +224,7 @@ def main(argv=None) -> int:
         raise SystemExit(fail("image_reliance", f"no set could be run ({skipped})"))
     cmd = "python benchmarks/image_reliance.py " + " ".join(argv if argv is not None else sys.argv[1:])
     md = [f"Image reliance of `{args.checkpoint}` (`{cmd}`, {time.time() - t0:.0f} s on {args.device}). Decalibration "
-          "+-10 cm / +-1 deg per axis from the fixed files; reliance = (gain with the true image - gain with a wrong "
+          f"+-{100 * args.range[0]:g} cm / +-{args.range[1]:g} deg per axis from the fixed files; reliance = (gain with the true image - gain with a wrong "
           "one) / |gain with the true image|, mean over the three wrong images (180 deg, another scene, grey); "
           "\"no gain\": the true image does not reduce that axis' error by 5 % of its start and by two standard "
           "errors (reliance is not defined there).", "",
