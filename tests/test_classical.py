@@ -10,58 +10,13 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from conftest import shared_subdir  # noqa: E402
-from robustcalib.data.frame import Camera, Frame  # noqa: E402
+from toy_frames import T_GT, toy_frame  # noqa: E402
 from robustcalib.data.kitti import read_kitti_raw  # noqa: E402
 from robustcalib.errors import RobustCalibError  # noqa: E402
 from robustcalib.evaluation.metrics import calibration_errors  # noqa: E402
 from robustcalib.geometry.perturbation import apply_perturbation  # noqa: E402
-from robustcalib.geometry.transforms import invert_np, pose_to_matrix_np  # noqa: E402
+from robustcalib.geometry.transforms import pose_to_matrix_np  # noqa: E402
 from robustcalib.methods.classical import NIDCost, calibrate_classical, nid, soft_joint_histogram, visible_mask  # noqa: E402
-
-# LiDAR (x forward, y left, z up) -> camera (x right, y down, z forward), plus a small offset.
-T_GT = pose_to_matrix_np([0.05, -0.08, -0.1, 0.02, -0.01, 0.015]) @ np.array(
-    [[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1.0]])
-
-
-def texture(x, y, seed):
-    """Smooth grey pattern in [0, 1] on a surface (features of about 0.3-1 m)."""
-    rng = np.random.default_rng(seed)
-    out = np.zeros_like(x)
-    for _ in range(6):
-        kx, ky, ph = rng.uniform(2.0, 8.0), rng.uniform(2.0, 8.0), rng.uniform(0, 2 * np.pi)
-        out += np.sin(kx * x + ph) * np.cos(ky * y - ph)
-    return 1.0 / (1.0 + np.exp(-1.5 * out))
-
-
-def toy_frame(seed: int = 0, width: int = 192, height: int = 128, n_points: int = 12000) -> Frame:
-    """A camera facing a textured wall (z = 12 m) with a textured box front (z = 6 m, left half).
-
-    The image shows texture A on the wall and texture B on the box; the LiDAR intensity is a different,
-    noisy monotone function of the same textures -- dependent but not identical, like the real sensors.
-    """
-    rng = np.random.default_rng(seed)
-    f = 0.8 * width
-    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
-    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    xn, yn = (u - K[0, 2]) / f, (v - K[1, 2]) / f
-    on_box = (xn * 6.0 < 0.0) & (np.abs(yn * 6.0) < 1.5)
-    z = np.where(on_box, 6.0, 12.0)
-    X, Y = xn * z, yn * z
-    grey = np.where(on_box, texture(X, Y, seed + 1), texture(X, Y, seed))
-    image = np.repeat((grey * 230 + 10).astype(np.uint8)[..., None], 3, axis=2)
-    # LiDAR points: random pixels' surface points (a dense "scan" of what the camera sees) + jitter.
-    ui, vi = rng.uniform(-0.5, width - 0.5, n_points), rng.uniform(-0.5, height - 0.5, n_points)
-    xn, yn = (ui - K[0, 2]) / f, (vi - K[1, 2]) / f
-    box = (xn * 6.0 < 0.0) & (np.abs(yn * 6.0) < 1.5)
-    zp = np.where(box, 6.0, 12.0)
-    P = np.stack([xn * zp, yn * zp, zp], 1)
-    t = np.where(box, texture(P[:, 0], P[:, 1], seed + 1), texture(P[:, 0], P[:, 1], seed))
-    intensity = np.clip(0.2 + 0.6 * t ** 2 + rng.normal(0, 0.05, n_points), 0, 1)
-    pts_lidar = P @ invert_np(T_GT)[:3, :3].T + invert_np(T_GT)[:3, 3]
-    cam = Camera("cam", width, height, K, T_GT)
-    points = np.concatenate([pts_lidar, intensity[:, None]], 1).astype(np.float32)
-    return Frame(points, {"cam": image}, {"cam": cam}, name=f"toy{seed}").check()
-
 
 def kitti_raw_frames(n: int, step: int = 4) -> list:
     """``n`` KITTI raw frames (every ``step``-th) of the shared drive, camera image_02, read by the loader."""

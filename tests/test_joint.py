@@ -6,12 +6,13 @@ from __future__ import annotations
 import ast
 import dataclasses
 from types import SimpleNamespace
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from robustcalib.data.frame import Camera, Frame
+from robustcalib.data.frame import Camera
 from robustcalib.errors import RobustCalibError
 from robustcalib.evaluation.calibrate import calibrate_camera
 from robustcalib.evaluation.metrics import calibration_errors
@@ -23,18 +24,8 @@ from robustcalib.methods.joint_cost import JointCost, prepare_frame
 from robustcalib.methods.registry import default_method, get_pipeline
 
 
-def _load_sibling(name):
-    """Tests run with ``--import-mode=importlib``: load the toy scene of test_classical.py by path."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(f"_rc_{name}", Path(__file__).with_name(f"{name}.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-_toy = _load_sibling("test_classical")
-T_GT, toy_frame = _toy.T_GT, _toy.toy_frame
+sys.path.insert(0, str(Path(__file__).parent))
+from toy_frames import T_GT, toy_frame  # noqa: E402
 PERT = [0.03, -0.02, 0.025, np.radians(0.35), -np.radians(0.3), np.radians(0.4)]
 FAST = dict(schedule=((2.0, 4.0, 1.0), (1.0, 1.0, 0.5)), max_iter=6)
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -14,19 +17,8 @@ from robustcalib.geometry.perturbation import apply_perturbation
 from robustcalib.geometry.projection import project_lidar, resize_intrinsics, zbuffer_splat
 from robustcalib.methods.refine import refine_with_consistency
 
-def _load_sibling(name):
-    """Tests run with ``--import-mode=importlib``: load the toy scene helpers of test_classical.py by path."""
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(f"_rc_{name}", Path(__file__).with_name(f"{name}.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-_classical_tests = _load_sibling("test_classical")
-T_GT, toy_frame = _classical_tests.T_GT, _classical_tests.toy_frame
+sys.path.insert(0, str(Path(__file__).parent))
+from toy_frames import T_GT, toy_frame  # noqa: E402
 
 CFG = {"data": {"image_size": [64, 96], "max_points": 4000, "intensity_threshold": 0.5, "max_depth": 80.0},
        "loss": {"intensity": 1.0, "depth": 1.0, "pyramid_levels": 1}}
