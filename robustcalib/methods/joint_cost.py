@@ -13,9 +13,8 @@ extrinsics at once, the per-frame cost
 
     ``c_f(T) = NID(intensity, grey(uv_f(T))) - edge_weight * edge_score_f(T)``        -> ``(P, F)``
 
-with ONE batched projection of all ``P x F x N`` points (:func:`~robustcalib.geometry.projection.project_points`),
-one ``grid_sample`` per image kind and one ``index_add`` for all ``P x F`` joint histograms: no Python loop
-over frames or poses. The objective is the classical baseline's (:mod:`robustcalib.methods.classical`,
+in ONE fused numba loop over frames x poses x points (:func:`_accumulate`: transform, projection, bilinear
+sample, soft joint histogram and its NID, edge sum): no Python loop over frames or poses, no temporaries. The objective is the classical baseline's (:mod:`robustcalib.methods.classical`,
 same histogram, NID and edge score), so the two agree to float32 precision (``tests/test_joint.py``).
 """
 
@@ -25,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from numba import njit, prange
-from scipy import ndimage, special
+from numba import njit
+from scipy import ndimage
 
 from robustcalib.errors import fail
 from robustcalib.evaluation.alignment import depth_edge_mask, image_gradient
@@ -120,12 +119,12 @@ class JointCost:
             raise fail("joint cost", f"frames of one camera must share one image size, got {sorted(sizes)}")
         self.frames, self.bins, self.edge_weight, self.max_depth = frames, bins, float(edge_weight), max_depth
         F_, N = len(frames), max(len(f.points) for f in frames)
-        self.points = np.zeros((F_, N, 3), np.float32)
+        self.points = np.zeros((F_, 3, N), np.float64)   # coordinates in rows: see _accumulate
         self.n_points = np.array([len(f.points) for f in frames], np.int64)
         inten = np.zeros((F_, N), np.float64)
         self.edges = np.zeros((F_, N), bool)
         for i, f in enumerate(frames):
-            self.points[i, :len(f.points)] = f.points
+            self.points[i, :, :len(f.points)] = f.points.T
             inten[i, :len(f.points)] = f.intensity
             self.edges[i, :len(f.points)] = f.edges
         self.has_edges = self.edges.any(1)
@@ -153,11 +152,11 @@ class JointCost:
     def per_frame(self, T, sigma: float = 1.0) -> np.ndarray:
         T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
         self.evaluations += len(T)
-        hist, count, esum, ecount = _accumulate(
+        nidc, count, esum, ecount = _accumulate(
             np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]), self.points, self.n_points,
             self.ia, self.wa, self.edges, self.K, self.dist, self.grey[sigma], self.gradient[sigma],
             float(self.max_depth), MIN_DEPTH, self.bins)
-        value = 1.0 - _nid_complement(hist)
+        value = 1.0 - nidc
         value = np.where(count < 10, 1.0, value)
         if self.edge_weight:
             score = np.where(ecount > 0, esum / np.maximum(ecount, 1), 0.0)
@@ -166,64 +165,111 @@ class JointCost:
         return value
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, max_depth, min_depth, bins):
     """The fused per-point loop: transform, project (pinhole + OpenCV distortion), bilinear grey sample
-    (``grid_sample`` with zeros padding), soft joint histogram, edge-gradient sum.
+    (``grid_sample`` with zeros padding), soft joint histogram and its NID, edge-gradient sum.
 
-    Returns ``hist (P, F, bins, bins)``, ``count (P, F)`` points inside, ``esum, ecount (P, F)`` edge terms.
+    ``points (F, 3, N)`` float64 (coordinates in separate rows: three streaming reads per point).
+    Returns ``nid_complement (P, F)`` (``MI / H_joint``), ``count (P, F)`` points inside, ``esum, ecount (P, F)``.
+
+    Why this shape (measured in ``benchmarks/bench_joint_cost.py``): frames outer, poses inner, so one frame's
+    images and points stay in cache while all ``P`` poses are scored (the images of all frames do not fit);
+    ``K`` folded into the rotation for a frame without distortion (no per-point pinhole multiply); the
+    histogram's NID computed here (no ``(P, F, bins, bins)`` array). ``fastmath`` only reorders float
+    arithmetic: the cost still equals the classical per-frame loop to 1e-6 (``tests/test_joint.py``).
     """
     P, F_ = R.shape[0], points.shape[0]
     H, W = grey.shape[1], grey.shape[2]
-    hist = np.zeros((P, F_, bins, bins))
+    nidc = np.zeros((P, F_))
     count = np.zeros((P, F_), np.int64)
     esum = np.zeros((P, F_))
     ecount = np.zeros((P, F_), np.int64)
-    for job in range(P * F_):
-        p, f = job // F_, job % F_
-        r00, r01, r02, r10, r11, r12 = R[p, 0, 0], R[p, 0, 1], R[p, 0, 2], R[p, 1, 0], R[p, 1, 1], R[p, 1, 2]
-        r20, r21, r22, t0, t1, t2 = R[p, 2, 0], R[p, 2, 1], R[p, 2, 2], t[p, 0], t[p, 1], t[p, 2]
+    h = np.zeros((bins, bins))
+    M = np.zeros((3, 4))
+    for f in range(F_):
         fx, s_, cx, fy, cy = K[f, 0, 0], K[f, 0, 1], K[f, 0, 2], K[f, 1, 1], K[f, 1, 2]
         k1, k2, p1, p2, k3 = dist[f, 0], dist[f, 1], dist[f, 2], dist[f, 3], dist[f, 4]
         distorted = k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0
         img, grd = grey[f], gradient[f]
-        h = np.zeros((bins, bins))
-        c, es, ec = 0, 0.0, 0
-        for n in range(n_points[f]):
-            X, Y, Z = np.float64(points[f, n, 0]), np.float64(points[f, n, 1]), np.float64(points[f, n, 2])
-            z = r20 * X + r21 * Y + r22 * Z + t2
-            if z <= min_depth or z >= max_depth:
-                continue
-            x = (r00 * X + r01 * Y + r02 * Z + t0) / z
-            y = (r10 * X + r11 * Y + r12 * Z + t1) / z
-            if distorted:
-                r2 = x * x + y * y
-                if 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3)) <= 0.0:
+        px, py, pz = points[f, 0], points[f, 1], points[f, 2]
+        for p in range(P):
+            for j in range(3):            # M = [R | t], with K folded in when there is no distortion
+                M[j, 0], M[j, 1], M[j, 2], M[j, 3] = R[p, j, 0], R[p, j, 1], R[p, j, 2], t[p, j]
+            if not distorted:
+                for c4 in range(4):
+                    M[0, c4] = fx * M[0, c4] + s_ * M[1, c4] + cx * M[2, c4]
+                    M[1, c4] = fy * M[1, c4] + cy * M[2, c4]
+            m00, m01, m02, m03 = M[0, 0], M[0, 1], M[0, 2], M[0, 3]
+            m10, m11, m12, m13 = M[1, 0], M[1, 1], M[1, 2], M[1, 3]
+            m20, m21, m22, m23 = M[2, 0], M[2, 1], M[2, 2], M[2, 3]
+            h[:] = 0.0
+            c, es, ec = 0, 0.0, 0
+            for n in range(n_points[f]):
+                X, Y, Z = px[n], py[n], pz[n]
+                z = m20 * X + m21 * Y + m22 * Z + m23
+                if z <= min_depth or z >= max_depth:
                     continue
-                radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-                xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-                y = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-                x = xd
-            u = fx * x + s_ * y + cx
-            v = fy * y + cy
-            if u < -0.5 or u >= W - 0.5 or v < -0.5 or v >= H - 0.5:
-                continue
-            g = _bilinear(img, u, v, H, W)
-            fb = min(max(g, 0.0), 1.0) * (bins - 1)
-            ib = min(int(fb), bins - 2)
-            wb = fb - ib
-            a, w = ia[f, n], wa[f, n]
-            h[a, ib] += (1.0 - w) * (1.0 - wb)
-            h[a, ib + 1] += (1.0 - w) * wb
-            h[a + 1, ib] += w * (1.0 - wb)
-            h[a + 1, ib + 1] += w * wb
-            c += 1
-            if edges[f, n]:
-                es += _bilinear(grd, u, v, H, W)
-                ec += 1
-        hist[p, f] = h
-        count[p, f], esum[p, f], ecount[p, f] = c, es, ec
-    return hist, count, esum, ecount
+                iz = 1.0 / z
+                x = (m00 * X + m01 * Y + m02 * Z + m03) * iz
+                y = (m10 * X + m11 * Y + m12 * Z + m13) * iz
+                if distorted:
+                    r2 = x * x + y * y
+                    if 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3)) <= 0.0:
+                        continue
+                    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+                    y = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+                    u = fx * xd + s_ * y + cx
+                    v = fy * y + cy
+                else:
+                    u, v = x, y
+                if u < -0.5 or u >= W - 0.5 or v < -0.5 or v >= H - 0.5:
+                    continue
+                g = _bilinear(img, u, v, H, W)
+                fb = min(max(g, 0.0), 1.0) * (bins - 1)
+                ib = min(int(fb), bins - 2)
+                wb = fb - ib
+                a, w = ia[f, n], wa[f, n]
+                w1 = 1.0 - w
+                h[a, ib] += w1 * (1.0 - wb)
+                h[a, ib + 1] += w1 * wb
+                h[a + 1, ib] += w * (1.0 - wb)
+                h[a + 1, ib + 1] += w * wb
+                c += 1
+                if edges[f, n]:
+                    es += _bilinear(grd, u, v, H, W)
+                    ec += 1
+            nidc[p, f] = _nid_complement_one(h, bins)
+            count[p, f], esum[p, f], ecount[p, f] = c, es, ec
+    return nidc, count, esum, ecount
+
+
+@njit(cache=True, inline="always")
+def _nid_complement_one(h, bins):
+    """``MI / H_joint`` of one ``(bins, bins)`` histogram (0 when empty), as :func:`~robustcalib.methods.classical.nid`."""
+    total = h.sum()
+    if total <= 0.0:
+        return 0.0
+    hj, ha, hb = 0.0, 0.0, 0.0
+    for i in range(bins):
+        row = 0.0
+        for j in range(bins):
+            q = h[i, j] / total
+            row += q
+            if q > 0.0:
+                hj -= q * np.log(q)
+        if row > 0.0:
+            ha -= row * np.log(row)
+    for j in range(bins):
+        col = 0.0
+        for i in range(bins):
+            col += h[i, j] / total
+        if col > 0.0:
+            hb -= col * np.log(col)
+    if hj <= 0.0:
+        return 0.0
+    return (ha + hb - hj) / hj
 
 
 @njit(cache=True, inline="always")
@@ -246,15 +292,3 @@ def _bilinear(img, u, v, H, W):
                 continue
             out += wyy * (wx if dx else 1.0 - wx) * img[yy, xx]
     return out
-
-
-def _nid_complement(hist: np.ndarray) -> np.ndarray:
-    """``MI / H_joint`` of ``(..., bins, bins)`` histograms (1 - NID; 0 for an empty histogram)."""
-    p = hist / np.maximum(hist.sum((-2, -1), keepdims=True), 1e-12)
-
-    def entropy(q, axes):
-        return -special.xlogy(q, q).sum(axes)
-
-    h_joint = entropy(p, (-2, -1))
-    mi = entropy(p.sum(-1), -1) + entropy(p.sum(-2), -1) - h_joint
-    return np.where(h_joint > 0, mi / np.maximum(h_joint, 1e-12), 0.0)
