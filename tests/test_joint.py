@@ -211,3 +211,76 @@ def test_minimise_and_sandwich_sigma_on_known_quadratics():
     expected = minima.std(0, ddof=1) / np.sqrt(len(minima)) * np.array([1, 1, 1, 0.1, 0.1, 0.1])
     np.testing.assert_allclose(np.r_[unc["sigma_cm"], unc["sigma_deg"]], expected, rtol=0.02)
     assert unc["positive_definite"] and all(unc["observable"])
+
+
+# ------------------------------------------------------------------------------------- the verdict rule
+def _heldout(d, n_folds=3):
+    return J.heldout_test(np.asarray(d, float), J.folds(len(d), n_folds))
+
+
+def test_heldout_t_and_verdict_thresholds():
+    """The paired test is mean / standard error of the held-back per-frame gains; the verdict applies only above
+    VERDICT_Z with every fold improving (catches a wrong standard error, a >= instead of >, a missing fold check)."""
+    d = np.array([1.0, 2.0, 1.5, 0.5, 1.0, 2.0])
+    h = _heldout(d)
+    assert h["t"] == pytest.approx(d.mean() / (d.std(ddof=1) / np.sqrt(6)))
+    assert h["fold_means"] == pytest.approx([1.5, 1.0, 1.5])
+    obs = [True] * 6
+    assert J.verdict(6, obs, h, z=h["t"] - 1e-9)[0] == "ok"
+    assert J.verdict(6, obs, h, z=h["t"])[0] == "no_improvement"            # t must exceed the threshold
+    bad = _heldout([1.0, 2.0, -3.0, -0.5, 1.0, 2.0])                           # fold 2 gets worse
+    status, reason = J.verdict(6, obs, bad, z=-10)
+    assert status == "inconsistent_frames" and "fold 2" in reason
+    assert J.verdict(5, obs, h, z=0)[0] == "unobservable"
+    status, reason = J.verdict(6, [True] * 5 + [False], h, z=0)
+    assert status == "unobservable" and "rz" in reason
+
+
+def test_calibrated_sigma_and_observability():
+    s = J.calibrated_sigma([1.25, 0.5, 0, 0.01, 0.3, 0], [0.5, 1.0, 0, 0.02, 0.1, 0], scale=2.0)
+    np.testing.assert_allclose(s, [2.5, 2.0, 0, 0.04, 0.6, 0])
+    assert J.observable(s, True) == [False, True, True, True, False, True]    # limits 2 cm / 0.2 deg, inclusive
+    assert J.observable(s, False) == [False] * 6
+
+
+def test_cross_validation_folds_never_start_from_the_full_answer(monkeypatch):
+    """The held-back test must not leak: each fold is fitted from T_init and the rz starts only, never from the
+    answer fitted on all frames (which saw the held-back frames) nor from the learned start."""
+    rng = np.random.default_rng(1)
+    A = np.diag([2.0, 1.0, 0.5, 3.0, 2.0, 1.0])
+    cost = QuadraticFrames(T_GT, rng.normal([3.0, -2.0, 1.0, 4.0, -3.0, 5.0], 0.3, (9, 6)), A)
+    calls = []
+    real = J.minimise
+
+    def spy(c, T_init, starts=(np.zeros(6),), *a, **k):
+        calls.append((len(c), [np.asarray(s).copy() for s in starts]))
+        return real(c, T_init, starts, *a, **k)
+
+    monkeypatch.setattr(J, "minimise", spy)
+    learned = apply_perturbation(T_GT, [0.02, 0, 0, 0, 0, 0])
+    out = J.refine_joint(cost, T_GT, starts=[learned], schedule=((1.0, 4.0, 0.5),), max_iter=8)
+    fold_calls = [s for n, s in calls if n < len(cost)]
+    assert len(fold_calls) == 3
+    allowed = [np.zeros(6)] + [off * np.eye(6)[5] for off in J.RZ_STARTS]
+    for starts in fold_calls:
+        assert len(starts) == len(allowed) and all(np.allclose(s, a) for s, a in zip(starts, allowed))
+    assert out["heldout"]["t"] > 0 and len(out["heldout"]["fold_means"]) == 3
+
+
+def test_frames_that_disagree_are_inconsistent_and_keep_the_initial(toy_frames):
+    """The rig changed mid-drive: in the last third the LiDAR points are moved so that ``T_init`` is exactly
+    right for those frames. The correction fitted on the others makes their held-back fold worse, so nothing is
+    applied (catches a verdict on the pooled mean alone, which the first two thirds carry)."""
+    T_init = apply_perturbation(T_GT, PERT)
+    M = J.invert_np(T_init) @ T_GT                         # LiDAR points as if T_init were the truth
+
+    def moved(f):
+        pts = f.points.copy()
+        pts[:, :3] = pts[:, :3] @ M[:3, :3].T + M[:3, 3]
+        return dataclasses.replace(f, points=pts)
+
+    frames = [moved(f) if i >= 4 else f for i, f in enumerate(toy_frames)]
+    out = joint(frames, T_init)
+    assert out["status"] == "inconsistent_frames", out["reason"]
+    assert min(out["heldout"]["fold_means"]) <= 0 < out["heldout"]["improvement"]
+    assert not out["applied"] and np.array_equal(out["T"], T_init)

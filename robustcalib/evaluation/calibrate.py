@@ -218,7 +218,7 @@ class CameraCalibration:
                             "weakest_direction": unc["weakest_direction"],
                             **{k: unc[k] for k in ("sigma_sandwich_cm", "sigma_sandwich_deg", "sigma_jackknife_cm",
                                                    "sigma_jackknife_deg") if k in unc}},
-            "heldout": {"improvement": res["heldout"]["improvement"], "stderr": res["heldout"]["stderr"]},
+            "heldout": {k: res["heldout"][k] for k in ("improvement", "stderr", "t", "fold_means", "per_frame")},
             "folds": res["folds"],
             "cost": {"initial": res["cost_initial"], "candidate": res["cost_candidate"]},
             "start": "initial" if res["start"] == 0 else "single_shot",

@@ -30,18 +30,24 @@ definite. The weakest direction (smallest eigenvalue of ``H``) is reported: on t
 about the optical axis (rz) shifts points like a lateral translation ``tx = -rz * camera height``, the
 valley the issue measured; frames with vertical structure at several depths break it.
 
-The delete-a-group jackknife of the cross-validation folds' answers is a second estimate; the reported
-sigma per axis is the larger of the two (the sandwich alone was 10x too small on kitti_raw, where subsets
-of frames fall into different basins).
+The delete-a-group jackknife of the cross-validation folds' answers is a second estimate. The reported
+sigma per axis is ``SIGMA_SCALE * max(sandwich, jackknife)`` (:func:`calibrated_sigma`): the sandwich alone
+was 10x too small on kitti_raw (subsets of frames fall into different basins) and both are noisy with three
+folds, so the scale was chosen on simulated randomized-rig sequences (tuning seeds 500-519, never the real
+drives) as the one that puts 95 % of the candidates' per-axis errors inside 2 sigma
+(``benchmarks/joint_verdict_calibration.py --analyse``); other seeds check it (docs/RESULTS.md section 6).
 
 **Verdict (never silently worse).** The frames are split into contiguous folds (in time order); each fold's
-correction is fitted on the other folds (from ``T_init`` and from the full answer; the training frames' own
-cost picks) and scored on the held-back fold by the per-frame improvement ``d_f = c_f(T_init) - c_f(T_fold)``.
-The correction is applied only if the mean of ``d_f`` over all frames exceeds :data:`VERDICT_Z` times its
-standard error. Status: ``ok`` (applied), ``unobservable`` (fewer than :data:`MIN_FRAMES` usable frames, or
-an axis not observable), ``inconsistent_frames`` (one fold's held-back frames do not improve: every fold
-must agree), ``no_improvement`` (held-back frames do not improve beyond their noise, pooled).
-Anything but ``ok`` keeps ``T_init`` as the recommendation, with the candidate beside it.
+correction is fitted on the other folds *from T_init and the rz starts only* (neither the full answer nor the
+learned answer, which saw every frame, so nothing the held-back frames influenced enters the fit) and scored on
+the held-back fold by the per-frame improvement ``d_f = c_f(T_init) - c_f(T_fold)``. The paired test over
+frames (:func:`heldout_test`): ``t = mean(d) / stderr(d)``. Status (:func:`verdict`): ``unobservable`` (fewer
+than :data:`MIN_FRAMES` usable frames, or an axis not observable), ``inconsistent_frames`` (one fold's
+held-back frames do not improve: every fold must agree), ``no_improvement`` (``t`` not above
+:data:`VERDICT_Z`), else ``ok`` (applied). ``VERDICT_Z`` is the smallest threshold that, on the tuning seeds,
+applied at most 5 % of the corrections found when starting at the true extrinsic (where any correction is a
+false apply) and no correction that made a decalibrated start worse. Anything but ``ok`` keeps ``T_init`` as
+the recommendation, with the candidate beside it.
 """
 
 from __future__ import annotations
@@ -70,8 +76,10 @@ OBSERVABLE_LIMIT = (2.0, 0.2)
 #: Fewest usable frames for a verdict: three folds of two. With folds of one frame a wrong candidate was
 #: applied (tri_dgp scene_01 CAMERA_06, 3 frames: 17 cm worse), its single held-back frame agreeing by chance.
 MIN_FRAMES = 6
-#: Held-back improvement must exceed this many standard errors.
+#: Held-back improvement must exceed this many standard errors (t threshold; chosen on simulated tuning seeds).
 VERDICT_Z = 2.0
+#: Scale of the reported sigma over max(sandwich, jackknife) (chosen on simulated tuning seeds).
+SIGMA_SCALE = 1.0
 STATUSES = ("ok", "unobservable", "no_improvement", "inconsistent_frames")
 
 
@@ -220,8 +228,8 @@ def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter:
         dict ``status`` (:data:`STATUSES`), ``reason`` (one line), ``applied`` (bool), ``T`` (recommended
         ``(4, 4)``: the candidate if applied, else ``T_init``), ``T_candidate``, ``cost_initial``,
         ``cost_candidate``, ``start`` (0: from ``T_init``, with or without an rz offset; k: the k-th of ``starts``), ``uncertainty``
-        (:func:`uncertainty`, with ``sigma_*`` the larger of the sandwich and the folds' jackknife spread),
-        ``heldout`` (``improvement``, ``stderr``, ``per_frame``), ``folds`` (each fold's correction, cm /
+        (:func:`uncertainty`, with ``sigma_*`` from :func:`calibrated_sigma`, the raw ``sigma_sandwich_*``
+        and ``sigma_jackknife_*`` beside them), ``heldout`` (:func:`heldout_test`), ``folds`` (each fold's correction, cm /
         deg), ``frames``, ``evaluations`` (batched cost calls), ``time_s``.
     """
     t0 = time.perf_counter()
@@ -241,57 +249,91 @@ def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter:
     out = {"T_candidate": T_cand, "cost_initial": float(base[0].mean()), "cost_candidate": float(base[1].mean()),
            "start": win, "frames": F_}
 
-    # Cross-validation over frames. Each fold is fitted on the other folds from T_init (no rz multi-start)
-    # and from the full answer; the training frames' own cost picks between the two. The second start
-    # lets a fold reach the basin that all frames found when its fewer frames could not from T_init alone.
-    fold_x, d, fold_gain = [], np.full(F_, np.nan), []
+    # Cross-validation over frames. Each fold is fitted on the other folds from T_init and the rz starts only:
+    # nothing the held-back frames influenced (not the full answer, not the learned answer, whose median saw
+    # every frame) enters its fit, so the held-back score is an honest test of the procedure.
+    fold_x, d = [], np.full(F_, np.nan)
     parts = folds(F_, k_folds) if F_ >= MIN_FRAMES else []
+    fold_starts = [np.zeros(6)] + [off * np.eye(6)[5] for off in rz_starts]
     for held in parts:
         train = cost.subset([i for i in range(F_) if i not in held])
-        fit = minimise(train, T_init, (np.zeros(6), x), schedule, max_iter)
+        fit = minimise(train, T_init, fold_starts, schedule, max_iter)
         calls += fit["iterations"]
-        xf = fit["x"]
-        fold_x.append(xf)
-        c = cost.subset(held).per_frame(np.stack([T_init, _poses(T_init, xf)[0]]), fine)
+        fold_x.append(fit["x"])
+        c = cost.subset(held).per_frame(np.stack([T_init, _poses(T_init, fit["x"])[0]]), fine)
         d[held] = c[0] - c[1]
-        fold_gain.append((float(np.mean(c[0] - c[1])),
-                          float(np.std(c[0] - c[1], ddof=1) / np.sqrt(len(held))) if len(held) > 1 else np.inf))
-    improvement = float(np.mean(d)) if parts else float("nan")
-    stderr = float(np.std(d, ddof=1) / np.sqrt(F_)) if parts else float("nan")
-    out["heldout"] = {"improvement": improvement, "stderr": stderr, "per_frame": d.tolist()}
+    heldout = heldout_test(d, parts)
+    out["heldout"] = heldout
     out["folds"] = [{"frames": [held[0], held[-1]], "translation_cm": (fx[:3] * UNITS[:3] * 100).tolist(),
                      "rotation_deg": np.degrees(fx[3:] * UNITS[3:]).tolist()} for fx, held in zip(fold_x, parts)]
+    unc["sigma_sandwich_cm"], unc["sigma_sandwich_deg"] = unc["sigma_cm"], unc["sigma_deg"]
     if len(fold_x) > 1:  # delete-a-group jackknife spread of the folds' answers, in cm / deg
         fx = np.stack(fold_x) * np.array([1, 1, 1, 0.1, 0.1, 0.1])
         jk = np.sqrt((len(fx) - 1) / len(fx) * ((fx - fx.mean(0)) ** 2).sum(0))
-        unc["sigma_sandwich_cm"], unc["sigma_sandwich_deg"] = unc["sigma_cm"], unc["sigma_deg"]
-        unc["sigma_jackknife_cm"], unc["sigma_jackknife_deg"] = jk[:3].tolist(), jk[3:].tolist()
-        sd = np.maximum(np.r_[unc["sigma_cm"], unc["sigma_deg"]], jk)
-        unc["sigma_cm"], unc["sigma_deg"] = sd[:3].tolist(), sd[3:].tolist()
-        limit = np.array([OBSERVABLE_LIMIT[0]] * 3 + [OBSERVABLE_LIMIT[1]] * 3)
-        unc["observable"] = [bool(o and s <= lim) for o, s, lim in zip(unc["observable"], sd, limit)]
+    else:
+        jk = np.full(6, np.inf)
+    unc["sigma_jackknife_cm"], unc["sigma_jackknife_deg"] = jk[:3].tolist(), jk[3:].tolist()
+    sd = calibrated_sigma(np.r_[unc["sigma_cm"], unc["sigma_deg"]], jk)
     if not parts:  # a 6x6 covariance from fewer frames than the verdict needs is rank-deficient: not estimated
-        unc.update(sigma_cm=[float("inf")] * 3, sigma_deg=[float("inf")] * 3, observable=[False] * 6)
+        sd = np.full(6, np.inf)
+    unc["sigma_cm"], unc["sigma_deg"] = sd[:3].tolist(), sd[3:].tolist()
+    unc["observable"] = observable(sd, unc["positive_definite"])
     out["uncertainty"] = unc
-
-    axes = ("tx", "ty", "tz", "rx", "ry", "rz")
-    status, reason = "ok", "held-back frames improve beyond their noise"
-    worse = [held for held, (gain, se) in zip(parts, fold_gain) if gain <= 0]
-    if F_ < MIN_FRAMES:
-        status, reason = "unobservable", f"{F_} usable frame(s); cross-validation needs {MIN_FRAMES}"
-    elif not all(unc["observable"]):
-        bad = [a for a, ok in zip(axes, unc["observable"]) if not ok]
-        status, reason = "unobservable", f"axes {', '.join(bad)} not observable (sigma above limit or flat cost)"
-    elif worse:
-        status, reason = "inconsistent_frames", (f"held-back frames {worse[0][0]}-{worse[0][-1]} do not improve with "
-                                                 f"the correction fitted on the others")
-    elif not (improvement > VERDICT_Z * stderr and improvement > 0):
-        status, reason = "no_improvement", (f"held-back cost improvement {improvement:.2e} is within "
-                                            f"{VERDICT_Z:g} x its standard error {stderr:.2e}")
+    status, reason = verdict(F_, unc["observable"], heldout)
     applied = status == "ok"
     out.update(status=status, reason=reason, applied=applied, T=T_cand if applied else T_init,
                evaluations=calls, time_s=time.perf_counter() - t0)
     return out
+
+
+def calibrated_sigma(sandwich, jackknife, scale: float | None = None) -> np.ndarray:
+    """Reported 1-sigma per axis ``(6,)`` (cm, deg) from the sandwich and the folds' jackknife spread:
+    ``SIGMA_SCALE * max(sandwich, jackknife)``; the scale was chosen on simulated tuning sequences (module
+    docstring) so that 95 % of the candidates' errors lie within 2 sigma."""
+    scale = SIGMA_SCALE if scale is None else scale
+    return scale * np.maximum(np.asarray(sandwich, float), np.asarray(jackknife, float))
+
+
+def observable(sigma, positive_definite: bool, limit=None) -> list:
+    """Per axis: the mean Hessian is positive definite and the 1-sigma (cm, deg) is at most ``limit``
+    (``(cm, deg)``, default :data:`OBSERVABLE_LIMIT`)."""
+    lim = OBSERVABLE_LIMIT if limit is None else limit
+    limit = np.array([lim[0]] * 3 + [lim[1]] * 3)
+    return [bool(positive_definite and np.isfinite(s) and s <= lim) for s, lim in zip(sigma, limit)]
+
+
+def heldout_test(d, parts) -> dict:
+    """The paired test of the held-back per-frame improvements ``d (F,)`` (``c_f(T_init) - c_f(T_fold)``).
+
+    Returns ``improvement`` (mean), ``stderr``, ``t`` (mean / stderr), ``per_frame``, ``fold_means``.
+    """
+    d = np.asarray(d, float)
+    if not parts:
+        return {"improvement": float("nan"), "stderr": float("nan"), "t": float("nan"), "per_frame": d.tolist(),
+                "fold_means": []}
+    m, se = float(np.mean(d)), float(np.std(d, ddof=1) / np.sqrt(len(d)))
+    return {"improvement": m, "stderr": se, "t": m / se if se > 0 else (np.inf if m > 0 else -np.inf),
+            "per_frame": d.tolist(), "fold_means": [float(np.mean(d[h])) for h in parts]}
+
+
+def verdict(n_frames: int, observable_axes, heldout: dict, z: float | None = None) -> tuple[str, str]:
+    """``(status, reason)`` of :data:`STATUSES` from the frame count, the per-axis observability and
+    :func:`heldout_test`; ``z`` (default :data:`VERDICT_Z`) is the t threshold of the held-back improvement."""
+    z = VERDICT_Z if z is None else z
+    axes = ("tx", "ty", "tz", "rx", "ry", "rz")
+    if n_frames < MIN_FRAMES:
+        return "unobservable", f"{n_frames} usable frame(s); cross-validation needs {MIN_FRAMES}"
+    if not all(observable_axes):
+        bad = [a for a, ok in zip(axes, observable_axes) if not ok]
+        return "unobservable", f"axes {', '.join(bad)} not observable (sigma above limit or flat cost)"
+    worse = [k for k, g in enumerate(heldout["fold_means"]) if not g > 0]
+    if worse:
+        return "inconsistent_frames", (f"the held-back frames of fold {worse[0] + 1} do not improve with the "
+                                       "correction fitted on the others")
+    if not heldout["t"] > z:
+        return "no_improvement", (f"held-back cost improvement {heldout['improvement']:.2e} is within {z:g} x its "
+                                  f"standard error {heldout['stderr']:.2e}")
+    return "ok", "held-back frames improve beyond their noise"
 
 
 def select_frames(frames: list, cap: int | None = 12, min_grey_std: float = 2.0) -> tuple[list, dict]:
