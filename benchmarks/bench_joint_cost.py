@@ -90,13 +90,29 @@ def main(argv=None):
            "fused_one_pose_ms": 1e3 * statistics.median(t_one), "fused_batched_per_pose_ms": 1e3 * statistics.median(t_batch)}
     res["ratio_one"] = res["loop_ms"] / res["fused_one_pose_ms"]
     res["ratio_batched"] = res["loop_ms"] / res["fused_batched_per_pose_ms"]
+    # Each at its own default settings (what calibrate evaluates): the classical loop keeps up to 30k points per
+    # frame inside the image grown by 20 %, the joint cost up to 10k inside the image shrunk by 3 % (docs/methods.md).
+    base_def = NIDCost(frames, cam, T_init, edge_weight=0.005)
+    ours_def = JointCost([prepare_frame(f, cam, T_init) for f in frames])
+    ours_def.per_frame(poses[:1], 1.0)
+    t_ld, t_od = [], []
+    for _ in range(args.repeats):
+        t_ld.append(median_time(lambda: base_def(poses[3], 1.0), 1))
+        t_od.append(median_time(lambda: ours_def.per_frame(poses, 1.0), 1) / len(poses))
+    res.update(default_points_loop=int(sum(t.points.shape[1] for t in base_def.terms)),
+               default_points_fused=int(ours_def.n_points.sum()), default_loop_ms=1e3 * statistics.median(t_ld),
+               default_fused_batched_per_pose_ms=1e3 * statistics.median(t_od))
+    res["ratio_defaults"] = res["default_loop_ms"] / res["default_fused_batched_per_pose_ms"]
     lines = [f"joint cost evaluation, {name}, {len(frames)} frames, {points} points, {args.threads} thread(s), "
              f"median of {args.repeats}:",
              f"  per-frame loop (NIDCost, today's): {res['loop_ms']:.2f} ms per pose",
              f"  fused (JointCost), one pose per call: {res['fused_one_pose_ms']:.2f} ms per pose "
              f"-> ratio loop / fused: {res['ratio_one']:.1f}",
              f"  fused, 73 poses per call (the optimiser's): {res['fused_batched_per_pose_ms']:.2f} ms per pose "
-             f"-> ratio loop / fused: {res['ratio_batched']:.1f}"]
+             f"-> ratio loop / fused: {res['ratio_batched']:.1f}",
+             f"  each at its default settings (loop: <= 30k points per frame, {res['default_points_loop']} points; fused: <= 10k, {res['default_points_fused']} "
+             f"points): loop {res['default_loop_ms']:.2f} ms, fused batched {res['default_fused_batched_per_pose_ms']:.2f} ms "
+             f"per pose -> ratio {res['ratio_defaults']:.1f} (not the same points: the fused cost evaluates fewer)"]
     if not args.no_refine:
         t = time.perf_counter()
         cost = JointCost([prepare_frame(f, cam, T_init) for f in frames])

@@ -82,9 +82,15 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="1 draw, 6 frames (a smoke run)")
     p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
+    p.add_argument("--rescore", action="store_true", help="with --tables-only: re-derive each verdict, sigma and "
+                   "recommendation from the stored held-back test and sigmas with the library's current VERDICT_Z and "
+                   "SIGMA_SCALE (the candidates do not depend on them)")
     args = p.parse_args(argv)
     if args.tables_only:
         data = json.loads((Path(args.out) / f"{args.name}.json").read_text())
+        if args.rescore:
+            data = rescore(data)
+            (Path(args.out) / f"{args.name}.json").write_text(json.dumps(data, indent=1))
         (Path(args.out) / f"{args.name}.md").write_text(format_tables(data["rows"], data["meta"]))
         return
     if args.quick:
@@ -122,8 +128,14 @@ def main(argv=None):
                     for k, v in err.items():
                         row[k] = np.r_[np.abs(v["t_cm"][0]), np.abs(v["r_deg"][0])].tolist()
                     if "uncertainty" in e:
-                        row["sigma"] = e["uncertainty"]["sigma_cm"] + e["uncertainty"]["sigma_deg"]
-                        row["observable"] = list(e["uncertainty"]["observable"].values())
+                        u = e["uncertainty"]
+                        row["sigma"] = u["sigma_cm"] + u["sigma_deg"]
+                        row["observable"] = list(u["observable"].values())
+                        # what the verdict is derived from (--rescore re-derives it with the library's constants)
+                        row.update(sandwich=u["sigma_sandwich_cm"] + u["sigma_sandwich_deg"],
+                                   jackknife=u["sigma_jackknife_cm"] + u["sigma_jackknife_deg"],
+                                   heldout=e["heldout"], T_initial=e["T_cam_lidar_initial"],
+                                   T_candidate=e["T_cam_lidar_candidate"], T_gt=np.asarray(T_gt).tolist())
                     rows.append(row)
                     print(f"{label} {cam} draw {d}: {row['status']:>19} | start "
                           + " ".join(f"{x:.2f}" for x in row["initial"]) + " | rec "
@@ -131,6 +143,30 @@ def main(argv=None):
                           + " ".join(f"{x:.2f}" for x in row["candidate"]) + f" | {dt:.0f} s", flush=True)
                     md = write(rows, args, started)   # after every draw: a cut-short run keeps what it measured
     print(md)
+
+
+def rescore(data: dict) -> dict:
+    """Re-derive status, sigma, observability and the recommendation of every stored row that has the raw
+    verdict inputs, with the library's current rule (:func:`robustcalib.methods.joint.verdict`)."""
+    from robustcalib.evaluation.metrics import calibration_errors
+    from robustcalib.methods import joint as J
+
+    for r in data["rows"]:
+        if "heldout" not in r:
+            continue
+        sd = J.calibrated_sigma(r["sandwich"], r["jackknife"])
+        pd = bool(np.isfinite(r["sandwich"]).all())
+        finite = bool(np.isfinite(r["jackknife"]).all())
+        obs = J.observable(sd, pd) if finite else [False] * 6
+        gate = J.observable(sd, pd, J.VERDICT_SIGMA_LIMIT) if finite else [False] * 6
+        status, reason = J.verdict(r["frames_used"], gate, r["heldout"])
+        T = r["T_candidate"] if status == "ok" else r["T_initial"]
+        v = calibration_errors(np.asarray(T), np.asarray(r["T_gt"]))
+        r.update(status=status, reason=reason, sigma=sd.tolist(), observable=obs,
+                 recommended=np.r_[v["t_cm"][0], v["r_deg"][0]].tolist())
+    data["meta"]["rescored"] = (f"VERDICT_Z = {J.VERDICT_Z:g}, SIGMA_SCALE = {J.SIGMA_SCALE:g}, VERDICT_SIGMA_LIMIT = "
+                                f"{J.VERDICT_SIGMA_LIMIT[0]:g} cm / {J.VERDICT_SIGMA_LIMIT[1]:g} deg")
+    return data
 
 
 def write(rows: list, args, started: float) -> str:
@@ -148,7 +184,9 @@ def write(rows: list, args, started: float) -> str:
 def format_tables(rows: list, meta: dict) -> str:
     """Per set: mean |error| per axis (cm, deg) of the start, the recommendation and the candidate; the
     verdicts; time per frame and camera; on sets with sigmas, the |error| / sigma spread and 2-sigma coverage."""
-    lines = [f"Command: `{meta['command']}` ({meta['threads']} thread(s), total {meta['total_s']:.0f} s). "
+    rescored = (f" Verdicts re-derived from the stored held-back tests with the library's rule "
+                f"({meta['rescored']}; `--tables-only --rescore`)." if meta.get("rescored") else "")
+    lines = [f"Command: `{meta['command']}` ({meta['threads']} thread(s), total {meta['total_s']:.0f} s).{rescored} "
              "`n` counts decalibration draws x cameras; errors are mean |error| per axis over them; "
              "'recommended' is the extrinsic result.yaml recommends (the candidate only where the verdict applied it).", ""]
     for label in dict.fromkeys(r["set"].split("/")[0] for r in rows):   # tri_dgp: its 9 rigs in one table

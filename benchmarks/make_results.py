@@ -78,8 +78,10 @@ SHORTCUT_CONFIGS = {"default_sim": ("configs/default_sim.yaml", ["data.source=si
 SHARED_KITTI_RAW = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26"
 QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHOD_FRAMES": 2, "METHOD_DRAWS": 1,
          "REPEATS": 1, "SHORTCUT_SAMPLES": 60, "QUICK_RUN": True, "JOINT_DRAWS": 1,
-         "JOINT_OTHER_DRAWS": 1, "JOINT_SIM_DRAWS": 1}  # --quick: a smoke run of the whole script (minutes)
-JOINT_DRAWS, JOINT_OTHER_DRAWS, JOINT_SIM_DRAWS = 10, 1, 2
+         "JOINT_OTHER_DRAWS": 1, "JOINT_TUNE_SEEDS": "500-501", "JOINT_HELDOUT_SEEDS": "31337"}  # --quick: a smoke run of the whole script (minutes)
+JOINT_DRAWS, JOINT_OTHER_DRAWS = 10, 1
+#: simulated randomized-rig seeds: the verdict threshold and sigma scale are chosen on the first range only
+JOINT_TUNE_SEEDS, JOINT_HELDOUT_SEEDS = "500-519", "31337-31342"
 SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "joint", "probe", "shortcut")
 
 
@@ -180,11 +182,16 @@ def measure(section: str) -> None:
         run([PY, str(REPO / "benchmarks" / "bench_joint_cost.py"), "--frames", "8", "--repeats", str(2 * REPEATS + 1),
              "--out", str(RESULTS / "speed_joint_cost")], RESULTS / "speed_joint_cost.txt")
         for name, sets, draws in (("joint_kitti_raw", "kitti_raw", JOINT_DRAWS),
-                                  ("joint_other_real", "radiate_fog,tri_dgp", JOINT_OTHER_DRAWS),
-                                  ("joint_sim", "sim", JOINT_SIM_DRAWS)):
+                                  ("joint_other_real", "radiate_fog,tri_dgp", JOINT_OTHER_DRAWS)):
             run([PY, str(REPO / "benchmarks" / "joint_refinement.py"), "--sets", sets, "--draws", str(draws),
                  "--out", str(RESULTS), "--name", name, "--perturbations", str(PERTURBATIONS / "joint_t0.1_r1.csv")],
                 RESULTS / f"{name}.txt")
+        # simulated randomized-rig sequences: the verdict's and the sigmas' tuning seeds, then held-out seeds
+        verdict = str(REPO / "benchmarks" / "joint_verdict_calibration.py")
+        for name, seeds in (("joint_verdict_tune", JOINT_TUNE_SEEDS), ("joint_verdict_heldout", JOINT_HELDOUT_SEEDS)):
+            run([PY, verdict, "--seeds", seeds, "--name", name, "--out", str(RESULTS)], RESULTS / f"{name}.txt")
+        run([PY, verdict, "--analyse", "joint_verdict_tune", "--out", str(RESULTS)], RESULTS / "joint_verdict_tune_analysis.txt")
+        run([PY, verdict, "--check", "joint_verdict_heldout", "--out", str(RESULTS)], RESULTS / "joint_verdict_heldout_check.txt")
 
 
 def load(name: str) -> dict:
@@ -479,7 +486,7 @@ def mutation_section() -> list:
 
 def joint_section(readme: list) -> list:
     """Section 6 from the joint benchmarks' stored outputs; fails loudly when one of them is missing."""
-    names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_sim")
+    names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_verdict_tune", "joint_verdict_heldout")
     present = [n for n in names if (RESULTS / f"{n}.json").is_file()]
     if not present:
         return []
@@ -497,7 +504,13 @@ def joint_section(readme: list) -> list:
                   f"{speed['ratio_batched']:.1f} (`{speed['command']}`)")
     for n in names[1:]:
         data = json.loads((RESULTS / f"{n}.json").read_text())
-        out += [(RESULTS / f"{n}.md").read_text().strip(), ""]
+        if n == "joint_verdict_tune":
+            out += ["**Simulated randomized-rig sequences** (`robustcalib.sim` with `rig=\"random\"`: a new rig and "
+                    "street per seed, 12 frames 0.3 s apart; `benchmarks/joint_verdict_calibration.py`). Each seed is "
+                    "calibrated from a +-10 cm / +-1 deg draw (`pert`) and from the true extrinsic (`null`: any applied "
+                    "correction there is a false apply). The verdict threshold and the sigma scale were chosen on the "
+                    "tuning seeds and are checked on the held-out seeds, never used to choose.", ""]
+        out += [need(RESULTS / f"{n}.md", f"run benchmarks/joint_verdict_calibration.py --{'analyse' if 'tune' in n else 'check'} {n}").read_text().strip(), ""]
         if n == "joint_kitti_raw":
             import numpy as np
 

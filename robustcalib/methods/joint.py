@@ -33,8 +33,8 @@ valley the issue measured; frames with vertical structure at several depths brea
 The delete-a-group jackknife of the cross-validation folds' answers is a second estimate. The reported
 sigma per axis is ``SIGMA_SCALE * max(sandwich, jackknife)`` (:func:`calibrated_sigma`): the sandwich alone
 was 10x too small on kitti_raw (subsets of frames fall into different basins) and both are noisy with three
-folds, so the scale was chosen on simulated randomized-rig sequences (tuning seeds 500-519, never the real
-drives) as the one that puts 95 % of the candidates' per-axis errors inside 2 sigma
+folds, so the scale was chosen on simulated randomized-rig sequences (tuning seeds 500-503 and 510-513,
+never the real drives) as the one that puts 95 % of the candidates' per-axis errors inside 2 sigma
 (``benchmarks/joint_verdict_calibration.py --analyse``); other seeds check it (docs/RESULTS.md section 6).
 
 **Verdict (never silently worse).** The frames are split into contiguous folds (in time order); each fold's
@@ -42,11 +42,13 @@ correction is fitted on the other folds *from T_init and the rz starts only* (ne
 learned answer, which saw every frame, so nothing the held-back frames influenced enters the fit) and scored on
 the held-back fold by the per-frame improvement ``d_f = c_f(T_init) - c_f(T_fold)``. The paired test over
 frames (:func:`heldout_test`): ``t = mean(d) / stderr(d)``. Status (:func:`verdict`): ``unobservable`` (fewer
-than :data:`MIN_FRAMES` usable frames, or an axis not observable), ``inconsistent_frames`` (one fold's
+than :data:`MIN_FRAMES` usable frames, a flat or saddle-shaped cost, or an axis's sigma above
+:data:`VERDICT_SIGMA_LIMIT`), ``inconsistent_frames`` (one fold's
 held-back frames do not improve: every fold must agree), ``no_improvement`` (``t`` not above
 :data:`VERDICT_Z`), else ``ok`` (applied). ``VERDICT_Z`` is the smallest threshold that, on the tuning seeds,
 applied at most 5 % of the corrections found when starting at the true extrinsic (where any correction is a
-false apply) and no correction that made a decalibrated start worse. Anything but ``ok`` keeps ``T_init`` as
+false apply) and no correction that made a decalibrated start worse, together with ``VERDICT_SIGMA_LIMIT``
+(the pair that applies the most decalibrated candidates under those two constraints). Anything but ``ok`` keeps ``T_init`` as
 the recommendation, with the candidate beside it.
 """
 
@@ -77,9 +79,12 @@ OBSERVABLE_LIMIT = (2.0, 0.2)
 #: applied (tri_dgp scene_01 CAMERA_06, 3 frames: 17 cm worse), its single held-back frame agreeing by chance.
 MIN_FRAMES = 6
 #: Held-back improvement must exceed this many standard errors (t threshold; chosen on simulated tuning seeds).
-VERDICT_Z = 2.0
+VERDICT_Z = 4.0
 #: Scale of the reported sigma over max(sandwich, jackknife) (chosen on simulated tuning seeds).
-SIGMA_SCALE = 1.0
+SIGMA_SCALE = 2.15
+#: The verdict needs every axis's sigma (cm, deg) at most this (``inf``: only a positive definite Hessian);
+#: chosen on simulated tuning seeds. The per-axis ``observable`` flag of the result uses :data:`OBSERVABLE_LIMIT`.
+VERDICT_SIGMA_LIMIT = (np.inf, np.inf)
 STATUSES = ("ok", "unobservable", "no_improvement", "inconsistent_frames")
 
 
@@ -279,7 +284,7 @@ def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter:
     unc["sigma_cm"], unc["sigma_deg"] = sd[:3].tolist(), sd[3:].tolist()
     unc["observable"] = observable(sd, unc["positive_definite"])
     out["uncertainty"] = unc
-    status, reason = verdict(F_, unc["observable"], heldout)
+    status, reason = verdict(F_, observable(sd, unc["positive_definite"], VERDICT_SIGMA_LIMIT), heldout)
     applied = status == "ok"
     out.update(status=status, reason=reason, applied=applied, T=T_cand if applied else T_init,
                evaluations=calls, time_s=time.perf_counter() - t0)
