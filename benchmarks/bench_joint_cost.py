@@ -60,6 +60,7 @@ def main(argv=None):
     p.add_argument("--no-refine", action="store_true", help="skip the full joint refinement timing")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "speed_joint_cost"))
     args = p.parse_args(argv)
+    load0 = os.getloadavg()
     import numba
     import torch
 
@@ -125,7 +126,9 @@ def main(argv=None):
                      f"3-fold CV): prepare {t_prep:.1f} s + refine {out['time_s']:.1f} s ({out['evaluations']} batched "
                      f"calls) = {res['per_frame_and_camera_s']:.2f} s per frame and camera (verdict {out['status']})")
     res["command"] = " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]])
-    res["machine"] = f"{platform.machine()}, {os.cpu_count()} cores, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}"
+    res["machine"] = (f"{platform.machine()}, {os.cpu_count()} cores, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
+                      f"load average at start {load0[0]:.1f}, at end {os.getloadavg()[0]:.1f}: the cores are shared, "
+                      "absolute times vary with it, the ratios measured side by side are the figures")
     text = "\n".join(lines) + f"\n  command: {res['command']} ({res['machine']})\n"
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out + ".txt").write_text(text)
