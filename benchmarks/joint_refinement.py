@@ -186,7 +186,8 @@ def format_tables(rows: list, meta: dict) -> str:
     verdicts; time per frame and camera; on sets with sigmas, the |error| / sigma spread and 2-sigma coverage."""
     rescored = (f" Verdicts re-derived from the stored held-back tests with the library's rule "
                 f"({meta['rescored']}; `--tables-only --rescore`)." if meta.get("rescored") else "")
-    lines = [f"Command: `{meta['command']}` ({meta['threads']} thread(s), total {meta['total_s']:.0f} s).{rescored} "
+    note = f" {meta['note']}." if meta.get("note") else ""
+    lines = [f"Command: `{meta['command']}` ({meta['threads']} thread(s), total {meta['total_s']:.0f} s).{rescored}{note} "
              "`n` counts decalibration draws x cameras; errors are mean |error| per axis over them; "
              "'recommended' is the extrinsic result.yaml recommends (the candidate only where the verdict applied it).", ""]
     for label in dict.fromkeys(r["set"].split("/")[0] for r in rows):   # tri_dgp: its 9 rigs in one table
