@@ -8,8 +8,10 @@ Sections (``--sections``, default all):
   ``--scale`` (0.3, the training frames; 4 frames per street): street build (scene + BVH), LiDAR sweep (its ray
   casting, the rest = intensity and dropout), camera (its ray casting incl. shadow rays, the rest = shading,
   blur, noise), writing files.
-* ``pool``: frames/s of ``simulate_to_rig`` with 1 process and with ``--pool-workers`` (spawned, counted in
-  the time), the same frames, outputs compared byte for byte.
+* ``pool``: frames/s of ``simulate_to_rig`` for the same frames by the serial simulator of ``--reference`` (the
+  code before this tree's serial speed-ups, ``git archive``d), this tree's serial one and this tree with
+  ``--pool-workers`` processes (their start-up counted), each in a fresh process, round-robin ``--pool-reps``
+  times; the written files of every run compared by hash.
 * ``raycast``, ``frame``, ``throughput``: Embree vs a numpy slab test; one full-size frame; samples/s on the
   fly vs from a disk cache.
 
@@ -121,28 +123,75 @@ def _bench_split(n_frames: int, scale: float) -> None:
         print(f"  {label:50s} {v / n_frames:7.3f} s  ({100 * v / total:4.1f} %)")
 
 
-def _bench_pool(n_frames: int, scale: float, workers: int) -> None:
-    """Frames/s of one process vs a pool, same frames, outputs compared byte for byte."""
+#: a child run of ``robustcalib simulate``'s work: prints "frames/s wall, CPU s per frame (all threads and worker
+#: processes), sha1 of the written files" (argv: frames, workers, scale, seed, out)
+_CHILD = """
+import hashlib, pathlib, resource, sys, time
+def main():
     from robustcalib.sim.parallel import simulate_to_rig
     from robustcalib.sim.source import SimulatedSource
+    n, w, scale, seed, out = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
+    src = SimulatedSource(seed=seed, n_frames=n, render_scale=scale, frames_per_scene=4)
+    cpu = lambda: sum(resource.getrusage(k).ru_utime + resource.getrusage(k).ru_stime
+                      for k in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    t, c = time.perf_counter(), cpu()
+    simulate_to_rig(out, src, workers=w)
+    dt, dc = time.perf_counter() - t, cpu() - c
+    h = hashlib.sha1()
+    for p in sorted(pathlib.Path(out).rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(out)).encode() + p.read_bytes())
+    print(n / dt, dc / n, h.hexdigest())
+if __name__ == "__main__":
+    main()
+"""
 
-    src = SimulatedSource(seed=5, n_frames=n_frames, render_scale=scale, frames_per_scene=4)
-    rates, trees = {}, {}
+
+def _bench_pool(n_frames: int, scale: float, workers: int, reference: str, reps: int) -> None:
+    """Frames/s of the reference commit's serial simulator, this tree's serial one and this tree's pool, on the
+    same frames, each a fresh process (imports not timed), run round-robin ``reps`` times; outputs compared by
+    hash. The reference tree is ``git archive``d from this repository."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
-        for w in (1, workers):
-            out = f"{tmp}/w{w}"
-            t = time.perf_counter()
-            simulate_to_rig(out, src, workers=w)
-            rates[w] = n_frames / (time.perf_counter() - t)
-            trees[w] = {p.relative_to(out): p.read_bytes() for p in sorted(__import__("pathlib").Path(out).rglob("*"))
-                        if p.is_file()}
-    same = trees[1] == trees[workers]
-    print(f"pool: {n_frames} frames at render scale {scale} (4 per street): 1 process {rates[1]:.2f} frames/s, "
-          f"{workers} workers {rates[workers]:.2f} frames/s (start-up included; load average "
-          f"{__import__('os').getloadavg()[0]:.1f} on {__import__('os').cpu_count()} CPUs) -> ratio "
-          f"{rates[workers] / rates[1]:.2f}; outputs byte-identical: {same}")
+        ref_tree = Path(tmp) / "reference"
+        ref_tree.mkdir()
+        archive = subprocess.run(["git", "-C", str(repo), "archive", reference, "robustcalib"], capture_output=True, check=True)
+        subprocess.run(["tar", "-x", "-C", str(ref_tree)], input=archive.stdout, check=True)
+        script = Path(tmp) / "child.py"
+        script.write_text(_CHILD)
+        variants = {f"reference {reference}, 1 process": (ref_tree, 1), "this tree, 1 process": (repo, 1),
+                    f"this tree, {workers} workers": (repo, workers)}
+        rates, cpus, hashes = ({k: [] for k in variants} for _ in range(3))
+        for r in range(reps):
+            for label, (tree, w) in variants.items():
+                out = Path(tmp) / f"out_{r}_{w}_{tree.name}"
+                res = subprocess.run([sys.executable, str(script), str(n_frames), str(w), str(scale), "5", str(out)],
+                                     env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True)
+                if res.returncode:
+                    raise SystemExit(f"{label}: {res.stderr.strip().splitlines()[-1]}")
+                rate, cpu, digest = res.stdout.split()
+                rates[label].append(float(rate))
+                cpus[label].append(float(cpu))
+                hashes[label].append(digest)
+    base = list(variants)[0]
+    print(f"serial speed-ups and pool: {n_frames} frames at render scale {scale} (4 per street), {reps} runs of "
+          f"each, round-robin, medians (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs):")
+    for label in variants:
+        fps, cpu = statistics.median(rates[label]), statistics.median(cpus[label])
+        print(f"  {label:34s} {fps:6.2f} frames/s  {cpu:6.3f} CPU s/frame  -> frames/s ratio "
+              f"{fps / statistics.median(rates[base]):.2f} vs the reference")
+    same = len({h for v in hashes.values() for h in v}) == 1
+    print(f"pool: this tree {workers} workers / reference 1 process: "
+          f"{statistics.median(rates[list(variants)[2]]) / statistics.median(rates[base]):.2f} frames/s; this tree 1 "
+          f"process / reference: {statistics.median(rates[list(variants)[1]]) / statistics.median(rates[base]):.2f}; "
+          f"outputs byte-identical (all runs): {same}")
     if not same:
-        raise SystemExit("pool output differs from the serial output")
+        raise SystemExit("the outputs differ between the versions or the pool")
 
 
 def main(argv=None):
@@ -153,6 +202,9 @@ def main(argv=None):
     ap.add_argument("--split-frames", type=int, default=16)
     ap.add_argument("--pool-frames", type=int, default=64, help="enough to amortise the workers' start-up")
     ap.add_argument("--pool-workers", type=int, default=2)
+    ap.add_argument("--pool-reps", type=int, default=3, help="runs of each variant in the pool section")
+    ap.add_argument("--reference", default="e083891", help="commit whose serial simulator is the baseline (default: "
+                    "the code before the serial speed-ups of issue 13)")
     ap.add_argument("--frames", type=int, default=5, help="frames timed per configuration")
     ap.add_argument("--samples", type=int, default=24, help="training samples timed per data path")
     ap.add_argument("--workers", type=int, default=2,
@@ -161,7 +213,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     sections = args.sections.split(",")
     if args.quick:
-        args.split_frames, args.pool_frames, args.frames, args.samples = 4, 8, 2, 6
+        args.split_frames, args.pool_frames, args.frames, args.samples, args.pool_reps = 4, 8, 2, 6, 1
 
     import os
 
@@ -170,7 +222,7 @@ def main(argv=None):
     if "split" in sections:
         _bench_split(args.split_frames, args.scale)
     if "pool" in sections:
-        _bench_pool(args.pool_frames, args.scale, args.pool_workers)
+        _bench_pool(args.pool_frames, args.scale, args.pool_workers, args.reference, args.pool_reps)
     if "raycast" in sections:
         _bench_raycast()
     if "frame" in sections:

@@ -31,15 +31,15 @@ CACHE = Path(os.environ.get("ROBUSTCALIB_CACHE", Path.home() / ".cache" / "robus
 PHASES = ("data", "pseudo-image", "posenet fwd", "dense nets fwd", "loss (sampling)", "backward + clip", "optimizer")
 
 
-def ensure_data(frames: int, scale: float = 0.3) -> Path:
-    """``CACHE/train_<frames>_s<scale>/rig.yaml``, simulated once (seed 0, 4 frames per street), i.e.
-    ``robustcalib simulate --seed 0 --frames N --render-scale 0.3 --frames-per-scene 4 --workers 2``."""
+def ensure_data(frames: int, scale: float = 0.3, seed: int = 0) -> Path:
+    """``CACHE/train_<frames>_s<scale>[_seed<seed>]/rig.yaml``, simulated once (4 frames per street), i.e.
+    ``robustcalib simulate --seed SEED --frames N --render-scale 0.3 --frames-per-scene 4 --workers 2``."""
     from robustcalib.sim.parallel import simulate_to_rig
     from robustcalib.sim.source import SimulatedSource
 
-    out = CACHE / f"train_{frames}_s{scale}"
+    out = CACHE / (f"train_{frames}_s{scale}" + (f"_seed{seed}" if seed else ""))
     if not (out / "rig.yaml").is_file():
-        simulate_to_rig(out, SimulatedSource(0, frames, render_scale=scale, frames_per_scene=4), workers=2)
+        simulate_to_rig(out, SimulatedSource(seed, frames, render_scale=scale, frames_per_scene=4), workers=2)
     return out / "rig.yaml"
 
 
@@ -66,12 +66,14 @@ class Timers:
 
 
 def instrument(trainer, timers: Timers) -> None:
-    """Timers around the pieces of ``train_step`` (hooks: no change to what runs)."""
+    """Timers around the pieces of ``train_step`` (hooks: no change to what runs). Not on the networks of a
+    compiled model (``train.compile``: a hook that reads the clock would break its graph): there the networks'
+    forward is counted in "backward + clip"."""
     import robustcalib.engine.train as train_mod
 
     model = trainer.model
     for name, key in (("posenet", "posenet fwd"), ("intensitynet", "dense nets fwd"), ("depthnet", "dense nets fwd")):
-        net = getattr(model, name, None)
+        net = None if trainer.cfg["train"]["compile"] else getattr(model, name, None)
         if net is not None:
             net.register_forward_pre_hook(lambda *_, k=key: timers.begin(k))
             net.register_forward_hook(lambda *_, k=key: timers.end(k))
@@ -97,34 +99,55 @@ def batches(trainer):
         epoch += 1
 
 
+PHASE_HELP = {"idle": "before loss.pred_branch_start (PoseNet in no loss: the config's pred_branch_start, above "
+                      "the steps run here)", "active": "from loss.pred_branch_start on (loss.pred_branch_start=0)"}
+LEGACY = ["data.fast_path=false", "train.channels_last=false", "train.skip_idle_posenet=false"]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="configs/default_sim.yaml")
-    ap.add_argument("--steps", type=int, default=240, help="timed steps per variant")
+    ap.add_argument("--steps", type=int, default=240, help="timed steps per variant and phase")
     ap.add_argument("--chunk", type=int, default=20, help="steps per variant before switching")
     ap.add_argument("--frames", type=int, default=48, help="simulated training frames")
     ap.add_argument("--profile-steps", type=int, default=10)
+    ap.add_argument("--phases", default="idle,active", help="training phases to time: idle (before "
+                    "loss.pred_branch_start: PoseNet in no loss), active (after)")
     ap.add_argument("--quick", action="store_true", help="40 timed steps per variant (checks the script)")
     ap.add_argument("--bf16", action="store_true", help="also time the opt-in bfloat16 autocast (train.cpu_bf16)")
+    ap.add_argument("--compile", action="store_true", help="also time torch.compile (train.compile)")
     ap.add_argument("overrides", nargs="*", help="config overrides for both variants (key=value)")
     args = ap.parse_args(argv)
     steps = 40 if args.quick else args.steps
+    phases = args.phases.split(",")
+    if set(phases) - set(PHASE_HELP):
+        raise SystemExit(f"--phases: unknown {sorted(set(phases) - set(PHASE_HELP))} (known: idle, active)")
+    rig = ensure_data(args.frames)
+    variants = {"legacy (" + " ".join(LEGACY) + ")": LEGACY, "default (data.fast_path, channels_last, skip_idle_posenet)": []}
+    if args.bf16:
+        variants["opt-in (default + train.cpu_bf16=true)"] = ["train.cpu_bf16=true"]
+    if args.compile:
+        variants["compiled (default + train.compile=true)"] = ["train.compile=true"]
+    summary = []
+    for i, phase in enumerate(phases):
+        extra = ["loss.pred_branch_start=0"] if phase == "active" else []
+        summary += measure_phase(args, rig, variants, steps, extra, f"phase {phase}: {PHASE_HELP[phase]}",
+                                 profile=i == len(phases) - 1)
+    print("\nsummary (ratios of samples/s against legacy, per phase):\n" + "\n".join(summary))
 
+
+def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, title: str, profile: bool) -> list:
+    """Time every variant for one training phase (interleaved chunks); print the split; return ratio lines."""
     import robustcalib.engine.train as train_mod
     from robustcalib.config import load_config
     from robustcalib.engine.train import Trainer
 
-    rig = ensure_data(args.frames)
-    variants = {"legacy (data.fast_path=false train.channels_last=false)": ["data.fast_path=false", "train.channels_last=false"],
-                "default (data.fast_path=true train.channels_last=true)": []}
-    if args.bf16:
-        variants["opt-in (default + train.cpu_bf16=true)"] = ["train.cpu_bf16=true"]
     trainers, timers, times, walls = {}, {}, defaultdict(list), defaultdict(list)
     split = defaultdict(lambda: defaultdict(list))
     tmp = tempfile.TemporaryDirectory()
     for label, extra in variants.items():
         cfg = load_config(args.config, ["train.val_every=0", "train.image_every=0", "train.progress=false",
-                                        "train.ckpt_every=1000000", *args.overrides, *extra])
+                                        "train.ckpt_every=1000000", *args.overrides, *phase_overrides, *extra])
         cfg["data"]["train"] = {"path": str(rig), "cache": True}
         cfg["data"]["val"] = {}
         trainers[label] = Trainer(cfg, Path(tmp.name) / label.split()[0], config_name=args.config)
@@ -167,23 +190,19 @@ def main(argv=None):
                 one_step(label, True)
         done += n
     elapsed = time.time() - t_start
-
-    label_new = list(trainers)[1]
-    from torch.profiler import ProfilerActivity, profile
-
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
-        for _ in range(args.profile_steps):
-            one_step(label_new, False)
-    table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15, max_name_column_width=40)
+    start = cfg["loss"]["pred_branch_start"]
+    if phase_overrides == [] and any(tr.step > start for tr in trainers.values()):
+        raise SystemExit(f"the idle phase ran past loss.pred_branch_start = {start}: fewer --steps")
 
     d, t = cfg["data"], cfg["train"]
+    print(f"\n=== {title}")
     print(f"config {args.config}: batch {batch_size}, {d['image_size'][0]}x{d['image_size'][1]}, max_points "
           f"{d['max_points']}, posenet {cfg['model']['posenet']['backbone']}, data.num_workers {d['num_workers']}, "
           f"train.threads {t['threads']} (torch threads {torch.get_num_threads()}, interop "
           f"{torch.get_num_interop_threads()}); data: {args.frames} simulated frames at scale 0.3 ({rig})")
     print(f"{steps} timed steps per variant after {warm} warm-up steps, alternating chunks of {args.chunk}; "
           f"{elapsed:.0f} s; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; "
-          f"{time.strftime('%Y-%m-%d')}")
+          f"{time.strftime('%Y-%m-%d %H:%M')}")
     rates, wall_rates = {}, {}
     for label in trainers:
         med, wmed = statistics.median(times[label]), statistics.median(walls[label])
@@ -194,16 +213,30 @@ def main(argv=None):
             m = statistics.mean(split[label][k])
             print(f"  {k:18s} {m * 1e3:8.1f} ms CPU ({100 * m / statistics.mean(times[label]):4.1f} % of the mean step)")
     old = list(trainers)[0]
+    phase = title.split(":")[0]
+    summary = []
     for label in list(trainers)[1:]:
-        print(f"\nratio samples/s {label.split()[0]} / legacy: {rates[label] / rates[old]:.2f} (CPU time), "
-              f"{wall_rates[label] / wall_rates[old]:.2f} (wall time)")
+        line = (f"ratio samples/s {label.split()[0]} / legacy, {phase}: {rates[label] / rates[old]:.2f} (CPU time), "
+                f"{wall_rates[label] / wall_rates[old]:.2f} (wall time)")
+        print("\n" + line)
+        summary.append(line)
     ref = losses[old][:warm]
     for label in list(trainers)[1:]:
         diff = max(abs(a - b) / max(abs(a), 1e-12) for a, b in zip(ref, losses[label][:warm]))
         print(f"same seed, first {warm} steps (the warm-up, same initial weights and samples): max relative loss "
               f"difference {label.split()[0]} vs legacy {diff:.1e} (first step {abs(ref[0] - losses[label][0]):.1e} abs)")
-    print(f"\ntorch.profiler, {args.profile_steps} steps of the default path, top operators by self CPU time:\n{table}")
+    if profile:
+        from torch.profiler import ProfilerActivity, profile as torch_profile
+
+        label_new = list(trainers)[1]
+        with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(args.profile_steps):
+                one_step(label_new, False)
+        table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15, max_name_column_width=40)
+        print(f"\ntorch.profiler, {args.profile_steps} steps of the default path ({phase}), top operators by "
+              f"self CPU time:\n{table}")
     tmp.cleanup()
+    return summary
 
 
 if __name__ == "__main__":

@@ -95,6 +95,8 @@ DEFAULTS = {
         "threads": None,             # torch CPU threads (null: torch's default; 1 is best on a busy CPU)
         "channels_last": True,       # NHWC activations and weights (faster convolutions on CPU and GPU)
         "cpu_bf16": False,           # bfloat16 autocast on CPU (AMX / AVX512-BF16): faster, not fp32-identical
+        "skip_idle_posenet": True,   # no PoseNet backward while no loss uses it (zero grads: the same updates)
+        "compile": False,            # torch.compile the networks (inductor; fuses BN/ReLU/adds; compiles ~1 min)
         "progress": True,
     },
 }

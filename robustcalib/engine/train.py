@@ -167,6 +167,8 @@ class Trainer:
         if self.world > 1:
             ids = [self.local_rank] if self.device.type == "cuda" else None
             self.ddp = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+        if t["compile"]:  # the wrapper compiles on the first step (and once more when PoseNet stops idling)
+            self.ddp = torch.compile(self.ddp)
         self.logger = TrainLogger(self.out_dir / "tb", enabled=self.main)
         self.seen = []  # (step, frame names) of this rank, for tests of the data split
         self.loss_history = []  # (step, losses of that step) every log_every steps
@@ -220,13 +222,17 @@ class Trainer:
         t, dcfg = self.cfg["train"], self.cfg["data"]
         batch = to_device(batch, self.device)
         self.criterion.pred_branch_factor = float(self.step >= self.cfg["loss"]["pred_branch_start"])
+        idle = self.posenet_idle()
         pseudo = make_pseudo_image(batch, dcfg["max_depth"]).contiguous(memory_format=self.memory_format)
         with torch.autocast(self.device.type, enabled=self.amp or self.cpu_bf16):
-            out = self.ddp(pseudo, batch["T_init"])
+            out = self.ddp(pseudo, batch["T_init"], posenet_grad=not idle)
         losses = self.criterion(out, batch)
         loss = losses["loss"]
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(loss).backward()  # always: every DDP rank must join the gradient all-reduce
+        if idle:  # what the full backward gives PoseNet here: exact zeros (momentum and weight decay still act)
+            for p in self.model.posenet.parameters():
+                p.grad = torch.zeros_like(p)
         self.scaler.unscale_(self.optimizer)
         clip = t["grad_clip"] if t["grad_clip"] > 0 else math.inf
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip, foreach=True)
@@ -247,6 +253,14 @@ class Trainer:
         stats = {k: v.detach() for k, v in losses.items()}
         stats["grad_norm"] = grad_norm.detach()
         return {"stats": stats, "out": out, "batch": batch, "pseudo": pseudo, "finite": finite}
+
+    def posenet_idle(self) -> bool:
+        """Whether no loss of this step depends on PoseNet: the ``T_pred`` terms at factor 0 (before
+        ``loss.pred_branch_start``) and no pose term. Then (``train.skip_idle_posenet``, one process: DDP
+        expects every gradient from its backward) PoseNet runs without autograd and gets zero gradients, which
+        is what its backward computes then (0 x finite), at about a fifth of a step less work."""
+        return (bool(self.cfg["train"]["skip_idle_posenet"]) and self.world == 1
+                and self.criterion.pred_branch_factor == 0.0 and self.criterion.weight_dict["pose"] == 0.0)
 
     def validate(self) -> dict | None:
         if self.val_set is None:

@@ -358,8 +358,8 @@ def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Ten
     t = T[:, :3, 3]
     z = rotated[..., 2] + t[:, 2:3]
     idx = _select(point_mask, (z, min_depth, max_depth))  # (M,) flat b * N + n, in front and in range
-    flat_xyz = rotated.reshape(-1)
-    x, y = (flat_xyz.index_select(0, idx * 3 + i) for i in (0, 1))
+    xy = rotated.reshape(-1, 3).index_select(0, idx)  # one row gather (x, y; z is already complete)
+    x, y = xy[:, 0], xy[:, 1]
     z = z.reshape(-1).index_select(0, idx)
     if B == 1:  # K, t and the distortion broadcast: nothing to gather
         b_idx, Kp, dp = None, K[0], None if distortion is None else distortion[0]
@@ -371,13 +371,16 @@ def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Ten
         x, y = x + t[:, 0].index_select(0, b_idx), y + t[:, 1].index_select(0, b_idx)
     u, v, ok = _project_xyz(x, y, z, Kp.to(points.dtype), dp, None)  # in front: selected above
     sel = _select(ok, (u, -0.5, W - 0.5, True), (v, -0.5, H - 0.5, True))
-    idx, x, y, z, u, v = (a.index_select(0, sel) for a in (idx, x, y, z, u, v))
-    px_u, px_v = torch.round(u.detach()).long().clamp_(0, W - 1), torch.round(v.detach()).long().clamp_(0, H - 1)
-    pix = px_v * W + px_u
-    flat = pix if b_idx is None else b_idx.index_select(0, sel) * (H * W) + pix
-    won = _nearest_wins(flat, z.detach(), idx if B == 1 else idx % N, B * H * W)
+    values = torch.stack([x, y, z, u, v])  # (5, M): one gather per selection instead of one per column
+    if sel.numel() < idx.numel():  # (often none is dropped: a scan cropped to the camera's view)
+        idx, values = idx.index_select(0, sel), values.index_select(1, sel)
+        b_idx = None if b_idx is None else b_idx.index_select(0, sel)
+    u, v = values[3].detach(), values[4].detach()
+    pix = torch.round(v).long().clamp_(0, H - 1) * W + torch.round(u).long().clamp_(0, W - 1)
+    flat = pix if b_idx is None else b_idx * (H * W) + pix
+    won = _nearest_wins(flat, values[2].detach(), idx if B == 1 else idx % N, B * H * W)
     intensity = points.reshape(B * N, -1)[:, 3].index_select(0, idx.index_select(0, won))
-    values = torch.stack([a.index_select(0, won) for a in (x, y, z)] + [intensity]).to(out.dtype)  # (4, M)
+    values = torch.cat([values[:3].index_select(1, won), intensity[None]]).to(out.dtype)  # (4, M)
     flat = flat.index_select(0, won)
     if B == 1:  # only the hit pixels are written: one indexed copy for the four channels
         out[0].view(4, H * W).index_copy_(1, flat, values)

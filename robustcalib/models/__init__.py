@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import torch
 import torch.nn as nn
 
 from robustcalib.models.dense_heads import DepthNet, IntensityNet, build_depthnet, build_intensitynet
@@ -56,8 +57,9 @@ class RobustCalibModel(nn.Module):
         super().__init__()
         self.posenet, self.intensitynet, self.depthnet = posenet, intensitynet, depthnet
 
-    def forward(self, pseudo_image, T_init) -> dict:
-        out = dict(self.posenet(pseudo_image, T_init))
+    def forward(self, pseudo_image, T_init, posenet_grad: bool = True) -> dict:
+        with torch.set_grad_enabled(posenet_grad and torch.is_grad_enabled()):  # False: no graph (idle PoseNet)
+            out = dict(self.posenet(pseudo_image, T_init))
         if self.intensitynet is not None:
             out["intensity_logits"] = self.intensitynet(pseudo_image)
         if self.depthnet is not None:

@@ -28,6 +28,30 @@ def conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
 
+class _GradInLayout(torch.autograd.Function):
+    """Identity whose backward hands on the gradient in ``channels_last`` layout. The gradient of the
+    up-sampled map arrives as a channel slice of the ``torch.cat`` gradient -- strided like neither layout --
+    and bilinear up-sampling's backward then takes a generic kernel 5-15x slower than its NHWC one (7-9 % of a
+    training step). Same values, bit for bit (the kernels sum alike; ``tests/test_train_speed.py``)."""
+
+    @staticmethod
+    def forward(ctx, x):
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, grad):
+        return grad.contiguous(memory_format=torch.channels_last)
+
+
+def upsample_bilinear(x: torch.Tensor, size) -> torch.Tensor:
+    """``F.interpolate(x, size, mode="bilinear", align_corners=False)``; for a ``channels_last`` ``x`` its
+    gradient comes back through :class:`_GradInLayout` (NCHW input: unchanged)."""
+    y = F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+    if y.requires_grad and y.is_contiguous(memory_format=torch.channels_last) and not y.is_contiguous():
+        y = _GradInLayout.apply(y)  # after the up-sampling: its backward runs first
+    return y
+
+
 class UpBlock(nn.Module):
     """x2 bilinear up-sampling, concatenation with a skip, two 3x3 conv-BN-ReLU."""
 
@@ -36,7 +60,7 @@ class UpBlock(nn.Module):
         self.convs = nn.Sequential(conv_bn_relu(cin + cskip, cout), conv_bn_relu(cout, cout))
 
     def forward(self, x, skip=None, size=None):
-        x = F.interpolate(x, size=skip.shape[-2:] if skip is not None else size, mode="bilinear", align_corners=False)
+        x = upsample_bilinear(x, skip.shape[-2:] if skip is not None else size)
         if skip is not None:
             x = torch.cat([x, skip], dim=1)
         return self.convs(x)

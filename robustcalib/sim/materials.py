@@ -17,6 +17,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 #: Recommended threshold on simulated intensity in [0, 1] for the paper's binary intensity label
 #: (the paper uses 30 on KITTI's 0-255 scale = 0.118). Measured by ``benchmarks/bench_sim.py --histogram``.
@@ -83,30 +84,40 @@ def value_noise(p: np.ndarray, scale, seed: int) -> np.ndarray:
     True
     """
     perm, values = _lattice(int(seed))
-    q = p.astype(np.float32) * np.asarray(scale, np.float32).reshape(-1, 1)
-    base = np.floor(q)
-    f = q - base
-    f = f * f * (3 - 2 * f)
-    b = base.astype(np.int64) & 255
-    x0, y0, z0 = b[:, 0], b[:, 1], b[:, 2]
-    px = (perm[x0], perm[x0 + 1])
-    corners = {}
-    for dx in (0, 1):
-        for dy in (0, 1):
-            pxy = perm[px[dx] + y0 + dy]
-            corners[dx, dy] = (values[perm[pxy + z0]], values[perm[pxy + z0 + 1]])
-    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+    scale = np.asarray(scale, np.float32).reshape(-1)
+    if scale.size not in (1, len(p)):
+        raise ValueError(f"value_noise: scale must be a scalar or hold one value per point, got {scale.size} for {len(p)}")
+    return _value_noise(np.ascontiguousarray(p), scale, perm, values, np.empty(len(p), np.float32))
 
-    def lerp(a, c, t):
-        return a + (c - a) * t
-    out = 0.0
-    yz = []
-    for dx in (0, 1):
-        lo = lerp(corners[dx, 0][0], corners[dx, 0][1], fz)
-        hi = lerp(corners[dx, 1][0], corners[dx, 1][1], fz)
-        yz.append(lerp(lo, hi, fy))
-    out = lerp(yz[0], yz[1], fx)
-    return out.astype(np.float32)
+
+@njit(cache=True)
+def _value_noise(p, scale, perm, values, out):
+    """:func:`value_noise`'s loop, one point at a time: the float32 steps of the former numpy version
+    (``q = float32(p) * scale``, ``f = q - floor(q)``, ``f * f * (3 - 2 * f)``, lerps ``a + (c - a) * t``; no
+    fused multiply-adds: numba leaves fast-math off), so the same bits, ~5x faster (no temporaries)."""
+    three, two = np.float32(3.0), np.float32(2.0)
+    per_point = scale.shape[0] > 1
+    for i in range(p.shape[0]):
+        s = scale[i] if per_point else scale[0]
+        qx, qy, qz = np.float32(p[i, 0]) * s, np.float32(p[i, 1]) * s, np.float32(p[i, 2]) * s
+        bx, by, bz = np.floor(qx), np.floor(qy), np.floor(qz)
+        fx, fy, fz = qx - bx, qy - by, qz - bz
+        fx = fx * fx * (three - two * fx)
+        fy = fy * fy * (three - two * fy)
+        fz = fz * fz * (three - two * fz)
+        x0, y0, z0 = np.int64(bx) & 255, np.int64(by) & 255, np.int64(bz) & 255
+        yz0 = yz1 = np.float32(0.0)
+        for dx in range(2):
+            px = perm[x0 + dx]
+            p0, p1 = perm[px + y0], perm[px + y0 + 1]
+            lo = values[perm[p0 + z0]] + (values[perm[p0 + z0 + 1]] - values[perm[p0 + z0]]) * fz
+            hi = values[perm[p1 + z0]] + (values[perm[p1 + z0 + 1]] - values[perm[p1 + z0]]) * fz
+            if dx == 0:
+                yz0 = lo + (hi - lo) * fy
+            else:
+                yz1 = lo + (hi - lo) * fy
+        out[i] = yz0 + (yz1 - yz0) * fx
+    return out
 
 
 @lru_cache(maxsize=64)

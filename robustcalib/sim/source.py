@@ -139,13 +139,30 @@ class SimulatedSource:
         path = None if self.cache_dir is None else self.cache_dir / f"{index:06d}.npz"
         if path is not None and path.is_file():
             return _read_frame(path)
-        scene = self.scene(scene_index)
-        frame = render_frame(scene, self.rig_of_scene(scene_index), step * self.dt, rng,
-                            name=f"sim/seed{self.seed}/{index:06d}", cache=self._caches[scene_index],
-                            shadows=self.shadows)
+        with one_blas_thread():
+            scene = self.scene(scene_index)
+            frame = render_frame(scene, self.rig_of_scene(scene_index), step * self.dt, rng,
+                                 name=f"sim/seed{self.seed}/{index:06d}", cache=self._caches[scene_index],
+                                 shadows=self.shadows)
         if path is not None:
             _write_frame(path, frame)
         return frame
+
+
+_BLAS = None
+
+
+def one_blas_thread():
+    """Context: numpy's BLAS on one thread while a frame renders. Its matmuls here are ``(N, 3) @ (3, 3)``:
+    with its default two threads on a shared 2-core CPU, OpenBLAS' spinning workers took the core from Embree
+    and from each other (a frame's LiDAR ``d @ R.T`` 2.6 ms -> 83 ms, its ray casting 49 -> 137 ms; measured by
+    ``benchmarks/bench_sim.py``). Each row of a matmul is computed alike on any thread count: same bits."""
+    global _BLAS
+    if _BLAS is None:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS = ThreadpoolController()  # finds the loaded libraries once; limit() is then cheap
+    return _BLAS.limit(limits=1, user_api="blas")
 
 
 def _write_frame(path: Path, frame: Frame) -> None:
