@@ -66,14 +66,12 @@ class Timers:
 
 
 def instrument(trainer, timers: Timers) -> None:
-    """Timers around the pieces of ``train_step`` (hooks: no change to what runs). Not on the networks of a
-    compiled model (``train.compile``: a hook that reads the clock would break its graph): there the networks'
-    forward is counted in "backward + clip"."""
+    """Timers around the pieces of ``train_step`` (hooks: no change to what runs)."""
     import robustcalib.engine.train as train_mod
 
     model = trainer.model
     for name, key in (("posenet", "posenet fwd"), ("intensitynet", "dense nets fwd"), ("depthnet", "dense nets fwd")):
-        net = None if trainer.cfg["train"]["compile"] else getattr(model, name, None)
+        net = getattr(model, name, None)
         if net is not None:
             net.register_forward_pre_hook(lambda *_, k=key: timers.begin(k))
             net.register_forward_hook(lambda *_, k=key: timers.end(k))
@@ -115,7 +113,6 @@ def main(argv=None):
                     "loss.pred_branch_start: PoseNet in no loss), active (after)")
     ap.add_argument("--quick", action="store_true", help="40 timed steps per variant (checks the script)")
     ap.add_argument("--bf16", action="store_true", help="also time the opt-in bfloat16 autocast (train.cpu_bf16)")
-    ap.add_argument("--compile", action="store_true", help="also time torch.compile (train.compile)")
     ap.add_argument("overrides", nargs="*", help="config overrides for both variants (key=value)")
     args = ap.parse_args(argv)
     steps = 40 if args.quick else args.steps
@@ -126,8 +123,6 @@ def main(argv=None):
     variants = {"legacy (" + " ".join(LEGACY) + ")": LEGACY, "default (data.fast_path, channels_last, skip_idle_posenet)": []}
     if args.bf16:
         variants["opt-in (default + train.cpu_bf16=true)"] = ["train.cpu_bf16=true"]
-    if args.compile:
-        variants["compiled (default + train.compile=true)"] = ["train.compile=true"]
     summary = []
     for i, phase in enumerate(phases):
         extra = ["loss.pred_branch_start=0"] if phase == "active" else []

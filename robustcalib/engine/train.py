@@ -167,8 +167,6 @@ class Trainer:
         if self.world > 1:
             ids = [self.local_rank] if self.device.type == "cuda" else None
             self.ddp = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
-        if t["compile"]:  # the wrapper compiles on the first step (and once more when PoseNet stops idling)
-            self.ddp = torch.compile(self.ddp)
         self.logger = TrainLogger(self.out_dir / "tb", enabled=self.main)
         self.seen = []  # (step, frame names) of this rank, for tests of the data split
         self.loss_history = []  # (step, losses of that step) every log_every steps
