@@ -123,8 +123,9 @@ def _bench_split(n_frames: int, scale: float) -> None:
         print(f"  {label:50s} {v / n_frames:7.3f} s  ({100 * v / total:4.1f} %)")
 
 
-#: a child run of ``robustcalib simulate``'s work: prints "frames/s wall, CPU s per frame (all threads and worker
-#: processes), sha1 of the written files" (argv: frames, workers, scale, seed, out)
+#: a child run of ``robustcalib simulate``'s work: prints "frames/s wall, CPU s per frame (all threads of this
+#: process; a pool's workers are the fork server's children: not counted), sha1 of the written files"
+#: (argv: frames, workers, scale, seed, out)
 _CHILD = """
 import hashlib, pathlib, resource, sys, time
 def main():
@@ -183,7 +184,8 @@ def _bench_pool(n_frames: int, scale: float, workers: int, reference: str, reps:
           f"each, round-robin, medians (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs):")
     for label in variants:
         fps, cpu = statistics.median(rates[label]), statistics.median(cpus[label])
-        print(f"  {label:34s} {fps:6.2f} frames/s  {cpu:6.3f} CPU s/frame  -> frames/s ratio "
+        cpu_text = f"{cpu:6.3f} CPU s/frame" if label != list(variants)[2] else "(workers' CPU not counted)"
+        print(f"  {label:34s} {fps:6.2f} frames/s  {cpu_text}  -> frames/s ratio "
               f"{fps / statistics.median(rates[base]):.2f} vs the reference")
     same = len({h for v in hashes.values() for h in v}) == 1
     print(f"pool: this tree {workers} workers / reference 1 process: "

@@ -99,7 +99,7 @@ def batches(trainer):
 
 PHASE_HELP = {"idle": "before loss.pred_branch_start (PoseNet in no loss: the config's pred_branch_start, above "
                       "the steps run here)", "active": "from loss.pred_branch_start on (loss.pred_branch_start=0)"}
-LEGACY = ["data.fast_path=false", "train.channels_last=false", "train.skip_idle_posenet=false"]
+LEGACY = ["data.fast_path=false", "train.channels_last=false", "train.skip_idle_posenet=false", "train.fused_optimizer=false"]
 
 
 def main(argv=None):
@@ -120,7 +120,7 @@ def main(argv=None):
     if set(phases) - set(PHASE_HELP):
         raise SystemExit(f"--phases: unknown {sorted(set(phases) - set(PHASE_HELP))} (known: idle, active)")
     rig = ensure_data(args.frames)
-    variants = {"legacy (" + " ".join(LEGACY) + ")": LEGACY, "default (data.fast_path, channels_last, skip_idle_posenet)": []}
+    variants = {"legacy (" + " ".join(LEGACY) + ")": LEGACY, "default (data.fast_path, channels_last, skip_idle_posenet, fused_optimizer)": []}
     if args.bf16:
         variants["opt-in (default + train.cpu_bf16=true)"] = ["train.cpu_bf16=true"]
     summary = []

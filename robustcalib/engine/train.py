@@ -76,7 +76,17 @@ def build_optimizer(cfg: dict, params):
     if t["optimizer"] == "adamw":  # momentum is unused: Adam's own moments take its place
         opt = torch.optim.AdamW(params, lr=t["lr"], weight_decay=t["weight_decay"], foreach=True)
     else:
-        opt = torch.optim.SGD(params, lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"], foreach=True)
+        params = list(params)
+        kw = dict(lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"])
+        opt = None
+        # one pass per tensor: ~3x faster on the CPU than foreach, the same bits (CPU only: on CUDA the GradScaler
+        # path stays the tested foreach one)
+        if t["fused_optimizer"] and params and all(p.device.type == "cpu" for p in params):
+            try:
+                opt = torch.optim.SGD(params, fused=True, **kw)
+            except (RuntimeError, TypeError, ValueError):  # an older torch or a device without the kernel
+                opt = None
+        opt = opt or torch.optim.SGD(params, foreach=True, **kw)
     warm = min(t["warmup_iterations"], t["iterations"] - 1)
     if t["scheduler"] == "cosine":
         main = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, t["iterations"] - warm))
