@@ -308,7 +308,8 @@ def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: tor
     resolution of ``rgb`` (``K`` must already match it, see :func:`resize_intrinsics`) and z-buffered
     (nearest point wins, ties to the lower point index). Pixels without a point hold 0 in the four LiDAR
     channels. The result is exactly that of :func:`project_lidar` + :func:`zbuffer_splat` (``tests/
-    test_projection.py`` checks it against that reference), computed faster: see :func:`lidar_channels`.
+    test_projection.py`` checks it against that reference), computed faster: see :func:`lidar_channels`; on the
+    CPU the RGB normalisation and the zero fill of the LiDAR channels are one pass (:func:`_fill_cpu`).
 
     Args:
         rgb: ``(B, 3, H, W)`` float in [0, 1].
@@ -323,17 +324,36 @@ def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: tor
                   T_cam_lidar=(T_cam_lidar, "B,4,4"), K=(K, "B,3,3"), point_mask=(point_mask, "B,N"))
     B, _, H, W = rgb.shape
     out = torch.empty(B, 7, H, W, dtype=rgb.dtype, device=rgb.device)
-    normalize_rgb(rgb, out=out[:, :3])
-    lidar_channels(points, T_cam_lidar, K, distortion, point_mask, max_depth, min_depth, out=out[:, 3:])
+    zeroed = _fill_cpu(rgb, out)
+    if not zeroed:
+        normalize_rgb(rgb, out=out[:, :3])
+    lidar_channels(points, T_cam_lidar, K, distortion, point_mask, max_depth, min_depth, out=out[:, 3:],
+                   zeroed=zeroed)
     return out
+
+
+def _fill_cpu(rgb: torch.Tensor, out: torch.Tensor) -> bool:
+    """On the CPU, for float32/float64 ``rgb``: ``out[:, :3] = (rgb - mean) / std`` and ``out[:, 3:] = 0`` in one
+    pass over memory (a numba loop: the same two IEEE operations per value as :func:`normalize_rgb`, so the same
+    bits), instead of a zero fill plus two passes. Returns False (nothing written) elsewhere."""
+    if rgb.device.type != "cpu" or rgb.dtype not in (torch.float32, torch.float64) or rgb.requires_grad:
+        return False
+    from robustcalib.geometry._fill import fill_pseudo_image
+
+    dt = rgb.dtype
+    mean = torch.tensor(RGB_MEAN, dtype=dt).numpy()
+    std = torch.tensor(RGB_STD, dtype=dt).numpy()
+    fill_pseudo_image(rgb.detach().numpy(), mean, std, out.numpy())
+    return True
 
 
 def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Tensor,
                    distortion: torch.Tensor | None = None, point_mask: torch.Tensor | None = None,
                    max_depth: float = 80.0, min_depth: float = 0.1, image_size: tuple[int, int] | None = None,
-                   out: torch.Tensor | None = None) -> torch.Tensor:
+                   out: torch.Tensor | None = None, zeroed: bool = False) -> torch.Tensor:
     """The four LiDAR channels of :func:`build_pseudo_image` (camera-frame x, y, z, intensity), ``(B, 4, H, W)``,
-    written into ``out`` when given (its ``(H, W)``; else ``image_size`` is needed). The RGB channels do not
+    written into ``out`` when given (its ``(H, W)``; else ``image_size`` is needed; ``zeroed=True``: the caller
+    has already zeroed ``out``). The RGB channels do not
     depend on the extrinsic: callers that rebuild the LiDAR channels (training, iterations) normalise once.
 
     Same result as :func:`project_lidar` + nearest-wins, bit for bit, but only the points that can land in the
@@ -350,7 +370,8 @@ def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Ten
             raise ValueError("lidar_channels needs out or image_size")
         out = torch.empty(B, 4, *image_size, dtype=points.dtype, device=points.device)
     H, W = out.shape[-2:]
-    out.zero_()
+    if not zeroed:
+        out.zero_()
     if N == 0:
         return out
     T = T_cam_lidar.to(points.dtype)
