@@ -1,6 +1,6 @@
-"""Training throughput (issue 13 item 2): samples/s of ``robustcalib train`` for a config, the legacy data path
-(``data.fast_path=false``) against the default one, measured in ONE run on the same machine, and where a
-step's time goes.
+"""Training throughput (issue 13 item 2): samples/s of ``robustcalib train`` for a config, the legacy path
+(``data.fast_path=false``, NCHW, the full PoseNet backward, foreach SGD) against the default one, measured in ONE
+run on the same machine, and where a step's time goes.
 
 Data: a small simulated set (``--frames`` frames at the training scale 0.3, 4 frames per street, like
 ``benchmarks/train_default.py``) written once to ``~/.cache/robustcalib/bench_data`` with the same code as
@@ -11,7 +11,10 @@ median step time (step time = waiting for the batch + ``Trainer.train_step``). T
 timers around the pieces (hooks on the networks, the criterion and the optimiser; backward = the rest of
 ``train_step``), and a torch.profiler table of the top operators of a few steps of the default path.
 
-    python benchmarks/bench_train.py [--config configs/default_sim.yaml] [--steps 240] [--quick]
+Two phases are timed separately (``--phases``): before ``loss.pred_branch_start`` ("idle": no loss uses PoseNet, so
+``train.skip_idle_posenet`` applies) and after it ("active", ``loss.pred_branch_start=0``).
+
+    python benchmarks/bench_train.py [--config configs/default_sim.yaml] [--steps 240] [--phases idle,active] [--quick]
 """
 
 from __future__ import annotations
@@ -111,11 +114,11 @@ def main(argv=None):
     ap.add_argument("--profile-steps", type=int, default=10)
     ap.add_argument("--phases", default="idle,active", help="training phases to time: idle (before "
                     "loss.pred_branch_start: PoseNet in no loss), active (after)")
-    ap.add_argument("--quick", action="store_true", help="40 timed steps per variant (checks the script)")
+    ap.add_argument("--quick", action="store_true", help="20 timed steps per variant and phase (checks the script)")
     ap.add_argument("--bf16", action="store_true", help="also time the opt-in bfloat16 autocast (train.cpu_bf16)")
     ap.add_argument("overrides", nargs="*", help="config overrides for both variants (key=value)")
     args = ap.parse_args(argv)
-    steps = 40 if args.quick else args.steps
+    steps = 20 if args.quick else args.steps
     phases = args.phases.split(",")
     if set(phases) - set(PHASE_HELP):
         raise SystemExit(f"--phases: unknown {sorted(set(phases) - set(PHASE_HELP))} (known: idle, active)")
@@ -123,12 +126,14 @@ def main(argv=None):
     variants = {"legacy (" + " ".join(LEGACY) + ")": LEGACY, "default (data.fast_path, channels_last, skip_idle_posenet, fused_optimizer)": []}
     if args.bf16:
         variants["opt-in (default + train.cpu_bf16=true)"] = ["train.cpu_bf16=true"]
-    summary = []
+    summary, table = [], None
     for i, phase in enumerate(phases):
         extra = ["loss.pred_branch_start=0"] if phase == "active" else []
-        summary += measure_phase(args, rig, variants, steps, extra, f"phase {phase}: {PHASE_HELP[phase]}",
-                                 profile=i == len(phases) - 1)
-    print("\nsummary (ratios of samples/s against legacy, per phase):\n" + "\n".join(summary))
+        lines, table = measure_phase(args, rig, variants, steps, extra, f"phase {phase}: {PHASE_HELP[phase]}",
+                                     profile=i == len(phases) - 1)
+        summary += lines
+    print("\nsummary (samples/s against legacy, per phase):\n" + "\n".join("  " + s for s in summary))
+    print(table)
 
 
 def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, title: str, profile: bool) -> list:
@@ -228,10 +233,10 @@ def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, 
             for _ in range(args.profile_steps):
                 one_step(label_new, False)
         table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15, max_name_column_width=40)
-        print(f"\ntorch.profiler, {args.profile_steps} steps of the default path ({phase}), top operators by "
-              f"self CPU time:\n{table}")
+        table = (f"\ntorch.profiler, {args.profile_steps} steps of the default path ({phase}), top operators by "
+                 f"self CPU time:\n{table}")
     tmp.cleanup()
-    return summary
+    return summary, table if profile else None
 
 
 if __name__ == "__main__":

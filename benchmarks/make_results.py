@@ -91,12 +91,13 @@ def speed_runs(default: Path) -> dict:
         "projection": ("bench_projection.py", "--repeats", 2 * REPEATS + 1 + (0 if quick else 16)),
         "inference": ("bench_inference.py", "--checkpoint", default, "--repeats", 3 * REPEATS),
         "inference_paper": ("bench_inference.py", "--config", "configs/kitti_paper.yaml", "--repeats", max(1, REPEATS // 2)),
-        "train": ("bench_train.py", "--bf16", *(["--quick"] if quick else ["--steps", 120])),
-        "sim": ("bench_sim.py", "--sections", "split,pool", *(["--quick"] if quick else [])),
+        "train": ("bench_train.py", "--bf16", *(["--quick"] if quick else ["--steps", 100])),
+        "bf16_learning": ("bf16_learning.py", *(["--quick"] if quick else ["--steps", 200])),
+        "sim": ("bench_sim.py", "--sections", "split,pool", *(["--quick"] if quick else ["--pool-frames", 32, "--pool-reps", 2])),
     }
 
 
-SPEED_ITEMS = ("projection", "inference", "inference_paper", "train", "sim")
+SPEED_ITEMS = ("projection", "inference", "inference_paper", "train", "bf16_learning", "sim")
 
 
 def rel(p: Path) -> str:
@@ -329,7 +330,8 @@ def assemble(total_s: float | None) -> tuple[str, str]:
     speed_labels = {
         "speed_projection": "120k-point KITTI scan -> 375×1242 7-channel pseudo-image with z-buffer",
         "speed_inference": "shipped model, 64×192", "speed_inference_paper": "paper config, ResNet-50 at 256×512, "
-        "random weights", "speed_train": "training, configs/default_sim.yaml", "speed_sim": "simulator at the "
+        "random weights", "speed_train": "training, configs/default_sim.yaml", "speed_bf16_learning": "bfloat16 vs "
+        "float32, the same short training", "speed_sim": "simulator at the "
         "training scale"}
     speed = [p for p in speed_labels if (RESULTS / f"{p}.txt").is_file()]
     if speed:
