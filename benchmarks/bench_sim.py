@@ -165,32 +165,44 @@ def _bench_pool(n_frames: int, scale: float, workers: int, reference: str, reps:
         subprocess.run(["tar", "-x", "-C", str(ref_tree)], input=archive.stdout, check=True)
         script = Path(tmp) / "child.py"
         script.write_text(_CHILD)
-        variants = {f"reference {reference}, 1 process": (ref_tree, 1), "this tree, 1 process": (repo, 1),
-                    f"this tree, {workers} workers": (repo, workers)}
+        # the children run with the thread settings a user's `robustcalib simulate` gets (no OMP_NUM_THREADS /
+        # OPENBLAS_NUM_THREADS: numpy's BLAS on every core), and, for comparison, with both pinned to 1
+        user_env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+        pinned = {**user_env, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+        variants = {f"reference {reference}, 1 process": (ref_tree, 1, user_env),
+                    "this tree, 1 process": (repo, 1, user_env),
+                    f"this tree, {workers} workers": (repo, workers, user_env),
+                    f"reference {reference}, 1 process, *_NUM_THREADS=1": (ref_tree, 1, pinned),
+                    "this tree, 1 process, *_NUM_THREADS=1": (repo, 1, pinned)}
         rates, cpus, hashes = ({k: [] for k in variants} for _ in range(3))
         for r in range(reps):
-            for label, (tree, w) in variants.items():
-                out = Path(tmp) / f"out_{r}_{w}_{tree.name}"
+            for i, (label, (tree, w, env)) in enumerate(variants.items()):
+                out = Path(tmp) / f"out_{r}_{i}"
                 res = subprocess.run([sys.executable, str(script), str(n_frames), str(w), str(scale), "5", str(out)],
-                                     env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True)
+                                     env={**env, "PYTHONPATH": str(tree)}, capture_output=True, text=True)
                 if res.returncode:
                     raise SystemExit(f"{label}: {res.stderr.strip().splitlines()[-1]}")
                 rate, cpu, digest = res.stdout.split()
                 rates[label].append(float(rate))
                 cpus[label].append(float(cpu))
                 hashes[label].append(digest)
-    base = list(variants)[0]
+    names = list(variants)
     print(f"serial speed-ups and pool: {n_frames} frames at render scale {scale} (4 per street), {reps} runs of "
-          f"each, round-robin, medians (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs):")
-    for label in variants:
+          f"each, round-robin, medians (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs); default "
+          f"thread settings unless *_NUM_THREADS=1 (OMP_NUM_THREADS and OPENBLAS_NUM_THREADS):")
+    for i, label in enumerate(names):
         fps, cpu = statistics.median(rates[label]), statistics.median(cpus[label])
-        cpu_text = f"{cpu:6.3f} CPU s/frame" if label != list(variants)[2] else "(workers' CPU not counted)"
-        print(f"  {label:34s} {fps:6.2f} frames/s  {cpu_text}  -> frames/s ratio "
+        base = names[3] if i >= 3 else names[0]
+        cpu_text = f"{cpu:6.3f} CPU s/frame" if i != 2 else "(workers' CPU not counted)"
+        print(f"  {label:50s} {fps:6.2f} frames/s  {cpu_text}  -> frames/s ratio "
               f"{fps / statistics.median(rates[base]):.2f} vs the reference")
+    base = names[0]
     same = len({h for v in hashes.values() for h in v}) == 1
     print(f"pool: this tree {workers} workers / reference 1 process: "
           f"{statistics.median(rates[list(variants)[2]]) / statistics.median(rates[base]):.2f} frames/s; this tree 1 "
-          f"process / reference: {statistics.median(rates[list(variants)[1]]) / statistics.median(rates[base]):.2f}; "
+          f"process / reference: {statistics.median(rates[list(variants)[1]]) / statistics.median(rates[base]):.2f} "
+          f"(default threads; with *_NUM_THREADS=1: "
+          f"{statistics.median(rates[names[4]]) / statistics.median(rates[names[3]]):.2f}); "
           f"outputs byte-identical (all runs): {same}")
     if not same:
         raise SystemExit("the outputs differ between the versions or the pool")

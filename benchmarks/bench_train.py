@@ -1,5 +1,5 @@
 """Training throughput (issue 13 item 2): samples/s of ``robustcalib train`` for a config, the legacy path
-(``data.fast_path=false``, NCHW, the full PoseNet backward, foreach SGD) against the default one, measured in ONE
+(``data.fast_path=false``, NCHW, the full PoseNet backward) against the default one, measured in ONE
 run on the same machine, and where a step's time goes.
 
 Data: a small simulated set (``--frames`` frames at the training scale 0.3, 4 frames per street, like
@@ -102,7 +102,7 @@ def batches(trainer):
 
 PHASE_HELP = {"idle": "before loss.pred_branch_start (PoseNet in no loss: the config's pred_branch_start, above "
                       "the steps run here)", "active": "from loss.pred_branch_start on (loss.pred_branch_start=0)"}
-LEGACY = ["data.fast_path=false", "train.channels_last=false", "train.skip_idle_posenet=false", "train.fused_optimizer=false"]
+LEGACY = ["data.fast_path=false", "train.channels_last=false", "train.skip_idle_posenet=false"]
 
 
 def main(argv=None):
@@ -123,7 +123,7 @@ def main(argv=None):
     if set(phases) - set(PHASE_HELP):
         raise SystemExit(f"--phases: unknown {sorted(set(phases) - set(PHASE_HELP))} (known: idle, active)")
     rig = ensure_data(args.frames)
-    variants = {"legacy (" + " ".join(LEGACY) + ")": LEGACY, "default (data.fast_path, channels_last, skip_idle_posenet, fused_optimizer)": []}
+    variants = {"legacy (" + " ".join(LEGACY) + ")": LEGACY, "default (data.fast_path, channels_last, skip_idle_posenet)": []}
     if args.bf16:
         variants["opt-in (default + train.cpu_bf16=true)"] = ["train.cpu_bf16=true"]
     summary, table = [], None

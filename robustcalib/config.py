@@ -96,7 +96,6 @@ DEFAULTS = {
         "channels_last": True,       # NHWC activations and weights (faster convolutions on CPU and GPU)
         "cpu_bf16": False,           # bfloat16 autocast on CPU (AMX / AVX512-BF16): faster, not fp32-identical
         "skip_idle_posenet": True,   # no PoseNet backward while no loss uses it (zero grads: the same updates)
-        "fused_optimizer": True,     # SGD's fused kernel (same arithmetic as foreach, one pass; where torch has it)
         "progress": True,
     },
 }

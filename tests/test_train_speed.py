@@ -92,15 +92,3 @@ def test_upsample_gradient_in_channels_last_is_bit_identical():
         assert torch.equal(grads["ours", False], grads["plain", False])
         torch.testing.assert_close(grads["ours", True], grads["plain", False], rtol=1e-4, atol=1e-4)  # conv order
 
-
-def test_fused_sgd_gives_the_same_training_as_foreach(tmp_path):
-    runs = {}
-    for fused in (True, False):
-        tr = _trainer(tmp_path / str(fused), False, [f"train.fused_optimizer={str(fused).lower()}"])
-        assert bool(tr.optimizer.defaults.get("fused")) == fused
-        tr.run(stop_at=3)
-        runs[fused] = tr
-    a, b = runs[True], runs[False]
-    assert [s[1]["loss"] for s in a.loss_history] == [s[1]["loss"] for s in b.loss_history]
-    pa, pb = a.model.state_dict(), b.model.state_dict()
-    assert all(torch.equal(pa[k], pb[k]) for k in pa)

@@ -76,17 +76,9 @@ def build_optimizer(cfg: dict, params):
     if t["optimizer"] == "adamw":  # momentum is unused: Adam's own moments take its place
         opt = torch.optim.AdamW(params, lr=t["lr"], weight_decay=t["weight_decay"], foreach=True)
     else:
-        params = list(params)
-        kw = dict(lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"])
-        opt = None
-        # one pass per tensor: ~3x faster on the CPU than foreach, the same bits (CPU only: on CUDA the GradScaler
-        # path stays the tested foreach one)
-        if t["fused_optimizer"] and params and all(p.device.type == "cpu" for p in params):
-            try:
-                opt = torch.optim.SGD(params, fused=True, **kw)
-            except (RuntimeError, TypeError, ValueError):  # an older torch or a device without the kernel
-                opt = None
-        opt = opt or torch.optim.SGD(params, foreach=True, **kw)
+        # (not fused=True: faster on the CPU, but its update rounds differently -- the losses of
+        # configs/default_sim.yaml left foreach's after 8 steps and were 3 % apart after 20)
+        opt = torch.optim.SGD(params, lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"], foreach=True)
     warm = min(t["warmup_iterations"], t["iterations"] - 1)
     if t["scheduler"] == "cosine":
         main = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, t["iterations"] - warm))
@@ -240,7 +232,8 @@ class Trainer:
         self.scaler.scale(loss).backward()  # always: every DDP rank must join the gradient all-reduce
         if idle:  # what the full backward gives PoseNet here: exact zeros (momentum and weight decay still act)
             for p in self.model.posenet.parameters():
-                p.grad = torch.zeros_like(p)
+                if p.requires_grad:  # (a frozen weight gets no gradient from the full backward either)
+                    p.grad = torch.zeros_like(p)
         self.scaler.unscale_(self.optimizer)
         clip = t["grad_clip"] if t["grad_clip"] > 0 else math.inf
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip, foreach=True)
