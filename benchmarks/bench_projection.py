@@ -11,12 +11,14 @@ interleaved (so that load from other processes on the shared CPU hits all alike)
 * numpy, LCCNet-style: depth only (1 channel), ``T @ p``, ``K @ p``, truncated pixel coordinates, last write
   wins, no RGB -- about a third of the work, the baseline the issue names;
 * ours, LiDAR channels alone (``lidar_channels`` into a kept buffer): the part that depends on the extrinsic,
-  i.e. what a training step or an LCCNet-style iteration rebuilds (the RGB channels are normalised once).
+  i.e. what a training step or an LCCNet-style iteration rebuilds (the RGB channels are normalised once);
+* ``build_pseudo_image`` of ``--reference`` (an earlier commit; asserted equal to ours), so that a change of the
+  code is measured apart from the load of the shared CPU, which moves the ratios against numpy a lot.
 
 Threads are pinned: torch at ``--threads`` (default 1), numpy's BLAS at the same count (threadpoolctl), so
 that no implementation borrows the other core.
 
-    python benchmarks/bench_projection.py [--repeats 31] [--threads 1] [--quick]
+    python benchmarks/bench_projection.py [--repeats 31] [--threads 1] [--reference COMMIT] [--quick]
 """
 
 from __future__ import annotations
@@ -108,6 +110,24 @@ def numpy_pseudo_image(rgb: np.ndarray, pts: np.ndarray, K: np.ndarray, T: np.nd
     return out
 
 
+def reference_module(commit: str):
+    """``robustcalib/geometry/projection.py`` of ``commit`` (``git show``), imported as a module of its own (it
+    imports the rest of robustcalib from this tree)."""
+    import importlib.util
+    import subprocess
+    import tempfile
+
+    repo = Path(__file__).resolve().parents[1]
+    src = subprocess.run(["git", "-C", str(repo), "show", f"{commit}:robustcalib/geometry/projection.py"],
+                         capture_output=True, text=True, check=True).stdout
+    path = Path(tempfile.mkdtemp()) / "reference_projection.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("reference_projection", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def interleaved_medians(fns: dict, repeats: int) -> tuple[dict, dict]:
     """Median wall and CPU seconds of each function, run round-robin after one warm-up each. On a shared CPU the
     CPU time (this thread's, ``time.thread_time``) excludes the time other processes held the core."""
@@ -128,6 +148,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=31)
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads = numpy BLAS threads")
     ap.add_argument("--quick", action="store_true", help="5 repeats (checks the script)")
+    ap.add_argument("--reference", default="e083891", help="commit whose build_pseudo_image is also timed (default: "
+                    "the code before this tree's last speed-ups; '' to skip)")
     args = ap.parse_args(argv)
     repeats = 5 if args.quick else args.repeats
     torch.set_num_threads(args.threads)
@@ -147,6 +169,10 @@ def main(argv=None):
         with torch.no_grad():
             return lidar_channels(pts_t, T_t, K_t, out=lidar_out)
 
+    fns = {"ours": ours, "lidar": ours_lidar}
+    if args.reference:
+        ref = reference_module(args.reference)
+        fns["reference"] = lambda: ref.build_pseudo_image(rgb, pts_t, T_t, K_t)
     with threadpool_limits(limits=args.threads):
         blas = sorted({f"{p['internal_api']} {p['num_threads']}" for p in threadpool_info()})
         a, b = ours()[0].numpy(), numpy_pseudo_image(rgb_np, pts, K, T)
@@ -155,8 +181,9 @@ def main(argv=None):
         # numpy's BLAS and torch's MKL may round x, y, z 1 ulp apart: then a handful of pixels may differ
         assert (hit_a != hit_b).sum() <= 5 and np.allclose(a[:, hit_a & hit_b], b[:, hit_a & hit_b], rtol=1e-5, atol=1e-5), \
             "numpy same-output baseline disagrees with build_pseudo_image"
-        t, c = interleaved_medians({"ours": ours, "lidar": ours_lidar,
-                                    "numpy7": lambda: numpy_pseudo_image(rgb_np, pts, K, T),
+        if args.reference:
+            assert torch.equal(fns["reference"](), ours()), "the reference commit's pseudo-image differs from ours"
+        t, c = interleaved_medians({**fns, "numpy7": lambda: numpy_pseudo_image(rgb_np, pts, K, T),
                                     "lccnet": lambda: lccnet_depth_projection(pts, K, T)}, repeats)
     load = os.getloadavg()[0]
     print(f"scan: {what}, {len(pts)} points -> {H}x{W} ({int(hit_a.sum())} pixels hit); torch threads "
@@ -173,6 +200,11 @@ def main(argv=None):
     print(f"ratio ours / LCCNet-style depth only: {t['ours'] / t['lccnet']:.2f} wall, {c['ours'] / c['lccnet']:.2f} CPU")
     print(f"ratio ours LiDAR channels alone / LCCNet-style depth only: {t['lidar'] / t['lccnet']:.2f} wall, "
           f"{c['lidar'] / c['lccnet']:.2f} CPU")
+    if args.reference:
+        print(f"reference {args.reference}'s build_pseudo_image (same output, asserted): {t['reference'] * 1e3:.2f} ms "
+              f"wall, {c['reference'] * 1e3:.2f} ms CPU; ratio reference / LCCNet-style {t['reference'] / t['lccnet']:.2f} "
+              f"wall, {c['reference'] / c['lccnet']:.2f} CPU; ours / reference {t['ours'] / t['reference']:.2f} wall, "
+              f"{c['ours'] / c['reference']:.2f} CPU")
 
 
 if __name__ == "__main__":
