@@ -76,6 +76,8 @@ def build_optimizer(cfg: dict, params):
     if t["optimizer"] == "adamw":  # momentum is unused: Adam's own moments take its place
         opt = torch.optim.AdamW(params, lr=t["lr"], weight_decay=t["weight_decay"], foreach=True)
     else:
+        # (not fused=True: faster on the CPU, but its update rounds differently -- the losses of
+        # configs/default_sim.yaml left foreach's after 8 steps and were 3 % apart after 20)
         opt = torch.optim.SGD(params, lr=t["lr"], momentum=t["momentum"], weight_decay=t["weight_decay"], foreach=True)
     warm = min(t["warmup_iterations"], t["iterations"] - 1)
     if t["scheduler"] == "cosine":
@@ -220,13 +222,18 @@ class Trainer:
         t, dcfg = self.cfg["train"], self.cfg["data"]
         batch = to_device(batch, self.device)
         self.criterion.pred_branch_factor = float(self.step >= self.cfg["loss"]["pred_branch_start"])
+        idle = self.posenet_idle()
         pseudo = make_pseudo_image(batch, dcfg["max_depth"]).contiguous(memory_format=self.memory_format)
         with torch.autocast(self.device.type, enabled=self.amp or self.cpu_bf16):
-            out = self.ddp(pseudo, batch["T_init"])
+            out = self.ddp(pseudo, batch["T_init"], posenet_grad=not idle)
         losses = self.criterion(out, batch)
         loss = losses["loss"]
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(loss).backward()  # always: every DDP rank must join the gradient all-reduce
+        if idle:  # what the full backward gives PoseNet here: exact zeros (momentum and weight decay still act)
+            for p in self.model.posenet.parameters():
+                if p.requires_grad:  # (a frozen weight gets no gradient from the full backward either)
+                    p.grad = torch.zeros_like(p)
         self.scaler.unscale_(self.optimizer)
         clip = t["grad_clip"] if t["grad_clip"] > 0 else math.inf
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip, foreach=True)
@@ -247,6 +254,14 @@ class Trainer:
         stats = {k: v.detach() for k, v in losses.items()}
         stats["grad_norm"] = grad_norm.detach()
         return {"stats": stats, "out": out, "batch": batch, "pseudo": pseudo, "finite": finite}
+
+    def posenet_idle(self) -> bool:
+        """Whether no loss of this step depends on PoseNet: the ``T_pred`` terms at factor 0 (before
+        ``loss.pred_branch_start``) and no pose term. Then (``train.skip_idle_posenet``, one process: DDP
+        expects every gradient from its backward) PoseNet runs without autograd and gets zero gradients, which
+        is what its backward computes then (0 x finite), at about a fifth of a step less work."""
+        return (bool(self.cfg["train"]["skip_idle_posenet"]) and self.world == 1
+                and self.criterion.pred_branch_factor == 0.0 and self.criterion.weight_dict["pose"] == 0.0)
 
     def validate(self) -> dict | None:
         if self.val_set is None:
