@@ -113,13 +113,24 @@ def _merge(base: dict, new: dict, where: str, prefix: str = "") -> dict:
         if dotted in FREE_SECTIONS:
             if value is not None and not isinstance(value, dict):
                 raise fail(where, f"'{dotted}' must be a mapping, got {type(value).__name__}")
-            base[key] = copy.deepcopy(value or {})
+            # merged key by key, so that an override of one key (data.train.n_frames=8) keeps the others
+            base[key] = _deep_update(base[key] if isinstance(base[key], dict) else {}, value or {})
         elif isinstance(base[key], dict):
             if not isinstance(value, dict):
                 raise fail(where, f"'{dotted}' must be a mapping, got {type(value).__name__}")
             _merge(base[key], value, where, dotted + ".")
         else:
             base[key] = _check_type(base[key], value, where, dotted)
+    return base
+
+
+def _deep_update(base: dict, new: dict) -> dict:
+    """``base`` updated from ``new`` recursively (free-form sections: no key checks, nested mappings merged)."""
+    for key, value in new.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            _deep_update(base[key], value)
+        else:
+            base[key] = copy.deepcopy(value)
     return base
 
 

@@ -200,3 +200,14 @@ def test_tiny_model_overfits_a_handful_of_frames(tmp_path):
 
 
 OVERFIT_STEPS = 60
+
+
+def test_override_of_one_split_key_keeps_the_others():
+    """``data.train.n_frames=8`` used to replace the whole free-form ``data.train`` mapping (seed, rig, ...)."""
+    root = Path(__file__).resolve().parents[1] / "configs"
+    cfg = load_config(root / "crossmodal_sim.yaml", ["data.train.n_frames=8", "data.train.rig_ranges={pitch_deg: 30}",
+                                                     "data.train.rig_ranges.roll_deg=20"])
+    train = cfg["data"]["train"]
+    assert train["n_frames"] == 8 and train["rig"] == "random" and train["seed"] == 100
+    assert train["rig_ranges"] == {"pitch_deg": 30, "roll_deg": 20}
+    assert cfg["data"]["val"]["n_frames"] == 32
