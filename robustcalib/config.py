@@ -71,6 +71,8 @@ DEFAULTS = {
         "intensity": 1.0,            # w_I (0 = the paper's "without appearance-consistency" ablation)
         "depth": 1.0,                # w_D (0 = "without geometric-consistency")
         "pose": 0.0,                 # optional direct pose term (the paper uses none)
+        "match": 0.0,                # correspondence CE on the correlation cost volume (losses/correspondence.py)
+        "match_temperature": 0.1,    # softmax temperature of that term (on cosines)
         "detach_dense_in_pred_branch": True,
         "pyramid_levels": 1,         # >1: also sample 2x, 4x ... average-pooled maps (wider basin)
         "outside": "drop",           # points T_pred moves out of the image: drop | border | zeros
@@ -228,8 +230,13 @@ def validate_config(cfg: dict, where: str) -> None:
         raise fail(where, f"'train.scheduler' must be cosine or constant, got {t['scheduler']!r}")
     if t["device"] not in ("auto", "cpu", "cuda"):
         raise fail(where, f"'train.device' must be auto, cpu or cuda, got {t['device']!r}")
-    if min(lo["intensity"], lo["depth"], lo["pose"]) < 0 or lo["intensity"] + lo["depth"] + lo["pose"] <= 0:
+    if min(lo["intensity"], lo["depth"], lo["pose"], lo["match"]) < 0 or \
+            lo["intensity"] + lo["depth"] + lo["pose"] + lo["match"] <= 0:
         raise fail(where, "loss weights must be >= 0 and not all zero")
+    if lo["match"] > 0 and m["posenet"].get("fusion", "early") != "correlation":
+        raise fail(where, "'loss.match' needs a cost volume: set model.posenet.fusion to correlation")
+    if lo["match_temperature"] <= 0:
+        raise fail(where, f"'loss.match_temperature' must be > 0, got {lo['match_temperature']}")
     if m["dense"]["input_channels"] not in ("pseudo_image", "rgb"):
         raise fail(where, f"'model.dense.input_channels' must be pseudo_image or rgb, got {m['dense']['input_channels']!r}")
     if not 0.0 <= d["intensity_threshold"] <= 1.0:

@@ -228,9 +228,11 @@ def test_build_criterion_reads_the_config():
 
     cfg = load_config(None, ["loss.intensity=0.7", "loss.depth=0.3", "loss.pose=2", "data.intensity_threshold=0.25",
                              "loss.detach_dense_in_pred_branch=false", "loss.pyramid_levels=3", "data.max_depth=40",
-                             "data.max_translation=0.2", "data.max_rotation_deg=2", "loss.outside=border"])
+                             "data.max_translation=0.2", "data.max_rotation_deg=2", "loss.outside=border",
+                             "loss.match_temperature=0.05"])
     crit = build_criterion(cfg)
-    assert crit.weight_dict == {"intensity": 0.7, "depth": 0.3, "pose": 2.0}
+    assert crit.weight_dict == {"intensity": 0.7, "depth": 0.3, "pose": 2.0, "match": 0.0}
+    assert crit.match_temperature == 0.05
     assert crit.intensity_threshold == 0.25 and crit.detach is False and crit.pyramid_levels == 3
     assert crit.max_depth == 40.0 and crit.min_depth == 0.1 and crit.outside == "border"
     assert crit.pose_scale == (0.2,) * 3 + (math.radians(2.0),) * 3
@@ -245,10 +247,10 @@ def test_all_loss_keys_exist_and_disabled_terms_are_zero():
     batch, logits, depth = scene(n=100)
     T = pose_to_matrix(DELTA) @ T_GT
     crit = ConsistencyCriterion({"intensity": 1.0})
-    assert crit.weight_dict == {"intensity": 1.0, "depth": 0.0, "pose": 0.0}
+    assert crit.weight_dict == {"intensity": 1.0, "depth": 0.0, "pose": 0.0, "match": 0.0}
     assert (crit.max_depth, crit.min_depth, crit.pyramid_levels, crit.outside) == (80.0, 0.1, 1, "drop")
     out = crit({"T_pred": T, "intensity_logits": logits}, batch)
-    for k in ("depth", "pose", "depth_pred", "depth_gt"):
+    for k in ("depth", "pose", "match", "depth_pred", "depth_gt"):
         assert out[f"loss_{k}"] == 0, k
     assert torch.allclose(out["loss_intensity"], out["loss_intensity_pred"] + out["loss_intensity_gt"])
     assert torch.allclose(out["loss"], out["loss_intensity"])

@@ -12,7 +12,11 @@ For every LiDAR point ``P_i`` (LiDAR frame) of a sample:
   range (default 0.10 m and 1 deg), so that metres and radians weigh alike and ``w_P = 1`` is of the same
   order as the consistency terms (in raw metres and radians the term is ~100x smaller and has no effect).
 
-Total: ``w_I L_I + w_D L_D + w_P L_P``.
+* optional correspondence term (weight 0 by default; simulated / homography-rig data with exact labels):
+  ``L_M`` = cross-entropy of a correlation PoseNet's cost volume against the true displacement of each
+  cell's LiDAR points (:mod:`robustcalib.losses.correspondence`).
+
+Total: ``w_I L_I + w_D L_D + w_P L_P + w_M L_M``.
 
 Design decisions the paper leaves open (see ``docs/training.md``):
 
@@ -46,9 +50,10 @@ import torch.nn.functional as F
 
 from robustcalib.constants import KITTI_INTENSITY_THRESHOLD, MAX_TRANSLATION_M, ONE_DEGREE
 from robustcalib.geometry.projection import project_lidar, sample_at_pixels
+from robustcalib.losses.correspondence import match_term
 from robustcalib.geometry.transforms import invert, matrix_to_pose
 
-LOSS_NAMES = ("intensity", "depth", "pose")
+LOSS_NAMES = ("intensity", "depth", "pose", "match")
 #: treatment of points that T_pred moves out of the image (``loss.outside``), see the module docstring
 OUTSIDE_RULES = ("border", "zeros", "drop")
 PADDING = {"border": "border", "zeros": "zeros", "drop": "zeros"}
@@ -83,7 +88,7 @@ class ConsistencyCriterion(nn.Module):
     """``criterion(outputs, batch) -> dict`` of losses.
 
     Args:
-        weight_dict: ``{"intensity": w_I, "depth": w_D, "pose": w_P}``; a weight of 0 switches a term off
+        weight_dict: ``{"intensity": w_I, "depth": w_D, "pose": w_P, "match": w_M}``; a weight of 0 switches a term off
             (``intensity=0``: the paper's "without appearance-consistency", ``depth=0``: "without geometric").
         intensity_threshold: label threshold on the [0, 1] intensity scale (KITTI: 30/255).
         detach_dense_in_pred_branch: see the module docstring.
@@ -96,14 +101,15 @@ class ConsistencyCriterion(nn.Module):
     ``"distortion" (B, 5)``, ``"T_gt" (B, 4, 4)``; the map size gives the image size.
 
     Returns: ``"loss"`` (weighted total, scalar), the unweighted terms ``"loss_intensity"``,
-    ``"loss_depth"`` (each the sum of its pred and gt parts), ``"loss_pose"``, and the parts
+    ``"loss_depth"`` (each the sum of its pred and gt parts), ``"loss_pose"``, ``"loss_match"``, and the parts
     ``"loss_intensity_pred"``, ``"loss_intensity_gt"``, ``"loss_depth_pred"``, ``"loss_depth_gt"``
     and ``"n_points_pred"`` (mean number of points in the ``T_pred`` term, for logging).
     """
 
     def __init__(self, weight_dict: dict, intensity_threshold: float = KITTI_INTENSITY_THRESHOLD, detach_dense_in_pred_branch: bool = True,
                  pyramid_levels: int = 1, max_depth: float = 80.0, min_depth: float = 0.1,
-                 pose_scale: tuple = (MAX_TRANSLATION_M, ONE_DEGREE), outside: str = "drop"):
+                 pose_scale: tuple = (MAX_TRANSLATION_M, ONE_DEGREE), outside: str = "drop",
+                 match_temperature: float = 0.1):
         super().__init__()
         unknown = set(weight_dict) - set(LOSS_NAMES)
         if unknown:
@@ -117,6 +123,7 @@ class ConsistencyCriterion(nn.Module):
         if outside not in OUTSIDE_RULES:
             raise ValueError(f"loss.outside must be one of {OUTSIDE_RULES}, got {outside!r}")
         self.outside = outside
+        self.match_temperature = float(match_temperature)
         #: factor on the T_pred terms; the trainer sets it to 0 during ``loss.pred_branch_start`` steps
         self.pred_branch_factor = 1.0
 
@@ -132,7 +139,7 @@ class ConsistencyCriterion(nn.Module):
         if ref is None and w["intensity"] + w["depth"] > 0:
             raise KeyError("outputs need 'intensity_logits' and/or 'depth' for the consistency terms")
         zero = T_pred.sum() * 0.0
-        losses = {f"loss_{k}": zero for k in ("intensity", "depth", "pose", "intensity_pred", "intensity_gt",
+        losses = {f"loss_{k}": zero for k in ("intensity", "depth", "pose", "match", "intensity_pred", "intensity_gt",
                                               "depth_pred", "depth_gt")}
         if ref is not None:
             size = tuple(ref.shape[-2:])
@@ -177,6 +184,11 @@ class ConsistencyCriterion(nn.Module):
             residual = matrix_to_pose(T_pred @ invert(batch["T_gt"].to(T_pred.dtype)))
             scale = residual.new_tensor(self.pose_scale)
             losses["loss_pose"] = (residual / scale).abs().mean()
+        if w["match"] > 0:
+            if "corr" not in outputs:
+                raise KeyError("loss.match needs the cost volume 'corr' (model.posenet.fusion: correlation)")
+            losses["loss_match"] = match_term(outputs["corr"], batch, batch["T_init"], outputs["corr_stride"],
+                                              outputs["corr_radius"], self.match_temperature, self.max_depth)
         losses["loss"] = sum(w[k] * losses[f"loss_{k}"] for k in LOSS_NAMES if w[k] > 0)
         return losses
 
@@ -193,4 +205,4 @@ def build_criterion(cfg: dict) -> ConsistencyCriterion:
     return ConsistencyCriterion({k: lo[k] for k in LOSS_NAMES}, d["intensity_threshold"],
                                 lo["detach_dense_in_pred_branch"], lo["pyramid_levels"], d["max_depth"],
                                 pose_scale=(d["max_translation"], math.radians(d["max_rotation_deg"])),
-                                outside=lo["outside"])
+                                outside=lo["outside"], match_temperature=lo["match_temperature"])

@@ -114,7 +114,11 @@ class PoseNet(nn.Module):
         """
         if T_init.shape != (pseudo_image.shape[0], 4, 4):
             raise ValueError(f"T_init must be (B, 4, 4) with B = {pseudo_image.shape[0]}, got {tuple(T_init.shape)}")
-        query = self.decode(self.input_proj(self.features(pseudo_image)))
+        return self.predict(self.features(pseudo_image), T_init)
+
+    def predict(self, feat: torch.Tensor, T_init: torch.Tensor) -> dict:
+        """Encoder features ``(B, C_enc, h, w)`` -> the output dict of :meth:`forward`."""
+        query = self.decode(self.input_proj(feat))
         pooled = self.out_norm(query).mean(dim=1)
         pose = torch.cat([self.translation_scale * self.translation_head(pooled),
                           self.rotation_scale * self.rotation_head(pooled)], dim=-1).float()

@@ -63,7 +63,9 @@ class CorrelationPoseNet(PoseNet):
         corr_radius: displacement range of the cost volume, cells at stride 4.
         corr_channels: width of each branch's features before the correlation.
 
-    Same ``forward(pseudo_image (B, 7, H, W), T_init (B, 4, 4)) -> {"pose", "T_delta", "T_pred"}``.
+    ``forward(pseudo_image (B, 7, H, W), T_init (B, 4, 4))`` -> PoseNet's ``{"pose", "T_delta", "T_pred"}``
+    plus ``"corr" (B, (2r+1)^2, H / 4, W / 4)`` (the cosine cost volume, for ``loss.match``) and the ints
+    ``"corr_stride"`` (4) and ``"corr_radius"`` (r).
 
     >>> net = CorrelationPoseNet("resnet10", d_model=32, nhead=4, num_queries=4, num_layers=1,
     ...                          dim_feedforward=64, encoder_stages=3)
@@ -96,13 +98,27 @@ class CorrelationPoseNet(PoseNet):
         self.trunk = nn.Sequential(*blocks)
         self.input_proj = nn.Conv2d(cin, self.d_model, kernel_size=1)
 
-    def features(self, pseudo_image: torch.Tensor) -> torch.Tensor:
-        """``(B, 7, H, W)`` -> trunk features ``(B, C, H / 2^(1+stages), W / ...)`` (see the module doc)."""
+    #: pixels per cell of the cost volume (the branch encoders stop after ResNet's layer1)
+    corr_stride = 4
+
+    def cost_volume(self, pseudo_image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, 7, H, W)`` -> cosine cost volume ``(B, (2r+1)^2, H/4, W/4)`` and LiDAR features ``(B, C, H/4, W/4)``."""
         x = self.norm(pseudo_image)
         img = F.normalize(self.image_proj(self.image_encoder(x[:, :3])[-1]), dim=1)
         lid = self.lidar_proj(self.lidar_encoder(x[:, 3:])[-1])
         corr = local_correlation(F.normalize(lid, dim=1), img, self.corr_radius) * img.shape[1]  # cosine
-        return self.trunk(torch.cat([corr, lid], dim=1))
+        return corr, lid
+
+    def features(self, pseudo_image: torch.Tensor) -> torch.Tensor:
+        """``(B, 7, H, W)`` -> trunk features ``(B, C, H / 2^(1+stages), W / ...)`` (see the module doc)."""
+        return self.trunk(torch.cat(self.cost_volume(pseudo_image), dim=1))
+
+    def forward(self, pseudo_image: torch.Tensor, T_init: torch.Tensor) -> dict:
+        if T_init.shape != (pseudo_image.shape[0], 4, 4):
+            raise ValueError(f"T_init must be (B, 4, 4) with B = {pseudo_image.shape[0]}, got {tuple(T_init.shape)}")
+        corr, lid = self.cost_volume(pseudo_image)
+        out = self.predict(self.trunk(torch.cat([corr, lid], dim=1)), T_init)
+        return {**out, "corr": corr, "corr_stride": self.corr_stride, "corr_radius": self.corr_radius}
 
 
 def build_correlation_posenet(cfg: dict) -> CorrelationPoseNet:
