@@ -9,13 +9,14 @@
    ``--render-workers`` processes (each frame depends only on (seed, index)), so that every variant and every
    later run reads the same frames.
 2. Trains each variant in parallel, one process and one torch thread each, into
-   ``~/.cache/robustcalib/runs/crossmodal/<variant>`` (outside the work tree, so a later session on the same
+   ``~/.cache/robustcalib/runs/crossmodal_match/<variant>`` (outside the work tree, so a later session on the same
    machine can ``--resume``; rerun the script until ``train.iterations``):
 
-   ============ ================================================================
-   correlation  configs/crossmodal_sim.yaml as is (CorrelationPoseNet)
-   early        the paper's early-fusion PoseNet on the same data and budget
-   ============ ================================================================
+   ===================== =========================================================
+   correlation           configs/crossmodal_sim.yaml as is (CorrelationPoseNet, pose + match loss)
+   correlation_pose_only the same without the correspondence term (session 3's recipe)
+   early                 the paper's early-fusion PoseNet (no cost volume, so pose loss only)
+   ===================== =========================================================
 
 3. ``--ship VARIANT`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames, never on an
    evaluation seed) without optimiser state to ``robustcalib/weights/default.pt``. Ship only after
@@ -33,8 +34,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "crossmodal_sim.yaml"
-RUNS = Path("~/.cache/robustcalib/runs/crossmodal").expanduser()
-VARIANTS = {"correlation": [], "early": ["model.posenet.fusion=early"]}
+RUNS = Path("~/.cache/robustcalib/runs/crossmodal_match").expanduser()  # crossmodal/: session 3's pose-only runs
+VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
+            "early": ["model.posenet.fusion=early", "loss.match=0"]}
 
 
 def _render(args) -> int:

@@ -7,6 +7,9 @@
 #   Frames are rendered on the fly in the first epoch and kept in memory (cache: true).
 # * model.posenet.fusion: correlation -- image and LiDAR encoders compared through a cost volume, so image
 #   information can reach the heads only as agreement between the two sensors.
+# * loss.match: 1 -- the cost volume is supervised with the true displacement of every cell's LiDAR points
+#   (robustcalib/losses/correspondence.py): without it neither variant learned anything in 1400 steps (pose
+#   loss flat at 0.5); with it the held-out rx error fell by half within 900 steps (issue 10 notes).
 # * loss.pose: 1 and no dense nets (intensity = depth = 0): on simulated data the label is exact, and on the
 #   2-core CPU IntensityNet + DepthNet take about two thirds of a step; the paper's consistency terms stay
 #   for label-free fine-tuning on real frames (configs/kitti_paper.yaml and train_crossmodal --finetune).
@@ -16,7 +19,7 @@ data:
   source: simulator
   train:
     seed: 100
-    n_frames: 640
+    n_frames: 1280
     rig: random
     render_scale: 0.3
     frames_per_scene: 2
@@ -61,11 +64,12 @@ loss:
   intensity: 0.0
   depth: 0.0
   pose: 1.0
+  match: 1.0
   pred_branch_start: 800
   outside: drop
 train:
-  iterations: 8000
-  batch_size: 4
+  iterations: 9000
+  batch_size: 8
   optimizer: adamw              # SGD (the paper's) left the pose loss flat for 750 steps on this budget
   lr: 0.0005
   momentum: 0.9
@@ -77,5 +81,5 @@ train:
   progress: false
   log_every: 20
   image_every: 1000
-  val_every: 250
+  val_every: 500
   ckpt_every: 50
