@@ -408,9 +408,29 @@ def probe_section() -> list:
              "alone). \"no gain\": the true image reduces that axis' error by less than 5 % of its start or than "
              "two standard errors, so no reliance is defined. t, r: the means of the three axes. Simulated sets: "
              "seed 31337 (never trained on), one street per frame.", "", f"`{d['command']}` ({secs:.0f} s)", ""]
-    lines += probe_lines(d) + [""] + probe_verdicts(d) + [""]
+    lines += probe_lines(d) + [""] + probe_verdicts(d) + [""] + candidate_probe_lines()
     write_model_card_probe(d)
     return lines
+
+
+#: probes of trained candidates that were not shipped (stored by benchmarks/image_reliance.py --name NAME):
+#: NAME -> what the checkpoint is; listed in section 7 below the shipped model's table
+CANDIDATE_PROBES = {
+    "crossmodal_match": "CorrelationPoseNet trained with the correspondence term (`configs/crossmodal_sim.yaml`, "
+                        "`benchmarks/train_crossmodal.py --variants correlation`; its training log: "
+                        "`benchmarks/results/crossmodal_training.md`)",
+}
+
+
+def candidate_probe_lines() -> list:
+    out = []
+    for name, what in CANDIDATE_PROBES.items():
+        if not (RESULTS / f"image_reliance_{name}.json").is_file():
+            continue
+        d = load(f"image_reliance_{name}")
+        out += [f"### Candidate `{name}`: {what}", "", f"`{d['command']}`", ""] + probe_lines(d) + [""]
+        out += probe_verdicts(d) + [""]
+    return out
 
 
 def write_model_card_probe(d: dict) -> None:
