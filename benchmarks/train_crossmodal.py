@@ -18,8 +18,9 @@
    early                 the paper's early-fusion PoseNet (no cost volume, so pose loss only)
    ===================== =========================================================
 
-3. ``--ship VARIANT`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames, never on an
-   evaluation seed) without optimiser state to ``robustcalib/weights/default.pt``. Ship only after
+3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
+   never on an evaluation seed) without optimiser state to ``robustcalib/weights/NAME.pt`` (default
+   ``default.pt``) and writes its section of the model card. Ship only after
    ``benchmarks/image_reliance.py`` and the real-set comparison say it beats the current default.
 """
 
@@ -73,13 +74,54 @@ def launch(name: str, minutes: float, iterations: int | None = None) -> subproce
     return subprocess.Popen(cmd, cwd=REPO, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
 
 
-def ship(name: str) -> None:
+def ship(name: str, to: str) -> None:
     from robustcalib.engine.checkpoint import export_weights
 
     src = RUNS / name / "best.pt"
-    dst = REPO / "robustcalib" / "weights" / "default.pt"
-    export_weights(src, dst)
+    dst = REPO / "robustcalib" / "weights" / to
+    export_weights(src, dst, variant=name)
     print(f"shipped {src} -> {dst}")
+    write_card_block(dst)
+
+
+def write_card_block(path: Path) -> None:
+    """The ``path`` section of robustcalib/weights/MODEL_CARD.md, from the file itself (between markers, so
+    ``train_default.py --ship`` keeps it)."""
+    import re
+
+    from robustcalib.engine.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(path)
+    cfg, m = ck["config"], ck.get("metrics", {})
+    pn, d, lo, t = cfg["model"]["posenet"], cfg["data"], cfg["loss"], cfg["train"]
+    tr, va = d["train"], d["val"]
+    n_params = sum(v.numel() for net in ck["model"].values() for v in net.values() if v.is_floating_point())
+    tag = path.stem
+    lines = [f"<!-- {tag}:begin -->", f"## `{path.name}` ({path.stat().st_size / 1e6:.1f} MB, {n_params / 1e6:.2f} M values)",
+             "", f"Written by `python benchmarks/train_crossmodal.py --ship {ck.get('export', {}).get('variant', '?')} "
+             f"--to {path.name}`. Not the default: use it with `--checkpoint robustcalib/weights/{path.name}`; its probe "
+             "and held-out errors are in docs/RESULTS.md section 7.", "",
+             f"* data: simulator, a random rig per street (`rig: random`), train seed {tr.get('seed')} ({tr.get('n_frames')} "
+             f"frames), validation seed {va.get('seed')} ({va.get('n_frames')} frames); decalibration "
+             f"+-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input {d['image_size'][0]}x"
+             f"{d['image_size'][1]}; {d['max_points']} points per sample",
+             f"* model: PoseNet fusion `{pn.get('fusion')}` (cost volume radius {pn.get('corr_radius')} cells at stride 4, "
+             f"{pn.get('corr_channels')} channels), {pn['backbone']}, transformer d_model {pn['d_model']}, "
+             f"{pn['num_layers']} blocks, {pn['num_queries']} queries; nets: {', '.join(ck['model'])}",
+             f"* losses: pose {lo['pose']:g}, match {lo.get('match', 0):g} (temperature {lo.get('match_temperature', 0.1):g}), "
+             f"intensity {lo['intensity']:g}, depth {lo['depth']:g}",
+             f"* training: {t['optimizer']} lr {t['lr']:g}, {t['scheduler']}, batch {t['batch_size']}, {t['iterations']} "
+             f"iterations; this file is the {ck.get('export', {}).get('source', '?')} checkpoint, step {ck['step']}"]
+    if m:
+        lines.append(f"* validation at that step ({m.get('n', '?')} samples, the training range): t mean "
+                     f"{m['t_mean_cm']:.3f} cm, r mean {m['r_mean_deg']:.4f} deg")
+    lines.append(f"<!-- {tag}:end -->")
+    card = path.parent / "MODEL_CARD.md"
+    text, block = card.read_text(), "\n".join(lines)
+    pattern = rf"<!-- {tag}:begin -->.*<!-- {tag}:end -->"
+    text = re.sub(pattern, lambda _: block, text, flags=re.S) if re.search(pattern, text, re.S) else \
+        text.rstrip("\n") + "\n\n" + block + "\n"
+    card.write_text(text)
 
 
 def summary(runs: list, out: Path) -> None:
@@ -115,7 +157,8 @@ def main() -> int:
     ap.add_argument("--iterations", nargs="*", default=[], metavar="VARIANT=N",
                     help="schedule length per variant, so that the cosine decay ends within the time box (a "
                          "variant with a slower step gets fewer steps of the same wall-clock budget)")
-    ap.add_argument("--ship", choices=list(VARIANTS), help="export VARIANT's best.pt as the shipped default")
+    ap.add_argument("--ship", choices=list(VARIANTS), help="export VARIANT's best.pt into robustcalib/weights")
+    ap.add_argument("--to", default="default.pt", help="file name under robustcalib/weights for --ship")
     ap.add_argument("--summary", nargs="+", type=Path, metavar="RUN_DIR",
                     help="write the runs' last validation and loss trend to benchmarks/results/crossmodal_training.md")
     args = ap.parse_args()
@@ -123,7 +166,7 @@ def main() -> int:
         summary(args.summary, REPO / "benchmarks" / "results" / "crossmodal_training.md")
         return 0
     if args.ship:
-        ship(args.ship)
+        ship(args.ship, args.to)
         return 0
     render(args.render_workers)
     iters = {k: int(v) for k, v in (kv.split("=", 1) for kv in args.iterations)}

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import subprocess
 import sys
 import time
@@ -134,7 +135,7 @@ def write_model_card(scores: dict) -> None:
              "[docs/RESULTS.md](../../docs/RESULTS.md) (`benchmarks/make_results.py`). The data paths are made by "
              "`benchmarks/train_default.py` (simulator seeds 0 and 1, see its docstring; `runs/data/kitti_raw` is "
              "`robustcalib convert kitti-raw` of the 39 shared kitti_raw frames).", ""]
-    for f in sorted(WEIGHTS.glob("*.pt")):
+    for f in [WEIGHTS / n for n in ("default.pt", "kitti_raw_finetuned.pt") if (WEIGHTS / n).is_file()]:
         ck = load_checkpoint(f)
         cfg, m = ck["config"], ck.get("metrics", {})
         pn, d, lo, t = cfg["model"]["posenet"], cfg["data"], cfg["loss"], cfg["train"]
@@ -171,7 +172,11 @@ def write_model_card(scores: dict) -> None:
     if scores:
         lines += ["Choice of the default: the lower validation score (corrected / initial error, mean of translation "
                   "and rotation) of " + ", ".join(f"`{n}` {v:.3f}" for n, v in scores.items()) + ".", ""]
-    (WEIGHTS / "MODEL_CARD.md").write_text("\n".join(lines))
+    card = WEIGHTS / "MODEL_CARD.md"
+    # blocks other scripts write between markers (make_results' probe, train_crossmodal's checkpoints) stay
+    kept = re.findall(r"<!-- (\w+):begin -->.*?<!-- \1:end -->", card.read_text(), re.S) if card.is_file() else []
+    blocks = re.findall(r"<!-- \w+:begin -->.*?<!-- \w+:end -->", card.read_text(), re.S) if kept else []
+    card.write_text("\n".join(lines + blocks) + "\n")
 
 
 def main() -> None:
