@@ -56,7 +56,7 @@ def test_idle_posenet_skip_gives_the_same_weights_and_losses(tmp_path):
     assert len(moved) == sum(1 for k in before if k.endswith("weight") and before[k].any()), moved
 
 
-def test_posenet_is_not_idle_with_a_pose_term(tmp_path):
+def test_posenet_is_not_idle_with_a_pose_or_match_term(tmp_path):
     tr = _trainer(tmp_path, True, ["loss.pose=0.5"])
     tr.criterion.pred_branch_factor = 0.0
     assert not tr.posenet_idle()
@@ -64,6 +64,11 @@ def test_posenet_is_not_idle_with_a_pose_term(tmp_path):
     tr.criterion.pred_branch_factor = 0.0
     assert tr.posenet_idle()
     tr.criterion.pred_branch_factor = 1.0
+    assert not tr.posenet_idle()
+    # the correspondence term trains PoseNet's encoders through its cost volume: not idle either
+    tr = _trainer(tmp_path / "c", True, ["model.posenet.fusion=correlation", "model.posenet.encoder_stages=3",
+                                         "loss.match=1"])
+    tr.criterion.pred_branch_factor = 0.0
     assert not tr.posenet_idle()
 
 

@@ -257,11 +257,13 @@ class Trainer:
 
     def posenet_idle(self) -> bool:
         """Whether no loss of this step depends on PoseNet: the ``T_pred`` terms at factor 0 (before
-        ``loss.pred_branch_start``) and no pose term. Then (``train.skip_idle_posenet``, one process: DDP
+        ``loss.pred_branch_start``), no pose term and no correspondence term (``loss.match`` trains PoseNet's
+        encoders through the cost volume). Then (``train.skip_idle_posenet``, one process: DDP
         expects every gradient from its backward) PoseNet runs without autograd and gets zero gradients, which
         is what its backward computes then (0 x finite), at about a fifth of a step less work."""
         return (bool(self.cfg["train"]["skip_idle_posenet"]) and self.world == 1
-                and self.criterion.pred_branch_factor == 0.0 and self.criterion.weight_dict["pose"] == 0.0)
+                and self.criterion.pred_branch_factor == 0.0 and self.criterion.weight_dict["pose"] == 0.0
+                and self.criterion.weight_dict["match"] == 0.0)
 
     def validate(self) -> dict | None:
         if self.val_set is None:
