@@ -169,6 +169,11 @@ def measure(section: str) -> None:
         run([PY, str(REPO / "benchmarks" / "image_reliance.py"), "--checkpoint", rel(default), "--out", rel(RESULTS),
              "--perturbations", rel(PERTURBATIONS), "--name", "default"] + (["--quick"] if QUICK_RUN else []),
             RESULTS / "image_reliance_default.txt")
+        for name, ckpt in CANDIDATE_CHECKPOINTS.items():
+            if (WEIGHTS / ckpt).is_file():
+                run([PY, str(REPO / "benchmarks" / "image_reliance.py"), "--checkpoint", rel(WEIGHTS / ckpt), "--out",
+                     rel(RESULTS), "--perturbations", rel(PERTURBATIONS), "--name", name]
+                    + (["--quick"] if QUICK_RUN else []), RESULTS / f"image_reliance_{name}.txt")
     elif section == "shortcut":
         for name, (config, overrides) in SHORTCUT_CONFIGS.items():
             if str(KITTI_RIG) in " ".join(overrides) and not KITTI_RIG.is_file():
@@ -422,13 +427,18 @@ def probe_section() -> list:
     return lines
 
 
-#: probes of trained candidates that were not shipped (stored by benchmarks/image_reliance.py --name NAME):
-#: NAME -> what the checkpoint is; listed in section 7 below the shipped model's table
+#: probes of trained checkpoints other than the default (stored by benchmarks/image_reliance.py --name NAME):
+#: NAME -> what the checkpoint is; listed in section 7 below the default model's table
 CANDIDATE_PROBES = {
-    "crossmodal_match": "CorrelationPoseNet trained with the correspondence term (`configs/crossmodal_sim.yaml`, "
-                        "`benchmarks/train_crossmodal.py --variants correlation`; its training log: "
-                        "`benchmarks/results/crossmodal_training.md`)",
+    "crossmodal_match": "`robustcalib/weights/crossmodal.pt`, CorrelationPoseNet trained with the correspondence "
+                        "term on randomized rigs (`configs/crossmodal_sim.yaml`, `benchmarks/train_crossmodal.py "
+                        "--variants correlation`; its training log: `benchmarks/results/crossmodal_training.md`); "
+                        "published beside the default, not the default",
 }
+
+
+#: published non-default checkpoints probed by ``--only probe`` (name -> file under robustcalib/weights)
+CANDIDATE_CHECKPOINTS = {"crossmodal_match": "crossmodal.pt"}
 
 
 def candidate_probe_lines() -> list:
