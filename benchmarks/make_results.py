@@ -432,7 +432,7 @@ def probe_section() -> list:
 CANDIDATE_PROBES = {
     "crossmodal_match": "`robustcalib/weights/crossmodal.pt`, CorrelationPoseNet trained with the correspondence "
                         "term on randomized rigs (`configs/crossmodal_sim.yaml`, `benchmarks/train_crossmodal.py "
-                        "--variants correlation`; its training log: `benchmarks/results/crossmodal_training.md`); "
+                        "--variants correlation`, then `correlation_r1` at +-1 deg; training log: `benchmarks/results/crossmodal_training.md`); "
                         "published beside the default, not the default",
 }
 

@@ -16,6 +16,7 @@
    correlation           configs/crossmodal_sim.yaml as is (CorrelationPoseNet, pose + match loss)
    correlation_pose_only the same without the correspondence term (session 3's recipe)
    early                 the paper's early-fusion PoseNet (no cost volume, so pose loss only)
+   correlation_r1        stage 2: ``correlation``'s best.pt fine-tuned at +-10 cm / +-1 deg (lr 2e-4)
    ===================== =========================================================
 
 3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
@@ -37,7 +38,11 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "crossmodal_sim.yaml"
 RUNS = Path("~/.cache/robustcalib/runs/crossmodal_match").expanduser()  # crossmodal/: session 3's pose-only runs
 VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
-            "early": ["model.posenet.fusion=early", "loss.match=0"]}
+            "early": ["model.posenet.fusion=early", "loss.match=0"],
+            # second stage: `correlation` fine-tuned at the evaluation range (its residual at +-2 deg, ~0.4 deg
+            # per axis, is about the start error at +-1 deg); run after `correlation` has finished
+            "correlation_r1": ["data.max_translation=0.1", "data.max_rotation_deg=1.0", "train.lr=0.0002",
+                               "train.warmup_iterations=50", f"train.init_weights={RUNS / 'correlation' / 'best.pt'}"]}
 
 
 def _render(args) -> int:
@@ -111,7 +116,9 @@ def write_card_block(path: Path) -> None:
              f"* losses: pose {lo['pose']:g}, match {lo.get('match', 0):g} (temperature {lo.get('match_temperature', 0.1):g}), "
              f"intensity {lo['intensity']:g}, depth {lo['depth']:g}",
              f"* training: {t['optimizer']} lr {t['lr']:g}, {t['scheduler']}, batch {t['batch_size']}, {t['iterations']} "
-             f"iterations; this file is the {ck.get('export', {}).get('source', '?')} checkpoint, step {ck['step']}"]
+             f"iterations; this file is the {ck.get('export', {}).get('source', '?')} checkpoint, step {ck['step']}"
+             + (f", fine-tuned from `{Path(t['init_weights']).parent.name}/{Path(t['init_weights']).name}` (the "
+                "first stage's run folder)" if t.get("init_weights") else "")]
     if m:
         lines.append(f"* validation at that step ({m.get('n', '?')} samples, the training range): t mean "
                      f"{m['t_mean_cm']:.3f} cm, r mean {m['r_mean_deg']:.4f} deg")
