@@ -17,6 +17,8 @@
    correlation_pose_only the same without the correspondence term (session 3's recipe)
    early                 the paper's early-fusion PoseNet (no cost volume, so pose loss only)
    correlation_r1        stage 2: ``correlation``'s best.pt fine-tuned at +-10 cm / +-1 deg (lr 2e-4)
+   correlation_real      stage 3: configs/crossmodal_real.yaml -- crossmodal.pt (stage 2, shipped) fine-tuned
+                         on the simulated frames plus the 39 kitti_raw frames as homography rigs
    ===================== =========================================================
 
 3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
@@ -42,7 +44,10 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             # second stage: `correlation` fine-tuned at the evaluation range (its residual at +-2 deg, ~0.4 deg
             # per axis, is about the start error at +-1 deg); run after `correlation` has finished
             "correlation_r1": ["data.max_translation=0.1", "data.max_rotation_deg=1.0", "train.lr=0.0002",
-                               "train.warmup_iterations=50", f"train.init_weights={RUNS / 'correlation' / 'best.pt'}"]}
+                               "train.warmup_iterations=50", f"train.init_weights={RUNS / 'correlation' / 'best.pt'}"],
+            "correlation_real": []}
+#: variants with a config of their own (the others are CONFIG plus their overrides)
+VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:
@@ -69,7 +74,8 @@ def render(workers: int) -> None:
 def launch(name: str, minutes: float, iterations: int | None = None) -> subprocess.Popen:
     out = RUNS / name
     extra = [] if iterations is None else [f"train.iterations={iterations}"]
-    cmd = [sys.executable, "-m", "robustcalib", "train", str(CONFIG), *VARIANTS[name], *extra, "--out", str(out),
+    config = VARIANT_CONFIG.get(name, CONFIG)
+    cmd = [sys.executable, "-m", "robustcalib", "train", str(config), *VARIANTS[name], *extra, "--out", str(out),
            "--max-minutes", str(minutes)]
     if (out / "last.pt").is_file():
         cmd.append("--resume")

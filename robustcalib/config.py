@@ -32,7 +32,7 @@ from robustcalib.errors import fail
 DEFAULTS = {
     "seed": 0,
     "data": {
-        "source": "simulator",       # simulator | rig | kitti_odometry | nuscenes
+        "source": "simulator",       # simulator | rig | kitti_odometry | nuscenes | mix
         "root": None,                # dataset folder (kitti_odometry, nuscenes, rig)
         "train": {},                 # source-specific split settings (free-form)
         "val": {},
@@ -213,8 +213,8 @@ def validate_config(cfg: dict, where: str) -> None:
     size = d["image_size"]
     if not (isinstance(size, list) and len(size) == 2 and all(isinstance(s, int) and s > 0 and s % 32 == 0 for s in size)):
         raise fail(where, f"'data.image_size' must be [H, W] with positive multiples of 32, got {size!r}")
-    if d["source"] not in ("simulator", "rig", "kitti_odometry", "nuscenes"):
-        raise fail(where, f"'data.source' must be simulator, rig, kitti_odometry or nuscenes, got {d['source']!r}")
+    if d["source"] not in ("simulator", "rig", "kitti_odometry", "nuscenes", "mix"):
+        raise fail(where, f"'data.source' must be simulator, rig, kitti_odometry, nuscenes or mix, got {d['source']!r}")
     for key, value in (("train.iterations", t["iterations"]), ("train.batch_size", t["batch_size"]),
                        ("model.posenet.num_queries", m["posenet"]["num_queries"]),
                        ("model.posenet.num_layers", m["posenet"]["num_layers"]),

@@ -161,3 +161,26 @@ def test_real_distorted_frame_stays_aligned():
     assert good > 0.9 * original
     for wrong in (R4t @ T, T @ R4, T):
         assert score(new, wrong) < 0.8 * good
+
+
+def test_cached_views_follow_the_epoch():
+    """The dataset's per-(frame, camera) view cache (fast path) must not keep the first epoch's rig: a new epoch
+    gives new T_gt and a new image, and going back to an epoch gives that epoch's sample again."""
+    ds = CalibrationDataset(HomographyRigSource(Frames(), 5.0, seed=3), image_size=(32, 48), max_points=500)
+    first = ds[0]
+    ds.set_epoch(1)
+    second = ds[0]
+    assert not torch.allclose(first["T_gt"], second["T_gt"]) and not torch.equal(first["rgb"], second["rgb"])
+    ds.set_epoch(0)
+    again = ds[0]
+    assert torch.equal(first["T_gt"], again["T_gt"]) and torch.equal(first["rgb"], again["rgb"])
+
+
+def test_repeat_gives_each_copy_its_own_rig():
+    from robustcalib.data.build import build_source
+
+    with pytest.raises(RobustCalibError, match="repeat"):
+        build_source({"source": "simulator", "train": {"n_frames": 2, "repeat": 0}}, "train")
+    src = build_source({"source": "simulator", "train": {"n_frames": 2, "render_scale": 0.1, "repeat": 3,
+                                                          "homography_deg": 5}}, "train")
+    assert len(src) == 6 and not np.allclose(src.rotation(0, "cam"), src.rotation(2, "cam"))

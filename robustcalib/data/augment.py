@@ -122,6 +122,10 @@ class HomographyRigSource:
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
 
+    def varies_per_epoch(self, index: int) -> bool:
+        """Always: each epoch draws new rotations (so a per-(frame, camera) cache must be dropped)."""
+        return True
+
     def __len__(self):
         return len(self.source)
 

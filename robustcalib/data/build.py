@@ -8,12 +8,18 @@ source              split keys
 ==================  ===================================================================================
 ``simulator``       ``seed``, ``n_frames``, ``rig`` (kitti | nuscenes | random | rig.yaml), ``render_scale``,
                     ``frames_per_scene``, ``shadows``, ``rig_ranges`` (random rig: see sim.rigs), ``cache_dir``
-``rig``             ``path`` (rig.yaml or its folder; default ``data.root``)
+``rig``             ``path`` (rig.yaml or its folder, or any :func:`~robustcalib.data.sources.open_source` spec
+                    such as ``kitti-raw:../shared/data/kitti_raw/2011_09_26``; default ``data.root``)
 ``kitti_odometry``  ``sequences`` (e.g. ``["01", ..., "21"]``) or ``split`` (train | test); ``root``
 ``nuscenes``        ``version`` (v1.0-trainval | v1.0-mini), ``scenes`` (names) or ``split`` (a devkit
                     split name: train | val | mini_train | mini_val), ``root``
+``mix``             ``parts``: a list of split sections, each with its own ``source`` key (any source but
+                    ``mix``), concatenated (:class:`ConcatSource`), e.g. simulated randomized rigs plus real
+                    frames as homography rigs; ``repeat`` weighs a small part up
 every source        ``stride`` (take every n-th frame), ``limit`` (at most this many frames),
                     ``cache`` (keep loaded frames in memory: small sets, e.g. the simulator on a CPU),
+                    ``repeat`` (list every frame this many times per epoch; with ``homography_deg`` each copy
+                    gets its own rotation),
                     ``homography_deg`` (rotate each camera by a fresh random rotation of up to this many
                     degrees about each axis per frame and epoch -- a new rig, exactly: image warped by
                     K R K^-1, T_gt' = R T_gt; :mod:`robustcalib.data.augment`; a number or [rx, ry, rz])
@@ -23,18 +29,20 @@ every source        ``stride`` (take every n-th frame), ``limit`` (at most this 
 from __future__ import annotations
 
 from collections import OrderedDict
+from pathlib import Path
 
 import numpy as np
 
 from robustcalib.data.samples import CalibrationDataset
 from robustcalib.errors import fail
 
-COMMON_KEYS = {"stride", "limit", "cache", "root", "homography_deg"}
+COMMON_KEYS = {"stride", "limit", "cache", "root", "homography_deg", "repeat"}
 SOURCE_KEYS = {
     "simulator": {"seed", "n_frames", "rig", "render_scale", "frames_per_scene", "shadows", "rig_ranges", "cache_dir"},
     "rig": {"path"},
     "kitti_odometry": {"sequences", "split"},
     "nuscenes": {"version", "scenes", "split"},
+    "mix": {"parts"},
 }
 
 
@@ -50,6 +58,52 @@ class SubsetSource:
 
     def __getitem__(self, i):
         return self.source[self.indices[i]]
+
+
+class RepeatSource:
+    """Every frame of another source listed ``repeat`` times (index ``i`` -> frame ``i % len(source)``)."""
+
+    def __init__(self, source, repeat: int):
+        self.source, self.repeat = source, int(repeat)
+        self.camera_names = list(source.camera_names)
+
+    def __len__(self):
+        return len(self.source) * self.repeat
+
+    def __getitem__(self, i):
+        return self.source[i % len(self.source)]
+
+
+class ConcatSource:
+    """The frames of several sources one after the other (``data.source: mix``).
+
+    Each frame keeps the cameras of its own part (:meth:`frame_cameras`; ``camera_names`` is their union), so a
+    simulated ``cam`` and a KITTI ``image_02`` can share one training set. ``set_epoch`` and
+    :meth:`varies_per_epoch` reach every part (homography rigs draw new rotations each epoch).
+    """
+
+    def __init__(self, parts):
+        self.parts = list(parts)
+        self._index = [(k, j) for k, part in enumerate(self.parts) for j in range(len(part))]
+        self.camera_names = list(dict.fromkeys(c for part in self.parts for c in part.camera_names))
+
+    def __len__(self):
+        return len(self._index)
+
+    def __getitem__(self, i):
+        k, j = self._index[i]
+        return self.parts[k][j]
+
+    def frame_cameras(self, i) -> list:
+        return list(self.parts[self._index[i][0]].camera_names)
+
+    def varies_per_epoch(self, i) -> bool:
+        k, j = self._index[i]
+        return bool(getattr(self.parts[k], "varies_per_epoch", lambda _: False)(j))
+
+    def set_epoch(self, epoch: int) -> None:
+        for part in self.parts:
+            getattr(part, "set_epoch", lambda e: None)(epoch)
 
 
 class CachedSource:
@@ -79,7 +133,8 @@ def split_spec(data_cfg: dict, split: str) -> dict:
     allowed = SOURCE_KEYS[source] | COMMON_KEYS
     unknown = sorted(set(spec) - allowed)
     if unknown:
-        raise fail(f"config data.{split}", f"unknown key(s) {unknown} for source '{source}' (allowed: {sorted(allowed)})")
+        raise fail(data_cfg.get("_where", f"config data.{split}"),
+                   f"unknown key(s) {unknown} for source '{source}' (allowed: {sorted(allowed)})")
     return spec
 
 
@@ -87,7 +142,7 @@ def build_source(data_cfg: dict, split: str):
     """A :class:`~robustcalib.data.frame.FrameSource` for ``split`` ("train" or "val")."""
     spec = split_spec(data_cfg, split)
     source = data_cfg["source"]
-    where = f"config data.{split}"
+    where = data_cfg.get("_where", f"config data.{split}")
     if source == "simulator":
         from robustcalib.sim.source import SimulatedSource
 
@@ -96,12 +151,17 @@ def build_source(data_cfg: dict, split: str):
         kw.setdefault("n_frames", 100)
         src = SimulatedSource(**kw)
     elif source == "rig":
-        from robustcalib.data.rig import read_rig
+        from robustcalib.data.sources import FORMATS, open_source
 
         path = spec.get("path") or spec.get("root")
         if not path:
             raise fail(where, "source 'rig' needs 'path' (rig.yaml) or data.root")
-        src = read_rig(path)
+        fmt, colon, rest = str(path).partition(":")  # "kitti-raw:<folder>" etc., or a rig.yaml / its folder
+        src = open_source(Path(rest).expanduser(), format=fmt) if colon and fmt in FORMATS else \
+            open_source(Path(str(path)).expanduser())
+    elif source == "mix":
+        src = ConcatSource(build_source(_part(data_cfg, part, split, k), split) for k, part in
+                           enumerate(_parts(spec.get("parts"), where)))
     elif source == "kitti_odometry":
         from robustcalib.data.kitti import read_kitti_odometry
 
@@ -135,11 +195,32 @@ def build_source(data_cfg: dict, split: str):
         src = SubsetSource(src, idx)
     if spec.get("cache"):
         src = CachedSource(src)
+    if spec.get("repeat") is not None:  # after the cache (one copy in memory), before the homography (new rigs)
+        if isinstance(spec["repeat"], bool) or not isinstance(spec["repeat"], int) or spec["repeat"] < 1:
+            raise fail(where, f"repeat must be a whole number >= 1, got {spec['repeat']!r}")
+        src = RepeatSource(src, spec["repeat"])
     if spec.get("homography_deg"):  # outermost: the cache keeps the original frames, each epoch warps afresh
         from robustcalib.data.augment import HomographyRigSource
 
         src = HomographyRigSource(src, _degrees(spec["homography_deg"], where), seed=0 if split == "train" else 1)
     return src
+
+
+def _parts(parts, where) -> list:
+    """``mix``'s ``parts``: a non-empty list of mappings, each naming a non-mix ``source``."""
+    if not isinstance(parts, list) or not parts:
+        raise fail(where, "source 'mix' needs 'parts': a list of split sections, each with a 'source' key")
+    for k, part in enumerate(parts):
+        if not isinstance(part, dict) or part.get("source") not in set(SOURCE_KEYS) - {"mix"}:
+            raise fail(f"{where}.parts[{k}]", "must be a mapping with 'source' one of "
+                       f"{sorted(set(SOURCE_KEYS) - {'mix'})}, got {part!r}")
+    return parts
+
+
+def _part(data_cfg: dict, part: dict, split: str, k: int) -> dict:
+    """The data config that builds part ``k`` of a mix: its source and its section as the split's."""
+    section = {key: v for key, v in part.items() if key != "source"}
+    return {**data_cfg, "source": part["source"], split: section, "_where": f"config data.{split}.parts[{k}]"}
 
 
 def _degrees(value, where):

@@ -1,0 +1,75 @@
+"""``data.source: mix`` (robustcalib.data.build.ConcatSource): parts with different cameras in one training set,
+each frame paired with its own cameras only; per-epoch parts refreshed; bad specs named."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from conftest import shared_subdir  # noqa: E402
+from test_augment import toy_frame  # noqa: E402
+from robustcalib.config import load_config  # noqa: E402
+from robustcalib.data.build import ConcatSource, build_dataset, build_source  # noqa: E402
+from robustcalib.data.samples import CalibrationDataset  # noqa: E402
+from robustcalib.errors import RobustCalibError  # noqa: E402
+
+
+class Renamed:
+    """toy frames whose one camera is called ``name``."""
+
+    def __init__(self, name, n):
+        self.name, self.n, self.camera_names = name, n, [name]
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, i):
+        f = toy_frame()
+        cam = f.cameras["cam"]
+        import dataclasses
+
+        return dataclasses.replace(f, images={self.name: f.images["cam"]},
+                                   cameras={self.name: dataclasses.replace(cam, name=self.name)})
+
+
+def test_each_frame_is_paired_with_its_own_cameras():
+    src = ConcatSource([Renamed("cam", 2), Renamed("image_02", 3)])
+    assert len(src) == 5 and src.camera_names == ["cam", "image_02"]
+    ds = CalibrationDataset(src, image_size=(32, 48), max_points=300)
+    assert ds.pairs == [(0, "cam"), (1, "cam"), (2, "image_02"), (3, "image_02"), (4, "image_02")]
+    assert ds[3]["rgb"].shape == (3, 32, 48)
+    only = CalibrationDataset(src, image_size=(32, 48), cameras=["image_02"])
+    assert [c for _, c in only.pairs] == ["image_02"] * 3
+
+
+def test_mix_config_builds_parts_and_refreshes_homography_parts():
+    cfg = load_config(None, ["data.source=mix", "data.image_size=[32,64]", "data.max_points=300",
+                             "data.train={parts: [{source: simulator, n_frames: 2, render_scale: 0.1}, "
+                             "{source: simulator, n_frames: 1, render_scale: 0.1, seed: 7, repeat: 2, "
+                             "homography_deg: 5}]}"])
+    ds = build_dataset(cfg, "train")
+    assert len(ds) == 4 and [ds.source.varies_per_epoch(i) for i in range(4)] == [False, False, True, True]
+    a, b = ds[0], ds[2]
+    ds.set_epoch(1)
+    assert np.array_equal(ds[0]["T_gt"], a["T_gt"])          # the simulated part: the same rig every epoch
+    assert not np.allclose(ds[2]["T_gt"], b["T_gt"])         # the homography part: a new one
+
+
+@pytest.mark.parametrize("train, match", [({}, "needs 'parts'"), ({"parts": []}, "needs 'parts'"),
+                                          ({"parts": [{"n_frames": 2}]}, r"parts\[0\]"),
+                                          ({"parts": [{"source": "mix"}]}, r"parts\[0\]"),
+                                          ({"parts": [{"source": "simulator", "bogus": 1}]},
+                                           r"data.train.parts\[0\].*unknown key")])
+def test_bad_mix_specs(train, match):
+    with pytest.raises(RobustCalibError, match=match):
+        build_source({"source": "mix", "train": train}, "train")
+
+
+def test_rig_path_takes_any_reader():
+    root = shared_subdir("kitti_raw") / "2011_09_26"
+    src = build_source({"source": "rig", "train": {"path": f"kitti-raw:{root}", "limit": 2}}, "train")
+    assert len(src) == 2 and src.camera_names == ["image_02"]
+    with pytest.raises(RobustCalibError, match="not found"):
+        build_source({"source": "rig", "train": {"path": "kitti-raw:/nonexistent/x"}}, "train")
