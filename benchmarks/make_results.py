@@ -71,6 +71,7 @@ KITTI_RIG = Path.home() / ".cache" / "robustcalib" / "make_results" / "kitti_raw
 SHORTCUT_CONFIGS = {"default_sim": ("configs/default_sim.yaml", ["data.source=simulator", "data.train={seed: 0, "
                                     "n_frames: 480, render_scale: 0.3, frames_per_scene: 4}"]),
                     "crossmodal_sim": ("configs/crossmodal_sim.yaml", []),
+                    "crossmodal_real": ("configs/crossmodal_real.yaml", ["--per-frame", "8"]),
                     "kitti_raw": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
                                   f"data.train={{path: {KITTI_RIG}}}"]),
                     "kitti_raw_homography5": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
@@ -482,7 +483,7 @@ def shortcut_section() -> list:
              "pseudo-image) -> ridge regression -> held-out R² per decalibration axis (5 folds grouped by frame). "
              "Pass: R² < 0.1 on every axis. No training needed (`robustcalib/evaluation/shortcut.py`). default_sim: "
              "the first shipped model's training data (one simulated KITTI-like rig); crossmodal_sim: the randomized-rig "
-             "simulator data of `configs/crossmodal_sim.yaml` (a rig drawn per street); kitti_raw: the 39 shared frames "
+             "simulator data of `configs/crossmodal_sim.yaml` (a rig drawn per street); crossmodal_real: the stage-3 mix of `configs/crossmodal_real.yaml` (those simulated frames plus the 39 kitti_raw frames as homography rigs); kitti_raw: the 39 shared frames "
              "(one real rig); kitti_raw_homography5: the same frames as homography rigs (`homography_deg: 5`, a fresh "
              "camera rotation of up to 5 deg per axis per frame and epoch; `robustcalib/data/augment.py`).", "",
              "| data | command | samples / frames | R² tx | ty | tz | rx | ry | rz | verdict |", "|---" * 10 + "|"]

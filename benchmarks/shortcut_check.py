@@ -44,7 +44,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     from robustcalib.config import load_config
     from robustcalib.data.augment import HomographyRigSource
-    from robustcalib.data.build import CachedSource, build_dataset, build_source
+    from robustcalib.data.build import CachedSource, ConcatSource, build_dataset, build_source
     from robustcalib.errors import RobustCalibError
     from robustcalib.evaluation.shortcut import format_shortcut, shortcut_check
 
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
         source = build_source(cfg["data"], args.split)
         if isinstance(source, HomographyRigSource):
             source.source = CachedSource(source.source, max_frames=1)
-        else:
+        elif not isinstance(source, ConcatSource):  # a mix's parts cache as their config says (and warp outside it)
             source = CachedSource(source, max_frames=1)
         dataset = build_dataset(dict(cfg, data=dict(cfg["data"], val_perturbations=None)), "train", source=source)
         res = shortcut_check(dataset, args.samples, args.per_frame, args.folds, args.threshold, seed=cfg["seed"])

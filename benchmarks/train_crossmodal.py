@@ -95,6 +95,22 @@ def ship(name: str, to: str) -> None:
     write_card_block(dst)
 
 
+def describe_data(spec: dict) -> str:
+    """One split section of a stored config in words (a ``mix`` lists its parts)."""
+    if "parts" in spec:
+        return " + ".join(describe_data(p) for p in spec["parts"])
+    if spec.get("source", "simulator") == "simulator" and "path" not in spec:
+        what = (f"simulator seed {spec.get('seed')} ({spec.get('n_frames')} frames"
+                + (", a random rig per street" if spec.get("rig") == "random" else "") + ")")
+    else:
+        what = f"`{spec.get('path')}`"
+    if spec.get("repeat"):
+        what += f" x{spec['repeat']}"
+    if spec.get("homography_deg"):
+        what += f" as homography rigs (+-{spec['homography_deg']} deg per axis, a fresh rotation per copy and epoch)"
+    return what
+
+
 def write_card_block(path: Path) -> None:
     """The ``path`` section of robustcalib/weights/MODEL_CARD.md, from the file itself (between markers, so
     ``train_default.py --ship`` keeps it)."""
@@ -112,10 +128,9 @@ def write_card_block(path: Path) -> None:
              "", f"Written by `python benchmarks/train_crossmodal.py --ship {ck.get('export', {}).get('variant', '?')} "
              f"--to {path.name}`. Not the default: use it with `--checkpoint robustcalib/weights/{path.name}`; its probe "
              "and held-out errors are in docs/RESULTS.md section 7.", "",
-             f"* data: simulator, a random rig per street (`rig: random`), train seed {tr.get('seed')} ({tr.get('n_frames')} "
-             f"frames), validation seed {va.get('seed')} ({va.get('n_frames')} frames); decalibration "
-             f"+-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input {d['image_size'][0]}x"
-             f"{d['image_size'][1]}; {d['max_points']} points per sample",
+             f"* data: {describe_data(tr)} for training, {describe_data(va)} for validation (checkpoint choice); "
+             f"decalibration +-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input "
+             f"{d['image_size'][0]}x{d['image_size'][1]}; {d['max_points']} points per sample",
              f"* model: PoseNet fusion `{pn.get('fusion')}` (cost volume radius {pn.get('corr_radius')} cells at stride 4, "
              f"{pn.get('corr_channels')} channels), {pn['backbone']}, transformer d_model {pn['d_model']}, "
              f"{pn['num_layers']} blocks, {pn['num_queries']} queries; nets: {', '.join(ck['model'])}",

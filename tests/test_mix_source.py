@@ -44,6 +44,17 @@ def test_each_frame_is_paired_with_its_own_cameras():
     assert [c for _, c in only.pairs] == ["image_02"] * 3
 
 
+def test_wrappers_keep_each_frames_cameras():
+    from robustcalib.data.augment import HomographyRigSource
+    from robustcalib.data.build import CachedSource, RepeatSource, SubsetSource
+
+    mix = ConcatSource([Renamed("cam", 2), Renamed("image_02", 1)])
+    for src, want in ((CachedSource(mix), ["cam", "cam", "image_02"]), (SubsetSource(mix, [2, 0]), ["image_02", "cam"]),
+                      (RepeatSource(mix, 2), ["cam", "cam", "image_02"] * 2),
+                      (HomographyRigSource(mix, 2.0), ["cam", "cam", "image_02"])):
+        assert [c for _, c in CalibrationDataset(src, image_size=(32, 48)).pairs] == want, type(src).__name__
+
+
 def test_mix_config_builds_parts_and_refreshes_homography_parts():
     cfg = load_config(None, ["data.source=mix", "data.image_size=[32,64]", "data.max_points=300",
                              "data.train={parts: [{source: simulator, n_frames: 2, render_scale: 0.1}, "

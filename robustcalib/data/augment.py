@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from robustcalib.data.frame import Camera, Frame
+from robustcalib.data.samples import frame_cameras
 from robustcalib.errors import fail
 from robustcalib.geometry.projection import distort_normalized, pixels_to_grid
 from robustcalib.geometry.transforms import euler_to_matrix_np
@@ -121,6 +122,9 @@ class HomographyRigSource:
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
+
+    def frame_cameras(self, index: int) -> list:
+        return frame_cameras(self.source, index)
 
     def varies_per_epoch(self, index: int) -> bool:
         """Always: each epoch draws new rotations (so a per-(frame, camera) cache must be dropped)."""

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robustcalib.data.samples import CalibrationDataset
+from robustcalib.data.samples import CalibrationDataset, frame_cameras, varies_per_epoch
 from robustcalib.errors import fail
 
 COMMON_KEYS = {"stride", "limit", "cache", "root", "homography_deg", "repeat"}
@@ -59,6 +59,15 @@ class SubsetSource:
     def __getitem__(self, i):
         return self.source[self.indices[i]]
 
+    def frame_cameras(self, i):
+        return frame_cameras(self.source, self.indices[i])
+
+    def varies_per_epoch(self, i):
+        return varies_per_epoch(self.source, self.indices[i])
+
+    def set_epoch(self, epoch: int):
+        getattr(self.source, "set_epoch", lambda e: None)(epoch)
+
 
 class RepeatSource:
     """Every frame of another source listed ``repeat`` times (index ``i`` -> frame ``i % len(source)``)."""
@@ -72,6 +81,15 @@ class RepeatSource:
 
     def __getitem__(self, i):
         return self.source[i % len(self.source)]
+
+    def frame_cameras(self, i):
+        return frame_cameras(self.source, i % len(self.source))
+
+    def varies_per_epoch(self, i):
+        return varies_per_epoch(self.source, i % len(self.source))
+
+    def set_epoch(self, epoch: int):
+        getattr(self.source, "set_epoch", lambda e: None)(epoch)
 
 
 class ConcatSource:
@@ -95,11 +113,12 @@ class ConcatSource:
         return self.parts[k][j]
 
     def frame_cameras(self, i) -> list:
-        return list(self.parts[self._index[i][0]].camera_names)
+        k, j = self._index[i]
+        return frame_cameras(self.parts[k], j)
 
     def varies_per_epoch(self, i) -> bool:
         k, j = self._index[i]
-        return bool(getattr(self.parts[k], "varies_per_epoch", lambda _: False)(j))
+        return varies_per_epoch(self.parts[k], j)
 
     def set_epoch(self, epoch: int) -> None:
         for part in self.parts:
@@ -115,6 +134,9 @@ class CachedSource:
 
     def __len__(self):
         return len(self.source)
+
+    def frame_cameras(self, i):
+        return frame_cameras(self.source, i)
 
     def __getitem__(self, i):
         if i not in self._cache:

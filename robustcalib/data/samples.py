@@ -166,6 +166,19 @@ def collate_samples(samples: list) -> dict:
     return batch
 
 
+def frame_cameras(source, index: int) -> list:
+    """The cameras of frame ``index``: a mixed source (``data.build.ConcatSource``, and wrappers around one) names
+    them per frame; any other source has the same ``camera_names`` for every frame."""
+    per_frame = getattr(source, "frame_cameras", None)
+    return list(per_frame(index)) if per_frame is not None else list(source.camera_names)
+
+
+def varies_per_epoch(source, index: int) -> bool:
+    """Whether frame ``index`` changes with ``set_epoch`` (homography rigs draw new rotations each epoch)."""
+    varies = getattr(source, "varies_per_epoch", None)
+    return bool(varies(index)) if varies is not None else False
+
+
 class CalibrationDataset(torch.utils.data.Dataset):
     """(frame, camera) pairs of one or more frame sources, each decalibrated afresh or from a fixed table.
 
@@ -194,9 +207,8 @@ class CalibrationDataset(torch.utils.data.Dataset):
         self.source, self.image_size, self.max_points = source, tuple(image_size), max_points
         self.max_translation, self.max_rotation_deg, self.seed = max_translation, max_rotation_deg, seed
         self.max_depth, self.epoch, self.fast_path = max_depth, 0, bool(fast_path)
-        # a mixed source (data.build.ConcatSource) names each frame's cameras; others share camera_names
-        names_of = getattr(source, "frame_cameras", lambda i: source.camera_names)
-        self.pairs = [(i, c) for i in range(len(source)) for c in names_of(i) if not cameras or c in cameras]
+        self.pairs = [(i, c) for i in range(len(source)) for c in frame_cameras(source, i)
+                      if not cameras or c in cameras]
         self.perturbations = None if perturbations is None else np.asarray(perturbations, dtype=np.float64)
         if self.perturbations is not None and len(self.perturbations) < len(self.pairs):
             raise ValueError(f"perturbation table has {len(self.perturbations)} rows, need {len(self.pairs)}")
@@ -204,9 +216,7 @@ class CalibrationDataset(torch.utils.data.Dataset):
 
     def set_epoch(self, epoch: int):
         if int(epoch) != self.epoch:  # per-epoch sources (homography rigs): their cached views are stale
-            varies = getattr(self.source, "varies_per_epoch", None)
-            if varies is not None:
-                self._views = {p: v for p, v in self._views.items() if not varies(self.pairs[p][0])}
+            self._views = {p: v for p, v in self._views.items() if not varies_per_epoch(self.source, self.pairs[p][0])}
         self.epoch = int(epoch)
         getattr(self.source, "set_epoch", lambda e: None)(self.epoch)  # per-epoch sources (data.augment)
 
