@@ -1,0 +1,64 @@
+"""Compare stored probes (benchmarks/image_reliance.py outputs) on one score, to choose which checkpoint to publish.
+
+    .venv/bin/python benchmarks/compare_probes.py crossmodal_match crossmodal_real default \\
+        [--exclude kitti_raw] [--out benchmarks/results/probe_comparison.md]
+
+Per set, the corrected error with the true image relative to the start, ``score = (t / t_start + r / r_start) / 2``
+(below 1: the model helped; both terms weigh the same since the decalibration range fixes both starts). The mean
+over the real sets that none of the checkpoints was trained on (``--exclude`` the others, e.g. ``kitti_raw`` for a
+model fine-tuned on it) is the number the publication rule in docs/training.md compares; the simulated held-out
+set is shown beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+SIM = ("sim_random", "sim_kitti")
+
+
+def scores(name: str) -> dict:
+    """set -> (t start, r start, t corrected, r corrected, score) of ``image_reliance_<name>.json``."""
+    path = RESULTS / f"image_reliance_{name}.json"
+    if not path.is_file():
+        raise SystemExit(f"{path}: no stored probe (run benchmarks/image_reliance.py --name {name})")
+    out = {}
+    for s, res in json.loads(path.read_text())["results"].items():
+        st, co = res["start"], res["corrected"]["true"]
+        out[s] = (st["t"], st["r"], co["t"], co["r"], (co["t"] / st["t"] + co["r"] / st["r"]) / 2)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("names", nargs="+", help="probe names (image_reliance_<name>.json in benchmarks/results)")
+    ap.add_argument("--exclude", nargs="*", default=["kitti_raw"], help="real sets left out of the mean")
+    ap.add_argument("--out", type=Path, help="also write the table here")
+    args = ap.parse_args(argv)
+    table = {n: scores(n) for n in args.names}
+    sets = [s for s in table[args.names[0]] if all(s in t for t in table.values())]
+    real = [s for s in sets if s not in SIM and s not in args.exclude]
+    lines = ["Probe comparison (`python benchmarks/compare_probes.py " + " ".join(sys.argv[1:] if argv is None else argv)
+             + "`): corrected error with the true image, t (cm) / r (deg), and score = (t / t_start + r / r_start) / 2 "
+             f"(< 1: better than the start). Mean over the held-out real sets: {', '.join(real)} "
+             f"(left out: {', '.join(args.exclude) or 'none'}).", "",
+             "| set | start | " + " | ".join(args.names) + " |", "|---" * (len(args.names) + 2) + "|"]
+    for s in sets:
+        st = table[args.names[0]][s]
+        lines.append(f"| {s}{' (excluded)' if s in args.exclude else ''} | {st[0]:.2f} / {st[1]:.3f} | "
+                     + " | ".join(f"{t[s][2]:.2f} / {t[s][3]:.3f} ({t[s][4]:.2f})" for t in table.values()) + " |")
+    mean = {n: sum(t[s][4] for s in real) / len(real) for n, t in table.items()}
+    lines.append("| **mean score, held-out real sets** | | " + " | ".join(f"**{mean[n]:.3f}**" for n in args.names) + " |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        args.out.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
