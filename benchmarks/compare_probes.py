@@ -33,27 +33,32 @@ def scores(name: str) -> dict:
     return out
 
 
+def table(names: list, exclude=("kitti_raw",), command: str = "") -> list:
+    """The comparison as markdown lines (also in docs/RESULTS.md section 7, by make_results.py)."""
+    found = {n: scores(n) for n in names}
+    sets = [s for s in found[names[0]] if all(s in t for t in found.values())]
+    real = [s for s in sets if s not in SIM and s not in exclude]
+    lines = [f"Probe comparison (`{command or 'python benchmarks/compare_probes.py ' + ' '.join(names)}`): corrected "
+             "error with the true image, t (cm) / r (deg), and score = (t / t_start + r / r_start) / 2 (< 1: better "
+             f"than the start). Mean over the held-out real sets: {', '.join(real)} (left out: "
+             f"{', '.join(exclude) or 'none'}).", "",
+             "| set | start | " + " | ".join(names) + " |", "|---" * (len(names) + 2) + "|"]
+    for s in sets:
+        st = found[names[0]][s]
+        lines.append(f"| {s}{' (excluded)' if s in exclude else ''} | {st[0]:.2f} / {st[1]:.3f} | "
+                     + " | ".join(f"{t[s][2]:.2f} / {t[s][3]:.3f} ({t[s][4]:.2f})" for t in found.values()) + " |")
+    mean = {n: sum(t[s][4] for s in real) / len(real) for n, t in found.items()}
+    return lines + ["| **mean score, held-out real sets** | | " + " | ".join(f"**{mean[n]:.3f}**" for n in names) + " |"]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("names", nargs="+", help="probe names (image_reliance_<name>.json in benchmarks/results)")
     ap.add_argument("--exclude", nargs="*", default=["kitti_raw"], help="real sets left out of the mean")
     ap.add_argument("--out", type=Path, help="also write the table here")
     args = ap.parse_args(argv)
-    table = {n: scores(n) for n in args.names}
-    sets = [s for s in table[args.names[0]] if all(s in t for t in table.values())]
-    real = [s for s in sets if s not in SIM and s not in args.exclude]
-    lines = ["Probe comparison (`python benchmarks/compare_probes.py " + " ".join(sys.argv[1:] if argv is None else argv)
-             + "`): corrected error with the true image, t (cm) / r (deg), and score = (t / t_start + r / r_start) / 2 "
-             f"(< 1: better than the start). Mean over the held-out real sets: {', '.join(real)} "
-             f"(left out: {', '.join(args.exclude) or 'none'}).", "",
-             "| set | start | " + " | ".join(args.names) + " |", "|---" * (len(args.names) + 2) + "|"]
-    for s in sets:
-        st = table[args.names[0]][s]
-        lines.append(f"| {s}{' (excluded)' if s in args.exclude else ''} | {st[0]:.2f} / {st[1]:.3f} | "
-                     + " | ".join(f"{t[s][2]:.2f} / {t[s][3]:.3f} ({t[s][4]:.2f})" for t in table.values()) + " |")
-    mean = {n: sum(t[s][4] for s in real) / len(real) for n, t in table.items()}
-    lines.append("| **mean score, held-out real sets** | | " + " | ".join(f"**{mean[n]:.3f}**" for n in args.names) + " |")
-    text = "\n".join(lines) + "\n"
+    text = "\n".join(table(args.names, args.exclude, "python benchmarks/compare_probes.py " + " ".join(
+        sys.argv[1:] if argv is None else argv))) + "\n"
     print(text)
     if args.out:
         args.out.write_text(text)

@@ -431,15 +431,21 @@ def probe_section() -> list:
 #: probes of trained checkpoints other than the default (stored by benchmarks/image_reliance.py --name NAME):
 #: NAME -> what the checkpoint is; listed in section 7 below the default model's table
 CANDIDATE_PROBES = {
-    "crossmodal_match": "`robustcalib/weights/crossmodal.pt`, CorrelationPoseNet trained with the correspondence "
-                        "term on randomized rigs (`configs/crossmodal_sim.yaml`, `benchmarks/train_crossmodal.py "
-                        "--variants correlation`, then `correlation_r1` at +-1 deg; training log: `benchmarks/results/crossmodal_training.md`); "
-                        "published beside the default, not the default",
+    "crossmodal_real": "`robustcalib/weights/crossmodal.pt`, stage 3: CorrelationPoseNet trained with the "
+                       "correspondence term on randomized rigs (stages 1-2 below), then fine-tuned on those simulated "
+                       "frames plus the 39 kitti_raw frames as homography rigs (`configs/crossmodal_real.yaml`, "
+                       "`benchmarks/train_crossmodal.py --variants correlation_real`). **kitti_raw is its training "
+                       "data**: its row is not a held-out figure; kitti_object shares kitti_raw's extrinsic but not "
+                       "its scene. Published beside the default, not the default",
+    "crossmodal_match": "stage 2, the previous `crossmodal.pt` (in git history, commit 13f3b1d): CorrelationPoseNet "
+                        "trained with the correspondence term on randomized rigs only (`configs/crossmodal_sim.yaml`, "
+                        "`benchmarks/train_crossmodal.py --variants correlation`, then `correlation_r1` at +-1 deg; "
+                        "training log: `benchmarks/results/crossmodal_training.md`); stored probe, not rerun",
 }
 
 
 #: published non-default checkpoints probed by ``--only probe`` (name -> file under robustcalib/weights)
-CANDIDATE_CHECKPOINTS = {"crossmodal_match": "crossmodal.pt"}
+CANDIDATE_CHECKPOINTS = {"crossmodal_real": "crossmodal.pt"}
 
 
 def candidate_probe_lines() -> list:
@@ -450,6 +456,11 @@ def candidate_probe_lines() -> list:
         d = load(f"image_reliance_{name}")
         out += [f"### Candidate `{name}`: {what}", "", f"`{d['command']}`", ""] + probe_lines(d) + [""]
         out += probe_verdicts(d) + [""]
+    names = ["default"] + [n for n in CANDIDATE_PROBES if (RESULTS / f"image_reliance_{n}.json").is_file()]
+    if len(names) > 1 and (RESULTS / "image_reliance_default.json").is_file():
+        from compare_probes import table  # benchmarks/ is on sys.path when this script runs
+
+        out += ["### Which checkpoint to publish", ""] + table(names) + [""]
     return out
 
 

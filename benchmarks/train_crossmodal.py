@@ -22,7 +22,8 @@
    ===================== =========================================================
 
 3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
-   never on an evaluation seed) without optimiser state to ``robustcalib/weights/NAME.pt`` (default
+   never on an evaluation seed; ``correlation_real``: ``last.pt``, the end of its schedule, because simulated
+   validation frames do not measure what a real-frame fine-tune is for and every real set is a test set) without optimiser state to ``robustcalib/weights/NAME.pt`` (default
    ``default.pt``) and writes its section of the model card. Ship only after
    ``benchmarks/image_reliance.py`` and the real-set comparison say it beats the current default.
 """
@@ -46,6 +47,8 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             "correlation_r1": ["data.max_translation=0.1", "data.max_rotation_deg=1.0", "train.lr=0.0002",
                                "train.warmup_iterations=50", f"train.init_weights={RUNS / 'correlation' / 'best.pt'}"],
             "correlation_real": []}
+#: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
+SHIP_FILE = {"correlation_real": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
 VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml"}
 
@@ -88,7 +91,7 @@ def launch(name: str, minutes: float, iterations: int | None = None) -> subproce
 def ship(name: str, to: str) -> None:
     from robustcalib.engine.checkpoint import export_weights
 
-    src = RUNS / name / "best.pt"
+    src = RUNS / name / SHIP_FILE.get(name, "best.pt")
     dst = REPO / "robustcalib" / "weights" / to
     export_weights(src, dst, variant=name)
     print(f"shipped {src} -> {dst}")
@@ -128,7 +131,8 @@ def write_card_block(path: Path) -> None:
              "", f"Written by `python benchmarks/train_crossmodal.py --ship {ck.get('export', {}).get('variant', '?')} "
              f"--to {path.name}`. Not the default: use it with `--checkpoint robustcalib/weights/{path.name}`; its probe "
              "and held-out errors are in docs/RESULTS.md section 7.", "",
-             f"* data: {describe_data(tr)} for training, {describe_data(va)} for validation (checkpoint choice); "
+             f"* data: {describe_data(tr)} for training, {describe_data(va)} for validation"
+             f"{' (checkpoint choice)' if ck.get('export', {}).get('source') == 'best.pt' else ''}; "
              f"decalibration +-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input "
              f"{d['image_size'][0]}x{d['image_size'][1]}; {d['max_points']} points per sample",
              f"* model: PoseNet fusion `{pn.get('fusion')}` (cost volume radius {pn.get('corr_radius')} cells at stride 4, "
@@ -139,7 +143,7 @@ def write_card_block(path: Path) -> None:
              f"* training: {t['optimizer']} lr {t['lr']:g}, {t['scheduler']}, batch {t['batch_size']}, {t['iterations']} "
              f"iterations; this file is the {ck.get('export', {}).get('source', '?')} checkpoint, step {ck['step']}"
              + (f", fine-tuned from `{Path(t['init_weights']).parent.name}/{Path(t['init_weights']).name}` (the "
-                "first stage's run folder)" if t.get("init_weights") else "")]
+                "previous stage's output as it was when this stage started)" if t.get("init_weights") else "")]
     if m:
         lines.append(f"* validation at that step ({m.get('n', '?')} samples, the training range): t mean "
                      f"{m['t_mean_cm']:.3f} cm, r mean {m['r_mean_deg']:.4f} deg")

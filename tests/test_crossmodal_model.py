@@ -28,7 +28,8 @@ def test_crossmodal_checkpoint_loads_with_weights_only():
     raw = torch.load(CKPT, map_location="cpu", weights_only=True)
     assert "posenet" in raw["model"] and "optimizer" not in raw
     cfg = load_checkpoint(CKPT)["config"]
-    assert cfg["model"]["posenet"]["fusion"] == "correlation" and cfg["data"]["train"]["rig"] == "random"
+    parts = cfg["data"]["train"].get("parts", [cfg["data"]["train"]])  # stage 3 trains on a mix
+    assert cfg["model"]["posenet"]["fusion"] == "correlation" and any(p.get("rig") == "random" for p in parts)
 
 
 def test_crossmodal_correction_needs_the_true_image():
