@@ -390,6 +390,25 @@ def probe_lines(d: dict) -> list:
     return out + ([""] + skipped if skipped else [])
 
 
+def tracking_lines(d: dict) -> list:
+    """Per set and axis, how the estimated decalibration follows the true one (probe.tracking): slope (offset),
+    true image and grey; empty for a JSON stored before the probe recorded it."""
+    rows = [(n, r["tracking"]) for n, r in d["results"].items() if "tracking" in r]
+    if not rows:
+        return []
+    axes = ("tx", "ty", "tz", "rx", "ry", "rz")
+    out = ["Does the estimate follow the decalibration? Least-squares `estimate = slope * truth + offset` per axis "
+           "over the draws (`robustcalib.evaluation.probe.tracking`; offsets in cm / deg): slope 1 and offset 0 is "
+           "calibrating; slope near 0 is an answer that ignores the decalibration, and its offset is the "
+           "correction the model applies to every frame of that rig.", "",
+           "| set | image | " + " | ".join(axes) + " |", "|---" * 8 + "|"]
+    for name, t in rows:
+        for cond in ("true", "grey"):
+            out.append(f"| {name} | {cond} | " + " | ".join(f"{t[cond]['slope'][a]:.2f} ({t[cond]['offset'][a]:+.2f})"
+                                                        for a in axes) + " |")
+    return out + [""]
+
+
 def probe_verdicts(d: dict) -> list:
     """Per set, in words: does the correction come through the image? (reliance >= 0.5 of the mean wrong image)"""
     out = []
@@ -423,7 +442,7 @@ def probe_section() -> list:
              "alone). \"no gain\": the true image reduces that axis' error by less than 5 % of its start or than "
              "two standard errors, so no reliance is defined. t, r: the means of the three axes. Simulated sets: "
              "seed 31337 (never trained on), one street per frame.", "", f"`{d['command']}` ({secs:.0f} s)", ""]
-    lines += probe_lines(d) + [""] + probe_verdicts(d) + [""] + candidate_probe_lines()
+    lines += probe_lines(d) + [""] + probe_verdicts(d) + [""] + tracking_lines(d) + candidate_probe_lines()
     write_model_card_probe(d)
     return lines
 
@@ -455,7 +474,7 @@ def candidate_probe_lines() -> list:
             continue
         d = load(f"image_reliance_{name}")
         out += [f"### Candidate `{name}`: {what}", "", f"`{d['command']}`", ""] + probe_lines(d) + [""]
-        out += probe_verdicts(d) + [""]
+        out += probe_verdicts(d) + [""] + tracking_lines(d)
     names = ["default"] + [n for n in CANDIDATE_PROBES if (RESULTS / f"image_reliance_{n}.json").is_file()]
     if len(names) > 1 and (RESULTS / "image_reliance_default.json").is_file():
         from compare_probes import table  # benchmarks/ is on sys.path when this script runs

@@ -143,3 +143,30 @@ def test_shipped_model_probe():
     if hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest() == ISSUE10_MODEL:
         assert "r" not in res["no_gain"] and "rx" not in res["no_gain"]  # it does correct rotation ...
         assert abs(res["reliance"]["mean"]["r"]) < 0.4 and abs(res["reliance"]["mean"]["rx"]) < 0.4  # ... blind
+
+
+def test_tracking_separates_a_calibrator_from_a_constant_answer():
+    """tracking(): slope 1 / offset 0 for an estimate equal to the truth, slope 0 and the constant as offset for
+    an answer that ignores the decalibration (what a remembered rig gives)."""
+    from robustcalib.evaluation.probe import CONDITIONS, tracking
+
+    truth = np.random.default_rng(0).uniform(-10, 10, (30, 6))
+    est = {"truth": truth, "true": truth.copy(), "grey": np.tile([3.0, -2, 0, 0, 0.5, 0], (30, 1))}
+    est.update({c: truth * 0.5 for c in CONDITIONS if c not in est})
+    fit = tracking(est)
+    assert np.allclose(list(fit["true"]["slope"].values()), 1) and np.allclose(list(fit["true"]["offset"].values()), 0)
+    assert np.allclose(list(fit["grey"]["slope"].values()), 0, atol=1e-9)
+    assert np.allclose(list(fit["grey"]["offset"].values()), [3.0, -2, 0, 0, 0.5, 0])
+    assert np.allclose(fit["rot180"]["slope"]["ty"], 0.5)
+
+
+def test_decalibration_estimate_inverts_apply_perturbation():
+    from robustcalib.evaluation.probe import _decalibration
+    from robustcalib.geometry.perturbation import apply_perturbation
+    from robustcalib.geometry.transforms import pose_to_matrix_np
+
+    T_gt = pose_to_matrix_np([0.3, -0.1, 0.2, 0.1, -0.2, 0.05])
+    p = np.array([0.05, -0.08, 0.02, np.radians(0.7), np.radians(-0.4), np.radians(0.9)])
+    got = _decalibration(apply_perturbation(T_gt, p), T_gt)
+    assert np.allclose(got, np.r_[p[:3] * 100, np.degrees(p[3:])], atol=1e-9)
+    assert np.allclose(_decalibration(T_gt, T_gt), 0, atol=1e-12)

@@ -28,6 +28,12 @@ true image gives no real gain -- ``gain_true(a) < max(no_gain_fraction * start(a
 that makes the axis worse) -- the ratio would divide noise by noise, so the reliance is ``NaN`` and the axis is
 listed in ``no_gain``. ``reliance_se`` is the standard error of each
 reliance from the paired per-draw differences (``std(g_true_k - g_w_k) / sqrt(n) / |gain_true|``).
+
+``tracking`` asks the same question the other way round, per axis: the decalibration each condition estimates
+(``p_hat`` with ``T_init = pose_to_matrix(p_hat) @ T_pred``) against the true one, as a least-squares line
+``p_hat = slope * p + offset``. A calibrating model has slope ~ 1 and offset ~ 0 with the true image. A model
+that reads a remembered rig has a slope near 0, and its offset is the correction it applies to every frame of
+that rig; a grey image then leaves the offset in place.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ import torch
 
 from robustcalib.errors import RobustCalibError, fail
 from robustcalib.evaluation.metrics import calibration_errors
+from robustcalib.geometry.transforms import invert_np, matrix_to_pose_np
 from robustcalib.models.inference import predict_batch
 
 AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
@@ -107,7 +114,8 @@ def image_reliance(model_or_checkpoint, source, perturbations, pairs=None, other
     Returns:
         ``{"n", "skipped", "start": {axis: value}, "corrected": {cond: {axis: value}},
         "gain": {cond: {axis: value}}, "reliance": {wrong_cond | "mean": {axis: value | nan}},
-        "reliance_se": {wrong_cond: {axis: value | nan}}, "no_gain": [axes], "per_draw_error": {cond: (n, 6)}}``
+        "reliance_se": {wrong_cond: {axis: value | nan}}, "no_gain": [axes], "per_draw_error": {cond: (n, 6)},
+        "tracking": {cond: {"slope" | "offset": {axis: value}}}}`` (:func:`tracking`)
         with axes :data:`AXES` + :data:`GROUPS`; ``"mean"`` averages the wrong conditions' reliances.
     """
     from robustcalib.data.samples import collate_samples, make_sample
@@ -125,6 +133,7 @@ def image_reliance(model_or_checkpoint, source, perturbations, pairs=None, other
         raise fail("image_reliance", f"{len(pairs)} draws need as many perturbations, got {len(perturbations)}")
     grey = torch.full((3,) + image_size, 0.5)
     errors = {c: [] for c in ("start",) + CONDITIONS}
+    estimates = {c: [] for c in ("truth",) + CONDITIONS}  # the decalibration, and each condition's estimate of it
     skipped, cached = 0, {}
     for k, (index, camera) in enumerate(pairs):
         frame = cached.get(index) or source[index]
@@ -144,13 +153,37 @@ def image_reliance(model_or_checkpoint, source, perturbations, pairs=None, other
                   "other": _rgb(_other_image(source, other_source, index, camera, k), image_size)}
         batch = collate_samples([dict(sample, rgb=images[c]) for c in CONDITIONS])
         T_pred = predict_batch(posenet, batch, device, max_depth=max_depth)
-        errors["start"].append(_axis_errors(apply_perturbation(T_gt, perturbations[k]), T_gt))
+        T_init = apply_perturbation(T_gt, perturbations[k])
+        errors["start"].append(_axis_errors(T_init, T_gt))
+        estimates["truth"].append(_decalibration(T_init, T_gt))
         for c, T in zip(CONDITIONS, T_pred):
             errors[c].append(_axis_errors(T, T_gt))
+            estimates[c].append(_decalibration(T_init, T))
     if not errors["start"]:
         raise fail("image_reliance", f"no usable draw out of {len(pairs)}")
     per_draw = {c: np.stack(v) for c, v in errors.items()}  # (n, 8): 6 axes + t, r
-    return summarize(per_draw, skipped, no_gain_fraction)
+    return summarize(per_draw, skipped, no_gain_fraction, {c: np.stack(v) for c, v in estimates.items()})
+
+
+def _decalibration(T_init, T) -> np.ndarray:
+    """``(6,)`` the decalibration ``T_init`` has if ``T`` is the truth: ``T_init = pose_to_matrix(p) @ T`` (as
+    :func:`~robustcalib.geometry.perturbation.apply_perturbation`), in cm and deg."""
+    p = matrix_to_pose_np(np.asarray(T_init, dtype=np.float64) @ invert_np(np.asarray(T, dtype=np.float64)))
+    return np.concatenate([p[:3] * 100.0, np.degrees(p[3:])])
+
+
+def tracking(estimates: dict) -> dict:
+    """How each condition's estimated decalibration follows the true one, per axis: the least-squares line
+    ``estimate = slope * truth + offset`` (slope 1, offset 0: calibrating; slope 0: the answer ignores the
+    decalibration, and the offset is a remembered correction). ``{cond: {"slope" | "offset": {axis: value}}}``."""
+    truth = estimates["truth"]
+    out = {}
+    for c in CONDITIONS:
+        fits = [np.polyfit(truth[:, j], estimates[c][:, j], 1) if len(truth) > 1 else (np.nan, np.nan)
+                for j in range(len(AXES))]
+        out[c] = {"slope": {a: float(f[0]) for a, f in zip(AXES, fits)},
+                  "offset": {a: float(f[1]) for a, f in zip(AXES, fits)}}
+    return out
 
 
 def _axis_errors(T, T_gt) -> np.ndarray:
@@ -160,8 +193,10 @@ def _axis_errors(T, T_gt) -> np.ndarray:
     return np.concatenate([t, r, [t.mean(), r.mean()]])
 
 
-def summarize(per_draw: dict, skipped: int = 0, no_gain_fraction: float = NO_GAIN_FRACTION) -> dict:
-    """The probe's summary from per-draw errors ``{"start" | condition: (n, 8)}`` (see :func:`image_reliance`)."""
+def summarize(per_draw: dict, skipped: int = 0, no_gain_fraction: float = NO_GAIN_FRACTION,
+              estimates: dict | None = None) -> dict:
+    """The probe's summary from per-draw errors ``{"start" | condition: (n, 8)}`` (see :func:`image_reliance`)
+    and, when given, the per-draw decalibration estimates ``{"truth" | condition: (n, 6)}`` (cm, deg)."""
     names = AXES + GROUPS
     start = per_draw["start"].mean(axis=0)
     gains = {c: per_draw["start"] - per_draw[c] for c in CONDITIONS}  # (n, 8) per draw
@@ -187,6 +222,7 @@ def summarize(per_draw: dict, skipped: int = 0, no_gain_fraction: float = NO_GAI
         "no_gain": [a for a, ok in zip(names, real_gain) if not ok],
         "no_gain_fraction": float(no_gain_fraction),
         "per_draw_error": {c: v.tolist() for c, v in per_draw.items()},
+        **({"tracking": tracking(estimates)} if estimates is not None else {}),
     }
 
 
@@ -211,4 +247,9 @@ def format_reliance(result: dict, label: str = "") -> str:
             else:
                 cells.append(f"{x:.2f}")
         lines.append(f"| reliance vs {w} | " + " | ".join(cells) + " |")
+    for c in ("true", "grey") if "tracking" in result else ():
+        fit = result["tracking"][c]
+        lines.append(f"| follows the decalibration, {c} image: slope (offset) | "
+                     + " | ".join(f"{fit['slope'][a]:.2f} ({fit['offset'][a]:+.2f})" if a in fit["slope"] else ""
+                                  for a in names) + " |")
     return "\n".join(lines)
