@@ -309,7 +309,8 @@ def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: tor
     (nearest point wins, ties to the lower point index). Pixels without a point hold 0 in the four LiDAR
     channels. The result is exactly that of :func:`project_lidar` + :func:`zbuffer_splat` (``tests/
     test_projection.py`` checks it against that reference), computed faster: see :func:`lidar_channels`; on the
-    CPU the RGB normalisation and the zero fill of the LiDAR channels are one pass (:func:`_fill_cpu`).
+    CPU the RGB normalisation and the zero fill of the LiDAR channels are one pass (:func:`_fill_cpu`) and the
+    LiDAR channels one more (:func:`_splat_cpu`).
 
     Args:
         rgb: ``(B, 3, H, W)`` float in [0, 1].
@@ -363,6 +364,11 @@ def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Ten
     :func:`project_points` runs on those only (every step elementwise: identical bits on a subset), the image
     bounds pick the candidates (~15 % of a 360-degree scan), one ``scatter_reduce(amin)`` resolves the
     z-buffer and only the winners' pixels are written. All batch items at once, on any device.
+
+    On the CPU without autograd everything after the rotation is one numba pass instead (:func:`_splat_cpu`:
+    the same operations in the same order, the z-buffer kept in ``out``'s own z channel; timed by
+    ``benchmarks/bench_projection.py``); ``tests/test_zbuffer_kernel.py`` checks the two agree bit
+    for bit, including points next to pixel borders and at the depth limits.
     """
     B, N = points.shape[:2]
     if out is None:
@@ -376,6 +382,8 @@ def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Ten
         return out
     T = T_cam_lidar.to(points.dtype)
     rotated = points[..., :3] @ T[..., :3, :3].transpose(-1, -2)  # transform_points before its "+ t"
+    if _splat_cpu(rotated, points, T, K, distortion, point_mask, max_depth, min_depth, out):
+        return out
     t = T[:, :3, 3]
     z = rotated[..., 2] + t[:, 2:3]
     idx = _select(point_mask, (z, min_depth, max_depth))  # (M,) flat b * N + n, in front and in range
@@ -409,6 +417,37 @@ def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Ten
         for c in range(4):
             out[:, c].view(B, H * W).index_put_((flat // (H * W), flat % (H * W)), values[c])
     return out
+
+
+def _splat_cpu(rotated, points, T, K, distortion, point_mask, max_depth, min_depth, out) -> bool:
+    """On the CPU, without autograd: the rest of :func:`lidar_channels` in one numba pass over the points
+    (:func:`robustcalib.geometry._zbuffer.splat_lidar_channels`: the same operations, so the same bits, and the
+    z-buffer kept in ``out``'s zeroed z channel). Returns False (nothing written) where that does not apply: other
+    devices, gradients, half precision, an ``out`` narrower than the points (its z channel must order like the
+    depth), ``min_depth < 0`` (0 must mean "no point"), or inputs whose shapes the torch path rejects."""
+    B, N = points.shape[:2]
+    given = [x for x in (points, T, K, distortion, point_mask, out) if x is not None]
+    if any(x.device.type != "cpu" for x in given) or (torch.is_grad_enabled() and any(x.requires_grad for x in given)):
+        return False
+    if points.dtype not in (torch.float32, torch.float64) or out.dtype not in (points.dtype, torch.float64):
+        return False
+    if not min_depth >= 0 or points.shape[-1] < 4 or tuple(K.shape) != (B, 3, 3) or tuple(T.shape) != (B, 4, 4):
+        return False
+    if distortion is not None and (distortion.dim() != 2 or distortion.shape[0] != B or distortion.shape[1] not in (0, 4, 5)):
+        return False
+    if point_mask is not None and (tuple(point_mask.shape) != (B, N) or point_mask.dtype != torch.bool):
+        return False
+    from robustcalib.geometry._zbuffer import make_consts, splat_lidar_channels
+
+    dt = points.dtype
+    np_dt = np.float32 if dt == torch.float32 else np.float64
+    H, W = out.shape[-2:]
+    dist = np.zeros((B, 0), np_dt) if distortion is None else distortion.detach().to(dt).numpy()
+    mask = np.zeros((1, 1), np.bool_) if point_mask is None else point_mask.numpy()
+    splat_lidar_channels(rotated.detach().numpy(), T.detach()[:, :3, 3].numpy(), points.detach().numpy(), mask,
+                         point_mask is not None, K.detach().to(dt).numpy(), dist,
+                         make_consts(np_dt, min_depth, max_depth, H, W), out.detach().numpy())
+    return True
 
 
 def resize_intrinsics(K: torch.Tensor, src_size: tuple[int, int], dst_size: tuple[int, int]) -> torch.Tensor:
