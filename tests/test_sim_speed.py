@@ -57,3 +57,110 @@ def test_frame_is_the_same_with_blas_threads_limited():
         source.one_blas_thread = orig
     assert np.array_equal(a.points, b.points) and len(a.points) > 100
     assert all(np.array_equal(a.images[k], b.images[k]) for k in a.images)
+
+
+def former_box_triangles(lo, hi, taper=(0.0, 0.0)):
+    """The former per-corner implementation of :func:`box_triangles` (the reference)."""
+    lo, hi = np.asarray(lo, np.float32), np.asarray(hi, np.float32)
+    c = np.array([[lo[0] if i & 1 == 0 else hi[0], lo[1] if i & 2 == 0 else hi[1], lo[2] if i & 4 == 0 else hi[2]]
+                  for i in range(8)], np.float32)
+    for i in range(4, 8):
+        c[i, 0] += taper[0] if i & 1 == 0 else -taper[0]
+        c[i, 1] += taper[1] if i & 2 == 0 else -taper[1]
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    return np.array([[c[a], c[b], c[cc]] for q in quads for a, b, cc in ((q[0], q[1], q[2]), (q[0], q[2], q[3]))])
+
+
+def test_box_triangles_match_the_former_loop_bit_for_bit():
+    """Python-float and numpy-float64 tapers (float32 vs float64 additions), zero tapers on -0.0 corners."""
+    from robustcalib.sim.scene import box_triangles
+
+    rng = np.random.default_rng(0)
+    for i in range(600):
+        lo = rng.normal(0, 50, 3)
+        hi = lo + rng.uniform(0, 5, 3)
+        lo = tuple(float(v) for v in lo) if i % 3 == 0 else lo
+        taper = (0.0, 0.0) if i % 2 else (rng.uniform(0.3, 0.6), rng.uniform(0.15, 0.3))  # Python floats
+        taper = tuple(np.float64(v) for v in taper) if i % 4 == 0 else taper
+        lo = (lo[0], -0.0, 0) if i % 7 == 0 else lo
+        ours, ref = box_triangles(lo, hi, taper), former_box_triangles(lo, hi, taper)
+        assert ours.dtype == ref.dtype == np.float32 and ours.shape == (12, 3, 3) and ours.tobytes() == ref.tobytes()
+
+
+def test_mesh_builder_expands_parts_like_per_part_arrays():
+    from robustcalib.sim.materials import INDEX
+    from robustcalib.sim.scene import MeshBuilder
+
+    mb = MeshBuilder()
+    mb.box((0, 0, 0), (1, 2, 3), "brick", (0.5, 0.6, 0.7))
+    mb.add_arrays(np.ones((2, 3, 3)), np.array([INDEX["tyre"], INDEX["plate"]]), np.full((2, 3), 0.25))
+    mb.cylinder((0, 0, 0), 0.2, 2.0, "metal_pole", sides=4)
+    tris, mats, tints = mb.arrays()
+    assert tris.shape == (26, 3, 3) and mats.dtype == np.int32 and tints.dtype == np.float32
+    assert (mats[:12] == INDEX["brick"]).all() and np.allclose(tints[:12], [0.5, 0.6, 0.7])
+    assert mats[12:14].tolist() == [INDEX["tyre"], INDEX["plate"]] and (tints[12:14] == 0.25).all()
+    assert (mats[14:] == INDEX["metal_pole"]).all() and (tints[14:] == 1.0).all()
+
+
+def test_lidar_surface_kernel_matches_the_numpy_path():
+    """The compiled ``surface_at(..., "lidar")`` against the numpy code (``sensor="both"``) on road points near
+    the lane markings, brick walls (mortar) and every other material of a generated street."""
+    from robustcalib.sim.materials import INDEX, surface_at
+    from robustcalib.sim.scene import generate_scene
+
+    rng = np.random.default_rng(1)
+    sc = generate_scene(4)
+    n = 40_000
+    tri = rng.integers(0, len(sc.mats), n)
+    p = sc.tris[tri].mean(1).astype(np.float64) + rng.normal(0, 0.3, (n, 3))
+    road = slice(0, n // 2)
+    p[road, 0] = rng.uniform(-80, 200, n // 2)
+    p[road, 1] = rng.uniform(-sc.road["half_width"] - 1, sc.road["half_width"] + 1, n // 2)
+    p[road, 2] = 0.0
+    mat = sc.mats[tri].copy()
+    mat[road] = INDEX["asphalt"]
+    mat[n // 2: n // 2 + 5000] = INDEX["brick"]
+    p[:40, 0] = -(np.arange(40) * 0.075)  # exact multiples: the signed zeros of np.mod
+    ref = surface_at(mat, p, np.ones((n, 3), np.float32), sc.road, sc.seed, "both")
+    ours = surface_at(mat, p, None, sc.road, sc.seed, "lidar")
+    assert set(ours) == {"retro", "glass_dropout", "reflectivity"}
+    for k in ours:
+        assert ours[k].dtype == ref[k].dtype and np.array_equal(ours[k], ref[k]), k
+    assert (ours["reflectivity"][road] > 0.6).sum() > 100  # lane paint was resolved on the road
+
+
+def test_compiled_sweep_matches_the_numpy_sweep():
+    """``scan`` with its compiled returns vs its numpy code: same points, rings and images, bit for bit."""
+    import robustcalib.sim.lidar as lidar
+
+    def render(fast, rig):
+        lidar.FAST = fast
+        try:
+            return SimulatedSource(seed=6, n_frames=2, render_scale=0.06, frames_per_scene=2, rig=rig)[1]
+        finally:
+            lidar.FAST = True
+    for rig in ("kitti", "random"):
+        a, b = render(False, rig), render(True, rig)
+        assert len(a.points) > 10_000 and a.points.tobytes() == b.points.tobytes() and a.points.dtype == b.points.dtype
+        assert a.extras["ring"].tobytes() == b.extras["ring"].tobytes() and a.extras["ring"].dtype == np.int16
+
+
+def test_ray_normals_same_on_every_row_or_on_the_hits():
+    """RayCaster.intersect's two normal paths (mostly hits: every row then masked; else the gathered hits)."""
+    from robustcalib.sim.raycast import RayCaster, _face_origin
+    from robustcalib.sim.scene import generate_scene
+
+    sc = generate_scene(2)
+    caster = RayCaster(sc.tris)
+    rng = np.random.default_rng(3)
+    d = np.column_stack([rng.uniform(-1, 1, 20_000), rng.uniform(-1, 1, 20_000), rng.uniform(-0.6, 0.1, 20_000)])
+    o = np.array([0.0, -1.5, 1.7], np.float32)
+    for dz in (0.0, 2.0):  # mostly down (hits) / mostly up (misses)
+        res = caster.intersect(o, (d + [0, 0, dz]).astype(np.float32))
+        raw = caster._scene.run(np.ascontiguousarray(np.broadcast_to(o, d.shape), np.float32),
+                                (d + [0, 0, dz]).astype(np.float32), output=1)
+        hit = raw["geomID"] >= 0
+        nh = raw["Ng"][hit]
+        _face_origin(nh, (d + [0, 0, dz]).astype(np.float32)[hit])
+        assert np.array_equal(res["hit"], hit) and res["normal"][hit].tobytes() == nh.tobytes()
+        assert (res["normal"][~hit] == 0).all() and (dz == 0.0) == (hit.mean() > 0.5)

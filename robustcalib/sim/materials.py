@@ -92,32 +92,37 @@ def value_noise(p: np.ndarray, scale, seed: int) -> np.ndarray:
 
 @njit(cache=True)
 def _value_noise(p, scale, perm, values, out):
-    """:func:`value_noise`'s loop, one point at a time: the float32 steps of the former numpy version
-    (``q = float32(p) * scale``, ``f = q - floor(q)``, ``f * f * (3 - 2 * f)``, lerps ``a + (c - a) * t``; no
-    fused multiply-adds: numba leaves fast-math off), so the same bits, ~5x faster (no temporaries)."""
-    three, two = np.float32(3.0), np.float32(2.0)
+    """:func:`value_noise`'s loop, one point at a time (:func:`_noise_at`)."""
     per_point = scale.shape[0] > 1
     for i in range(p.shape[0]):
-        s = scale[i] if per_point else scale[0]
-        qx, qy, qz = np.float32(p[i, 0]) * s, np.float32(p[i, 1]) * s, np.float32(p[i, 2]) * s
-        bx, by, bz = np.floor(qx), np.floor(qy), np.floor(qz)
-        fx, fy, fz = qx - bx, qy - by, qz - bz
-        fx = fx * fx * (three - two * fx)
-        fy = fy * fy * (three - two * fy)
-        fz = fz * fz * (three - two * fz)
-        x0, y0, z0 = np.int64(bx) & 255, np.int64(by) & 255, np.int64(bz) & 255
-        yz0 = yz1 = np.float32(0.0)
-        for dx in range(2):
-            px = perm[x0 + dx]
-            p0, p1 = perm[px + y0], perm[px + y0 + 1]
-            lo = values[perm[p0 + z0]] + (values[perm[p0 + z0 + 1]] - values[perm[p0 + z0]]) * fz
-            hi = values[perm[p1 + z0]] + (values[perm[p1 + z0 + 1]] - values[perm[p1 + z0]]) * fz
-            if dx == 0:
-                yz0 = lo + (hi - lo) * fy
-            else:
-                yz1 = lo + (hi - lo) * fy
-        out[i] = yz0 + (yz1 - yz0) * fx
+        out[i] = _noise_at(p[i, 0], p[i, 1], p[i, 2], scale[i] if per_point else scale[0], perm, values)
     return out
+
+
+@njit(cache=True, inline="always")
+def _noise_at(x, y, z, s, perm, values):
+    """Value noise at one point: the float32 steps of the former numpy version (``q = float32(p) * scale``,
+    ``f = q - floor(q)``, ``f * f * (3 - 2 * f)``, lerps ``a + (c - a) * t``; no fused multiply-adds: numba
+    leaves fast-math off), so the same bits, ~5x faster (no temporaries). ``s``: float32 cells per metre."""
+    three, two = np.float32(3.0), np.float32(2.0)
+    qx, qy, qz = np.float32(x) * s, np.float32(y) * s, np.float32(z) * s
+    bx, by, bz = np.floor(qx), np.floor(qy), np.floor(qz)
+    fx, fy, fz = qx - bx, qy - by, qz - bz
+    fx = fx * fx * (three - two * fx)
+    fy = fy * fy * (three - two * fy)
+    fz = fz * fz * (three - two * fz)
+    x0, y0, z0 = np.int64(bx) & 255, np.int64(by) & 255, np.int64(bz) & 255
+    yz0 = yz1 = np.float32(0.0)
+    for dx in range(2):
+        px = perm[x0 + dx]
+        p0, p1 = perm[px + y0], perm[px + y0 + 1]
+        lo = values[perm[p0 + z0]] + (values[perm[p0 + z0 + 1]] - values[perm[p0 + z0]]) * fz
+        hi = values[perm[p1 + z0]] + (values[perm[p1 + z0 + 1]] - values[perm[p1 + z0]]) * fz
+        if dx == 0:
+            yz0 = lo + (hi - lo) * fy
+        else:
+            yz1 = lo + (hi - lo) * fy
+    return yz0 + (yz1 - yz0) * fx
 
 
 @lru_cache(maxsize=64)
@@ -145,6 +150,8 @@ def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, see
         ``{"albedo" (N, 3) in [0, 1], "reflectivity" (N,) in [0, 1], "retro" (N,) bool,
         "glass_dropout" (N,)}``. Lane paint on the road surface is resolved here from ``p``.
     """
+    if sensor == "lidar" and p.dtype == np.float64:  # the sweep's hits (float64 world points)
+        return _lidar_surface(mat, p, road, seed)
     t = material_arrays()
     mat = mat.copy()
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
@@ -201,3 +208,68 @@ def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, see
         refl = refl * np.where(mortar, 1.3, 1.0)
         out["reflectivity"] = np.clip(refl, 0.0, 1.0).astype(np.float32)
     return out
+
+
+def _lidar_surface(mat: np.ndarray, p: np.ndarray, road: dict, seed: int) -> dict:
+    """:func:`surface_at` for ``sensor="lidar"``: one compiled pass (:func:`_lidar_surface_loop`) instead of ~40
+    numpy temporaries over the sweep's ~140k hits; the same float operations, so the same bits
+    (``tests/test_sim_speed.py`` compares it with the numpy code path)."""
+    t = material_arrays()
+    hw, lw = float(road["half_width"]), float(road["lane_width"])
+    n_lanes = int(road.get("edge_line", hw) // lw)
+    road_f = np.array([hw, lw, road.get("edge_line", hw - 0.35), road["dash"] + road["gap"], road["dash"]], np.float64)
+    tabs = (t["texture"], t["tex_scale"], t["reflectivity"], t["refl_noise"], t["retro"], t["glass_dropout"])
+    lattices = [_lattice(int(seed) + k) for k in (11, 1, 3)]
+    mat = np.ascontiguousarray(mat)
+    refl, retro, glass = np.empty(len(mat), np.float32), np.empty(len(mat), np.bool_), np.empty(len(mat), np.float32)
+    _lidar_surface_loop(mat, np.ascontiguousarray(p), road_f, n_lanes, *tabs,
+                        *(a for lat in lattices for a in lat), INDEX["lane_paint"], refl, retro, glass)
+    return {"retro": retro, "glass_dropout": glass, "reflectivity": refl}
+
+
+@njit(cache=True)
+def _pymod(a, b):
+    """``np.mod`` of two floats (the sign of the divisor, as numpy's ``npy_divmod``)."""
+    m = np.fmod(a, b)
+    if m != 0:
+        if (b < 0) != (m < 0):
+            m += b
+    else:
+        m = np.copysign(0.0, b)
+    return m
+
+
+@njit(cache=True)
+def _lidar_surface_loop(mat, p, road_f, n_lanes, texture, tex_scale, reflectivity, refl_noise, retro_t, glass_t,
+                        perm_paint, val_paint, perm1, val1, perm3, val3, lane_paint, refl_out, retro_out, glass_out):
+    """Per hit: lane paint on the road (worn where the seed+11 noise is <= 0.25), mortar on brick, then the
+    reflectivity ``refl * (1 + 2 * refl_noise * r_noise)`` (float32), x 1.3 on mortar (float64, as
+    ``np.where(mortar, 1.3, 1.0)`` promotes it), clipped to [0, 1]. ``p`` float64 world points."""
+    hw, lw, edge_line, period, dash = road_f[0], road_f[1], road_f[2], road_f[3], road_f[4]
+    half, one, two, three = np.float32(0.5), np.float32(1.0), np.float32(2.0), np.float32(3.0)
+    quarter = np.float32(0.25)
+    for i in range(mat.shape[0]):
+        m = mat[i]
+        x, y, z = p[i, 0], p[i, 1], p[i, 2]
+        if texture[m] == ROAD:
+            ay = np.abs(y)
+            dashed = ay < 0.075 and _pymod(x, period) < dash
+            edge = np.abs(ay - edge_line) < 0.09
+            lanes = False
+            for k in range(1, n_lanes):
+                lanes |= (np.abs(ay - k * lw) < 0.07) and (_pymod(x + 3.0, 12.0) < 3.0)
+            if (dashed or edge or lanes) and ay < hw:
+                if _noise_at(x, y, z, three, perm_paint, val_paint) > quarter:
+                    m = lane_paint
+        mortar = False
+        if texture[m] == BRICK:
+            row = np.floor(z / 0.075)
+            along = (x + y) + 0.125 * _pymod(row, 2.0)
+            mortar = (_pymod(z, 0.075) < 0.012) or (_pymod(along, 0.25) < 0.015)
+        s = tex_scale[m]
+        r_noise = half * (_noise_at(x, y, z, s, perm1, val1) - half) + half * (_noise_at(x, y, z, s * two, perm3, val3) - half)
+        refl = reflectivity[m] * (one + two * refl_noise[m] * r_noise)
+        r64 = np.float64(refl) * (1.3 if mortar else 1.0)
+        refl_out[i] = np.float32(min(max(r64, 0.0), 1.0))
+        retro_out[i] = retro_t[m]
+        glass_out[i] = glass_t[m]

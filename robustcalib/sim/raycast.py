@@ -38,9 +38,14 @@ class RayCaster:
         hit = res["geomID"] >= 0
         tri = np.where(hit, res["primID"], -1).astype(np.int64)
         n = res["Ng"]
+        if 2 * np.count_nonzero(hit) > len(hit):
+            # mostly hits (a LiDAR sweep, a street image): normalise every row in place, then zero the misses
+            # (row by row the same operations as on the gathered hits below, without the gather and scatter)
+            with np.errstate(all="ignore"):  # misses hold whatever Embree left there
+                _face_origin(n, d)
+            return {"hit": hit, "t": res["tfar"], "triangle": tri, "normal": np.where(hit[:, None], n, np.float32(0))}
         nh, dh = n[hit], d[hit]
-        nh /= np.maximum(np.sqrt(np.einsum("ij,ij->i", nh, nh)), 1e-12)[:, None]
-        nh *= -np.sign(np.einsum("ij,ij->i", nh, dh))[:, None]  # face the ray origin
+        _face_origin(nh, dh)
         n = np.zeros_like(n)
         n[hit] = nh
         return {"hit": hit, "t": res["tfar"], "triangle": tri, "normal": n}
@@ -50,6 +55,12 @@ class RayCaster:
         o = np.ascontiguousarray(origins, dtype=np.float32)
         d = np.ascontiguousarray(directions, dtype=np.float32)
         return self._scene.run(o, d, query="OCCLUDED") >= 0
+
+
+def _face_origin(n: np.ndarray, d: np.ndarray) -> None:
+    """Normalise geometric normals ``n (M, 3)`` in place and flip them to face the origin of rays ``d (M, 3)``."""
+    n /= np.maximum(np.sqrt(np.einsum("ij,ij->i", n, n)), 1e-12)[:, None]
+    n *= -np.sign(np.einsum("ij,ij->i", n, d))[:, None]
 
 
 class LayeredCaster:

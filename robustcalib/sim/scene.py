@@ -17,27 +17,48 @@ from robustcalib.sim.materials import INDEX
 
 
 class MeshBuilder:
-    """Accumulates triangles ``(T, 3, 3)`` with a material id and an RGB tint each."""
+    """Accumulates triangles ``(T, 3, 3)`` with a material id and an RGB tint each.
+
+    Each part keeps its material and tint as given (one id and one ``(3,)`` float32 tint, or per-triangle arrays
+    from :meth:`add_arrays`); :meth:`arrays` expands them once (a street has thousands of parts: per-part
+    ``np.full`` / ``np.tile`` cost more than the geometry)."""
 
     def __init__(self):
         self.tris, self.mats, self.tints = [], [], []
 
     def add(self, tris, material: str, tint=(1.0, 1.0, 1.0)):
-        tris = np.asarray(tris, np.float32).reshape(-1, 3, 3)
-        self.tris.append(tris)
-        self.mats.append(np.full(len(tris), INDEX[material], np.int32))
-        self.tints.append(np.tile(np.asarray(tint, np.float32), (len(tris), 1)))
+        self.tris.append(np.asarray(tris, np.float32).reshape(-1, 3, 3))
+        self.mats.append(INDEX[material])
+        self.tints.append(np.asarray(tint, np.float32).reshape(3))
+
+    def add_arrays(self, tris, mats: np.ndarray, tints: np.ndarray):
+        """Triangles with their own per-triangle material ids ``(T,)`` and tints ``(T, 3)`` (a placed car)."""
+        self.tris.append(np.asarray(tris, np.float32).reshape(-1, 3, 3))
+        self.mats.append(np.asarray(mats, np.int32))
+        self.tints.append(np.asarray(tints, np.float32))
 
     def arrays(self):
         if not self.tris:
             return np.zeros((0, 3, 3), np.float32), np.zeros(0, np.int32), np.zeros((0, 3), np.float32)
-        return np.concatenate(self.tris), np.concatenate(self.mats), np.concatenate(self.tints)
+        counts = [len(t) for t in self.tris]
+        whole = {i for i, m in enumerate(self.mats) if isinstance(m, np.ndarray)}  # per-triangle parts
+        mats = np.repeat(np.array([0 if isinstance(m, np.ndarray) else m for m in self.mats], np.int32), counts)
+        tints = np.repeat(np.stack([np.zeros(3, np.float32) if i in whole else t for i, t in enumerate(self.tints)]),
+                          counts, axis=0)
+        if whole:
+            start = np.cumsum([0] + counts)
+            for i in whole:
+                mats[start[i]:start[i + 1]] = self.mats[i]
+                tints[start[i]:start[i + 1]] = self.tints[i]
+        return np.concatenate(self.tris), mats, tints
 
     # --------------------------------------------------------------------------- primitives
     def box(self, lo, hi, material, tint=(1, 1, 1), yaw=0.0, centre=None, taper=(0.0, 0.0)):
         """Box with corners ``lo``, ``hi`` (m); rotated by ``yaw`` about z through ``centre`` (default its centre)."""
-        self.add(_transform(box_triangles(lo, hi, taper), yaw, centre if centre is not None else
-                            (np.asarray(lo) + np.asarray(hi)) / 2), material, tint)
+        tris = box_triangles(lo, hi, taper)
+        if yaw != 0.0:
+            tris = _transform(tris, yaw, centre if centre is not None else (np.asarray(lo) + np.asarray(hi)) / 2)
+        self.add(tris, material, tint)
 
     def cylinder(self, base, radius, height, material, tint=(1, 1, 1), sides=10):
         """Vertical cylinder standing on ``base (x, y, z)``."""
@@ -50,15 +71,28 @@ class MeshBuilder:
 
 def box_triangles(lo, hi, taper=(0.0, 0.0)) -> np.ndarray:
     """12 triangles of an axis-aligned box, outward winding; ``taper`` (m) moves the top face inwards in x and y
-    (a frustum: car cabins with sloped windows)."""
-    lo, hi = np.asarray(lo, np.float32), np.asarray(hi, np.float32)
-    c = np.array([[lo[0] if i & 1 == 0 else hi[0], lo[1] if i & 2 == 0 else hi[1], lo[2] if i & 4 == 0 else hi[2]]
-                  for i in range(8)], np.float32)
-    for i in range(4, 8):
-        c[i, 0] += taper[0] if i & 1 == 0 else -taper[0]
-        c[i, 1] += taper[1] if i & 2 == 0 else -taper[1]
+    (a frustum: car cabins with sloped windows).
+
+    Corner ``i`` takes ``hi`` on axis ``k`` where bit ``k`` of ``i`` is set (float32); the top corners get the taper
+    added (always, even 0: -0.0 + 0.0 = +0.0) by the float32 scalar ops of the former per-corner
+    ``c[i, k] += +-t`` (numpy's promotion: float32 with a Python float, float64 with a numpy one)."""
+    lh = np.array([lo, hi], np.float32)
+    (l0, l1, l2), (h0, h1, h2) = lh
+    t0, t1 = taper
+    return np.array([l0, l1, l2, h0, h1, h2, l0 + t0, h0 - t0, l1 + t1, h1 - t1], np.float32)[_BOX_IDX]
+
+
+def _box_index() -> np.ndarray:
+    """``(12, 3, 3)`` positions in ``[lo (3), hi (3), lo_x + t0, hi_x - t0, lo_y + t1, hi_y - t1]`` of every
+    triangle vertex coordinate (two triangles per face, quad ``a b c d`` -> ``a b c``, ``a c d``)."""
+    corner = np.array([[(i & 1) * 3, 1 + ((i >> 1) & 1) * 3, 2 + ((i >> 2) & 1) * 3] for i in range(8)])
+    corner[4:, 0] = [6, 7, 6, 7]  # top corners: tapered x and y
+    corner[4:, 1] = [8, 8, 9, 9]
     quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
-    return np.array([[c[a], c[b], c[cc]] for q in quads for a, b, cc in ((q[0], q[1], q[2]), (q[0], q[2], q[3]))])
+    return corner[np.array([t for q in quads for t in ((q[0], q[1], q[2]), (q[0], q[2], q[3]))])]
+
+
+_BOX_IDX = _box_index()
 
 
 def cylinder_triangles(base, radius, height, sides=10) -> np.ndarray:
@@ -270,8 +304,7 @@ def generate_scene(seed: int, length: float = 260.0) -> Scene:
                 c, s = np.cos(yaw), np.sin(yaw)
                 R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)
                 pos = np.array([x, sgn * (hw - 1.2 - rng.uniform(0, 0.2)), 0], np.float32)
-                mb.add(tris @ R.T + pos, "car_paint")  # placeholder material, replaced below
-                mb.mats[-1], mb.tints[-1] = mats, tints
+                mb.add_arrays(tris @ R.T + pos, mats, tints)
             x += rng.uniform(5.5, 9)
 
     # moving cars: oncoming (left lanes, heading -x) and ahead in the ego's direction
