@@ -164,3 +164,34 @@ def test_ray_normals_same_on_every_row_or_on_the_hits():
         _face_origin(nh, (d + [0, 0, dz]).astype(np.float32)[hit])
         assert np.array_equal(res["hit"], hit) and res["normal"][hit].tobytes() == nh.tobytes()
         assert (res["normal"][~hit] == 0).all() and (dz == 0.0) == (hit.mean() > 0.5)
+
+
+def test_camera_surface_kernel_matches_the_numpy_path():
+    """The compiled ``surface_at(..., "camera")`` against the numpy code (``sensor="both"``): paint and its
+    tint, brick with and without mortar in the call, tile joints, stripes (numpy's sine), fading detail."""
+    from robustcalib.sim.materials import INDEX, surface_at
+    from robustcalib.sim.scene import generate_scene
+
+    rng = np.random.default_rng(2)
+    sc = generate_scene(5)
+    n = 30_000
+    tri = rng.integers(0, len(sc.mats), n)
+    p = sc.tris[tri].mean(1).astype(np.float64) + rng.normal(0, 0.3, (n, 3))
+    p[: n // 3, 0] = rng.uniform(-80, 200, n // 3)
+    p[: n // 3, 1] = rng.uniform(-sc.road["half_width"] - 1, sc.road["half_width"] + 1, n // 3)
+    p[: n // 3, 2] = 0.0
+    mat = sc.mats[tri].copy()
+    mat[: n // 3] = INDEX["asphalt"]
+    for j, name in enumerate(("brick", "sidewalk", "wood_door", "poster", "bark")):
+        mat[n // 3 + j * 2000: n // 3 + (j + 1) * 2000] = INDEX[name]
+    tint = rng.uniform(0.7, 1.3, (n, 3)).astype(np.float32)
+    fp = np.exp(rng.uniform(np.log(1e-5), np.log(0.5), n))  # from sharp texture to fully faded
+    brick_only = np.full(200, INDEX["brick"])
+    p_brick = np.column_stack([0.1 + 0.25 * rng.integers(0, 9, 200), np.full(200, 0.02),
+                               0.03 + 0.075 * rng.integers(0, 30, 200)])  # off every mortar line
+    for m, q, tn, f in ((mat, p, tint, fp), (brick_only, p_brick, tint[:200], fp[:200])):
+        ref = surface_at(m, q, tn, sc.road, sc.seed, "both", f)
+        ours = surface_at(m, q, tn, sc.road, sc.seed, "camera", f)
+        assert set(ours) == {"retro", "glass_dropout", "albedo"}
+        for k in ours:
+            assert ours[k].dtype == ref[k].dtype and np.array_equal(ours[k], ref[k]), k

@@ -152,6 +152,9 @@ def surface_at(mat: np.ndarray, p: np.ndarray, tint: np.ndarray, road: dict, see
     """
     if sensor == "lidar" and p.dtype == np.float64:  # the sweep's hits (float64 world points)
         return _lidar_surface(mat, p, road, seed)
+    if (sensor == "camera" and p.dtype == np.float64 and footprint is not None and footprint.dtype == np.float64
+            and tint.dtype == np.float32):  # the camera's hits
+        return _camera_surface(mat, p, tint, road, seed, footprint)
     t = material_arrays()
     mat = mat.copy()
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
@@ -215,9 +218,7 @@ def _lidar_surface(mat: np.ndarray, p: np.ndarray, road: dict, seed: int) -> dic
     numpy temporaries over the sweep's ~140k hits; the same float operations, so the same bits
     (``tests/test_sim_speed.py`` compares it with the numpy code path)."""
     t = material_arrays()
-    hw, lw = float(road["half_width"]), float(road["lane_width"])
-    n_lanes = int(road.get("edge_line", hw) // lw)
-    road_f = np.array([hw, lw, road.get("edge_line", hw - 0.35), road["dash"] + road["gap"], road["dash"]], np.float64)
+    road_f, n_lanes = _road_params(road)
     tabs = (t["texture"], t["tex_scale"], t["reflectivity"], t["refl_noise"], t["retro"], t["glass_dropout"])
     lattices = [_lattice(int(seed) + k) for k in (11, 1, 3)]
     mat = np.ascontiguousarray(mat)
@@ -225,6 +226,123 @@ def _lidar_surface(mat: np.ndarray, p: np.ndarray, road: dict, seed: int) -> dic
     _lidar_surface_loop(mat, np.ascontiguousarray(p), road_f, n_lanes, *tabs,
                         *(a for lat in lattices for a in lat), INDEX["lane_paint"], refl, retro, glass)
     return {"retro": retro, "glass_dropout": glass, "reflectivity": refl}
+
+
+def _road_params(road: dict) -> tuple:
+    hw, lw = float(road["half_width"]), float(road["lane_width"])
+    n_lanes = int(road.get("edge_line", hw) // lw)
+    return np.array([hw, lw, road.get("edge_line", hw - 0.35), road["dash"] + road["gap"], road["dash"]], np.float64), n_lanes
+
+
+def _camera_surface(mat, p, tint, road, seed, footprint) -> dict:
+    """:func:`surface_at` for ``sensor="camera"`` in two compiled passes around numpy's ``np.sin`` of the stripe
+    points (numpy's own SIMD sine: kept, for its bits); the same float operations as the numpy code, so the same
+    bits (``tests/test_sim_speed.py``)."""
+    t = material_arrays()
+    road_f, n_lanes = _road_params(road)
+    n = len(mat)
+    mat = np.ascontiguousarray(mat)
+    m_out, flags, sarg = np.empty(n, np.int32), np.empty(n, np.uint8), np.zeros(n, np.float64)
+    _camera_pass1(mat, p, road_f, n_lanes, t["texture"], t["tex_scale"], *_lattice(int(seed) + 11),
+                  INDEX["lane_paint"], m_out, flags, sarg)
+    stripes = np.flatnonzero(t["texture"][m_out] == STRIPES)
+    sinv = np.zeros(n, np.float64)
+    if len(stripes):
+        sinv[stripes] = np.sin(sarg[stripes])
+    albedo = np.empty((n, 3), np.float32)
+    _camera_pass2(m_out, flags, p, np.ascontiguousarray(tint), np.maximum(footprint, 1e-6), sinv, t["texture"],
+                  t["tex_scale"], t["tex_amp"], t["albedo"], *_lattice(int(seed) + 1), *_lattice(int(seed) + 2),
+                  albedo)
+    return {"retro": t["retro"][m_out], "glass_dropout": t["glass_dropout"][m_out], "albedo": albedo}
+
+
+@njit(cache=True)
+def _resolve_paint(m, x, y, z, road_f, n_lanes, texture, perm_paint, val_paint, lane_paint):
+    """The material after lane paint (see :func:`surface_at`); returns ``(material, painted)``."""
+    if texture[m] != ROAD:
+        return m, False
+    hw, lw, edge_line, period, dash = road_f[0], road_f[1], road_f[2], road_f[3], road_f[4]
+    ay = np.abs(y)
+    dashed = ay < 0.075 and _pymod(x, period) < dash
+    edge = np.abs(ay - edge_line) < 0.09
+    lanes = False
+    for k in range(1, n_lanes):
+        lanes |= (np.abs(ay - k * lw) < 0.07) and (_pymod(x + 3.0, 12.0) < 3.0)
+    if (dashed or edge or lanes) and ay < hw:
+        if _noise_at(x, y, z, np.float32(3.0), perm_paint, val_paint) > np.float32(0.25):
+            return lane_paint, True
+    return m, False
+
+
+@njit(cache=True)
+def _is_mortar(x, y, z):
+    row = np.floor(z / 0.075)
+    along = (x + y) + 0.125 * _pymod(row, 2.0)
+    return (_pymod(z, 0.075) < 0.012) or (_pymod(along, 0.25) < 0.015)
+
+
+@njit(cache=True)
+def _camera_pass1(mat, p, road_f, n_lanes, texture, tex_scale, perm_paint, val_paint, lane_paint, m_out, flags, sarg):
+    """Per hit: material after paint, flags (1: painted, 2: mortar, 4: some hit of the call is mortar) and the
+    stripes' sine argument ``(x + y + z) * scale * 3.0`` (float64)."""
+    any_mortar = False
+    for i in range(mat.shape[0]):
+        x, y, z = p[i, 0], p[i, 1], p[i, 2]
+        m, painted = _resolve_paint(mat[i], x, y, z, road_f, n_lanes, texture, perm_paint, val_paint, lane_paint)
+        f = 1 if painted else 0
+        if texture[m] == BRICK and _is_mortar(x, y, z):
+            f |= 2
+            any_mortar = True
+        m_out[i] = m
+        flags[i] = f
+        if texture[m] == STRIPES:
+            sarg[i] = ((x + y) + z) * np.float64(tex_scale[m]) * 3.0
+    if any_mortar:
+        for i in range(mat.shape[0]):
+            flags[i] |= 4
+
+
+@njit(cache=True)
+def _detail(period, fp):
+    """``clip((period / fp - 1.0) / 3.0, 0, 1)`` in float64."""
+    return min(max((period / fp - 1.0) / 3.0, 0.0), 1.0)
+
+
+@njit(cache=True)
+def _camera_pass2(m_arr, flags, p, tint, fp_arr, sinv, texture, tex_scale, tex_amp, albedo_t, perm1, val1, perm2, val2,
+                  albedo):
+    """Albedo ``albedo[mat] * tint * pattern * (1 + 2 tex_amp tex)`` with the numpy code's dtypes: the noise and
+    its weights float32, the detail fades float64, the pattern stored as float32 between its steps."""
+    half, four = np.float32(0.5), np.float32(4.0)
+    for i in range(m_arr.shape[0]):
+        m = m_arr[i]
+        x, y, z = p[i, 0], p[i, 1], p[i, 2]
+        fp = fp_arr[i]
+        s = tex_scale[m]
+        n1 = _noise_at(x, y, z, s, perm1, val1) - half
+        n2 = _noise_at(x, y, z, s * four, perm2, val2) - half
+        tex = (np.float32(0.65) * n1) * _detail(np.float64(np.float32(1.0) / s), fp) \
+            + (np.float32(0.35) * n2) * _detail(np.float64(np.float32(0.25) / s), fp)
+        pattern = np.float32(1.0)
+        kind = texture[m]
+        if kind == BRICK and flags[i] & 4:
+            w = _detail(0.075, fp)
+            if flags[i] & 2:
+                pattern = np.float32(1.0 + 0.5 * w + 0.08 * (1 - w))
+            else:
+                pattern = np.float32(1.0 + 0.08 * (1 - w))
+        elif kind == TILES:
+            if _pymod(x, 0.5) < 0.02 or _pymod(y, 0.5) < 0.02:
+                pattern = np.float32(1.0 - 0.25 * _detail(0.5, fp))
+        elif kind == STRIPES:
+            w = _detail(np.float64(np.float32(2 * np.pi) / (s * np.float32(3.0))), fp)
+            pattern = np.float32(np.float64(pattern) * (1.0 + 0.4 * w * sinv[i]))
+        factor = np.float64(pattern) * (1.0 + np.float64(np.float32(2.0) * tex_amp[m]) * tex)
+        painted = flags[i] & 1
+        for c in range(3):
+            tc = np.float32(1.0) if painted else tint[i, c]
+            a = np.float64(albedo_t[m, c] * tc) * factor
+            albedo[i, c] = np.float32(min(max(a, 0.0), 1.0))
 
 
 @njit(cache=True)
