@@ -195,3 +195,24 @@ def test_camera_surface_kernel_matches_the_numpy_path():
         assert set(ours) == {"retro", "glass_dropout", "albedo"}
         for k in ours:
             assert ours[k].dtype == ref[k].dtype and np.array_equal(ours[k], ref[k]), k
+
+
+def test_layered_caster_box_culling_changes_no_ray():
+    """The moving cars' layer cast only on the rays through a car's box gives every ray's result of casting all."""
+    from robustcalib.sim.lidar import hdl64
+    from robustcalib.sim.raycast import LayeredCaster, RayCaster
+    from robustcalib.sim.scene import generate_scene
+
+    sc = generate_scene(7)
+    static = RayCaster(sc.tris)
+    cars = sc.triangles_at(1.0, static=False)[0]
+    culled = RayCaster(cars, groups=[len(m.tris) for m in sc.movers])
+    d = hdl64(0.5).directions()[0].astype(np.float32)
+    o = np.array([5.0, -1.5, 1.73], np.float32)
+    a = LayeredCaster([static, RayCaster(cars)]).intersect(o, d)
+    b = LayeredCaster([static, culled]).intersect(o, d)
+    n_cars = (a["triangle"] >= static.n_triangles).sum()
+    assert culled.boxes.shape == (len(sc.movers), 2, 3) and n_cars > 20
+    assert all(a[k].tobytes() == b[k].tobytes() for k in a)
+    with pytest.raises(ValueError, match="groups cover"):
+        RayCaster(cars, groups=[1])

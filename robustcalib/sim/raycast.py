@@ -9,6 +9,7 @@ wraps Embree) is a ~400 MB install. See ``docs/simulator.md``.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
@@ -19,10 +20,22 @@ class RayCaster:
     Not picklable on purpose (Embree scenes are native objects): build one per process from the scene.
     """
 
-    def __init__(self, triangles: np.ndarray):
+    def __init__(self, triangles: np.ndarray, groups: list | None = None):
+        """``groups``: optional sizes of consecutive triangle groups (objects, e.g. the moving cars): their
+        bounding boxes (``boxes (G, 2, 3)``, padded by :data:`BOX_MARGIN`) let :class:`LayeredCaster` skip rays
+        that pass by every object."""
         self._scene = rtcore_scene.EmbreeScene()
         self._mesh = TriangleMesh(self._scene, np.ascontiguousarray(triangles, dtype=np.float32))
         self.n_triangles = len(triangles)
+        self.boxes = None
+        if groups is not None and self.n_triangles:
+            if sum(groups) != self.n_triangles:
+                raise ValueError(f"RayCaster: groups cover {sum(groups)} of {self.n_triangles} triangles")
+            verts = np.asarray(triangles, np.float64).reshape(-1, 9)
+            start = np.cumsum([0] + list(groups))[:-1]
+            lo = np.minimum.reduceat(verts, start, axis=0).reshape(-1, 3, 3).min(1)
+            hi = np.maximum.reduceat(verts, start, axis=0).reshape(-1, 3, 3).max(1)
+            self.boxes = np.stack([lo - BOX_MARGIN, hi + BOX_MARGIN], 1)
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | None = None) -> dict:
         """Closest hits of rays ``(N, 3)`` (directions need not be unit; ``t`` is in units of ``|d|``), nearer
@@ -63,6 +76,41 @@ def _face_origin(n: np.ndarray, d: np.ndarray) -> None:
     n *= -np.sign(np.einsum("ij,ij->i", n, d))[:, None]
 
 
+#: padding (m) of :attr:`RayCaster.boxes`: far above the rounding of Embree's hit test and of the slab test
+BOX_MARGIN = 0.05
+
+
+@njit(cache=True)
+def _segments_meet_boxes(o, d, t_max, boxes):
+    """``(N,)`` bool: whether ray segment ``o + s d``, ``0 <= s <= t_max`` (inf: unbounded) meets any box
+    ``(G, 2, 3)`` (slab test in float64). Conservative by the boxes' padding: a ray it rejects cannot hit a
+    triangle inside them, so casting only the others changes no result (each ray is cast on its own)."""
+    n, g = o.shape[0], boxes.shape[0]
+    out = np.zeros(n, np.bool_)
+    for i in range(n):
+        for b in range(g):
+            lo_s, hi_s = 0.0, np.float64(t_max[i])
+            ok = True
+            for k in range(3):
+                dk, ox = np.float64(d[i, k]), np.float64(o[i, k])
+                if dk == 0.0:
+                    if ox < boxes[b, 0, k] or ox > boxes[b, 1, k]:
+                        ok = False
+                        break
+                    continue
+                s1, s2 = (boxes[b, 0, k] - ox) / dk, (boxes[b, 1, k] - ox) / dk
+                if s1 > s2:
+                    s1, s2 = s2, s1
+                lo_s, hi_s = max(lo_s, s1), min(hi_s, s2)
+                if lo_s > hi_s:
+                    ok = False
+                    break
+            if ok:
+                out[i] = True
+                break
+    return out
+
+
 class LayeredCaster:
     """Several :class:`RayCaster` layers queried as one (closest hit wins): a static street built once per
     scene plus the frame's moving cars, so the big BVH is not rebuilt every frame. Triangle ids are offset
@@ -79,12 +127,23 @@ class LayeredCaster:
             if best is None:
                 best = layer.intersect(origins, directions)
                 continue
-            res = layer.intersect(origins, directions, t_max=best["t"])  # only hits nearer than the best so far
+            rows = None
+            if layer.boxes is not None:  # only the rays that pass through an object's box before the best hit
+                o = np.broadcast_to(origins, directions.shape)
+                rows = np.flatnonzero(_segments_meet_boxes(np.ascontiguousarray(o, np.float32),
+                                                           np.ascontiguousarray(directions, np.float32),
+                                                           best["t"], layer.boxes))
+                if not len(rows):
+                    continue
+                res = layer.intersect(o[rows], directions[rows], t_max=best["t"][rows])
+            else:
+                res = layer.intersect(origins, directions, t_max=best["t"])  # only hits nearer than the best so far
             closer = res["hit"]
-            best["hit"] |= closer
-            best["t"][closer] = res["t"][closer]
-            best["triangle"][closer] = res["triangle"][closer] + off
-            best["normal"][closer] = res["normal"][closer]
+            at = closer if rows is None else rows[closer]
+            best["hit"][at] = True
+            best["t"][at] = res["t"][closer]
+            best["triangle"][at] = res["triangle"][closer] + off
+            best["normal"][at] = res["normal"][closer]
         return best
 
     def occluded(self, origins, directions) -> np.ndarray:

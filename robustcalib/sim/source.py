@@ -40,7 +40,8 @@ def render_frame(scene, rig, time: float, rng: np.random.Generator, name: str = 
     _, mats, tints = scene.triangles_at(time)
     if cache.get("static_seed") != scene.seed:  # the street's BVH is built once per scene
         cache["static"], cache["static_seed"] = RayCaster(scene.tris), scene.seed
-    caster = LayeredCaster([cache["static"], RayCaster(scene.triangles_at(time, static=False)[0])])
+    moving = RayCaster(scene.triangles_at(time, static=False)[0], groups=[len(m.tris) for m in scene.movers])
+    caster = LayeredCaster([cache["static"], moving])
     world_T_lidar = scene.ego_pose(time, rig.lidar.mount_height) @ rig.lidar.mount()
     if "lidar_dirs" not in cache:
         cache["lidar_dirs"] = rig.lidar.directions()
