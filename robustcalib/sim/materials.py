@@ -363,27 +363,11 @@ def _lidar_surface_loop(mat, p, road_f, n_lanes, texture, tex_scale, reflectivit
     """Per hit: lane paint on the road (worn where the seed+11 noise is <= 0.25), mortar on brick, then the
     reflectivity ``refl * (1 + 2 * refl_noise * r_noise)`` (float32), x 1.3 on mortar (float64, as
     ``np.where(mortar, 1.3, 1.0)`` promotes it), clipped to [0, 1]. ``p`` float64 world points."""
-    hw, lw, edge_line, period, dash = road_f[0], road_f[1], road_f[2], road_f[3], road_f[4]
-    half, one, two, three = np.float32(0.5), np.float32(1.0), np.float32(2.0), np.float32(3.0)
-    quarter = np.float32(0.25)
+    half, one, two = np.float32(0.5), np.float32(1.0), np.float32(2.0)
     for i in range(mat.shape[0]):
-        m = mat[i]
         x, y, z = p[i, 0], p[i, 1], p[i, 2]
-        if texture[m] == ROAD:
-            ay = np.abs(y)
-            dashed = ay < 0.075 and _pymod(x, period) < dash
-            edge = np.abs(ay - edge_line) < 0.09
-            lanes = False
-            for k in range(1, n_lanes):
-                lanes |= (np.abs(ay - k * lw) < 0.07) and (_pymod(x + 3.0, 12.0) < 3.0)
-            if (dashed or edge or lanes) and ay < hw:
-                if _noise_at(x, y, z, three, perm_paint, val_paint) > quarter:
-                    m = lane_paint
-        mortar = False
-        if texture[m] == BRICK:
-            row = np.floor(z / 0.075)
-            along = (x + y) + 0.125 * _pymod(row, 2.0)
-            mortar = (_pymod(z, 0.075) < 0.012) or (_pymod(along, 0.25) < 0.015)
+        m, _ = _resolve_paint(mat[i], x, y, z, road_f, n_lanes, texture, perm_paint, val_paint, lane_paint)
+        mortar = texture[m] == BRICK and _is_mortar(x, y, z)
         s = tex_scale[m]
         r_noise = half * (_noise_at(x, y, z, s, perm1, val1) - half) + half * (_noise_at(x, y, z, s * two, perm3, val3) - half)
         refl = reflectivity[m] * (one + two * refl_noise[m] * r_noise)
