@@ -84,3 +84,8 @@ def test_rig_path_takes_any_reader():
     assert len(src) == 2 and src.camera_names == ["image_02"]
     with pytest.raises(RobustCalibError, match="not found"):
         build_source({"source": "rig", "train": {"path": "kitti-raw:/nonexistent/x"}}, "train")
+
+
+def test_a_camera_name_in_no_frame_is_an_error():
+    with pytest.raises(RobustCalibError, match=r"data.cameras.*\['CAM_FRONTT'\]"):
+        CalibrationDataset(ConcatSource([Renamed("cam", 1)]), image_size=(32, 48), cameras=["CAM_FRONTT"])

@@ -207,8 +207,15 @@ class CalibrationDataset(torch.utils.data.Dataset):
         self.source, self.image_size, self.max_points = source, tuple(image_size), max_points
         self.max_translation, self.max_rotation_deg, self.seed = max_translation, max_rotation_deg, seed
         self.max_depth, self.epoch, self.fast_path = max_depth, 0, bool(fast_path)
-        self.pairs = [(i, c) for i in range(len(source)) for c in frame_cameras(source, i)
-                      if not cameras or c in cameras]
+        if hasattr(source, "frame_cameras"):  # a mix: each frame's own cameras, in the order of ``cameras``
+            names_of = lambda i: [c for c in (cameras or frame_cameras(source, i)) if c in frame_cameras(source, i)]  # noqa: E731
+        else:  # one camera list for every frame (a name it lacks fails loudly when the sample is made)
+            names_of = lambda i: list(cameras) if cameras else list(source.camera_names)  # noqa: E731
+        self.pairs = [(i, c) for i in range(len(source)) for c in names_of(i)]
+        missing = sorted(set(cameras or ()) - {c for _, c in self.pairs}) if len(source) else []
+        if missing:
+            raise fail("data.cameras", f"camera(s) {missing} are in no frame of the source (its cameras: "
+                       f"{list(source.camera_names)})")
         self.perturbations = None if perturbations is None else np.asarray(perturbations, dtype=np.float64)
         if self.perturbations is not None and len(self.perturbations) < len(self.pairs):
             raise ValueError(f"perturbation table has {len(self.perturbations)} rows, need {len(self.pairs)}")
