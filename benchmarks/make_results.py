@@ -459,7 +459,9 @@ CANDIDATE_PROBES = {
     "crossmodal_match": "stage 2, the previous `crossmodal.pt` (in git history, commit 13f3b1d): CorrelationPoseNet "
                         "trained with the correspondence term on randomized rigs only (`configs/crossmodal_sim.yaml`, "
                         "`benchmarks/train_crossmodal.py --variants correlation`, then `correlation_r1` at +-1 deg; "
-                        "training log: `benchmarks/results/crossmodal_training.md`); stored probe, not rerun",
+                        "training log: `benchmarks/results/crossmodal_training.md`); probed from that commit's file "
+                        "(`git show 13f3b1d:robustcalib/weights/crossmodal.pt > /tmp/crossmodal_stage2.pt`), not rerun by "
+                        "`--only probe`",
 }
 
 
