@@ -71,6 +71,7 @@ KITTI_RIG = Path.home() / ".cache" / "robustcalib" / "make_results" / "kitti_raw
 SHORTCUT_CONFIGS = {"default_sim": ("configs/default_sim.yaml", ["data.source=simulator", "data.train={seed: 0, "
                                     "n_frames: 480, render_scale: 0.3, frames_per_scene: 4}"]),
                     "crossmodal_sim": ("configs/crossmodal_sim.yaml", []),
+                    "crossmodal_real": ("configs/crossmodal_real.yaml", ["--per-frame", "8"]),
                     "kitti_raw": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
                                   f"data.train={{path: {KITTI_RIG}}}"]),
                     "kitti_raw_homography5": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
@@ -389,6 +390,25 @@ def probe_lines(d: dict) -> list:
     return out + ([""] + skipped if skipped else [])
 
 
+def tracking_lines(d: dict) -> list:
+    """Per set and axis, how the estimated decalibration follows the true one (probe.tracking): slope (offset),
+    true image and grey; empty for a JSON stored before the probe recorded it."""
+    rows = [(n, r["tracking"]) for n, r in d["results"].items() if "tracking" in r]
+    if not rows:
+        return []
+    axes = ("tx", "ty", "tz", "rx", "ry", "rz")
+    out = ["Does the estimate follow the decalibration? Least-squares `estimate = slope * truth + offset` per axis "
+           "over the draws (`robustcalib.evaluation.probe.tracking`; offsets in cm / deg): slope 1 and offset 0 is "
+           "calibrating; slope near 0 is an answer that ignores the decalibration, and its offset is the "
+           "correction the model applies to every frame of that rig.", "",
+           "| set | image | " + " | ".join(axes) + " |", "|---" * 8 + "|"]
+    for name, t in rows:
+        for cond in ("true", "grey"):
+            out.append(f"| {name} | {cond} | " + " | ".join(f"{t[cond]['slope'][a]:.2f} ({t[cond]['offset'][a]:+.2f})"
+                                                        for a in axes) + " |")
+    return out + [""]
+
+
 def probe_verdicts(d: dict) -> list:
     """Per set, in words: does the correction come through the image? (reliance >= 0.5 of the mean wrong image)"""
     out = []
@@ -422,7 +442,7 @@ def probe_section() -> list:
              "alone). \"no gain\": the true image reduces that axis' error by less than 5 % of its start or than "
              "two standard errors, so no reliance is defined. t, r: the means of the three axes. Simulated sets: "
              "seed 31337 (never trained on), one street per frame.", "", f"`{d['command']}` ({secs:.0f} s)", ""]
-    lines += probe_lines(d) + [""] + probe_verdicts(d) + [""] + candidate_probe_lines()
+    lines += probe_lines(d) + [""] + probe_verdicts(d) + [""] + tracking_lines(d) + candidate_probe_lines()
     write_model_card_probe(d)
     return lines
 
@@ -430,15 +450,23 @@ def probe_section() -> list:
 #: probes of trained checkpoints other than the default (stored by benchmarks/image_reliance.py --name NAME):
 #: NAME -> what the checkpoint is; listed in section 7 below the default model's table
 CANDIDATE_PROBES = {
-    "crossmodal_match": "`robustcalib/weights/crossmodal.pt`, CorrelationPoseNet trained with the correspondence "
-                        "term on randomized rigs (`configs/crossmodal_sim.yaml`, `benchmarks/train_crossmodal.py "
-                        "--variants correlation`, then `correlation_r1` at +-1 deg; training log: `benchmarks/results/crossmodal_training.md`); "
-                        "published beside the default, not the default",
+    "crossmodal_real": "`robustcalib/weights/crossmodal.pt`, stage 3: CorrelationPoseNet trained with the "
+                       "correspondence term on randomized rigs (stages 1-2 below), then fine-tuned on those simulated "
+                       "frames plus the 39 kitti_raw frames as homography rigs (`configs/crossmodal_real.yaml`, "
+                       "`benchmarks/train_crossmodal.py --variants correlation_real`). **kitti_raw is its training "
+                       "data**: its row is not a held-out figure; kitti_object shares kitti_raw's extrinsic but not "
+                       "its scene. Published beside the default, not the default",
+    "crossmodal_match": "stage 2, the previous `crossmodal.pt` (in git history, commit 13f3b1d): CorrelationPoseNet "
+                        "trained with the correspondence term on randomized rigs only (`configs/crossmodal_sim.yaml`, "
+                        "`benchmarks/train_crossmodal.py --variants correlation`, then `correlation_r1` at +-1 deg; "
+                        "training log: `benchmarks/results/crossmodal_training.md`); probed from that commit's file "
+                        "(`git show 13f3b1d:robustcalib/weights/crossmodal.pt > /tmp/crossmodal_stage2.pt`), not rerun by "
+                        "`--only probe`",
 }
 
 
 #: published non-default checkpoints probed by ``--only probe`` (name -> file under robustcalib/weights)
-CANDIDATE_CHECKPOINTS = {"crossmodal_match": "crossmodal.pt"}
+CANDIDATE_CHECKPOINTS = {"crossmodal_real": "crossmodal.pt"}
 
 
 def candidate_probe_lines() -> list:
@@ -448,7 +476,12 @@ def candidate_probe_lines() -> list:
             continue
         d = load(f"image_reliance_{name}")
         out += [f"### Candidate `{name}`: {what}", "", f"`{d['command']}`", ""] + probe_lines(d) + [""]
-        out += probe_verdicts(d) + [""]
+        out += probe_verdicts(d) + [""] + tracking_lines(d)
+    names = ["default"] + [n for n in CANDIDATE_PROBES if (RESULTS / f"image_reliance_{n}.json").is_file()]
+    if len(names) > 1 and (RESULTS / "image_reliance_default.json").is_file():
+        from compare_probes import table  # benchmarks/ is on sys.path when this script runs
+
+        out += ["### Which checkpoint to publish", ""] + table(names) + [""]
     return out
 
 
@@ -482,7 +515,7 @@ def shortcut_section() -> list:
              "pseudo-image) -> ridge regression -> held-out R² per decalibration axis (5 folds grouped by frame). "
              "Pass: R² < 0.1 on every axis. No training needed (`robustcalib/evaluation/shortcut.py`). default_sim: "
              "the first shipped model's training data (one simulated KITTI-like rig); crossmodal_sim: the randomized-rig "
-             "simulator data of `configs/crossmodal_sim.yaml` (a rig drawn per street); kitti_raw: the 39 shared frames "
+             "simulator data of `configs/crossmodal_sim.yaml` (a rig drawn per street); crossmodal_real: the stage-3 mix of `configs/crossmodal_real.yaml` (those simulated frames plus the 39 kitti_raw frames as homography rigs); kitti_raw: the 39 shared frames "
              "(one real rig); kitti_raw_homography5: the same frames as homography rigs (`homography_deg: 5`, a fresh "
              "camera rotation of up to 5 deg per axis per frame and epoch; `robustcalib/data/augment.py`).", "",
              "| data | command | samples / frames | R² tx | ty | tz | rx | ry | rz | verdict |", "|---" * 10 + "|"]

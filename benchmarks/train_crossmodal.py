@@ -17,10 +17,13 @@
    correlation_pose_only the same without the correspondence term (session 3's recipe)
    early                 the paper's early-fusion PoseNet (no cost volume, so pose loss only)
    correlation_r1        stage 2: ``correlation``'s best.pt fine-tuned at +-10 cm / +-1 deg (lr 2e-4)
+   correlation_real      stage 3: configs/crossmodal_real.yaml -- crossmodal.pt (stage 2, shipped) fine-tuned
+                         on the simulated frames plus the 39 kitti_raw frames as homography rigs
    ===================== =========================================================
 
 3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
-   never on an evaluation seed) without optimiser state to ``robustcalib/weights/NAME.pt`` (default
+   never on an evaluation seed; ``correlation_real``: ``last.pt``, the end of its schedule, because simulated
+   validation frames do not measure what a real-frame fine-tune is for and every real set is a test set) without optimiser state to ``robustcalib/weights/NAME.pt`` (default
    ``default.pt``) and writes its section of the model card. Ship only after
    ``benchmarks/image_reliance.py`` and the real-set comparison say it beats the current default.
 """
@@ -42,7 +45,12 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             # second stage: `correlation` fine-tuned at the evaluation range (its residual at +-2 deg, ~0.4 deg
             # per axis, is about the start error at +-1 deg); run after `correlation` has finished
             "correlation_r1": ["data.max_translation=0.1", "data.max_rotation_deg=1.0", "train.lr=0.0002",
-                               "train.warmup_iterations=50", f"train.init_weights={RUNS / 'correlation' / 'best.pt'}"]}
+                               "train.warmup_iterations=50", f"train.init_weights={RUNS / 'correlation' / 'best.pt'}"],
+            "correlation_real": []}
+#: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
+SHIP_FILE = {"correlation_real": "last.pt"}
+#: variants with a config of their own (the others are CONFIG plus their overrides)
+VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:
@@ -69,7 +77,8 @@ def render(workers: int) -> None:
 def launch(name: str, minutes: float, iterations: int | None = None) -> subprocess.Popen:
     out = RUNS / name
     extra = [] if iterations is None else [f"train.iterations={iterations}"]
-    cmd = [sys.executable, "-m", "robustcalib", "train", str(CONFIG), *VARIANTS[name], *extra, "--out", str(out),
+    config = VARIANT_CONFIG.get(name, CONFIG)
+    cmd = [sys.executable, "-m", "robustcalib", "train", str(config), *VARIANTS[name], *extra, "--out", str(out),
            "--max-minutes", str(minutes)]
     if (out / "last.pt").is_file():
         cmd.append("--resume")
@@ -82,11 +91,27 @@ def launch(name: str, minutes: float, iterations: int | None = None) -> subproce
 def ship(name: str, to: str) -> None:
     from robustcalib.engine.checkpoint import export_weights
 
-    src = RUNS / name / "best.pt"
+    src = RUNS / name / SHIP_FILE.get(name, "best.pt")
     dst = REPO / "robustcalib" / "weights" / to
     export_weights(src, dst, variant=name)
     print(f"shipped {src} -> {dst}")
     write_card_block(dst)
+
+
+def describe_data(spec: dict) -> str:
+    """One split section of a stored config in words (a ``mix`` lists its parts)."""
+    if "parts" in spec:
+        return " + ".join(describe_data(p) for p in spec["parts"])
+    if spec.get("source", "simulator") == "simulator" and "path" not in spec:
+        what = (f"simulator seed {spec.get('seed')} ({spec.get('n_frames')} frames"
+                + (", a random rig per street" if spec.get("rig") == "random" else "") + ")")
+    else:
+        what = f"`{spec.get('path')}`"
+    if spec.get("repeat"):
+        what += f" x{spec['repeat']}"
+    if spec.get("homography_deg"):
+        what += f" as homography rigs (+-{spec['homography_deg']} deg per axis, a fresh rotation per copy and epoch)"
+    return what
 
 
 def write_card_block(path: Path) -> None:
@@ -106,10 +131,10 @@ def write_card_block(path: Path) -> None:
              "", f"Written by `python benchmarks/train_crossmodal.py --ship {ck.get('export', {}).get('variant', '?')} "
              f"--to {path.name}`. Not the default: use it with `--checkpoint robustcalib/weights/{path.name}`; its probe "
              "and held-out errors are in docs/RESULTS.md section 7.", "",
-             f"* data: simulator, a random rig per street (`rig: random`), train seed {tr.get('seed')} ({tr.get('n_frames')} "
-             f"frames), validation seed {va.get('seed')} ({va.get('n_frames')} frames); decalibration "
-             f"+-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input {d['image_size'][0]}x"
-             f"{d['image_size'][1]}; {d['max_points']} points per sample",
+             f"* data: {describe_data(tr)} for training, {describe_data(va)} for validation"
+             f"{' (checkpoint choice)' if ck.get('export', {}).get('source') == 'best.pt' else ''}; "
+             f"decalibration +-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input "
+             f"{d['image_size'][0]}x{d['image_size'][1]}; {d['max_points']} points per sample",
              f"* model: PoseNet fusion `{pn.get('fusion')}` (cost volume radius {pn.get('corr_radius')} cells at stride 4, "
              f"{pn.get('corr_channels')} channels), {pn['backbone']}, transformer d_model {pn['d_model']}, "
              f"{pn['num_layers']} blocks, {pn['num_queries']} queries; nets: {', '.join(ck['model'])}",
@@ -118,7 +143,7 @@ def write_card_block(path: Path) -> None:
              f"* training: {t['optimizer']} lr {t['lr']:g}, {t['scheduler']}, batch {t['batch_size']}, {t['iterations']} "
              f"iterations; this file is the {ck.get('export', {}).get('source', '?')} checkpoint, step {ck['step']}"
              + (f", fine-tuned from `{Path(t['init_weights']).parent.name}/{Path(t['init_weights']).name}` (the "
-                "first stage's run folder)" if t.get("init_weights") else "")]
+                "previous stage's output as it was when this stage started)" if t.get("init_weights") else "")]
     if m:
         lines.append(f"* validation at that step ({m.get('n', '?')} samples, the training range): t mean "
                      f"{m['t_mean_cm']:.3f} cm, r mean {m['r_mean_deg']:.4f} deg")

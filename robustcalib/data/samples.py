@@ -166,6 +166,19 @@ def collate_samples(samples: list) -> dict:
     return batch
 
 
+def frame_cameras(source, index: int) -> list:
+    """The cameras of frame ``index``: a mixed source (``data.build.ConcatSource``, and wrappers around one) names
+    them per frame; any other source has the same ``camera_names`` for every frame."""
+    per_frame = getattr(source, "frame_cameras", None)
+    return list(per_frame(index)) if per_frame is not None else list(source.camera_names)
+
+
+def varies_per_epoch(source, index: int) -> bool:
+    """Whether frame ``index`` changes with ``set_epoch`` (homography rigs draw new rotations each epoch)."""
+    varies = getattr(source, "varies_per_epoch", None)
+    return bool(varies(index)) if varies is not None else False
+
+
 class CalibrationDataset(torch.utils.data.Dataset):
     """(frame, camera) pairs of one or more frame sources, each decalibrated afresh or from a fixed table.
 
@@ -194,14 +207,23 @@ class CalibrationDataset(torch.utils.data.Dataset):
         self.source, self.image_size, self.max_points = source, tuple(image_size), max_points
         self.max_translation, self.max_rotation_deg, self.seed = max_translation, max_rotation_deg, seed
         self.max_depth, self.epoch, self.fast_path = max_depth, 0, bool(fast_path)
-        names = list(cameras) if cameras else list(source.camera_names)
-        self.pairs = [(i, c) for i in range(len(source)) for c in names]
+        if hasattr(source, "frame_cameras"):  # a mix: each frame's own cameras, in the order of ``cameras``
+            names_of = lambda i: [c for c in (cameras or frame_cameras(source, i)) if c in frame_cameras(source, i)]  # noqa: E731
+        else:  # one camera list for every frame (a name it lacks fails loudly when the sample is made)
+            names_of = lambda i: list(cameras) if cameras else list(source.camera_names)  # noqa: E731
+        self.pairs = [(i, c) for i in range(len(source)) for c in names_of(i)]
+        missing = sorted(set(cameras or ()) - {c for _, c in self.pairs}) if len(source) else []
+        if missing:
+            raise fail("data.cameras", f"camera(s) {missing} are in no frame of the source (its cameras: "
+                       f"{list(source.camera_names)})")
         self.perturbations = None if perturbations is None else np.asarray(perturbations, dtype=np.float64)
         if self.perturbations is not None and len(self.perturbations) < len(self.pairs):
             raise ValueError(f"perturbation table has {len(self.perturbations)} rows, need {len(self.pairs)}")
         self._views = {}
 
     def set_epoch(self, epoch: int):
+        if int(epoch) != self.epoch:  # per-epoch sources (homography rigs): their cached views are stale
+            self._views = {p: v for p, v in self._views.items() if not varies_per_epoch(self.source, self.pairs[p][0])}
         self.epoch = int(epoch)
         getattr(self.source, "set_epoch", lambda e: None)(self.epoch)  # per-epoch sources (data.augment)
 
