@@ -34,6 +34,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from compare_methods import PERTURBATION_ROWS, REAL_SETS  # noqa: E402  (the shared set table)
 
+from robustcalib.data.build import ConcatSource, SubsetSource  # noqa: E402
+from robustcalib.data.samples import frame_cameras  # noqa: E402
 from robustcalib.errors import RobustCalibError, fail  # noqa: E402
 from robustcalib.evaluation.probe import AXES, GROUPS, format_reliance, image_reliance  # noqa: E402
 from robustcalib.geometry.perturbation import load_or_create_perturbations  # noqa: E402
@@ -45,25 +47,6 @@ SIM_SEED = 31337  # held out: training configs use seeds below 10_000
 MORE_SETS = {"nuscenes_n015": ("rig:nuscenes_n015", 105), "pcd_rig": ("pcd-rig:pcd_rig/ours_1", 106),
              "pjlab_manual": ("rig:pjlab_manual", 107), "tri_dgp": ("rigs:tri_dgp", 108)}
 SETS = ("sim_random", "sim_kitti") + tuple(REAL_SETS) + tuple(MORE_SETS)
-
-
-class ConcatSource:
-    """Several frame sources as one (the tri_dgp rigs: one camera each); ``pairs`` lists each frame's cameras."""
-
-    def __init__(self, sources):
-        self.sources = list(sources)
-        self.index = [(s, i) for s in self.sources for i in range(len(s))]
-        self.camera_names = sorted({c for s in self.sources for c in s.camera_names})
-
-    def __len__(self):
-        return len(self.index)
-
-    def __getitem__(self, i):
-        s, j = self.index[i]
-        return s[j]
-
-    def cameras_of(self, i):
-        return list(self.index[i][0].camera_names)
 
 
 def parse_args(argv=None):
@@ -123,14 +106,14 @@ def open_set(name: str, args):
     if not path.exists():
         return f"{path} is absent"
     if fmt == "rigs":
-        src = ConcatSource(read_rig(p) for p in sorted(path.glob("*/*/rig.yaml")))
+        src = ConcatSource(read_rig(p) for p in sorted(path.glob("*/*/rig.yaml")))  # one camera per rig
     else:
         src = open_source(f"{fmt}:{path}")
     return src, name, seed
 
 
 def pairs_of(source, args) -> list:
-    base = [(i, c) for i in range(len(source)) for c in source.cameras_of(i)]
+    base = [(i, c) for i in range(len(source)) for c in frame_cameras(source, i)]
     per_pair = max(args.draws, math.ceil(args.min_draws / len(base)))
     return [p for _ in range(per_pair) for p in base]
 
@@ -147,22 +130,9 @@ def donor(name: str, source, args):
     return simulated("kitti", args), f"simulated streets (seed {SIM_SEED}, kitti rig)"
 
 
-class Subset:
+def spread(source, n: int):
     """``n`` frames spread evenly over a source (the probe picks the 'other' frame within what it is given)."""
-
-    def __init__(self, source, n):
-        self.source, self.camera_names = source, list(source.camera_names)
-        self.indices = np.linspace(0, len(source) - 1, min(n, len(source))).round().astype(int).tolist()
-
-    def __len__(self):
-        return len(self.indices)
-
-    def __getitem__(self, i):
-        return self.source[self.indices[i]]
-
-    def cameras_of(self, i):
-        inner = getattr(self.source, "cameras_of", None)
-        return inner(self.indices[i]) if inner else self.camera_names
+    return SubsetSource(source, np.linspace(0, len(source) - 1, min(n, len(source))).round().astype(int).tolist())
 
 
 def plain(x):
@@ -205,7 +175,7 @@ def main(argv=None) -> int:
             skipped[name] = opened
             continue
         full, file_stem, seed = opened
-        source = Subset(full, args.frames)
+        source = spread(full, args.frames)
         pairs = pairs_of(source, args)
         if len(pairs) > PERTURBATION_ROWS:
             raise SystemExit(f"{name}: {len(pairs)} draws asked, the perturbation files hold {PERTURBATION_ROWS}")
