@@ -17,8 +17,9 @@
    correlation_pose_only the same without the correspondence term (session 3's recipe)
    early                 the paper's early-fusion PoseNet (no cost volume, so pose loss only)
    correlation_r1        stage 2: ``correlation``'s best.pt fine-tuned at +-10 cm / +-1 deg (lr 2e-4)
-   correlation_real      stage 3: configs/crossmodal_real.yaml -- crossmodal.pt (stage 2, shipped) fine-tuned
+   correlation_real      stage 3: configs/crossmodal_real.yaml -- stage 2 (``correlation_r1``'s best.pt) fine-tuned
                          on the simulated frames plus the 39 kitti_raw frames as homography rigs
+   correlation_real_jitter  the same with ColorJitter on every training image (data.color_jitter)
    ===================== =========================================================
 
 3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
@@ -46,11 +47,16 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             # per axis, is about the start error at +-1 deg); run after `correlation` has finished
             "correlation_r1": ["data.max_translation=0.1", "data.max_rotation_deg=1.0", "train.lr=0.0002",
                                "train.warmup_iterations=50", f"train.init_weights={RUNS / 'correlation' / 'best.pt'}"],
-            "correlation_real": []}
+            # stage 3 starts from stage 2's run folder (= git show 13f3b1d:robustcalib/weights/crossmodal.pt)
+            "correlation_real": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}"],
+            # the same with torchvision ColorJitter on the images (sim-to-real appearance), one budget
+            "correlation_real_jitter": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
+                                        "data.color_jitter=[0.4,0.4,0.4,0.05]"]}
 #: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
-SHIP_FILE = {"correlation_real": "last.pt"}
+SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
-VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml"}
+VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
+                  "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:

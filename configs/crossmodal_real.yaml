@@ -76,7 +76,8 @@ loss:
   outside: drop
 train:
   iterations: 4000
-  init_weights: robustcalib/weights/crossmodal.pt   # stages 1-2
+  init_weights: robustcalib/weights/crossmodal.pt   # the published candidate; train_crossmodal.py's variants
+                                                    # start from stage 2's run folder instead (stage 3 as run)
   batch_size: 8
   optimizer: adamw              # SGD (the paper's) left the pose loss flat for 750 steps on this budget
   lr: 0.0002

@@ -47,6 +47,8 @@ DEFAULTS = {
         "val_perturbations": None,   # CSV of fixed validation perturbations (null: drawn from seed)
         "num_workers": 2,
         "fast_path": True,           # per-(frame, camera) cache of the resized image, K and a point superset
+        "color_jitter": None,        # training only: [brightness, contrast, saturation, hue] of torchvision's
+                                     # ColorJitter on each sample's image (null: off); sim-to-real appearance
     },
     "model": {
         "coord_scale": 10.0,         # metres per unit for the pseudo-image x, y, z channels inside the nets
@@ -236,6 +238,11 @@ def validate_config(cfg: dict, where: str) -> None:
         raise fail(where, "loss weights must be >= 0 and not all zero")
     if lo["match"] > 0 and m["posenet"].get("fusion", "early") != "correlation":
         raise fail(where, "'loss.match' needs a cost volume: set model.posenet.fusion to correlation")
+    cj = d["color_jitter"]
+    if cj is not None and not (isinstance(cj, list) and len(cj) == 4 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0 for v in cj) and cj[3] <= 0.5):
+        raise fail(where, f"'data.color_jitter' must be null or [brightness, contrast, saturation, hue] >= 0 "
+                          f"(hue <= 0.5), got {cj!r}")
     if lo["match_temperature"] <= 0:
         raise fail(where, f"'loss.match_temperature' must be > 0, got {lo['match_temperature']}")
     if m["dense"]["input_channels"] not in ("pseudo_image", "rgb"):

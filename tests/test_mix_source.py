@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -89,3 +90,22 @@ def test_rig_path_takes_any_reader():
 def test_a_camera_name_in_no_frame_is_an_error():
     with pytest.raises(RobustCalibError, match=r"data.cameras.*\['CAM_FRONTT'\]"):
         CalibrationDataset(ConcatSource([Renamed("cam", 1)]), image_size=(32, 48), cameras=["CAM_FRONTT"])
+
+
+def test_color_jitter_is_seeded_and_leaves_the_cached_view_alone():
+    from robustcalib.data.samples import CalibrationDataset
+
+    src = Renamed("cam", 2)
+    plain = CalibrationDataset(src, image_size=(32, 48), max_points=300)
+    ds = CalibrationDataset(src, image_size=(32, 48), max_points=300, color_jitter=[0.4, 0.4, 0.4, 0.05])
+    a, again = ds[0], ds[0]
+    assert torch.equal(a["rgb"], again["rgb"]) and not torch.allclose(a["rgb"], plain[0]["rgb"])
+    assert torch.equal(ds.view(0)["rgb"], plain.view(0)["rgb"])        # the cache holds the untouched image
+    assert torch.equal(a["points"], plain[0]["points"]) and torch.equal(a["T_init"], plain[0]["T_init"])
+    ds.set_epoch(1)
+    assert not torch.allclose(ds[0]["rgb"], a["rgb"])
+    with pytest.raises(RobustCalibError, match="color_jitter"):
+        load_config(None, ["data.color_jitter=[0.4, 0.4]"])
+    cfg = load_config(None, ["data.source=simulator", "data.image_size=[32,64]", "data.color_jitter=[0.3,0.3,0.3,0.02]",
+                             "data.train={n_frames: 1, render_scale: 0.1}", "data.val={n_frames: 1, render_scale: 0.1}"])
+    assert build_dataset(cfg, "train").color_jitter is not None and build_dataset(cfg, "val").color_jitter is None

@@ -200,13 +200,20 @@ class CalibrationDataset(torch.utils.data.Dataset):
         max_translation, max_rotation_deg: decalibration range (m, deg).
         perturbations: optional fixed ``(n, 6)`` table (n must be >= len(self)).
         seed: base seed.
+        color_jitter: ``[brightness, contrast, saturation, hue]`` of torchvision's ColorJitter applied to each
+            sample's image (training: sim-to-real appearance; ``None``: off).
     """
 
     def __init__(self, source, image_size, cameras=None, max_points=None, max_translation=0.10,
-                 max_rotation_deg=1.0, perturbations=None, seed=0, max_depth=80.0, fast_path=True):
+                 max_rotation_deg=1.0, perturbations=None, seed=0, max_depth=80.0, fast_path=True, color_jitter=None):
         self.source, self.image_size, self.max_points = source, tuple(image_size), max_points
         self.max_translation, self.max_rotation_deg, self.seed = max_translation, max_rotation_deg, seed
         self.max_depth, self.epoch, self.fast_path = max_depth, 0, bool(fast_path)
+        self.color_jitter = None
+        if color_jitter is not None:  # torchvision's, on the network-size image (the LiDAR channels are untouched)
+            from torchvision.transforms import v2
+
+            self.color_jitter = v2.ColorJitter(*(float(v) for v in color_jitter))
         if hasattr(source, "frame_cameras"):  # a mix: each frame's own cameras, in the order of ``cameras``
             names_of = lambda i: [c for c in (cameras or frame_cameras(source, i)) if c in frame_cameras(source, i)]  # noqa: E731
         else:  # one camera list for every frame (a name it lacks fails loudly when the sample is made)
@@ -262,8 +269,18 @@ class CalibrationDataset(torch.utils.data.Dataset):
         frame_idx, cam = self.pairs[index]
         rng = [self.seed, self.epoch, index, 1]
         if self.fast_path:
-            return sample_from_prepared(self.view(index), self.perturbation(index), self.max_points,
-                                        max_depth=self.max_depth, rng=rng)
-        frame = self.source[frame_idx]
-        return make_sample(frame, cam, self.perturbation(index), self.image_size, self.max_points,
-                           max_depth=self.max_depth, rng=rng)
+            sample = sample_from_prepared(self.view(index), self.perturbation(index), self.max_points,
+                                          max_depth=self.max_depth, rng=rng)
+        else:
+            sample = make_sample(self.source[frame_idx], cam, self.perturbation(index), self.image_size,
+                                 self.max_points, max_depth=self.max_depth, rng=rng)
+        if self.color_jitter is not None:
+            sample["rgb"] = self.jitter(sample["rgb"], index)
+        return sample
+
+    def jitter(self, rgb: torch.Tensor, index: int) -> torch.Tensor:
+        """``color_jitter`` on ``rgb (3, H, W)`` in [0, 1], drawn from (seed, epoch, index) so that a resumed run
+        and every DataLoader worker see the same images (torchvision draws from torch's global generator)."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(np.random.default_rng([self.seed, self.epoch, index, 2]).integers(2**62)))
+            return self.color_jitter(rgb)
