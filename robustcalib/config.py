@@ -95,6 +95,7 @@ DEFAULTS = {
         "ckpt_every": 1000,
         "device": "auto",            # auto | cpu | cuda
         "threads": None,             # torch CPU threads (null: torch's default; 1 is best on a busy CPU)
+        "net_threads": 1,            # CPU, one process: run PoseNet / IntensityNet / DepthNet on this many threads
         "channels_last": True,       # NHWC activations and weights (faster convolutions on CPU and GPU)
         "cpu_bf16": False,           # bfloat16 autocast on CPU (AMX / AVX512-BF16): faster, not fp32-identical
         "skip_idle_posenet": True,   # no PoseNet backward while no loss uses it (zero grads: the same updates)

@@ -97,3 +97,36 @@ def test_upsample_gradient_in_channels_last_is_bit_identical():
         assert torch.equal(grads["ours", False], grads["plain", False])
         torch.testing.assert_close(grads["ours", True], grads["plain", False], rtol=1e-4, atol=1e-4)  # conv order
 
+
+
+def test_networks_side_by_side_give_the_same_training(tmp_path):
+    """``train.net_threads`` 2 and 3 (PoseNet, IntensityNet, DepthNet forward and backward on threads, the loss
+    on detached outputs) against the serial step: 4 steps across ``pred_branch_start`` (idle PoseNet, then
+    PoseNet in the loss), with a pose term too; same losses and weights bit for bit. A split that lost a
+    gradient path (e.g. PoseNet's through the T_pred terms, or a net whose outputs were not back-propagated)
+    moves some weights differently."""
+    for extra in ([], ["loss.pose=0.5", "train.skip_idle_posenet=false"]):
+        runs = {}
+        for nt in (1, 2, 3):
+            tr = _trainer(tmp_path / f"{nt}{len(extra)}", True, [f"train.net_threads={nt}", *extra])
+            assert (tr.net_pool is None) == (nt == 1)
+            tr.run()
+            runs[nt] = tr
+        ref = runs[1].model.state_dict()
+        for nt in (2, 3):
+            assert [s[1] for s in runs[nt].loss_history] == [s[1] for s in runs[1].loss_history]
+            sd = runs[nt].model.state_dict()
+            assert all(torch.equal(ref[k], sd[k]) for k in ref), nt
+    # the weights did move (a step that skipped the nets' backward would also agree with itself)
+    fresh = _trainer(tmp_path / "fresh", True).model.state_dict()
+    assert not torch.equal(fresh["depthnet.head.weight"], ref["depthnet.head.weight"])
+    assert not torch.equal(fresh["intensitynet.head.weight"], ref["intensitynet.head.weight"])
+
+
+def test_net_threads_below_one_is_an_error(tmp_path):
+    import pytest
+
+    from robustcalib.errors import RobustCalibError
+
+    with pytest.raises(RobustCalibError, match="train.net_threads"):
+        _trainer(tmp_path, True, ["train.net_threads=0"])

@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -160,6 +162,12 @@ class Trainer:
         self.amp = bool(t["amp"]) and self.device.type == "cuda"
         self.cpu_bf16 = bool(t["cpu_bf16"]) and self.device.type == "cpu"  # bfloat16 autocast, no scaler needed
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
+        # the networks side by side on CPU threads (one process only: DDP expects its own backward)
+        net_threads = int(t["net_threads"])
+        if net_threads < 1:
+            raise fail(config_name, f"train.net_threads must be >= 1, got {t['net_threads']}")
+        parallel = net_threads > 1 and self.device.type == "cpu" and self.world == 1
+        self.net_pool = ThreadPoolExecutor(net_threads - 1, thread_name_prefix="net") if parallel else None
         self.step, self.best, self.bad_steps, self.history = 0, math.inf, 0, []
         if resume:
             self._resume(self.out_dir / "last.pt")
@@ -224,12 +232,16 @@ class Trainer:
         self.criterion.pred_branch_factor = float(self.step >= self.cfg["loss"]["pred_branch_start"])
         idle = self.posenet_idle()
         pseudo = make_pseudo_image(batch, dcfg["max_depth"]).contiguous(memory_format=self.memory_format)
-        with torch.autocast(self.device.type, enabled=self.amp or self.cpu_bf16):
-            out = self.ddp(pseudo, batch["T_init"], posenet_grad=not idle)
-        losses = self.criterion(out, batch)
-        loss = losses["loss"]
         self.optimizer.zero_grad(set_to_none=True)
-        self.scaler.scale(loss).backward()  # always: every DDP rank must join the gradient all-reduce
+        if self.net_pool is not None:
+            out, losses = self._parallel_nets_step(pseudo, batch, idle)
+            loss = losses["loss"]
+        else:
+            with torch.autocast(self.device.type, enabled=self.amp or self.cpu_bf16):
+                out = self.ddp(pseudo, batch["T_init"], posenet_grad=not idle)
+            losses = self.criterion(out, batch)
+            loss = losses["loss"]
+            self.scaler.scale(loss).backward()  # always: every DDP rank must join the gradient all-reduce
         if idle:  # what the full backward gives PoseNet here: exact zeros (momentum and weight decay still act)
             for p in self.model.posenet.parameters():
                 if p.requires_grad:  # (a frozen weight gets no gradient from the full backward either)
@@ -254,6 +266,54 @@ class Trainer:
         stats = {k: v.detach() for k, v in losses.items()}
         stats["grad_norm"] = grad_norm.detach()
         return {"stats": stats, "out": out, "batch": batch, "pseudo": pseudo, "finite": finite}
+
+    def _parallel_nets_step(self, pseudo: torch.Tensor, batch: dict, idle: bool):
+        """Forward, loss and backward with the networks side by side (``train.net_threads`` > 1, CPU, one
+        process): PoseNet, IntensityNet and DepthNet share no weights and their input (the pseudo-image) needs
+        no gradient, so each one's forward and backward is an independent graph. Each runs on its own thread
+        (the first ``net_threads - 1`` nets on the pool, the rest here, every op single-threaded as before); the
+        loss sees detached copies of their outputs, its (small) backward gives the gradients at the outputs,
+        which each net's backward then takes on its thread. Same operations on the same values as the joint
+        backward: the same gradients (``tests/test_train_speed.py``). Only PoseNet may draw random numbers
+        (dropout), and it runs on this thread, so the RNG stream is the one of the serial step."""
+        m, grad_on = self.model, torch.is_grad_enabled()
+        use_amp = self.amp or self.cpu_bf16
+        jobs = [(n, getattr(m, n)) for n in ("intensitynet", "depthnet") if getattr(m, n) is not None]
+        jobs.append(("posenet", None))
+
+        def forward(name, net):  # grad mode and autocast are per thread: set them as the caller has them
+            with torch.set_grad_enabled(grad_on and not (name == "posenet" and idle)), \
+                    torch.autocast(self.device.type, enabled=use_amp):
+                if name == "posenet":
+                    return dict(m.posenet(pseudo, batch["T_init"]))
+                return {"intensitynet": "intensity_logits", "depthnet": "depth"}[name], net(pseudo)
+
+        def backward(roots):
+            if roots:
+                torch.autograd.backward([r for r, _ in roots], [g for _, g in roots])
+
+        n_pool = self.net_pool._max_workers
+        futures = [self.net_pool.submit(forward, *j) for j in jobs[:n_pool]]
+        results = [forward(*j) for j in jobs[n_pool:]]
+        results = [f.result() for f in futures] + results
+        raw = {}
+        for r in results:
+            raw.update(r if isinstance(r, dict) else {r[0]: r[1]})
+        out = {k: (v.detach().requires_grad_() if isinstance(v, torch.Tensor) and v.requires_grad else v)
+               for k, v in raw.items()}
+        losses = self.criterion(out, batch)
+        losses["loss"].backward()  # the loss's own graph: gradients at the nets' outputs
+        owner = {"intensity_logits": "intensitynet", "depth": "depthnet"}
+        roots = defaultdict(list)
+        for k, v in raw.items():
+            if out[k] is not v and out[k].grad is not None:
+                roots[owner.get(k, "posenet")].append((v, out[k].grad))
+        futures = [self.net_pool.submit(backward, roots[n]) for n, _ in jobs[:n_pool]]
+        for n, _ in jobs[n_pool:]:
+            backward(roots[n])
+        for f in futures:
+            f.result()
+        return out, losses
 
     def posenet_idle(self) -> bool:
         """Whether no loss of this step depends on PoseNet: the ``T_pred`` terms at factor 0 (before
