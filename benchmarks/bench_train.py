@@ -11,10 +11,17 @@ median step time (step time = waiting for the batch + ``Trainer.train_step``). T
 timers around the pieces (hooks on the networks, the criterion and the optimiser; backward = the rest of
 ``train_step``), and a torch.profiler table of the top operators of a few steps of the default path.
 
+Two clocks: wall time, and the process's CPU time (all its threads). With one thread the two agree on an idle
+CPU; a variant that uses the second core (``--threads N``: torch intra-op threads; ``--net-threads N``: the
+networks side by side, ``train.net_threads``) gains wall time only: its CPU time per step does not shrink, and
+its wall time depends on the other core being free (print ``uptime`` beside the numbers). Each variant's steps
+run at its own torch thread count (``torch.set_num_threads`` is process-wide: it is re-set before each step).
+
 Two phases are timed separately (``--phases``): before ``loss.pred_branch_start`` ("idle": no loss uses PoseNet, so
 ``train.skip_idle_posenet`` applies) and after it ("active", ``loss.pred_branch_start=0``).
 
     python benchmarks/bench_train.py [--config configs/default_sim.yaml] [--steps 240] [--phases idle,active] [--quick]
+                                     [--bf16] [--threads 2] [--net-threads 2] [--interop 1]
 """
 
 from __future__ import annotations
@@ -47,17 +54,18 @@ def ensure_data(frames: int, scale: float = 0.3, seed: int = 0) -> Path:
 
 
 class Timers:
-    """Accumulates this thread's CPU time per phase of the current step (``begin``/``end`` pairs, not nested).
-    CPU, not wall time: on a shared CPU the wall time also counts the time other processes held the core."""
+    """Accumulates the process's CPU time (all its threads: torch's intra-op workers count) per phase of the
+    current step (``begin``/``end`` pairs, not nested). CPU, not wall time: on a shared CPU the wall time also
+    counts the time other processes held the core; with N torch threads the CPU time adds up all N."""
 
     def __init__(self):
         self.t, self._start = defaultdict(float), {}
 
     def begin(self, key):
-        self._start[key] = time.thread_time()
+        self._start[key] = time.process_time()
 
     def end(self, key):
-        self.t[key] += time.thread_time() - self._start.pop(key)
+        self.t[key] += time.process_time() - self._start.pop(key)
 
     @contextlib.contextmanager
     def span(self, key):
@@ -73,7 +81,10 @@ def instrument(trainer, timers: Timers) -> None:
     import robustcalib.engine.train as train_mod
 
     model = trainer.model
-    for name, key in (("posenet", "posenet fwd"), ("intensitynet", "dense nets fwd"), ("depthnet", "dense nets fwd")):
+    nets = (("posenet", "posenet fwd"), ("intensitynet", "dense nets fwd"), ("depthnet", "dense nets fwd"))
+    if trainer.net_pool is not None:  # networks side by side (train.net_threads > 1): their spans overlap on
+        nets = ()                     # threads, so they are timed together with the backward
+    for name, key in nets:
         net = getattr(model, name, None)
         if net is not None:
             net.register_forward_pre_hook(lambda *_, k=key: timers.begin(k))
@@ -102,7 +113,7 @@ def batches(trainer):
 
 PHASE_HELP = {"idle": "before loss.pred_branch_start (PoseNet in no loss: the config's pred_branch_start, above "
                       "the steps run here)", "active": "from loss.pred_branch_start on (loss.pred_branch_start=0)"}
-LEGACY = ["data.fast_path=false", "train.channels_last=false", "train.skip_idle_posenet=false"]
+LEGACY = ["data.fast_path=false", "train.channels_last=false", "train.skip_idle_posenet=false", "train.net_threads=1"]
 
 
 def main(argv=None):
@@ -116,6 +127,11 @@ def main(argv=None):
                     "loss.pred_branch_start: PoseNet in no loss), active (after)")
     ap.add_argument("--quick", action="store_true", help="20 timed steps per variant and phase (checks the script)")
     ap.add_argument("--bf16", action="store_true", help="also time the opt-in bfloat16 autocast (train.cpu_bf16)")
+    ap.add_argument("--threads", default="", help="also time the default path at these train.threads (comma "
+                    "separated, e.g. 2 or auto); each variant's step runs at its own torch thread count")
+    ap.add_argument("--net-threads", default="", help="also time the default path at these train.net_threads "
+                    "(comma separated): the networks side by side on threads")
+    ap.add_argument("--interop", type=int, default=None, help="torch.set_num_interop_threads first (all variants)")
     ap.add_argument("overrides", nargs="*", help="config overrides for both variants (key=value)")
     args = ap.parse_args(argv)
     steps = 20 if args.quick else args.steps
@@ -123,9 +139,17 @@ def main(argv=None):
     if set(phases) - set(PHASE_HELP):
         raise SystemExit(f"--phases: unknown {sorted(set(phases) - set(PHASE_HELP))} (known: idle, active)")
     rig = ensure_data(args.frames)
-    variants = {"legacy (" + " ".join(LEGACY) + ")": LEGACY, "default (data.fast_path, channels_last, skip_idle_posenet)": []}
+    variants = {"legacy (" + " ".join(LEGACY) + ")": LEGACY,
+                "default (data.fast_path, channels_last, skip_idle_posenet, the config's net_threads)": []}
     if args.bf16:
         variants["opt-in (default + train.cpu_bf16=true)"] = ["train.cpu_bf16=true"]
+    for n in filter(None, args.net_threads.split(",")):
+        variants[f"net-threads-{n} (default + train.net_threads={n})"] = [f"train.net_threads={n}"]
+    for n in filter(None, args.threads.split(",")):
+        variants[f"threads-{n} (default + train.threads={n} train.net_threads=1)"] = [f"train.threads={n}",
+                                                                                "train.net_threads=1"]
+    if args.interop:
+        torch.set_num_interop_threads(args.interop)
     summary, table = [], None
     for i, phase in enumerate(phases):
         extra = ["loss.pred_branch_start=0"] if phase == "active" else []
@@ -142,7 +166,7 @@ def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, 
     from robustcalib.config import load_config
     from robustcalib.engine.train import Trainer
 
-    trainers, timers, times, walls = {}, {}, defaultdict(list), defaultdict(list)
+    trainers, timers, times, walls, nthreads = {}, {}, defaultdict(list), defaultdict(list), {}
     split = defaultdict(lambda: defaultdict(list))
     tmp = tempfile.TemporaryDirectory()
     for label, extra in variants.items():
@@ -151,6 +175,7 @@ def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, 
         cfg["data"]["train"] = {"path": str(rig), "cache": True}
         cfg["data"]["val"] = {}
         trainers[label] = Trainer(cfg, Path(tmp.name) / label.split()[0], config_name=args.config)
+        nthreads[label] = torch.get_num_threads()  # what this Trainer set (process-wide: re-set before each step)
         timers[label] = Timers()
         instrument(trainers[label], timers[label])
     cfg = next(iter(trainers.values())).cfg
@@ -161,13 +186,14 @@ def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, 
     def one_step(label, record: bool):
         tr, tm = trainers[label], timers[label]
         train_mod._bench_timers = tm
+        torch.set_num_threads(nthreads[label])
         tm.t.clear()
-        t0, c0 = time.perf_counter(), time.thread_time()
+        t0, c0 = time.perf_counter(), time.process_time()
         with tm.span("data"):
             batch = next(iters[label])
         res = tr.train_step(batch)
         tr.step += 1
-        wall, total = time.perf_counter() - t0, time.thread_time() - c0
+        wall, total = time.perf_counter() - t0, time.process_time() - c0
         losses[label].append(float(res["stats"]["loss"]))
         if record:
             times[label].append(total)
@@ -198,7 +224,7 @@ def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, 
     print(f"\n=== {title}")
     print(f"config {args.config}: batch {batch_size}, {d['image_size'][0]}x{d['image_size'][1]}, max_points "
           f"{d['max_points']}, posenet {cfg['model']['posenet']['backbone']}, data.num_workers {d['num_workers']}, "
-          f"train.threads {t['threads']} (torch threads {torch.get_num_threads()}, interop "
+          f"train.threads {t['threads']} (torch threads per variant {sorted(set(nthreads.values()))}, interop "
           f"{torch.get_num_interop_threads()}); data: {args.frames} simulated frames at scale 0.3 ({rig})")
     print(f"{steps} timed steps per variant after {warm} warm-up steps, alternating chunks of {args.chunk}; "
           f"{elapsed:.0f} s; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; "
@@ -207,7 +233,7 @@ def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, 
     for label in trainers:
         med, wmed = statistics.median(times[label]), statistics.median(walls[label])
         rates[label], wall_rates[label] = batch_size / med, batch_size / wmed
-        print(f"\n{label}: median step {med * 1e3:.1f} ms CPU -> {rates[label]:.2f} samples/s per CPU-second; "
+        print(f"\n{label} [{nthreads[label]} torch thread(s)]: median step {med * 1e3:.1f} ms CPU -> {rates[label]:.2f} samples/s per CPU-second; "
               f"wall {wmed * 1e3:.1f} ms -> {wall_rates[label]:.2f} samples/s")
         for k in PHASES:
             m = statistics.mean(split[label][k])

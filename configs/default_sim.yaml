@@ -51,7 +51,8 @@ train:
   scheduler: cosine
   warmup_iterations: 100
   grad_clip: 10.0
-  threads: 1
+  threads: 1                    # torch intra-op threads: 2 collapse when another process holds a core
+  net_threads: 3                # PoseNet, IntensityNet, DepthNet side by side (same bits; docs/training.md)
   progress: false
   log_every: 20
   image_every: 500
