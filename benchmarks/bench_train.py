@@ -1,5 +1,5 @@
 """Training throughput (issue 13 item 2): samples/s of ``robustcalib train`` for a config, the legacy path
-(``data.fast_path=false``, NCHW, the full PoseNet backward) against the default one, measured in ONE
+(``data.fast_path=false``, NCHW, the full PoseNet backward, one network after the other) against the default one, measured in ONE
 run on the same machine, and where a step's time goes.
 
 Data: a small simulated set (``--frames`` frames at the training scale 0.3, 4 frames per street, like
