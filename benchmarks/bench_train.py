@@ -1,6 +1,6 @@
 """Training throughput (issue 13 item 2): samples/s of ``robustcalib train`` for a config, the legacy path
-(``data.fast_path=false``, NCHW, the full PoseNet backward, one network after the other) against the default one, measured in ONE
-run on the same machine, and where a step's time goes.
+(``data.fast_path=false``, NCHW, the full PoseNet backward, one network after the other) against the default
+one, measured in ONE run on the same machine, and where a step's time goes.
 
 Data: a small simulated set (``--frames`` frames at the training scale 0.3, 4 frames per street, like
 ``benchmarks/train_default.py``) written once to ``~/.cache/robustcalib/bench_data`` with the same code as
@@ -233,7 +233,8 @@ def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, 
     for label in trainers:
         med, wmed = statistics.median(times[label]), statistics.median(walls[label])
         rates[label], wall_rates[label] = batch_size / med, batch_size / wmed
-        print(f"\n{label} [{nthreads[label]} torch thread(s)]: median step {med * 1e3:.1f} ms CPU -> {rates[label]:.2f} samples/s per CPU-second; "
+        print(f"\n{label} [{nthreads[label]} torch thread(s)]: median step {med * 1e3:.1f} ms CPU -> "
+              f"{rates[label]:.2f} samples/s per CPU-second; "
               f"wall {wmed * 1e3:.1f} ms -> {wall_rates[label]:.2f} samples/s")
         for k in PHASES:
             m = statistics.mean(split[label][k])
