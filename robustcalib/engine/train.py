@@ -167,7 +167,8 @@ class Trainer:
         if net_threads < 1:
             raise fail(config_name, f"train.net_threads must be >= 1, got {t['net_threads']}")
         parallel = net_threads > 1 and self.device.type == "cpu" and self.world == 1
-        self.net_pool = ThreadPoolExecutor(net_threads - 1, thread_name_prefix="net") if parallel else None
+        self.net_pool_size = net_threads - 1 if parallel else 0
+        self.net_pool = ThreadPoolExecutor(self.net_pool_size, thread_name_prefix="net") if parallel else None
         self.step, self.best, self.bad_steps, self.history = 0, math.inf, 0, []
         if resume:
             self._resume(self.out_dir / "last.pt")
@@ -292,7 +293,7 @@ class Trainer:
             if roots:
                 torch.autograd.backward([r for r, _ in roots], [g for _, g in roots])
 
-        n_pool = self.net_pool._max_workers
+        n_pool = self.net_pool_size
         futures = [self.net_pool.submit(forward, *j) for j in jobs[:n_pool]]
         results = [forward(*j) for j in jobs[n_pool:]]
         results = [f.result() for f in futures] + results
