@@ -94,7 +94,7 @@ def speed_runs(default: Path) -> dict:
         "projection": ("bench_projection.py", "--repeats", 2 * REPEATS + 1 + (0 if quick else 16)),
         "inference": ("bench_inference.py", "--checkpoint", default, "--repeats", 3 * REPEATS),
         "inference_paper": ("bench_inference.py", "--config", "configs/kitti_paper.yaml", "--repeats", max(1, REPEATS // 2)),
-        "train": ("bench_train.py", "--bf16", *(["--quick"] if quick else ["--steps", 100])),
+        "train": ("bench_train.py", "--bf16", "--net-threads", 1, *(["--quick"] if quick else ["--steps", 100])),
         "bf16_learning": ("bf16_learning.py", *(["--quick"] if quick else ["--steps", 200])),
         "sim": ("bench_sim.py", "--sections", "split,pool", *(["--quick"] if quick else ["--pool-frames", 32, "--pool-reps", 2])),
     }
