@@ -450,12 +450,17 @@ def probe_section() -> list:
 #: probes of trained checkpoints other than the default (stored by benchmarks/image_reliance.py --name NAME):
 #: NAME -> what the checkpoint is; listed in section 7 below the default model's table
 CANDIDATE_PROBES = {
-    "crossmodal_real": "`robustcalib/weights/crossmodal.pt`, stage 3: CorrelationPoseNet trained with the "
-                       "correspondence term on randomized rigs (stages 1-2 below), then fine-tuned on those simulated "
-                       "frames plus the 39 kitti_raw frames as homography rigs (`configs/crossmodal_real.yaml`, "
-                       "`benchmarks/train_crossmodal.py --variants correlation_real`). **kitti_raw is its training "
-                       "data**: its row is not a held-out figure; kitti_object shares kitti_raw's extrinsic but not "
-                       "its scene. Published beside the default, not the default",
+    "crossmodal_real_jitter": "`robustcalib/weights/crossmodal.pt`, stage 3 with ColorJitter: CorrelationPoseNet "
+                              "trained with the correspondence term on randomized rigs (stages 1-2 below), then "
+                              "fine-tuned on those simulated frames plus the 39 kitti_raw frames as homography rigs, "
+                              "with torchvision ColorJitter [0.4, 0.4, 0.4, 0.05] on every training image "
+                              "(`configs/crossmodal_real.yaml`, `benchmarks/train_crossmodal.py --variants "
+                              "correlation_real_jitter`; probed from that run's last.pt, the weights of the shipped "
+                              "file). **kitti_raw is its training data**: its row is not a held-out figure; "
+                              "kitti_object shares kitti_raw's extrinsic but not its scene. Published beside the "
+                              "default, not the default",
+    "crossmodal_real": "stage 3 without ColorJitter (`--variants correlation_real`, its run's last.pt; "
+                       "`crossmodal.pt` at commit 0457040): the same budget and data, for comparison",
     "crossmodal_match": "stage 2, the previous `crossmodal.pt` (in git history, commit 13f3b1d): CorrelationPoseNet "
                         "trained with the correspondence term on randomized rigs only (`configs/crossmodal_sim.yaml`, "
                         "`benchmarks/train_crossmodal.py --variants correlation`, then `correlation_r1` at +-1 deg; "
@@ -466,7 +471,7 @@ CANDIDATE_PROBES = {
 
 
 #: published non-default checkpoints probed by ``--only probe`` (name -> file under robustcalib/weights)
-CANDIDATE_CHECKPOINTS = {"crossmodal_real": "crossmodal.pt"}
+CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter": "crossmodal.pt"}
 
 
 def candidate_probe_lines() -> list:

@@ -140,7 +140,9 @@ def write_card_block(path: Path) -> None:
              f"* data: {describe_data(tr)} for training, {describe_data(va)} for validation"
              f"{' (checkpoint choice)' if ck.get('export', {}).get('source') == 'best.pt' else ''}; "
              f"decalibration +-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input "
-             f"{d['image_size'][0]}x{d['image_size'][1]}; {d['max_points']} points per sample",
+             f"{d['image_size'][0]}x{d['image_size'][1]}; {d['max_points']} points per sample"
+             + (f"; torchvision ColorJitter {d['color_jitter']} (brightness, contrast, saturation, hue) on every "
+                "training image" if d.get("color_jitter") else ""),
              f"* model: PoseNet fusion `{pn.get('fusion')}` (cost volume radius {pn.get('corr_radius')} cells at stride 4, "
              f"{pn.get('corr_channels')} channels), {pn['backbone']}, transformer d_model {pn['d_model']}, "
              f"{pn['num_layers']} blocks, {pn['num_queries']} queries; nets: {', '.join(ck['model'])}",

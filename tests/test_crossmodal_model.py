@@ -45,7 +45,7 @@ def test_crossmodal_correction_needs_the_true_image():
         assert true[axis] < 0.8 * start[axis], (axis, true[axis], start[axis])
         assert grey[axis] > true[axis] + 0.2 * start[axis], (axis, grey[axis], true[axis])
     # tracking: the rotation estimate follows the decalibration with the true image and not with grey
-    # (crossmodal.pt: mean slope 0.61 vs 0.05 here; default.pt 0.20 vs 0.21 -- its rz follows the ground plane
+    # (crossmodal.pt: mean slope 0.59 vs 0.03 here; default.pt 0.20 vs 0.21 -- its rz follows the ground plane
     # with any image, so it fails the second line)
     slope = {c: np.mean([res["tracking"][c]["slope"][a] for a in ("rx", "ry", "rz")]) for c in ("true", "grey")}
     assert slope["true"] > 0.4, slope
