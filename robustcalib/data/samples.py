@@ -179,6 +179,16 @@ def varies_per_epoch(source, index: int) -> bool:
     return bool(varies(index)) if varies is not None else False
 
 
+def _pair_cameras(source, index: int, cameras) -> list:
+    """The cameras frame ``index`` is paired with: a source that names cameras per frame (a mix, or a wrapper
+    around any source) gives that frame's own, in the order of ``cameras`` when given; a bare source gives
+    ``cameras`` (or its ``camera_names``) for every frame, and a name a frame lacks fails when its sample is made."""
+    if not hasattr(source, "frame_cameras"):
+        return list(cameras or source.camera_names)
+    own = frame_cameras(source, index)
+    return [c for c in (cameras or own) if c in own]
+
+
 class CalibrationDataset(torch.utils.data.Dataset):
     """(frame, camera) pairs of one or more frame sources, each decalibrated afresh or from a fixed table.
 
@@ -214,11 +224,7 @@ class CalibrationDataset(torch.utils.data.Dataset):
             from torchvision.transforms import v2
 
             self.color_jitter = v2.ColorJitter(*(float(v) for v in color_jitter))
-        if hasattr(source, "frame_cameras"):  # a mix: each frame's own cameras, in the order of ``cameras``
-            names_of = lambda i: [c for c in (cameras or frame_cameras(source, i)) if c in frame_cameras(source, i)]  # noqa: E731
-        else:  # one camera list for every frame (a name it lacks fails loudly when the sample is made)
-            names_of = lambda i: list(cameras) if cameras else list(source.camera_names)  # noqa: E731
-        self.pairs = [(i, c) for i in range(len(source)) for c in names_of(i)]
+        self.pairs = [(i, c) for i in range(len(source)) for c in _pair_cameras(source, i, cameras)]
         missing = sorted(set(cameras or ()) - {c for _, c in self.pairs}) if len(source) else []
         if missing:
             raise fail("data.cameras", f"camera(s) {missing} are in no frame of the source (its cameras: "
