@@ -214,7 +214,10 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="few frames per section (checks the script)")
     ap.add_argument("--scale", type=float, default=0.3, help="render scale of the split and pool sections")
     ap.add_argument("--split-frames", type=int, default=16)
-    ap.add_argument("--pool-frames", type=int, default=64, help="enough to amortise the workers' start-up")
+    ap.add_argument("--pool-frames", type=int, default=128,
+                    help="frames of the pool section: a pool pays a start-up of ~3 s (the fork server imports torch, "
+                         "each worker loads numba's cache and builds its first street), which 64 frames do not "
+                         "amortise on 2 cores; a training set is 1280")
     ap.add_argument("--pool-workers", type=int, default=2)
     ap.add_argument("--pool-reps", type=int, default=3, help="runs of each variant in the pool section")
     ap.add_argument("--reference", default="e083891", help="commit whose serial simulator is the baseline (default: "

@@ -172,7 +172,8 @@ def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, 
     for label, extra in variants.items():
         cfg = load_config(args.config, ["train.val_every=0", "train.image_every=0", "train.progress=false",
                                         "train.ckpt_every=1000000", *args.overrides, *phase_overrides, *extra])
-        cfg["data"]["train"] = {"path": str(rig), "cache": True}
+        # the same simulated frames for every config (a `mix` or simulator config reads them as a rig)
+        cfg["data"]["source"], cfg["data"]["train"] = "rig", {"path": str(rig), "cache": True}
         cfg["data"]["val"] = {}
         trainers[label] = Trainer(cfg, Path(tmp.name) / label.split()[0], config_name=args.config)
         nthreads[label] = torch.get_num_threads()  # what this Trainer set (process-wide: re-set before each step)

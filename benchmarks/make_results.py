@@ -95,12 +95,14 @@ def speed_runs(default: Path) -> dict:
         "inference": ("bench_inference.py", "--checkpoint", default, "--repeats", 3 * REPEATS),
         "inference_paper": ("bench_inference.py", "--config", "configs/kitti_paper.yaml", "--repeats", max(1, REPEATS // 2)),
         "train": ("bench_train.py", "--bf16", "--net-threads", 1, *(["--quick"] if quick else ["--steps", 100])),
+        "train_crossmodal": ("bench_train.py", "--config", "configs/crossmodal_real.yaml", "--phases", "active",
+                             *(["--quick"] if quick else ["--steps", 100])),
         "bf16_learning": ("bf16_learning.py", *(["--quick"] if quick else ["--steps", 200])),
-        "sim": ("bench_sim.py", "--sections", "split,pool", *(["--quick"] if quick else ["--pool-frames", 32, "--pool-reps", 2])),
+        "sim": ("bench_sim.py", "--sections", "split,pool", *(["--quick"] if quick else ["--pool-frames", 128, "--pool-reps", 2])),
     }
 
 
-SPEED_ITEMS = ("projection", "inference", "inference_paper", "train", "bf16_learning", "sim")
+SPEED_ITEMS = ("projection", "inference", "inference_paper", "train", "train_crossmodal", "bf16_learning", "sim")
 
 
 def rel(p: Path) -> str:
@@ -343,7 +345,8 @@ def assemble(total_s: float | None) -> tuple[str, str]:
     speed_labels = {
         "speed_projection": "120k-point KITTI scan -> 375×1242 7-channel pseudo-image with z-buffer",
         "speed_inference": "shipped model, 64×192", "speed_inference_paper": "paper config, ResNet-50 at 256×512, "
-        "random weights", "speed_train": "training, configs/default_sim.yaml", "speed_bf16_learning": "bfloat16 vs "
+        "random weights", "speed_train": "training, configs/default_sim.yaml",
+        "speed_train_crossmodal": "training, configs/crossmodal_real.yaml (the cross-modal candidate)", "speed_bf16_learning": "bfloat16 vs "
         "float32, the same short training", "speed_sim": "simulator at the "
         "training scale"}
     speed = [p for p in speed_labels if (RESULTS / f"{p}.txt").is_file()]
@@ -354,7 +357,7 @@ def assemble(total_s: float | None) -> tuple[str, str]:
                   "CPU-time columns exclude the time other processes held the core."]
         for p in speed:
             text = (RESULTS / f"{p}.txt").read_text().split("\n", 2)[2]
-            if p == "speed_train":  # the operator table is kept in the stored output only
+            if p.startswith("speed_train"):  # the operator table is kept in the stored output only
                 text = text.split("\ntorch.profiler")[0]
             lines += cmd_block(RESULTS / f"{p}.txt") + ["```", text.strip(), "```"]
             for line in text.splitlines():

@@ -20,6 +20,7 @@
    correlation_real      stage 3: configs/crossmodal_real.yaml -- stage 2 (``correlation_r1``'s best.pt) fine-tuned
                          on the simulated frames plus the 39 kitti_raw frames as homography rigs
    correlation_real_jitter  the same with ColorJitter on every training image (data.color_jitter)
+   correlation_real_jitter_more  stage 4: ``correlation_real_jitter``'s last.pt, 5000 more steps, same data, lr 1e-4
    ===================== =========================================================
 
 3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
@@ -51,12 +52,19 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             "correlation_real": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}"],
             # the same with torchvision ColorJitter on the images (sim-to-real appearance), one budget
             "correlation_real_jitter": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
-                                        "data.color_jitter=[0.4,0.4,0.4,0.05]"]}
+                                        "data.color_jitter=[0.4,0.4,0.4,0.05]"],
+            # stage 4: stage 3 + jitter (crossmodal.pt since session 5) trained 5000 steps more on the same data
+            # at half the peak learning rate: do more steps on this data still help? (issue 10, session 6)
+            "correlation_real_jitter_more": [f"train.init_weights={RUNS / 'correlation_real_jitter' / 'last.pt'}",
+                                             "data.color_jitter=[0.4,0.4,0.4,0.05]", "train.lr=0.0001",
+                                             "train.iterations=5000"]}
 #: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
-SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt"}
+SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt",
+             "correlation_real_jitter_more": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
 VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml"}
+                  "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml",
+                  "correlation_real_jitter_more": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:

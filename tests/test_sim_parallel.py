@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from robustcalib.cli import main as cli_main
-from robustcalib.sim.parallel import simulate_to_rig, street_chunks
+from robustcalib.sim.parallel import auto_workers, simulate_to_rig, street_chunks
 from robustcalib.sim.source import SimulatedSource
 
 
@@ -26,8 +26,22 @@ def test_pool_output_is_byte_identical_to_serial(tmp_path):
 
 def test_cli_rejects_bad_workers(tmp_path, capsys):
     args = ["simulate", "--out", str(tmp_path / "o"), "--frames", "1", "--render-scale", "0.06"]
-    assert cli_main(args + ["--workers", "0"]) == 2
-    assert "--workers: must be >= 1, got 0" in capsys.readouterr().err
+    assert cli_main(args + ["--workers", "-1"]) == 2
+    assert "--workers: must be >= 0 (0: one per core), got -1" in capsys.readouterr().err
+
+
+def test_auto_workers_uses_the_cores_only_when_a_pool_pays():
+    assert auto_workers(1280, 2, cores=2) == 2 and auto_workers(1280, 2, cores=16) == 16
+    assert auto_workers(63, 4, cores=2) == 1  # < 32 frames per worker: the start-up costs more than it gains
+    assert auto_workers(64, 4, cores=2) == 2
+    assert auto_workers(500, 250, cores=8) == 2  # a worker renders whole streets: no more workers than streets
+    assert auto_workers(1, 1) == 1
+
+
+def test_cli_default_workers_is_auto(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert cli_main(["simulate", "--out", str(out), "--frames", "1", "--render-scale", "0.06"]) == 0
+    assert "(1 worker)" in capsys.readouterr().out and (out / "rig.yaml").is_file()
 
 
 def test_street_chunks_cover_every_frame_once():

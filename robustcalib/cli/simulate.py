@@ -18,26 +18,28 @@ def add_arguments(parser):
                         help="camera resolution factor, K scaled to match (e.g. 0.34 for training at ~128x416)")
     parser.add_argument("--frames-per-scene", type=int, default=50, help="frames before a new street starts")
     parser.add_argument("--no-shadows", action="store_true", help="skip shadow rays (faster)")
-    parser.add_argument("--workers", type=int, default=1,
-                        help="processes rendering whole streets in parallel (output identical to 1; e.g. the core count)")
+    parser.add_argument("--workers", type=int, default=0,
+                        help="processes rendering whole streets in parallel, output identical to 1 (default 0: "
+                             "one per usable core when there are at least 32 frames per worker and a street each)")
 
 
 def run(args) -> int:
     from tqdm import tqdm
 
     from robustcalib.errors import fail
-    from robustcalib.sim.parallel import simulate_to_rig
+    from robustcalib.sim.parallel import auto_workers, simulate_to_rig
     from robustcalib.sim.source import SimulatedSource
 
     if args.frames < 1:
         raise fail("--frames", f"must be >= 1, got {args.frames}")
-    if args.workers < 1:
-        raise fail("--workers", f"must be >= 1, got {args.workers}")
+    if args.workers < 0:
+        raise fail("--workers", f"must be >= 0 (0: one per core), got {args.workers}")
     src = SimulatedSource(args.seed, args.frames, rig=args.rig, render_scale=args.render_scale,
                           frames_per_scene=args.frames_per_scene, shadows=not args.no_shadows)
+    workers = args.workers or auto_workers(args.frames, args.frames_per_scene)
     start = time.perf_counter()
-    path = simulate_to_rig(args.out, src, args.workers,
+    path = simulate_to_rig(args.out, src, workers,
                            progress=lambda frames: tqdm(frames, total=len(src), desc="simulate", unit="frame"))
     print(f"wrote {len(src)} frames ({', '.join(src.camera_names)}) to {path} in {time.perf_counter() - start:.1f} s"
-          f" ({args.workers} worker{'s' if args.workers > 1 else ''})")
+          f" ({workers} worker{'s' if workers > 1 else ''})")
     return 0

@@ -37,6 +37,26 @@ def _render(indices: range) -> list:
     return [_SOURCE[i] for i in indices]
 
 
+#: frames per worker below which a pool loses to one process: its start-up (~3 s on a 2-core machine: the fork
+#: server imports torch, each worker loads numba's cache and builds its first street) is ~30 frames' work
+#: (benchmarks/bench_sim.py: 64 frames on 2 workers were only 1.05x one process, 128 frames 1.4-1.6x)
+FRAMES_PER_WORKER = 32
+
+
+def auto_workers(n_frames: int, frames_per_scene: int, cores: int | None = None) -> int:
+    """The pool size ``--workers 0`` means: one per usable core, at most one per street and one per
+    :data:`FRAMES_PER_WORKER` frames, at least 1.
+
+    >>> auto_workers(1280, 2, cores=2), auto_workers(40, 4, cores=2), auto_workers(1000, 1000, cores=16)
+    (2, 1, 1)
+    """
+    import os
+
+    cores = cores or len(os.sched_getaffinity(0))
+    streets = -(-n_frames // frames_per_scene)
+    return max(1, min(cores, streets, n_frames // FRAMES_PER_WORKER))
+
+
 def street_chunks(n_frames: int, frames_per_scene: int) -> list[range]:
     """Frame index ranges, one per street (the last may be shorter).
 
