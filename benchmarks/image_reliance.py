@@ -66,6 +66,8 @@ def parse_args(argv=None):
                         "another range probes a model at its own training range (files <set>_t<T>_r<R>.csv)")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--name", help="output stem suffix (default: the checkpoint's file stem)")
+    p.add_argument("--iterations", type=int, default=1, help="PoseNet applications per estimate, the pseudo-image "
+                   "rebuilt at each estimate (LCCNet-style; the paper's single shot: 1)")
     p.add_argument("--quick", action="store_true", help="2 frames, 1 draw, at least 2 draws per set (smoke run)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     args = p.parse_args(argv)
@@ -184,7 +186,8 @@ def main(argv=None) -> int:
                                              PERTURBATION_ROWS, t_m, r_deg, seed)
         other, other_label = donor(name, source, args)
         start = time.time()
-        res = image_reliance(args.checkpoint, source, table, pairs=pairs, other_source=other, device=args.device)
+        res = image_reliance(args.checkpoint, source, table, pairs=pairs, other_source=other, device=args.device,
+                             iterations=args.iterations)
         res.update(other_image_from=other_label, frames=len(source), seconds=round(time.time() - start, 1))
         res.pop("per_draw_error")
         results[name] = res

@@ -184,3 +184,59 @@ def test_repeat_gives_each_copy_its_own_rig():
     src = build_source({"source": "simulator", "train": {"n_frames": 2, "render_scale": 0.1, "repeat": 3,
                                                           "homography_deg": 5}}, "train")
     assert len(src) == 6 and not np.allclose(src.rotation(0, "cam"), src.rotation(2, "cam"))
+
+
+# ---- mirror rigs -------------------------------------------------------------------------------------------------
+
+def lidar_uv(frame, T=None):
+    """Pixel ``(u, v)`` and depth of every LiDAR point of ``frame`` through its camera (or extrinsic ``T``)."""
+    cam = frame.cameras["cam"]
+    dist = torch.as_tensor(cam.distortion)[None] if len(cam.distortion) else None
+    p = project_lidar(torch.as_tensor(frame.points[:, :3], dtype=torch.float64)[None],
+                      torch.as_tensor(cam.T_cam_lidar if T is None else T)[None], torch.as_tensor(cam.K)[None], dist,
+                      (H, W))
+    return p["uv"][0].numpy(), p["depth"][0].numpy() if "depth" in p else None
+
+
+@pytest.mark.parametrize("distortion", [(), DISTORTION])
+def test_mirrored_frame_sees_the_flipped_image(distortion):
+    from robustcalib.data.augment import mirrored_frame
+
+    frame = toy_frame(distortion)
+    new = mirrored_frame(frame)
+    T = new.cameras["cam"].T_cam_lidar
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3)) and np.isclose(np.linalg.det(T[:3, :3]), 1.0)
+    assert np.array_equal(new.images["cam"], frame.images["cam"][:, ::-1])
+    (uv, _), (uv2, _) = lidar_uv(frame), lidar_uv(new)
+    # every point lands at the mirrored pixel, u' = W - 1 - u (distortion included), at the same row
+    assert np.abs(uv2[:, 0] - (W - 1 - uv[:, 0])).max() < 1e-6 and np.abs(uv2[:, 1] - uv[:, 1]).max() < 1e-6
+    ref, inside = colours(frame, T_GT)
+    got, inside2 = colours(new, T)
+    both = inside & inside2
+    assert both.mean() > 0.5 and np.abs(got[both] - ref[both]).max() < 1.0  # so the colours under it are the same
+    # keeping T_gt is wrong: close (LiDAR y is nearly camera -x, so M_c T M_l is nearly T), off by the offsets
+    wrong, _ = lidar_uv(new, T_GT)
+    assert np.abs(wrong[:, 0] - uv2[:, 0]).mean() > 1.0
+    p2 = mirrored_frame(new)  # mirroring twice gives the frame back
+    assert np.allclose(p2.points, frame.points) and np.allclose(p2.cameras["cam"].T_cam_lidar, T_GT)
+    assert np.allclose(p2.cameras["cam"].K, K) and np.allclose(p2.cameras["cam"].distortion, frame.cameras["cam"].distortion)
+
+
+def test_mirror_source_draws_per_frame_and_epoch_and_is_wired():
+    from robustcalib.data.augment import MirrorRigSource
+    from robustcalib.data.build import build_source
+
+    src = MirrorRigSource(Frames(), seed=3)
+    draws = [[src.mirrored(i) for i in range(40)] for src.epoch in (0, 1)]
+    assert 10 < sum(draws[0]) < 30 and draws[0] != draws[1]  # about half, and anew each epoch
+    src.epoch = 0
+    assert [src.mirrored(i) for i in range(40)] == draws[0]  # deterministic per (seed, epoch, frame)
+    i = draws[0].index(True)
+    assert np.allclose(src[i].cameras["cam"].T_cam_lidar,
+                       np.diag([-1.0, 1, 1, 1]) @ Frames()[i].cameras["cam"].T_cam_lidar @ np.diag([1.0, -1, 1, 1]))
+    assert src.varies_per_epoch(0)
+    with pytest.raises(RobustCalibError, match="mirror must be true or false"):
+        build_source({"source": "simulator", "train": {"n_frames": 2, "mirror": "yes"}}, "train")
+    wired = build_source({"source": "simulator", "train": {"n_frames": 2, "render_scale": 0.1, "mirror": True,
+                                                            "homography_deg": 5}}, "train")
+    assert isinstance(wired, MirrorRigSource) and isinstance(wired.source, HomographyRigSource)

@@ -55,6 +55,8 @@ class Oracle(torch.nn.Module):
     def weight(self, pseudo):
         if self.mode == "blind":
             return torch.ones(len(pseudo))
+        if self.mode == "half":  # half of the correction: a second application halves what is left
+            return torch.full((len(pseudo),), 0.5)
         if self.mode == "none":
             return torch.zeros(len(pseudo))
         gray, inten, occupied = pseudo[:, :3].mean(1), pseudo[:, 6], pseudo[:, 5] > 0
@@ -104,6 +106,16 @@ def test_no_gain_is_nan_not_a_number():
     assert sorted(res["no_gain"]) == sorted(AXES + GROUPS)
     assert all(np.isnan(res["reliance"]["mean"][a]) for a in AXES + GROUPS)
     assert "no gain" in format_reliance(res)
+
+
+def test_iterations_apply_the_model_again_at_its_own_estimate():
+    one, two = _run("half"), _run("half", iterations=2)
+    for a in AXES:  # residual 1/2 of the start after one application, 1/4 after two (translation and rotation
+        start = one["start"][a]  # compose, so 'half' is exact only to first order: 10 % slack)
+        assert abs(one["corrected"]["true"][a] / start - 0.5) < 0.05, a
+        assert abs(two["corrected"]["true"][a] / start - 0.25) < 0.05, a
+    with pytest.raises(RobustCalibError, match="iterations must be >= 1"):
+        _run("half", iterations=0)
 
 
 def test_bad_inputs():

@@ -14,6 +14,13 @@ pixels whose ray leaves the old image, points behind the old camera, or falls ou
 monotonic range are black. A translation of the camera would need depth: never applied here.
 
 The simulator's ray-cast ``extras["depth"]`` map of a rotated camera is dropped (its z-depths change with ``R``).
+
+Mirror rigs: the mirror image of a scene is a scene too. Reflect the LiDAR points across their x-z plane
+(``M_l = diag(1, -1, 1)``: y -> -y) and every camera's view flips left-right (``M_c = diag(-1, 1, 1)``), so the
+frame seen by ``T' = M_c T M_l`` -- a proper rigid transform (two reflections), the camera on the mirrored side
+of the LiDAR -- is exactly the horizontally flipped image, with ``cx' = W - 1 - cx``, skew and the tangential
+coefficient ``p2`` negated (``p1`` and the radial terms are even in x). It doubles the scenes and rigs a handful
+of real frames give, and it needs no depth, no resampling and no rotation range.
 """
 
 from __future__ import annotations
@@ -144,3 +151,63 @@ class HomographyRigSource:
         for cam in frame.images:
             frame = rotated_frame(frame, cam, self.rotation(index, cam))
         return frame
+
+
+#: ``M_l``: the reflection of the LiDAR frame (y -> -y); ``M_c``: of the camera frame (x -> -x)
+MIRROR_LIDAR, MIRROR_CAMERA = np.diag([1.0, -1.0, 1.0, 1.0]), np.diag([-1.0, 1.0, 1.0, 1.0])
+
+
+def mirrored_camera(cam: Camera) -> Camera:
+    """The camera that sees the mirrored scene as the left-right flipped image (module doc): same size and
+    focal lengths, ``cx' = W - 1 - cx``, skew and ``p2`` negated, ``T' = M_c T M_l``."""
+    K = np.array(cam.K, dtype=np.float64)
+    K[0, 1], K[0, 2] = -K[0, 1], cam.width - 1 - K[0, 2]
+    dist = np.array(cam.distortion, dtype=np.float64)
+    if dist.size:
+        dist[3] = -dist[3]
+    return dataclasses.replace(cam, K=K, distortion=dist, T_cam_lidar=MIRROR_CAMERA @ cam.T_cam_lidar @ MIRROR_LIDAR)
+
+
+def mirrored_frame(frame: Frame) -> Frame:
+    """``frame`` reflected (module doc): points y -> -y, every image and per-camera depth map flipped
+    left-right, every camera :func:`mirrored_camera`, the ego pose reflected alike (``M_l P M_l``)."""
+    points = np.array(frame.points, copy=True)
+    points[:, 1] = -points[:, 1]
+    flip = lambda a: np.ascontiguousarray(np.asarray(a)[:, ::-1])  # noqa: E731
+    extras = dict(frame.extras)
+    if isinstance(extras.get("depth"), dict):
+        extras["depth"] = {k: flip(v) for k, v in extras["depth"].items()}
+    ego = None if frame.ego_pose is None else MIRROR_LIDAR @ np.asarray(frame.ego_pose) @ MIRROR_LIDAR
+    return dataclasses.replace(frame, points=points, images={k: flip(v) for k, v in frame.images.items()},
+                               cameras={k: mirrored_camera(c) for k, c in frame.cameras.items()}, ego_pose=ego,
+                               extras=extras, name=f"{frame.name} (mirrored)")
+
+
+class MirrorRigSource:
+    """A frame source whose frames are mirrored (:func:`mirrored_frame`) with probability 1/2, drawn afresh per
+    (frame, epoch) from ``seed`` (``set_epoch`` as :class:`HomographyRigSource`; a resumed run sees the same)."""
+
+    def __init__(self, source, seed: int = 0):
+        self.source, self.seed, self.epoch = source, int(seed), 0
+        self.camera_names = list(source.camera_names)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def frame_cameras(self, index: int) -> list:
+        return frame_cameras(self.source, index)
+
+    def varies_per_epoch(self, index: int) -> bool:
+        """Always: each epoch draws anew which frames are mirrored."""
+        return True
+
+    def __len__(self):
+        return len(self.source)
+
+    def mirrored(self, index: int) -> bool:
+        """Whether frame ``index`` is mirrored in the current epoch."""
+        return bool(np.random.default_rng([self.seed, self.epoch, int(index), 0x4D]).random() < 0.5)
+
+    def __getitem__(self, index: int) -> Frame:
+        frame = self.source[index]
+        return mirrored_frame(frame) if self.mirrored(index) else frame

@@ -22,7 +22,9 @@ every source        ``stride`` (take every n-th frame), ``limit`` (at most this 
                     gets its own rotation),
                     ``homography_deg`` (rotate each camera by a fresh random rotation of up to this many
                     degrees about each axis per frame and epoch -- a new rig, exactly: image warped by
-                    K R K^-1, T_gt' = R T_gt; :mod:`robustcalib.data.augment`; a number or [rx, ry, rz])
+                    K R K^-1, T_gt' = R T_gt; :mod:`robustcalib.data.augment`; a number or [rx, ry, rz]),
+                    ``mirror`` (true: half the frames, drawn per frame and epoch, reflected left-right -- the
+                    points y -> -y, the images flipped, each camera on the mirrored side of the LiDAR)
 ==================  ===================================================================================
 """
 
@@ -36,7 +38,7 @@ import numpy as np
 from robustcalib.data.samples import CalibrationDataset, frame_cameras, varies_per_epoch
 from robustcalib.errors import fail
 
-COMMON_KEYS = {"stride", "limit", "cache", "root", "homography_deg", "repeat"}
+COMMON_KEYS = {"stride", "limit", "cache", "root", "homography_deg", "repeat", "mirror"}
 SOURCE_KEYS = {
     "simulator": {"seed", "n_frames", "rig", "render_scale", "frames_per_scene", "shadows", "rig_ranges", "cache_dir"},
     "rig": {"path"},
@@ -225,6 +227,13 @@ def build_source(data_cfg: dict, split: str):
         from robustcalib.data.augment import HomographyRigSource
 
         src = HomographyRigSource(src, _degrees(spec["homography_deg"], where), seed=0 if split == "train" else 1)
+    if spec.get("mirror") is not None:
+        if not isinstance(spec["mirror"], bool):
+            raise fail(where, f"mirror must be true or false, got {spec['mirror']!r}")
+        if spec["mirror"]:
+            from robustcalib.data.augment import MirrorRigSource
+
+            src = MirrorRigSource(src, seed=0 if split == "train" else 1)
     return src
 
 

@@ -98,7 +98,7 @@ def default_pairs(source, draws: int = 1, cameras=None) -> list:
 
 def image_reliance(model_or_checkpoint, source, perturbations, pairs=None, other_source=None,
                    image_size=None, max_points=None, max_depth=None, device: str = "cpu", seed: int = 0,
-                   no_gain_fraction: float = NO_GAIN_FRACTION) -> dict:
+                   no_gain_fraction: float = NO_GAIN_FRACTION, iterations: int = 1) -> dict:
     """Run the probe (module docstring) and summarise it.
 
     Args:
@@ -110,6 +110,8 @@ def image_reliance(model_or_checkpoint, source, perturbations, pairs=None, other
         image_size, max_points, max_depth: network input settings; default: the checkpoint's ``data`` config
             (``image_size`` is required with a bare module).
         seed: seed of the point subset (the same subset for all four conditions of a draw).
+        iterations: PoseNet applications per estimate (:func:`~robustcalib.models.inference.predict_batch`; the
+            paper's single shot is 1), each with the pseudo-image rebuilt at the current estimate.
 
     Returns:
         ``{"n", "skipped", "start": {axis: value}, "corrected": {cond: {axis: value}},
@@ -121,6 +123,8 @@ def image_reliance(model_or_checkpoint, source, perturbations, pairs=None, other
     from robustcalib.data.samples import collate_samples, make_sample
     from robustcalib.geometry.perturbation import apply_perturbation
 
+    if int(iterations) < 1:
+        raise fail("image_reliance", f"iterations must be >= 1, got {iterations}")
     posenet, data_cfg = _load(model_or_checkpoint, device)
     image_size = tuple(image_size or data_cfg.get("image_size") or ())
     if len(image_size) != 2:
@@ -152,7 +156,7 @@ def image_reliance(model_or_checkpoint, source, perturbations, pairs=None, other
         images = {"true": rgb, "rot180": torch.flip(rgb, dims=(1, 2)), "grey": grey,
                   "other": _rgb(_other_image(source, other_source, index, camera, k), image_size)}
         batch = collate_samples([dict(sample, rgb=images[c]) for c in CONDITIONS])
-        T_pred = predict_batch(posenet, batch, device, max_depth=max_depth)
+        T_pred = predict_batch(posenet, batch, device, int(iterations), max_depth)
         T_init = apply_perturbation(T_gt, perturbations[k])
         errors["start"].append(_axis_errors(T_init, T_gt))
         estimates["truth"].append(_decalibration(T_init, T_gt))
