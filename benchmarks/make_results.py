@@ -111,8 +111,9 @@ def rel(p: Path) -> str:
 
 def run(cmd: list, log: Path) -> str:
     """Run a benchmark script; its stdout goes to ``log`` and is returned (stderr: progress, to the console)."""
-    shown = " ".join(rel(Path(c)) if str(c).startswith(str(REPO)) else str(c) for c in cmd)
-    shown = shown.replace(PY, "python")
+    # the interpreter shows as `python` (it lives in the repository's .venv: test it before the path rule)
+    shown = " ".join("python" if str(c) == PY else rel(Path(c)) if str(c).startswith(str(REPO)) else str(c)
+                     for c in cmd)
     print(f"$ {shown}", flush=True)
     t0 = time.time()
     res = subprocess.run(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
@@ -462,6 +463,9 @@ CANDIDATE_PROBES = {
                               "file). **kitti_raw is its training data**: its row is not a held-out figure; "
                               "kitti_object shares kitti_raw's extrinsic but not its scene. Published beside the "
                               "default, not the default",
+    "crossmodal_real_jitter_iter2": "`crossmodal.pt` applied twice per estimate (`--iterations 2`: the pseudo-image "
+                                    "rebuilt at the first estimate and the network applied again, LCCNet-style; the "
+                                    "paper's method is one shot): does re-applying the candidate refine its answer?",
     "crossmodal_real": "stage 3 without ColorJitter (`--variants correlation_real`, its run's last.pt; "
                        "`crossmodal.pt` at commit 0457040): the same budget and data, for comparison",
     "crossmodal_match": "stage 2, the previous `crossmodal.pt` (in git history, commit 13f3b1d): CorrelationPoseNet "

@@ -21,6 +21,7 @@
                          on the simulated frames plus the 39 kitti_raw frames as homography rigs
    correlation_real_jitter  the same with ColorJitter on every training image (data.color_jitter)
    correlation_real_jitter_more  stage 4: ``correlation_real_jitter``'s last.pt, 5000 more steps, same data, lr 1e-4
+   correlation_real_jitter_mirror  stage 5: the same as stage 4 with mirror rigs (``data.train.mirror``)
    ===================== =========================================================
 
 3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
@@ -57,14 +58,20 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             # at half the peak learning rate: do more steps on this data still help? (issue 10, session 6)
             "correlation_real_jitter_more": [f"train.init_weights={RUNS / 'correlation_real_jitter' / 'last.pt'}",
                                              "data.color_jitter=[0.4,0.4,0.4,0.05]", "train.lr=0.0001",
-                                             "train.iterations=5000"]}
+                                             "train.iterations=5000"],
+            # stage 5: the same start, steps and schedule as stage 4, with mirror rigs on every frame (half of
+            # them reflected per epoch: data.train.mirror), to see what the mirror adds at one budget
+            "correlation_real_jitter_mirror": [f"train.init_weights={RUNS / 'correlation_real_jitter' / 'last.pt'}",
+                                               "data.color_jitter=[0.4,0.4,0.4,0.05]", "train.lr=0.0001",
+                                               "train.iterations=5000", "data.train.mirror=true"]}
 #: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
 SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt",
-             "correlation_real_jitter_more": "last.pt"}
+             "correlation_real_jitter_more": "last.pt", "correlation_real_jitter_mirror": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
 VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_more": REPO / "configs" / "crossmodal_real.yaml"}
+                  "correlation_real_jitter_more": REPO / "configs" / "crossmodal_real.yaml",
+                  "correlation_real_jitter_mirror": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:
