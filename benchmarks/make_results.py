@@ -72,6 +72,8 @@ SHORTCUT_CONFIGS = {"default_sim": ("configs/default_sim.yaml", ["data.source=si
                                     "n_frames: 480, render_scale: 0.3, frames_per_scene: 4}"]),
                     "crossmodal_sim": ("configs/crossmodal_sim.yaml", []),
                     "crossmodal_real": ("configs/crossmodal_real.yaml", ["--per-frame", "8"]),
+                    "crossmodal_real_mirror": ("configs/crossmodal_real.yaml", ["--per-frame", "8",
+                                                                                "data.train.mirror=true"]),
                     "kitti_raw": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
                                   f"data.train={{path: {KITTI_RIG}}}"]),
                     "kitti_raw_homography5": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
