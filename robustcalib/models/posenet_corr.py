@@ -34,7 +34,11 @@ def local_correlation(a: torch.Tensor, b: torch.Tensor, radius: int) -> torch.Te
         a, b: ``(B, C, h, w)`` feature maps; radius: ``r`` in cells.
 
     Returns:
-        ``(B, (2r+1)^2, h, w)``.
+        ``(B, (2r+1)^2, h, w)`` (channels_last when ``a`` is).
+
+    CPU float32/float64 maps go to a numba kernel with its own backward (:func:`_kernel_applies`), the rest to
+    the torch loop :func:`_local_correlation_torch`; the two agree up to float summation order
+    (``tests/test_correlation_kernel.py``).
 
     >>> a = torch.zeros(1, 2, 3, 3); b = torch.zeros(1, 2, 3, 3)
     >>> a[0, :, 1, 1] = 1.0; b[0, :, 1, 2] = 1.0  # b's match sits one cell to the right
@@ -44,6 +48,28 @@ def local_correlation(a: torch.Tensor, b: torch.Tensor, radius: int) -> torch.Te
     """
     if a.shape != b.shape or a.dim() != 4:
         raise ValueError(f"local_correlation needs two (B, C, h, w) maps of one shape, got {tuple(a.shape)}, {tuple(b.shape)}")
+    if _kernel_applies(a, b):
+        from robustcalib.models._correlation import LocalCorrelation
+
+        return LocalCorrelation.apply(a, b, int(radius))
+    return _local_correlation_torch(a, b, radius)
+
+
+def _kernel_applies(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """The numba kernel (:mod:`robustcalib.models._correlation`; forward + backward at the training size against
+    the torch loop: ``benchmarks/results/speed_correlation.txt``) takes CPU tensors of one float32/float64 dtype, outside tracing and
+    compiling (an ONNX export or ``torch.compile`` sees the torch loop's plain ops); the rest (CUDA, half and
+    bfloat16, e.g. from ``train.cpu_bf16``'s autocast) keeps the torch loop."""
+    if a.device.type != "cpu" or b.device.type != "cpu":
+        return False
+    if a.dtype != b.dtype or a.dtype not in (torch.float32, torch.float64):
+        return False
+    return not (torch.jit.is_tracing() or torch.jit.is_scripting() or torch.compiler.is_compiling())
+
+
+def _local_correlation_torch(a: torch.Tensor, b: torch.Tensor, radius: int) -> torch.Tensor:
+    """:func:`local_correlation` as plain torch ops, one displaced slice at a time (the reference implementation,
+    and the path on CUDA and in half precision)."""
     h, w, n = a.shape[2], a.shape[3], 2 * radius + 1
     bp = F.pad(b, [radius] * 4)
     return torch.stack([(a * bp[:, :, dy:dy + h, dx:dx + w]).mean(1) for dy in range(n) for dx in range(n)], 1)
