@@ -97,6 +97,23 @@ def test_gradients_equal_the_torch_loop(kernel_calls, B, C, h, w, r, layout):
     assert len(kernel_calls) == 1
 
 
+def test_any_strides(kernel_calls):
+    """Views that are neither contiguous nor channels_last (every other channel, a transposed map): the kernel
+    reads them through a copy, with the torch loop's values and gradients."""
+    g = torch.Generator().manual_seed(5)
+    big = torch.randn(2, 12, 7, 9, generator=g, requires_grad=True)
+    a, b = big[:, ::2], big[:, 1::2].transpose(2, 3).contiguous().transpose(2, 3)
+    assert not a.is_contiguous() and not a.is_contiguous(memory_format=CL) and not b.is_contiguous()
+    out_g = torch.randn(2, 25, 7, 9, generator=g)
+    ours = local_correlation(a, b, 2)
+    (gk,) = torch.autograd.grad(ours, big, out_g)
+    ref = _local_correlation_torch(a, b, 2)
+    (gr,) = torch.autograd.grad(ref, big, out_g)
+    torch.testing.assert_close(ours, ref, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(gk, gr, rtol=1e-6, atol=1e-6)
+    assert ours.is_contiguous() and len(kernel_calls) == 1
+
+
 def test_gradient_of_one_input_only():
     a, b = maps(2, 4, 5, 6, seed=3)
     a.requires_grad_()
