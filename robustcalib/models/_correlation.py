@@ -4,7 +4,8 @@ import numba).
 
 Why: the torch loop builds the ``(2r+1)^2`` displaced products one slice at a time (49 ``(B, C, h, w)``
 products and means at r = 3, and as many pad/slice/mean backward nodes); in the cross-modal training step (batch
-8, 16 x 48 cells, C = 32) that was ~40 ms of forward + backward on one core. Here every cell's ``C`` features
+8, 16 x 48 cells, C = 32) its forward + backward took tens of ms of one core
+(``benchmarks/results/speed_correlation.txt``). Here every cell's ``C`` features
 are one contiguous row (channels-last, ``(B, h, w, C)``), each displacement is one loop over that row, and
 displacements that leave ``b`` are skipped, which is the zero padding (nothing is padded or sliced).
 
@@ -15,11 +16,10 @@ are timed by ``benchmarks/bench_correlation.py``). In a trial, NCHW kernels loop
 (vectorised too) were slower than these even before the copies.
 
 Values: the forward's dot products sum the rounded products of ``a * b`` like ``(a * b).mean(1)``, in another
-order: ``fastmath={"reassoc"}`` lets LLVM vectorise the channel sum (no FMA contraction, so the products stay
-rounded), and the sum is divided by ``C``. The backward is two element-wise ``+=`` loops over the channels (no
-reduction, no fastmath), with the output gradient divided by ``C`` first, as the mean's backward does. Channel
-indices are cast to ``uintp``: with signed ones numba emits its negative-index wrap-around in the inner loop,
-which keeps LLVM from vectorising it.
+order: ``fastmath={"reassoc"}`` lets LLVM vectorise the channel sum (without it the sum stays scalar and the
+forward took ~3.5x as long in a trial; no FMA contraction, so the products stay rounded), and the sum is divided
+by ``C``. The backward is two element-wise ``+=`` loops over the channels (no reduction, no fastmath), with the
+output gradient divided by ``C`` first, as the mean's backward does.
 
 ``nogil=True``: the trainer may run the networks on separate threads (``train.net_threads``), so two calls must
 be able to run at once; the kernels write only their own output arrays. ``parallel=False``: one thread per op
@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from numba import njit, uintp
+from numba import njit
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc"})
@@ -59,7 +59,7 @@ def correlation_forward(a, b, radius, out):
                         bv = b[i, yy, xx]
                         acc = zero
                         for c in range(C):
-                            acc += av[uintp(c)] * bv[uintp(c)]
+                            acc += av[c] * bv[c]
                         ov[ky * n + kx] = acc / C
 
 
@@ -88,8 +88,8 @@ def correlation_backward(a, b, g, radius, grad_a, grad_b):
                         gv = gv_row[ky * n + kx]
                         bv, gbv = b[i, yy, xx], grad_b[i, yy, xx]
                         for c in range(C):
-                            gav[uintp(c)] += gv * bv[uintp(c)]
-                            gbv[uintp(c)] += gv * av[uintp(c)]
+                            gav[c] += gv * bv[c]
+                            gbv[c] += gv * av[c]
 
 
 def _channels_last(t: torch.Tensor) -> np.ndarray:

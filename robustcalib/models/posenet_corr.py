@@ -56,9 +56,9 @@ def local_correlation(a: torch.Tensor, b: torch.Tensor, radius: int) -> torch.Te
 
 
 def _kernel_applies(a: torch.Tensor, b: torch.Tensor) -> bool:
-    """The numba kernel (:mod:`robustcalib.models._correlation`; forward + backward at the training size against
-    the torch loop: ``benchmarks/results/speed_correlation.txt``) takes CPU tensors of one float32/float64 dtype, outside tracing and
-    compiling (an ONNX export or ``torch.compile`` sees the torch loop's plain ops); the rest (CUDA, half and
+    """The numba kernel (:mod:`robustcalib.models._correlation`; timed against the torch loop in
+    ``benchmarks/results/speed_correlation.txt``) takes CPU tensors of one float32/float64 dtype, outside tracing
+    and compiling (an ONNX export or ``torch.compile`` sees the torch loop's plain ops); the rest (CUDA, half and
     bfloat16, e.g. from ``train.cpu_bf16``'s autocast) keeps the torch loop."""
     if a.device.type != "cpu" or b.device.type != "cpu":
         return False
