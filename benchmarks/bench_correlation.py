@@ -144,7 +144,7 @@ def train_ab(config: str, steps: int, chunk: int) -> None:
         rate[name] = batch / mc
         print(f"  {name + ':':12s} median step {mc * 1e3:6.1f} ms CPU -> {rate[name]:6.2f} samples/s per CPU-second; "
               f"wall {mw * 1e3:6.1f} ms -> {batch / mw:6.2f} samples/s")
-    print(f"  ratio samples/s kernel / torch loop: {rate['kernel'] / rate['torch loop']:.2f} (CPU time); same seed, "
+    print(f"ratio samples/s kernel / torch loop: {rate['kernel'] / rate['torch loop']:.2f} (CPU time); same seed, "
           f"first {warm} steps: max relative loss difference {diff:.1e}")
 
 

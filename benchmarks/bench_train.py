@@ -1,6 +1,6 @@
 """Training throughput (issue 13 item 2): samples/s of ``robustcalib train`` for a config, the legacy path
-(``data.fast_path=false``, NCHW, the full PoseNet backward, one network after the other) against the default
-one, measured in ONE run on the same machine, and where a step's time goes.
+(``data.fast_path=false``, NCHW, the full PoseNet backward, one network after the other, CorrelationPoseNet's cost
+volume by the torch loop instead of the numba kernel) against the default one, measured in ONE run on the same machine, and where a step's time goes.
 
 Data: a small simulated set (``--frames`` frames at the training scale 0.3, 4 frames per street, like
 ``benchmarks/train_default.py``) written once to ``~/.cache/robustcalib/bench_data`` with the same code as
@@ -116,6 +116,11 @@ PHASE_HELP = {"idle": "before loss.pred_branch_start (PoseNet in no loss: the co
 LEGACY = ["data.fast_path=false", "train.channels_last=false", "train.skip_idle_posenet=false", "train.net_threads=1"]
 
 
+def TORCH_LOOP(a, b) -> bool:  # noqa: N802 (a constant of the script, named as one)
+    """``posenet_corr._kernel_applies`` of the legacy path: never the kernel."""
+    return False
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="configs/default_sim.yaml")
@@ -163,7 +168,10 @@ def main(argv=None):
 def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, title: str, profile: bool) -> list:
     """Time every variant for one training phase (interleaved chunks); print the split; return ratio lines."""
     import robustcalib.engine.train as train_mod
+    import robustcalib.models.posenet_corr as posenet_corr
     from robustcalib.config import load_config
+
+    kernel_rule = posenet_corr._kernel_applies
     from robustcalib.engine.train import Trainer
 
     trainers, timers, times, walls, nthreads = {}, {}, defaultdict(list), defaultdict(list), {}
@@ -189,12 +197,18 @@ def measure_phase(args, rig, variants: dict, steps: int, phase_overrides: list, 
         train_mod._bench_timers = tm
         torch.set_num_threads(nthreads[label])
         tm.t.clear()
-        t0, c0 = time.perf_counter(), time.process_time()
-        with tm.span("data"):
-            batch = next(iters[label])
-        res = tr.train_step(batch)
+        # the legacy path is the code before issue 13, so CorrelationPoseNet's cost volume runs the torch loop there
+        # (not the numba kernel: benchmarks/bench_correlation.py); process-wide, so set per step and restored
+        posenet_corr._kernel_applies = TORCH_LOOP if label.startswith("legacy") else kernel_rule
+        try:
+            t0, c0 = time.perf_counter(), time.process_time()
+            with tm.span("data"):
+                batch = next(iters[label])
+            res = tr.train_step(batch)
+            wall, total = time.perf_counter() - t0, time.process_time() - c0
+        finally:
+            posenet_corr._kernel_applies = kernel_rule
         tr.step += 1
-        wall, total = time.perf_counter() - t0, time.process_time() - c0
         losses[label].append(float(res["stats"]["loss"]))
         if record:
             times[label].append(total)

@@ -99,12 +99,14 @@ def speed_runs(default: Path) -> dict:
         "train": ("bench_train.py", "--bf16", "--net-threads", 1, *(["--quick"] if quick else ["--steps", 100])),
         "train_crossmodal": ("bench_train.py", "--config", "configs/crossmodal_real.yaml", "--phases", "active",
                              *(["--quick"] if quick else ["--steps", 100])),
+        "correlation": ("bench_correlation.py", *(["--quick"] if quick else [])),
         "bf16_learning": ("bf16_learning.py", *(["--quick"] if quick else ["--steps", 200])),
         "sim": ("bench_sim.py", "--sections", "split,pool", *(["--quick"] if quick else ["--pool-frames", 128, "--pool-reps", 2])),
     }
 
 
-SPEED_ITEMS = ("projection", "inference", "inference_paper", "train", "train_crossmodal", "bf16_learning", "sim")
+SPEED_ITEMS = ("projection", "inference", "inference_paper", "train", "train_crossmodal", "correlation", "bf16_learning",
+               "sim")
 
 
 def rel(p: Path) -> str:
@@ -349,7 +351,8 @@ def assemble(total_s: float | None) -> tuple[str, str]:
         "speed_projection": "120k-point KITTI scan -> 375×1242 7-channel pseudo-image with z-buffer",
         "speed_inference": "shipped model, 64×192", "speed_inference_paper": "paper config, ResNet-50 at 256×512, "
         "random weights", "speed_train": "training, configs/default_sim.yaml",
-        "speed_train_crossmodal": "training, configs/crossmodal_real.yaml (the cross-modal candidate)", "speed_bf16_learning": "bfloat16 vs "
+        "speed_train_crossmodal": "training, configs/crossmodal_real.yaml (the cross-modal candidate)",
+        "speed_correlation": "CorrelationPoseNet's cost volume, numba kernel vs torch loop", "speed_bf16_learning": "bfloat16 vs "
         "float32, the same short training", "speed_sim": "simulator at the "
         "training scale"}
     speed = [p for p in speed_labels if (RESULTS / f"{p}.txt").is_file()]
