@@ -48,7 +48,10 @@ def _render(indices: range) -> list:
 
 #: frames per worker below which a pool loses to one process: its start-up (~3 s on a 2-core machine: the fork
 #: server imports torch, each worker loads numba's cache and builds its first street) is ~30 frames' work
-#: (benchmarks/bench_sim.py: 64 frames on 2 workers were only 1.05x one process, 128 frames 1.4-1.6x)
+#: (benchmarks/bench_sim.py: 64 frames on 2 workers were only 1.05x one process, 128 frames 1.4-1.6x). Measured
+#: before this process rendered streets during the start-up, which should move the break-even lower; not
+#: re-measured on idle cores yet (on cores busy with two trainings a 2-worker pool was ~0.7x one process, with
+#: or without that), so the value stays.
 FRAMES_PER_WORKER = 32
 
 
