@@ -471,6 +471,9 @@ CANDIDATE_PROBES = {
     "crossmodal_real_jitter_more": "stage 4: `crossmodal.pt` (stage 3 + jitter) trained 5000 steps more on the same data "
                                    "at half the peak learning rate (`benchmarks/train_crossmodal.py --variants "
                                    "correlation_real_jitter_more`, its run's last.pt): do more steps on this data help?",
+    "crossmodal_real_jitter_mirror": "stage 5: the same start, steps and schedule as stage 4 with mirror rigs on every "
+                                     "frame (`data.train.mirror`: half the frames per epoch reflected left-right; "
+                                     "`--variants correlation_real_jitter_mirror`, its run's last.pt)",
     "crossmodal_real_jitter_iter2": "`crossmodal.pt` applied twice per estimate (`--iterations 2`: the pseudo-image "
                                     "rebuilt at the first estimate and the network applied again, LCCNet-style; the "
                                     "paper's method is one shot): does re-applying the candidate refine its answer?",
