@@ -46,12 +46,10 @@ def _render(indices: range) -> list:
     return [_SOURCE[i] for i in indices]
 
 
-#: frames per worker below which a pool loses to one process: its start-up (~3 s on a 2-core machine: the fork
-#: server imports torch, each worker loads numba's cache and builds its first street) is ~30 frames' work
-#: (benchmarks/bench_sim.py: 64 frames on 2 workers were only 1.05x one process, 128 frames 1.4-1.6x). Measured
-#: before this process rendered streets during the start-up, which should move the break-even lower; not
-#: re-measured on idle cores yet (on cores busy with two trainings a 2-worker pool was ~0.7x one process, with
-#: or without that), so the value stays.
+#: frames per worker below which a pool is not worth its start-up (~3 s on a 2-core machine: the fork server
+#: imports torch, each worker loads numba's cache and builds its first street; ~30 frames of one process).
+#: benchmarks/bench_sim.py on an idle machine, 64 frames, 2 workers / 1 process: 0.99x before this process rendered
+#: streets during the start-up, 1.23x with it (session 6); lower counts were not measured, so the value stays.
 FRAMES_PER_WORKER = 32
 
 
