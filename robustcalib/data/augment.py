@@ -111,7 +111,31 @@ def rotated_frame(frame: Frame, camera: str, R) -> Frame:
     return dataclasses.replace(frame, images=dict(frame.images, **{camera: warped}), cameras=cameras, extras=extras)
 
 
-class HomographyRigSource:
+class PerEpochRigSource:
+    """Base of the sources that give every frame a fresh random rig per epoch: ``set_epoch(e)`` selects the epoch
+    (``CalibrationDataset.set_epoch`` forwards it); draws depend only on ``(seed, epoch, index, ...)``, so a resumed
+    run sees the same rigs; the per-(frame, camera) view cache of the dataset is dropped for them
+    (:meth:`varies_per_epoch`)."""
+
+    def __init__(self, source, seed: int = 0):
+        self.source, self.seed, self.epoch = source, int(seed), 0
+        self.camera_names = list(source.camera_names)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def frame_cameras(self, index: int) -> list:
+        return frame_cameras(self.source, index)
+
+    def varies_per_epoch(self, index: int) -> bool:
+        """Always: each epoch draws anew (so a per-(frame, camera) cache must be dropped)."""
+        return True
+
+    def __len__(self):
+        return len(self.source)
+
+
+class HomographyRigSource(PerEpochRigSource):
     """A frame source whose cameras are rotated by a fresh random rotation per (frame, epoch, camera): uniform in
     ``+-max_deg`` degrees about each camera axis (intrinsic XYZ, the project's Euler convention).
 
@@ -124,21 +148,8 @@ class HomographyRigSource:
         deg = np.broadcast_to(np.asarray(max_deg, dtype=np.float64), (3,)).copy()
         if not np.all(np.isfinite(deg)) or np.any(deg < 0) or np.any(deg > 30):
             raise fail("homography_deg", f"must be a number or 3 numbers in [0, 30] degrees, got {max_deg}")
-        self.source, self.max_deg, self.seed, self.epoch = source, deg, int(seed), 0
-        self.camera_names = list(source.camera_names)
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
-
-    def frame_cameras(self, index: int) -> list:
-        return frame_cameras(self.source, index)
-
-    def varies_per_epoch(self, index: int) -> bool:
-        """Always: each epoch draws new rotations (so a per-(frame, camera) cache must be dropped)."""
-        return True
-
-    def __len__(self):
-        return len(self.source)
+        super().__init__(source, seed)
+        self.max_deg = deg
 
     def rotation(self, index: int, camera: str) -> np.ndarray:
         """The rotation ``(3, 3)`` camera ``camera`` of frame ``index`` gets in the current epoch."""
@@ -183,26 +194,9 @@ def mirrored_frame(frame: Frame) -> Frame:
                                extras=extras, name=f"{frame.name} (mirrored)")
 
 
-class MirrorRigSource:
+class MirrorRigSource(PerEpochRigSource):
     """A frame source whose frames are mirrored (:func:`mirrored_frame`) with probability 1/2, drawn afresh per
-    (frame, epoch) from ``seed`` (``set_epoch`` as :class:`HomographyRigSource`; a resumed run sees the same)."""
-
-    def __init__(self, source, seed: int = 0):
-        self.source, self.seed, self.epoch = source, int(seed), 0
-        self.camera_names = list(source.camera_names)
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
-
-    def frame_cameras(self, index: int) -> list:
-        return frame_cameras(self.source, index)
-
-    def varies_per_epoch(self, index: int) -> bool:
-        """Always: each epoch draws anew which frames are mirrored."""
-        return True
-
-    def __len__(self):
-        return len(self.source)
+    (frame, epoch) from ``seed`` (:class:`PerEpochRigSource`)."""
 
     def mirrored(self, index: int) -> bool:
         """Whether frame ``index`` is mirrored in the current epoch."""
