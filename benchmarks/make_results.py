@@ -72,6 +72,8 @@ SHORTCUT_CONFIGS = {"default_sim": ("configs/default_sim.yaml", ["data.source=si
                                     "n_frames: 480, render_scale: 0.3, frames_per_scene: 4}"]),
                     "crossmodal_sim": ("configs/crossmodal_sim.yaml", []),
                     "crossmodal_real": ("configs/crossmodal_real.yaml", ["--per-frame", "8"]),
+                    "crossmodal_real_mirror": ("configs/crossmodal_real.yaml", ["--per-frame", "8",
+                                                                                "data.train.mirror=true"]),
                     "kitti_raw": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
                                   f"data.train={{path: {KITTI_RIG}}}"]),
                     "kitti_raw_homography5": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
@@ -95,12 +97,16 @@ def speed_runs(default: Path) -> dict:
         "inference": ("bench_inference.py", "--checkpoint", default, "--repeats", 3 * REPEATS),
         "inference_paper": ("bench_inference.py", "--config", "configs/kitti_paper.yaml", "--repeats", max(1, REPEATS // 2)),
         "train": ("bench_train.py", "--bf16", "--net-threads", 1, *(["--quick"] if quick else ["--steps", 100])),
+        "train_crossmodal": ("bench_train.py", "--config", "configs/crossmodal_real.yaml", "--phases", "active",
+                             *(["--quick"] if quick else ["--steps", 100])),
+        "correlation": ("bench_correlation.py", *(["--quick"] if quick else [])),
         "bf16_learning": ("bf16_learning.py", *(["--quick"] if quick else ["--steps", 200])),
-        "sim": ("bench_sim.py", "--sections", "split,pool", *(["--quick"] if quick else ["--pool-frames", 32, "--pool-reps", 2])),
+        "sim": ("bench_sim.py", "--sections", "split,pool", *(["--quick"] if quick else ["--pool-frames", 128, "--pool-reps", 2])),
     }
 
 
-SPEED_ITEMS = ("projection", "inference", "inference_paper", "train", "bf16_learning", "sim")
+SPEED_ITEMS = ("projection", "inference", "inference_paper", "train", "train_crossmodal", "correlation", "bf16_learning",
+               "sim")
 
 
 def rel(p: Path) -> str:
@@ -109,8 +115,9 @@ def rel(p: Path) -> str:
 
 def run(cmd: list, log: Path) -> str:
     """Run a benchmark script; its stdout goes to ``log`` and is returned (stderr: progress, to the console)."""
-    shown = " ".join(rel(Path(c)) if str(c).startswith(str(REPO)) else str(c) for c in cmd)
-    shown = shown.replace(PY, "python")
+    # the interpreter shows as `python` (it lives in the repository's .venv: test it before the path rule)
+    shown = " ".join("python" if str(c) == PY else rel(Path(c)) if str(c).startswith(str(REPO)) else str(c)
+                     for c in cmd)
     print(f"$ {shown}", flush=True)
     t0 = time.time()
     res = subprocess.run(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
@@ -343,7 +350,9 @@ def assemble(total_s: float | None) -> tuple[str, str]:
     speed_labels = {
         "speed_projection": "120k-point KITTI scan -> 375×1242 7-channel pseudo-image with z-buffer",
         "speed_inference": "shipped model, 64×192", "speed_inference_paper": "paper config, ResNet-50 at 256×512, "
-        "random weights", "speed_train": "training, configs/default_sim.yaml", "speed_bf16_learning": "bfloat16 vs "
+        "random weights", "speed_train": "training, configs/default_sim.yaml",
+        "speed_train_crossmodal": "training, configs/crossmodal_real.yaml (the cross-modal candidate)",
+        "speed_correlation": "CorrelationPoseNet's cost volume, numba kernel vs torch loop", "speed_bf16_learning": "bfloat16 vs "
         "float32, the same short training", "speed_sim": "simulator at the "
         "training scale"}
     speed = [p for p in speed_labels if (RESULTS / f"{p}.txt").is_file()]
@@ -354,7 +363,7 @@ def assemble(total_s: float | None) -> tuple[str, str]:
                   "CPU-time columns exclude the time other processes held the core."]
         for p in speed:
             text = (RESULTS / f"{p}.txt").read_text().split("\n", 2)[2]
-            if p == "speed_train":  # the operator table is kept in the stored output only
+            if p.startswith("speed_train"):  # the operator table is kept in the stored output only
                 text = text.split("\ntorch.profiler")[0]
             lines += cmd_block(RESULTS / f"{p}.txt") + ["```", text.strip(), "```"]
             for line in text.splitlines():
@@ -459,6 +468,15 @@ CANDIDATE_PROBES = {
                               "file). **kitti_raw is its training data**: its row is not a held-out figure; "
                               "kitti_object shares kitti_raw's extrinsic but not its scene. Published beside the "
                               "default, not the default",
+    "crossmodal_real_jitter_more": "stage 4: `crossmodal.pt` (stage 3 + jitter) trained 5000 steps more on the same data "
+                                   "at half the peak learning rate (`benchmarks/train_crossmodal.py --variants "
+                                   "correlation_real_jitter_more`, its run's last.pt): do more steps on this data help?",
+    "crossmodal_real_jitter_mirror": "stage 5: the same start, steps and schedule as stage 4 with mirror rigs on every "
+                                     "frame (`data.train.mirror`: half the frames per epoch reflected left-right; "
+                                     "`--variants correlation_real_jitter_mirror`, its run's last.pt)",
+    "crossmodal_real_jitter_iter2": "`crossmodal.pt` applied twice per estimate (`--iterations 2`: the pseudo-image "
+                                    "rebuilt at the first estimate and the network applied again, LCCNet-style; the "
+                                    "paper's method is one shot): does re-applying the candidate refine its answer?",
     "crossmodal_real": "stage 3 without ColorJitter (`--variants correlation_real`, its run's last.pt; "
                        "`crossmodal.pt` at commit 0457040): the same budget and data, for comparison",
     "crossmodal_match": "stage 2, the previous `crossmodal.pt` (in git history, commit 13f3b1d): CorrelationPoseNet "
