@@ -22,6 +22,7 @@
    correlation_real_jitter  the same with ColorJitter on every training image (data.color_jitter)
    correlation_real_jitter_more  stage 4: ``correlation_real_jitter``'s last.pt, 5000 more steps, same data, lr 1e-4
    correlation_real_jitter_mirror  stage 5: the same as stage 4 with mirror rigs (``data.train.mirror``)
+   correlation_real_jitter_mirror3  ``correlation_real_jitter`` (stage 2's start, 4000 steps) with mirror rigs
    ===================== =========================================================
 
 3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
@@ -63,15 +64,21 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             # them reflected per epoch: data.train.mirror), to see what the mirror adds at one budget
             "correlation_real_jitter_mirror": [f"train.init_weights={RUNS / 'correlation_real_jitter' / 'last.pt'}",
                                                "data.color_jitter=[0.4,0.4,0.4,0.05]", "train.lr=0.0001",
-                                               "train.iterations=5000", "data.train.mirror=true"]}
+                                               "train.iterations=5000", "data.train.mirror=true"],
+            # stage 3 with jitter and mirror rigs: the same start (stage 2), data, steps and schedule as the shipped
+            # crossmodal.pt plus data.train.mirror -- what mirror rigs add against the published candidate
+            "correlation_real_jitter_mirror3": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
+                                                "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true"]}
 #: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
 SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt",
-             "correlation_real_jitter_more": "last.pt", "correlation_real_jitter_mirror": "last.pt"}
+             "correlation_real_jitter_more": "last.pt", "correlation_real_jitter_mirror": "last.pt",
+             "correlation_real_jitter_mirror3": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
 VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_more": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror": REPO / "configs" / "crossmodal_real.yaml"}
+                  "correlation_real_jitter_mirror": REPO / "configs" / "crossmodal_real.yaml",
+                  "correlation_real_jitter_mirror3": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:
