@@ -62,7 +62,8 @@ def auto_workers(n_frames: int, frames_per_scene: int, cores: int | None = None)
     """
     import os
 
-    cores = cores or len(os.sched_getaffinity(0))
+    if not cores:  # the cores this process may use (Linux); elsewhere (macOS, Windows) all of them
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     streets = -(-n_frames // frames_per_scene)
     return max(1, min(cores, streets, n_frames // FRAMES_PER_WORKER))
 
