@@ -142,3 +142,11 @@ def test_closing_the_generator_early_stops_the_pool(tmp_path):
     rendered = len(list(src.cache_dir.glob("*.npz")))
     assert rendered < 100 and multiprocessing.active_children() == []
     assert closed_in < 10
+
+
+def test_auto_workers_without_sched_getaffinity(monkeypatch):
+    import os
+
+    monkeypatch.delattr(os, "sched_getaffinity", raising=False)  # macOS and Windows have none
+    monkeypatch.setattr(os, "cpu_count", lambda: 3)
+    assert auto_workers(1280, 2) == 3
