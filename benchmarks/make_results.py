@@ -474,6 +474,9 @@ CANDIDATE_PROBES = {
     "crossmodal_real_jitter_mirror": "stage 5: the same start, steps and schedule as stage 4 with mirror rigs on every "
                                      "frame (`data.train.mirror`: half the frames per epoch reflected left-right; "
                                      "`--variants correlation_real_jitter_mirror`, its run's last.pt)",
+    "crossmodal_real_jitter_mirror3": "the shipped candidate's recipe plus mirror rigs: stage 2's start, the stage-3 "
+                                      "data with jitter and `data.train.mirror`, 4000 steps (`--variants "
+                                      "correlation_real_jitter_mirror3`, its run's last.pt)",
     "crossmodal_real_jitter_iter2": "`crossmodal.pt` applied twice per estimate (`--iterations 2`: the pseudo-image "
                                     "rebuilt at the first estimate and the network applied again, LCCNet-style; the "
                                     "paper's method is one shot): does re-applying the candidate refine its answer?",
