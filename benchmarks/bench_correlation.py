@@ -69,17 +69,13 @@ def check(a, b, grad):
 
 
 def interleaved_medians(fns: dict, repeats: int) -> tuple[dict, dict]:
-    """Median wall and CPU seconds (``time.thread_time``) of each function, round-robin after two warm-ups."""
+    """bench_projection's round-robin medians (wall, ``time.thread_time``), after one extra warm-up each (numba's
+    first calls and the autograd graph's allocations settle only on the second)."""
+    from bench_projection import interleaved_medians as medians  # benchmarks/ is sys.path[0] for a script
+
     for fn in fns.values():
-        fn(), fn()
-    wall, cpu = {k: [] for k in fns}, {k: [] for k in fns}
-    for _ in range(repeats):
-        for k, fn in fns.items():
-            c0, t0 = time.thread_time(), time.perf_counter()
-            fn()
-            wall[k].append(time.perf_counter() - t0)
-            cpu[k].append(time.thread_time() - c0)
-    return ({k: statistics.median(v) for k, v in wall.items()}, {k: statistics.median(v) for k, v in cpu.items()})
+        fn()
+    return medians(fns, repeats)
 
 
 def train_ab(config: str, steps: int, chunk: int) -> None:
