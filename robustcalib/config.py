@@ -49,6 +49,9 @@ DEFAULTS = {
         "fast_path": True,           # per-(frame, camera) cache of the resized image, K and a point superset
         "color_jitter": None,        # training only: [brightness, contrast, saturation, hue] of torchvision's
                                      # ColorJitter on each sample's image (null: off); sim-to-real appearance
+        "intensity_gamma": None,     # training only: [lo, hi], each sample's LiDAR intensity i -> i ** g with g
+                                     # log-uniform in [lo, hi] (null: off); LiDAR intensity is uncalibrated
+                                     # across sensors (median 0.03 on tri_dgp, 0.05 nuScenes, 0.18 KITTI)
     },
     "model": {
         "coord_scale": 10.0,         # metres per unit for the pseudo-image x, y, z channels inside the nets
@@ -244,6 +247,10 @@ def validate_config(cfg: dict, where: str) -> None:
             isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0 for v in cj) and cj[3] <= 0.5):
         raise fail(where, f"'data.color_jitter' must be null or [brightness, contrast, saturation, hue] >= 0 "
                           f"(hue <= 0.5), got {cj!r}")
+    ig = d["intensity_gamma"]
+    if ig is not None and not (isinstance(ig, list) and len(ig) == 2 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in ig) and ig[0] <= ig[1]):
+        raise fail(where, f"'data.intensity_gamma' must be null or [lo, hi] with 0 < lo <= hi, got {ig!r}")
     if lo["match_temperature"] <= 0:
         raise fail(where, f"'loss.match_temperature' must be > 0, got {lo['match_temperature']}")
     if m["dense"]["input_channels"] not in ("pseudo_image", "rgb"):

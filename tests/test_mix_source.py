@@ -109,3 +109,29 @@ def test_color_jitter_is_seeded_and_leaves_the_cached_view_alone():
     cfg = load_config(None, ["data.source=simulator", "data.image_size=[32,64]", "data.color_jitter=[0.3,0.3,0.3,0.02]",
                              "data.train={n_frames: 1, render_scale: 0.1}", "data.val={n_frames: 1, render_scale: 0.1}"])
     assert build_dataset(cfg, "train").color_jitter is not None and build_dataset(cfg, "val").color_jitter is None
+
+
+def test_intensity_gamma_is_a_seeded_power_that_keeps_geometry_order_and_range():
+    from robustcalib.data.samples import CalibrationDataset
+
+    src = Renamed("cam", 2)
+    plain = CalibrationDataset(src, image_size=(32, 48), max_points=300)
+    ds = CalibrationDataset(src, image_size=(32, 48), max_points=300, intensity_gamma=[0.5, 2.5])
+    a, p = ds[0], plain[0]
+    assert torch.equal(a["points"], ds[0]["points"])                          # seeded: the same sample twice
+    assert torch.equal(a["points"][:, :3], p["points"][:, :3]) and torch.equal(a["T_init"], p["T_init"])
+    assert torch.equal(ds.view(0)["points"], plain.view(0)["points"])          # the cache keeps the raw scan
+    i0, i1 = p["points"][:, 3].double(), a["points"][:, 3].double()
+    inner = (i0 > 0.01) & (i0 < 0.99)
+    g = torch.log(i1[inner]) / torch.log(i0[inner])                           # one power for the whole sample
+    assert g.min() > 0.5 - 1e-3 and g.max() < 2.5 + 1e-3 and (g.max() - g.min()) < 1e-3 and abs(g.mean() - 1) > 1e-3
+    assert bool((torch.diff(i1[torch.argsort(i0)]) >= 0).all())                # monotone: the order is kept
+    assert i1.min() >= 0 and i1.max() <= 1
+    ds.set_epoch(1)
+    assert not torch.equal(ds[0]["points"][:, 3], a["points"][:, 3])          # a new power each epoch
+    for bad in ("[0.5]", "[2.0, 0.5]", "[0, 1]", "true"):
+        with pytest.raises(RobustCalibError, match="intensity_gamma"):
+            load_config(None, [f"data.intensity_gamma={bad}"])
+    cfg = load_config(None, ["data.source=simulator", "data.image_size=[32,64]", "data.intensity_gamma=[0.5,2]",
+                             "data.train={n_frames: 1, render_scale: 0.1}", "data.val={n_frames: 1, render_scale: 0.1}"])
+    assert build_dataset(cfg, "train").intensity_gamma == (0.5, 2.0) and build_dataset(cfg, "val").intensity_gamma is None

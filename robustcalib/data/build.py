@@ -275,7 +275,8 @@ def build_dataset(cfg: dict, split: str, source=None) -> CalibrationDataset:
     kw = dict(image_size=d["image_size"], cameras=d["cameras"], max_points=d["max_points"], fast_path=d["fast_path"],
               max_translation=d["max_translation"], max_rotation_deg=d["max_rotation_deg"], max_depth=d["max_depth"])
     if split == "train":
-        return CalibrationDataset(source, seed=cfg["seed"], color_jitter=d["color_jitter"], **kw)
+        return CalibrationDataset(source, seed=cfg["seed"], color_jitter=d["color_jitter"],
+                                  intensity_gamma=d["intensity_gamma"], **kw)
     n = len(CalibrationDataset(source, **kw))
     if d["val_perturbations"]:
         table = load_or_create_perturbations(d["val_perturbations"], n, d["max_translation"], d["max_rotation_deg"],

@@ -212,10 +212,14 @@ class CalibrationDataset(torch.utils.data.Dataset):
         seed: base seed.
         color_jitter: ``[brightness, contrast, saturation, hue]`` of torchvision's ColorJitter applied to each
             sample's image (training: sim-to-real appearance; ``None``: off).
+        intensity_gamma: ``[lo, hi]``: each sample's point intensities ``i`` in [0, 1] become ``i ** g``, ``g``
+            log-uniform in ``[lo, hi]`` (training: LiDAR intensity scales differ between sensors; a power keeps
+            [0, 1] and the order of the points; ``None``: off).
     """
 
     def __init__(self, source, image_size, cameras=None, max_points=None, max_translation=0.10,
-                 max_rotation_deg=1.0, perturbations=None, seed=0, max_depth=80.0, fast_path=True, color_jitter=None):
+                 max_rotation_deg=1.0, perturbations=None, seed=0, max_depth=80.0, fast_path=True, color_jitter=None,
+                 intensity_gamma=None):
         self.source, self.image_size, self.max_points = source, tuple(image_size), max_points
         self.max_translation, self.max_rotation_deg, self.seed = max_translation, max_rotation_deg, seed
         self.max_depth, self.epoch, self.fast_path = max_depth, 0, bool(fast_path)
@@ -224,6 +228,7 @@ class CalibrationDataset(torch.utils.data.Dataset):
             from torchvision.transforms import v2
 
             self.color_jitter = v2.ColorJitter(*(float(v) for v in color_jitter))
+        self.intensity_gamma = None if intensity_gamma is None else tuple(float(v) for v in intensity_gamma)
         self.pairs = [(i, c) for i in range(len(source)) for c in _pair_cameras(source, i, cameras)]
         missing = sorted(set(cameras or ()) - {c for _, c in self.pairs}) if len(source) else []
         if missing:
@@ -282,7 +287,18 @@ class CalibrationDataset(torch.utils.data.Dataset):
                                  self.max_points, max_depth=self.max_depth, rng=rng)
         if self.color_jitter is not None:
             sample["rgb"] = self.jitter(sample["rgb"], index)
+        if self.intensity_gamma is not None:
+            sample["points"] = self.gamma(sample["points"], index)
         return sample
+
+    def gamma(self, points: torch.Tensor, index: int) -> torch.Tensor:
+        """``intensity_gamma`` on ``points (N, 4)``: a new tensor (the cached view keeps its points), the power
+        drawn from (seed, epoch, index) like the decalibration."""
+        lo, hi = np.log(self.intensity_gamma)
+        g = float(np.exp(np.random.default_rng([self.seed, self.epoch, index, 3]).uniform(lo, hi)))
+        out = points.clone()
+        out[:, 3] = out[:, 3].clamp(0.0, 1.0) ** g
+        return out
 
     def jitter(self, rgb: torch.Tensor, index: int) -> torch.Tensor:
         """``color_jitter`` on ``rgb (3, H, W)`` in [0, 1], drawn from (seed, epoch, index) so that a resumed run
