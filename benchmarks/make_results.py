@@ -459,24 +459,27 @@ def probe_section() -> list:
 #: probes of trained checkpoints other than the default (stored by benchmarks/image_reliance.py --name NAME):
 #: NAME -> what the checkpoint is; listed in section 7 below the default model's table
 CANDIDATE_PROBES = {
-    "crossmodal_real_jitter": "`robustcalib/weights/crossmodal.pt`, stage 3 with ColorJitter: CorrelationPoseNet "
+    "crossmodal_real_jitter": "stage 3 with ColorJitter, `robustcalib/weights/crossmodal.pt` from commit ff4df50 to "
+                              "the mirror-rig recipe below: CorrelationPoseNet "
                               "trained with the correspondence term on randomized rigs (stages 1-2 below), then "
                               "fine-tuned on those simulated frames plus the 39 kitti_raw frames as homography rigs, "
                               "with torchvision ColorJitter [0.4, 0.4, 0.4, 0.05] on every training image "
                               "(`configs/crossmodal_real.yaml`, `benchmarks/train_crossmodal.py --variants "
                               "correlation_real_jitter`; probed from that run's last.pt, the weights of the shipped "
                               "file). **kitti_raw is its training data**: its row is not a held-out figure; "
-                              "kitti_object shares kitti_raw's extrinsic but not its scene. Published beside the "
-                              "default, not the default",
+                              "kitti_object shares kitti_raw's extrinsic but not its scene",
     "crossmodal_real_jitter_more": "stage 4: `crossmodal.pt` (stage 3 + jitter) trained 5000 steps more on the same data "
                                    "at half the peak learning rate (`benchmarks/train_crossmodal.py --variants "
                                    "correlation_real_jitter_more`, its run's last.pt): do more steps on this data help?",
     "crossmodal_real_jitter_mirror": "stage 5: the same start, steps and schedule as stage 4 with mirror rigs on every "
                                      "frame (`data.train.mirror`: half the frames per epoch reflected left-right; "
                                      "`--variants correlation_real_jitter_mirror`, its run's last.pt)",
-    "crossmodal_real_jitter_mirror3": "the shipped candidate's recipe plus mirror rigs: stage 2's start, the stage-3 "
-                                      "data with jitter and `data.train.mirror`, 4000 steps (`--variants "
-                                      "correlation_real_jitter_mirror3`, its run's last.pt)",
+    "crossmodal_real_jitter_mirror3": "`robustcalib/weights/crossmodal.pt` since session 7: stage 3 with jitter plus "
+                                      "mirror rigs -- stage 2's start, the stage-3 data with ColorJitter and "
+                                      "`data.train.mirror`, 4000 steps (`benchmarks/train_crossmodal.py --variants "
+                                      "correlation_real_jitter_mirror3`; probed from that run's last.pt, the weights of "
+                                      "the shipped file). **kitti_raw is its training data**: its row is not a held-out "
+                                      "figure. Published beside the default, not the default",
     "crossmodal_real_jitter_iter2": "`crossmodal.pt` applied twice per estimate (`--iterations 2`: the pseudo-image "
                                     "rebuilt at the first estimate and the network applied again, LCCNet-style; the "
                                     "paper's method is one shot): does re-applying the candidate refine its answer?",
@@ -492,7 +495,7 @@ CANDIDATE_PROBES = {
 
 
 #: published non-default checkpoints probed by ``--only probe`` (name -> file under robustcalib/weights)
-CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter": "crossmodal.pt"}
+CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3": "crossmodal.pt"}
 
 
 def candidate_probe_lines() -> list:

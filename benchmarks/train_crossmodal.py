@@ -68,17 +68,24 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             # stage 3 with jitter and mirror rigs: the same start (stage 2), data, steps and schedule as the shipped
             # crossmodal.pt plus data.train.mirror -- what mirror rigs add against the published candidate
             "correlation_real_jitter_mirror3": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
-                                                "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true"]}
+                                                "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true"],
+            # the same plus a random power on every sample's LiDAR intensity (data.intensity_gamma): real sensors'
+            # intensity scales differ (median 0.03 tri_dgp, 0.05 nuScenes, 0.18 KITTI and the simulator), and the
+            # cost volume's LiDAR encoder sees intensity (issue 10, session 7)
+            "correlation_real_jitter_mirror3_gamma": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
+                                                      "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true",
+                                                      "data.intensity_gamma=[0.5,2.5]"]}
 #: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
 SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt",
              "correlation_real_jitter_more": "last.pt", "correlation_real_jitter_mirror": "last.pt",
-             "correlation_real_jitter_mirror3": "last.pt"}
+             "correlation_real_jitter_mirror3": "last.pt", "correlation_real_jitter_mirror3_gamma": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
 VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_more": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3": REPO / "configs" / "crossmodal_real.yaml"}
+                  "correlation_real_jitter_mirror3": REPO / "configs" / "crossmodal_real.yaml",
+                  "correlation_real_jitter_mirror3_gamma": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:
@@ -128,6 +135,9 @@ def ship(name: str, to: str) -> None:
 
 def describe_data(spec: dict) -> str:
     """One split section of a stored config in words (a ``mix`` lists its parts)."""
+    if spec.get("mirror"):
+        rest = {k: v for k, v in spec.items() if k != "mirror"}
+        return f"({describe_data(rest)}) as mirror rigs (half the frames per epoch reflected left-right)"
     if "parts" in spec:
         return " + ".join(describe_data(p) for p in spec["parts"])
     if spec.get("source", "simulator") == "simulator" and "path" not in spec:
@@ -164,7 +174,9 @@ def write_card_block(path: Path) -> None:
              f"decalibration +-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input "
              f"{d['image_size'][0]}x{d['image_size'][1]}; {d['max_points']} points per sample"
              + (f"; torchvision ColorJitter {d['color_jitter']} (brightness, contrast, saturation, hue) on every "
-                "training image" if d.get("color_jitter") else ""),
+                "training image" if d.get("color_jitter") else "")
+             + (f"; LiDAR intensity i -> i ** g, g log-uniform in {d['intensity_gamma']}, on every training sample"
+                if d.get("intensity_gamma") else ""),
              f"* model: PoseNet fusion `{pn.get('fusion')}` (cost volume radius {pn.get('corr_radius')} cells at stride 4, "
              f"{pn.get('corr_channels')} channels), {pn['backbone']}, transformer d_model {pn['d_model']}, "
              f"{pn['num_layers']} blocks, {pn['num_queries']} queries; nets: {', '.join(ck['model'])}",
