@@ -74,18 +74,25 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             # cost volume's LiDAR encoder sees intensity (issue 10, session 7)
             "correlation_real_jitter_mirror3_gamma": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
                                                       "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true",
-                                                      "data.intensity_gamma=[0.5,2.5]"]}
+                                                      "data.intensity_gamma=[0.5,2.5]"],
+            # the alternative: remove the intensity scale instead of learning to ignore it -- each sample's
+            # intensities put to median 0.18 inside PoseNet (model.posenet.intensity_median), so inference does it too
+            "correlation_real_jitter_mirror3_inorm": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
+                                                      "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true",
+                                                      "model.posenet.intensity_median=0.18"]}
 #: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
 SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt",
              "correlation_real_jitter_more": "last.pt", "correlation_real_jitter_mirror": "last.pt",
-             "correlation_real_jitter_mirror3": "last.pt", "correlation_real_jitter_mirror3_gamma": "last.pt"}
+             "correlation_real_jitter_mirror3": "last.pt", "correlation_real_jitter_mirror3_gamma": "last.pt",
+             "correlation_real_jitter_mirror3_inorm": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
 VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_more": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_gamma": REPO / "configs" / "crossmodal_real.yaml"}
+                  "correlation_real_jitter_mirror3_gamma": REPO / "configs" / "crossmodal_real.yaml",
+                  "correlation_real_jitter_mirror3_inorm": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:

@@ -65,6 +65,8 @@ DEFAULTS = {
             "corr_channels": 32,         # correlation: feature width of each branch at stride 4
             "translation_scale": 0.1,    # m per unit of the translation head output
             "rotation_scale": ONE_DEGREE,  # rad per unit of the rotation head output
+            "intensity_median": None,    # null | (0, 1): each sample's LiDAR intensity put to this median by a
+                                         # power inside the model (sensors' intensity scales differ)
         },
         "dense": {
             "backbone": "resnet18", "pretrained": None, "decoder_channels": [256, 128, 64, 32, 16],

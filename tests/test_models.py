@@ -200,3 +200,29 @@ def test_correlation_posenet_reads_both_sensors_and_round_trips(tmp_path):
     torch.testing.assert_close(net2(x, T)["pose"], base)
     with pytest.raises(RobustCalibError, match="fusion"):
         build_posenet_from_config(load_config(None, TINY + ["model.posenet.fusion=late"]))
+
+
+def test_intensity_median_makes_posenet_blind_to_the_sensors_intensity_scale():
+    from robustcalib.models.backbone import PseudoImageNorm
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(2, 7, 16, 24, generator=g)
+    x[:, 5] = torch.where(torch.rand(2, 16, 24, generator=g) < 0.3, 5 + 20 * torch.rand(2, 16, 24, generator=g), 0.0)
+    x[:, 3:7] *= (x[:, 5:6] > 0)                                   # empty pixels hold 0 in the LiDAR channels
+    dim = x.clone()
+    dim[0, 6] = dim[0, 6] ** 2.5                                   # sample 0 from a sensor with a darker scale
+    norm = PseudoImageNorm(10.0, intensity_median=0.18)
+    a, b = norm(x), norm(dim)
+    assert torch.allclose(a, b, atol=1e-5)                         # the same after normalisation
+    occ = x[:, 5] > 0
+    assert all(abs(a[k, 6][occ[k]].median().item() - 0.18) < 1e-4 for k in range(2))  # at the asked median
+    assert (a[:, 6][~occ] == 0).all() and torch.equal(a[:, :6], PseudoImageNorm(10.0)(x)[:, :6])
+    assert torch.equal(PseudoImageNorm(10.0)(dim)[:, 6], dim[:, 6])  # off by default: raw intensity
+    empty = torch.zeros(1, 7, 4, 4)
+    assert torch.equal(norm(empty), empty)                          # no point: nothing to normalise, no NaN
+    net = build_posenet_from_config(load_config(None, TINY + ["model.posenet.intensity_median=0.18"])).eval()
+    assert net.norm.intensity_median == 0.18
+    T = random_T(2)
+    assert torch.allclose(net(x, T)["pose"], net(dim, T)["pose"], atol=1e-4)
+    with pytest.raises(RobustCalibError, match="intensity_median"):
+        build_posenet_from_config(load_config(None, TINY + ["model.posenet.intensity_median=1.5"]))

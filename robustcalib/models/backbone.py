@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import math
+
 import torch
 import torch.nn as nn
 import torchvision
@@ -129,15 +131,29 @@ class PseudoImageNorm(nn.Module):
     normalised RGB, camera x, y, z in metres, intensity in [0, 1]); x, y, z are divided by ``coord_scale``
     (metres), RGB and intensity pass unchanged. ``channels="rgb"`` keeps only the three RGB channels.
 
+    ``intensity_median`` (``None``: off): LiDAR intensity is not calibrated across sensors (the median of a scan
+    is 0.18 on KITTI and the simulator, 0.05 on nuScenes, 0.03 on TRI's rigs), so each sample's intensities
+    ``i`` at the pixels that hold a point (``z > 0``) become ``i ** g`` with ``g`` chosen to put their median at
+    ``intensity_median`` (``g`` clamped to [1/4, 4]). A power keeps [0, 1] and the order of the points.
+
     >>> n = PseudoImageNorm(coord_scale=10.0)
     >>> n(torch.ones(1, 7, 1, 1)).flatten().tolist()
     [1.0, 1.0, 1.0, 0.10000000149011612, 0.10000000149011612, 0.10000000149011612, 1.0]
+    >>> x = torch.zeros(1, 7, 1, 3)  # two pixels with a point (z = 5 m), one empty
+    >>> x[0, 5], x[0, 6] = torch.tensor([5.0, 5.0, 0.0]), torch.tensor([0.04, 0.09, 0.5])
+    >>> out = PseudoImageNorm(10.0, intensity_median=0.3)(x)[0, 6, 0]  # median (lower middle value) 0.04 -> 0.3
+    >>> [round(v, 3) for v in out.tolist()]
+    [0.3, 0.406, 0.0]
     """
 
-    def __init__(self, coord_scale: float = 10.0, channels: str = "pseudo_image"):
+    def __init__(self, coord_scale: float = 10.0, channels: str = "pseudo_image",
+                 intensity_median: float | None = None):
         super().__init__()
         if channels not in ("pseudo_image", "rgb"):
             raise fail("model input", f"channels must be 'pseudo_image' or 'rgb', got '{channels}'")
+        if intensity_median is not None and not 0.0 < float(intensity_median) < 1.0:
+            raise fail("model.posenet.intensity_median", f"must be null or in (0, 1), got {intensity_median!r}")
+        self.intensity_median = None if intensity_median is None else float(intensity_median)
         self.channels = channels
         scale = torch.tensor([1.0, 1.0, 1.0, 1 / coord_scale, 1 / coord_scale, 1 / coord_scale, 1.0])
         self.register_buffer("scale", scale.view(1, 7, 1, 1), persistent=False)
@@ -150,4 +166,15 @@ class PseudoImageNorm(nn.Module):
         if pseudo_image.dim() != 4 or pseudo_image.shape[1] != 7:
             raise ValueError(f"expected a (B, 7, H, W) pseudo-image, got {tuple(pseudo_image.shape)}")
         x = pseudo_image * self.scale.to(pseudo_image.dtype)
+        if self.intensity_median is not None and self.channels == "pseudo_image":
+            x = torch.cat([x[:, :6], self.intensity_power(x[:, 6:], pseudo_image[:, 5:6] > 0)], dim=1)
         return x if self.channels == "pseudo_image" else x[:, :3]
+
+    def intensity_power(self, inten: torch.Tensor, occupied: torch.Tensor) -> torch.Tensor:
+        """``(B, 1, H, W)`` intensities -> the power that moves each sample's median (occupied pixels) to
+        ``intensity_median``; empty pixels stay 0, and a sample without points is left as it is."""
+        i = inten.clamp(1e-6, 1.0)
+        med = torch.where(occupied, i, torch.nan).flatten(1).nanmedian(dim=1).values  # (B,), nan when empty
+        g = (math.log(self.intensity_median) / med.clamp(1e-4, 0.9999).log()).clamp(0.25, 4.0)
+        g = torch.where(med.isnan(), torch.ones_like(g), g).view(-1, 1, 1, 1)
+        return torch.where(occupied, i ** g, torch.zeros_like(i))

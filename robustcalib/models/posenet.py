@@ -55,14 +55,15 @@ class PoseNet(nn.Module):
         coord_scale: metres per unit for the camera x, y, z channels (see :class:`PseudoImageNorm`).
         translation_scale, rotation_scale: metres / radians per unit of the head outputs.
         encoder_stages: ResNet layers kept (4 = the whole ResNet, stride 32; 3: stride 16, for small inputs).
+        intensity_median: per-sample intensity normalisation of :class:`PseudoImageNorm` (``None``: off).
     """
 
     def __init__(self, backbone: str = "resnet50", d_model: int = 256, nhead: int = 8, num_queries: int = 16,
                  num_layers: int = 3, dim_feedforward: int = 1024, dropout: float = 0.1,
                  coord_scale: float = 10.0, pretrained: str | None = None, translation_scale: float = 0.1,
-                 rotation_scale: float = ONE_DEGREE, encoder_stages: int = 4):
+                 rotation_scale: float = ONE_DEGREE, encoder_stages: int = 4, intensity_median: float | None = None):
         super().__init__()
-        self.norm = PseudoImageNorm(coord_scale, "pseudo_image")
+        self.norm = PseudoImageNorm(coord_scale, "pseudo_image", intensity_median)
         self.encoder = ResNetEncoder(backbone, self.norm.out_channels, pretrained, encoder_stages)
         self.input_proj = nn.Conv2d(self.encoder.channels[-1], d_model, kernel_size=1)
         self.feature_layers = nn.ModuleList([
@@ -127,7 +128,8 @@ class PoseNet(nn.Module):
 
 
 POSENET_KEYS = ("backbone", "d_model", "nhead", "num_queries", "num_layers", "dim_feedforward", "dropout",
-                "coord_scale", "pretrained", "translation_scale", "rotation_scale", "encoder_stages")
+                "coord_scale", "pretrained", "translation_scale", "rotation_scale", "encoder_stages",
+                "intensity_median")
 
 
 def build_posenet(cfg: dict) -> PoseNet:
