@@ -79,12 +79,18 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             # intensities put to median 0.18 inside PoseNet (model.posenet.intensity_median), so inference does it too
             "correlation_real_jitter_mirror3_inorm": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
                                                       "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true",
-                                                      "model.posenet.intensity_median=0.18"]}
+                                                      "model.posenet.intensity_median=0.18"],
+            # mismatch negatives: a fifth of the samples get another frame's image and the target "no correction"
+            # (data.mismatch): with a wrong image every model so far drifts t_y by -3 to -5 cm on held-out
+            # simulated rigs, and it does the same on real frames it cannot match
+            "correlation_real_jitter_mirror3_mismatch": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
+                                                         "data.color_jitter=[0.4,0.4,0.4,0.05]",
+                                                         "data.train.mirror=true", "data.mismatch=0.2"]}
 #: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
 SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt",
              "correlation_real_jitter_more": "last.pt", "correlation_real_jitter_mirror": "last.pt",
              "correlation_real_jitter_mirror3": "last.pt", "correlation_real_jitter_mirror3_gamma": "last.pt",
-             "correlation_real_jitter_mirror3_inorm": "last.pt"}
+             "correlation_real_jitter_mirror3_inorm": "last.pt", "correlation_real_jitter_mirror3_mismatch": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
 VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml",
@@ -92,7 +98,8 @@ VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3_gamma": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_inorm": REPO / "configs" / "crossmodal_real.yaml"}
+                  "correlation_real_jitter_mirror3_inorm": REPO / "configs" / "crossmodal_real.yaml",
+                  "correlation_real_jitter_mirror3_mismatch": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:
@@ -183,10 +190,14 @@ def write_card_block(path: Path) -> None:
              + (f"; torchvision ColorJitter {d['color_jitter']} (brightness, contrast, saturation, hue) on every "
                 "training image" if d.get("color_jitter") else "")
              + (f"; LiDAR intensity i -> i ** g, g log-uniform in {d['intensity_gamma']}, on every training sample"
-                if d.get("intensity_gamma") else ""),
+                if d.get("intensity_gamma") else "")
+             + (f"; {d['mismatch']:.0%} of the training samples given another frame's image with the target 'no "
+                "correction' (`data.mismatch`)" if d.get("mismatch") else ""),
              f"* model: PoseNet fusion `{pn.get('fusion')}` (cost volume radius {pn.get('corr_radius')} cells at stride 4, "
              f"{pn.get('corr_channels')} channels), {pn['backbone']}, transformer d_model {pn['d_model']}, "
-             f"{pn['num_layers']} blocks, {pn['num_queries']} queries; nets: {', '.join(ck['model'])}",
+             f"{pn['num_layers']} blocks, {pn['num_queries']} queries"
+             + (f", each sample's LiDAR intensity put to median {pn['intensity_median']:g} inside the model"
+                if pn.get("intensity_median") else "") + f"; nets: {', '.join(ck['model'])}",
              f"* losses: pose {lo['pose']:g}, match {lo.get('match', 0):g} (temperature {lo.get('match_temperature', 0.1):g}), "
              f"intensity {lo['intensity']:g}, depth {lo['depth']:g}",
              f"* training: {t['optimizer']} lr {t['lr']:g}, {t['scheduler']}, batch {t['batch_size']}, {t['iterations']} "

@@ -52,6 +52,8 @@ DEFAULTS = {
         "intensity_gamma": None,     # training only: [lo, hi], each sample's LiDAR intensity i -> i ** g with g
                                      # log-uniform in [lo, hi] (null: off); LiDAR intensity is uncalibrated
                                      # across sensors (median 0.03 on tri_dgp, 0.05 nuScenes, 0.18 KITTI)
+        "mismatch": 0.0,             # training only: share of samples given another pair's image, with the
+                                     # target "no correction" (a model that cannot match should not correct)
     },
     "model": {
         "coord_scale": 10.0,         # metres per unit for the pseudo-image x, y, z channels inside the nets
@@ -253,6 +255,9 @@ def validate_config(cfg: dict, where: str) -> None:
     if ig is not None and not (isinstance(ig, list) and len(ig) == 2 and all(
             isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in ig) and ig[0] <= ig[1]):
         raise fail(where, f"'data.intensity_gamma' must be null or [lo, hi] with 0 < lo <= hi, got {ig!r}")
+    mm = d["mismatch"]
+    if isinstance(mm, bool) or not isinstance(mm, (int, float)) or not 0.0 <= mm <= 0.5:
+        raise fail(where, f"'data.mismatch' must be a share in [0, 0.5], got {mm!r}")
     if lo["match_temperature"] <= 0:
         raise fail(where, f"'loss.match_temperature' must be > 0, got {lo['match_temperature']}")
     if m["dense"]["input_channels"] not in ("pseudo_image", "rgb"):

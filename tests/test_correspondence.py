@@ -96,3 +96,15 @@ def test_criterion_trains_the_cost_volume_and_checks_the_config():
         load_config(None, ["loss.match=1"])
     with pytest.raises(RobustCalibError, match="match_temperature"):
         load_config(None, over + ["loss.match_temperature=0"])
+
+
+def test_match_term_leaves_out_masked_samples():
+    batch, grid = _wall_batch(8.0)
+    two = {k: torch.cat([v, v]) for k, v in batch.items()}
+    g = torch.Generator().manual_seed(1)
+    corr = torch.randn(2, (2 * R + 1) ** 2, *grid, generator=g)
+    only0 = match_term(corr[:1], batch, batch["T_init"], STRIDE, R)
+    masked = match_term(corr, two, two["T_init"], STRIDE, R, sample_mask=torch.tensor([True, False]))
+    torch.testing.assert_close(masked, only0)
+    assert not torch.allclose(match_term(corr, two, two["T_init"], STRIDE, R), only0)
+    assert match_term(corr, two, two["T_init"], STRIDE, R, sample_mask=torch.tensor([False, False])) == 0

@@ -350,3 +350,26 @@ def test_pred_branch_factor_and_pyramid_average():
     off = ConsistencyCriterion({"depth": 1.0}, pyramid_levels=3)
     off.pred_branch_factor = 0.0
     assert off({"T_pred": T, "depth": ramp}, batch)["loss_depth_pred"] == 0
+
+
+def test_a_mismatched_image_asks_for_no_correction_and_leaves_the_image_terms():
+    """data.mismatch: where ``image_matches`` is False the pose target is T_init, and the sample is out of the
+    intensity/depth terms (its image is another scene's); True everywhere is the same as no flag."""
+    batch, logits, depth = scene(n=200)
+    T_init = pose_to_matrix(DELTA) @ T_GT
+    two = {k: torch.cat([v, v]) for k, v in batch.items()}
+    two["T_init"] = torch.cat([T_init, T_init])
+    crit = ConsistencyCriterion({"intensity": 0.0, "depth": 0.0, "pose": 1.0})
+    outputs = {"T_pred": torch.cat([T_GT, T_init])}        # sample 0 corrected, sample 1 left at T_init
+    assert crit(outputs, two)["loss_pose"] > 0.1           # plain: sample 1 should have been corrected
+    flagged = {**two, "image_matches": torch.tensor([True, False])}
+    assert crit(outputs, flagged)["loss_pose"] < 1e-6      # flagged: leaving it alone is right
+    both = {**two, "image_matches": torch.tensor([True, True])}
+    assert torch.equal(crit(outputs, both)["loss"], crit(outputs, two)["loss"])
+    dense = ConsistencyCriterion({"intensity": 1.0, "depth": 1.0}, intensity_threshold=0.5)
+    maps = {"T_pred": torch.cat([T_init, T_init]), "intensity_logits": torch.cat([logits, logits]),
+            "depth": torch.cat([depth, depth])}
+    one = {k: v[:1] for k, v in two.items()}
+    alone = dense({**maps, **{k: v[:1] for k, v in maps.items()}}, one)
+    with_negative = dense(maps, {**two, "image_matches": torch.tensor([True, False])})
+    assert torch.allclose(with_negative["loss"], alone["loss"])  # the flagged copy adds nothing

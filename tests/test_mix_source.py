@@ -135,3 +135,37 @@ def test_intensity_gamma_is_a_seeded_power_that_keeps_geometry_order_and_range()
     cfg = load_config(None, ["data.source=simulator", "data.image_size=[32,64]", "data.intensity_gamma=[0.5,2]",
                              "data.train={n_frames: 1, render_scale: 0.1}", "data.val={n_frames: 1, render_scale: 0.1}"])
     assert build_dataset(cfg, "train").intensity_gamma == (0.5, 2.0) and build_dataset(cfg, "val").intensity_gamma is None
+
+
+def test_mismatch_swaps_in_another_frames_image_and_flags_it():
+    from robustcalib.data.samples import CalibrationDataset, collate_samples
+
+    class Seeded(Renamed):  # a different image per frame
+        def __getitem__(self, i):
+            import dataclasses
+
+            f = super().__getitem__(i)
+            return dataclasses.replace(f, images={k: np.roll(v, 9 * i, axis=1) for k, v in f.images.items()})
+
+    src = Seeded("cam", 6)
+    plain = CalibrationDataset(src, image_size=(32, 48), max_points=300)
+    ds = CalibrationDataset(src, image_size=(32, 48), max_points=300, mismatch=0.5)
+    flags = [bool(ds[i]["image_matches"]) for i in range(len(ds))]
+    assert 0 < sum(flags) < len(flags)                                   # some of each at a share of 1/2
+    for i, ok in enumerate(flags):
+        s, p = ds[i], plain[i]
+        assert torch.equal(s["points"], p["points"]) and torch.equal(s["T_gt"], p["T_gt"])  # labels untouched
+        others = [plain.view(j)["rgb"] for j in range(len(ds)) if j != i]
+        assert torch.equal(s["rgb"], p["rgb"]) == ok
+        assert ok or any(torch.equal(s["rgb"], o) for o in others)        # another frame's image, as it is
+    batch = collate_samples([ds[i] for i in range(len(ds))])
+    assert batch["image_matches"].tolist() == flags
+    assert "image_matches" not in collate_samples([plain[0], plain[1]])  # off: no flag, the batch as before
+    assert [bool(ds[i]["image_matches"]) for i in range(len(ds))] == flags  # seeded
+    with pytest.raises(RobustCalibError, match="mismatch"):
+        CalibrationDataset(src, image_size=(32, 48), mismatch=0.9)
+    with pytest.raises(RobustCalibError, match="mismatch"):
+        load_config(None, ["data.mismatch=0.8"])
+    cfg = load_config(None, ["data.source=simulator", "data.image_size=[32,64]", "data.mismatch=0.2",
+                             "data.train={n_frames: 2, render_scale: 0.1}", "data.val={n_frames: 1, render_scale: 0.1}"])
+    assert build_dataset(cfg, "train").mismatch == 0.2 and build_dataset(cfg, "val").mismatch == 0.0

@@ -161,6 +161,8 @@ def collate_samples(samples: list) -> dict:
         pts[i, : len(s["points"])] = s["points"]
         mask[i, : len(s["points"])] = True
     batch["points"], batch["point_mask"] = pts, mask
+    if any("image_matches" in s for s in samples):  # data.mismatch: False where the image is another pair's
+        batch["image_matches"] = torch.stack([s.get("image_matches", torch.tensor(True)) for s in samples])
     batch["frame"] = [s["frame"] for s in samples]
     batch["camera"] = [s["camera"] for s in samples]
     return batch
@@ -215,11 +217,15 @@ class CalibrationDataset(torch.utils.data.Dataset):
         intensity_gamma: ``[lo, hi]``: each sample's point intensities ``i`` in [0, 1] become ``i ** g``, ``g``
             log-uniform in ``[lo, hi]`` (training: LiDAR intensity scales differ between sensors; a power keeps
             [0, 1] and the order of the points; ``None``: off).
+        mismatch: share of samples (drawn per seed, epoch and index) whose image is another pair's, flagged
+            ``image_matches = False``: the losses then ask for *no correction* (see
+            :class:`~robustcalib.losses.consistency.ConsistencyCriterion`). Training only: a network that cannot
+            match the image should leave ``T_init`` alone rather than answer from the LiDAR (issue 10).
     """
 
     def __init__(self, source, image_size, cameras=None, max_points=None, max_translation=0.10,
                  max_rotation_deg=1.0, perturbations=None, seed=0, max_depth=80.0, fast_path=True, color_jitter=None,
-                 intensity_gamma=None):
+                 intensity_gamma=None, mismatch=0.0):
         self.source, self.image_size, self.max_points = source, tuple(image_size), max_points
         self.max_translation, self.max_rotation_deg, self.seed = max_translation, max_rotation_deg, seed
         self.max_depth, self.epoch, self.fast_path = max_depth, 0, bool(fast_path)
@@ -229,6 +235,9 @@ class CalibrationDataset(torch.utils.data.Dataset):
 
             self.color_jitter = v2.ColorJitter(*(float(v) for v in color_jitter))
         self.intensity_gamma = None if intensity_gamma is None else tuple(float(v) for v in intensity_gamma)
+        self.mismatch = float(mismatch)
+        if not 0.0 <= self.mismatch <= 0.5:
+            raise fail("data.mismatch", f"must be in [0, 0.5], got {mismatch!r}")
         self.pairs = [(i, c) for i in range(len(source)) for c in _pair_cameras(source, i, cameras)]
         missing = sorted(set(cameras or ()) - {c for _, c in self.pairs}) if len(source) else []
         if missing:
@@ -285,11 +294,24 @@ class CalibrationDataset(torch.utils.data.Dataset):
         else:
             sample = make_sample(self.source[frame_idx], cam, self.perturbation(index), self.image_size,
                                  self.max_points, max_depth=self.max_depth, rng=rng)
+        if self.mismatch > 0:
+            sample.update(self.mismatched(index))
         if self.color_jitter is not None:
             sample["rgb"] = self.jitter(sample["rgb"], index)
         if self.intensity_gamma is not None:
             sample["points"] = self.gamma(sample["points"], index)
         return sample
+
+    def mismatched(self, index: int) -> dict:
+        """``{"image_matches": bool tensor}``, plus another pair's image when the draw says so (a pair of another
+        frame where the source has more than one)."""
+        rng = np.random.default_rng([self.seed, self.epoch, index, 4])
+        if len(self.pairs) < 2 or rng.random() >= self.mismatch:
+            return {"image_matches": torch.tensor(True)}
+        others = [j for j in range(len(self.pairs)) if self.pairs[j][0] != self.pairs[index][0]] or \
+            [j for j in range(len(self.pairs)) if j != index]
+        j = others[int(rng.integers(len(others)))]
+        return {"rgb": self.view(j)["rgb"], "image_matches": torch.tensor(False)}
 
     def gamma(self, points: torch.Tensor, index: int) -> torch.Tensor:
         """``intensity_gamma`` on ``points (N, 4)``: a new tensor (the cached view keeps its points), the power

@@ -98,7 +98,10 @@ class ConsistencyCriterion(nn.Module):
 
     ``outputs``: ``"T_pred" (B, 4, 4)``; ``"intensity_logits" (B, 2, H, W)`` and ``"depth" (B, 1, H, W)`` (m)
     when their weight is > 0. ``batch``: ``"points" (B, N, 4)``, ``"point_mask" (B, N)``, ``"K" (B, 3, 3)``,
-    ``"distortion" (B, 5)``, ``"T_gt" (B, 4, 4)``; the map size gives the image size.
+    ``"distortion" (B, 5)``, ``"T_gt" (B, 4, 4)``; the map size gives the image size. Optional
+    ``"image_matches" (B,)`` bool (``data.mismatch``): where False the image is another scene's, so the pose
+    target is ``T_init`` (no correction: nothing in the image confirms one) and the sample leaves the image
+    terms (intensity, depth, match), which need a true correspondence.
 
     Returns: ``"loss"`` (weighted total, scalar), the unweighted terms ``"loss_intensity"``,
     ``"loss_depth"`` (each the sum of its pred and gt parts), ``"loss_pose"``, ``"loss_match"``, and the parts
@@ -139,6 +142,9 @@ class ConsistencyCriterion(nn.Module):
         if ref is None and w["intensity"] + w["depth"] > 0:
             raise KeyError("outputs need 'intensity_logits' and/or 'depth' for the consistency terms")
         zero = T_pred.sum() * 0.0
+        matches = batch.get("image_matches")
+        matches = torch.ones(len(T_pred), dtype=torch.bool, device=T_pred.device) if matches is None else matches
+        keep = matches.to(T_pred.dtype)
         losses = {f"loss_{k}": zero for k in ("intensity", "depth", "pose", "match", "intensity_pred", "intensity_gt",
                                               "depth_pred", "depth_gt")}
         if ref is not None:
@@ -150,8 +156,8 @@ class ConsistencyCriterion(nn.Module):
             # "drop": points T_pred moves out of the image leave the T_pred mean; otherwise they stay and read
             # the border pixel ("border") or zero ("zeros")
             pred = project_lidar(points, T_pred, **{**common, "image_size": size if self.outside == "drop" else None})
-            m_gt = gt["valid"].float()
-            m_pred = (gt["valid"] & pred["valid"]).float()
+            m_gt = gt["valid"].float() * keep[:, None]
+            m_pred = (gt["valid"] & pred["valid"]).float() * keep[:, None]
             n_gt, n_pred = m_gt.sum().clamp_min(1.0), m_pred.sum().clamp_min(1.0)
             losses["n_points_pred"] = m_pred.sum(1).mean().detach()
 
@@ -181,14 +187,18 @@ class ConsistencyCriterion(nn.Module):
                 l_pred = l_pred * (self.pred_branch_factor / self.pyramid_levels)
                 losses.update(loss_depth=l_pred + l_gt, loss_depth_pred=l_pred, loss_depth_gt=l_gt)
         if w["pose"] > 0:
-            residual = matrix_to_pose(T_pred @ invert(batch["T_gt"].to(T_pred.dtype)))
+            T_target = batch["T_gt"] if "image_matches" not in batch else \
+                torch.where(matches[:, None, None], batch["T_gt"], batch["T_init"])
+            T_target = T_target.to(T_pred.dtype)
+            residual = matrix_to_pose(T_pred @ invert(T_target))
             scale = residual.new_tensor(self.pose_scale)
             losses["loss_pose"] = (residual / scale).abs().mean()
         if w["match"] > 0:
             if "corr" not in outputs:
                 raise KeyError("loss.match needs the cost volume 'corr' (model.posenet.fusion: correlation)")
             losses["loss_match"] = match_term(outputs["corr"], batch, batch["T_init"], outputs["corr_stride"],
-                                              outputs["corr_radius"], self.match_temperature, self.max_depth)
+                                              outputs["corr_radius"], self.match_temperature, self.max_depth,
+                                              sample_mask=matches)
         losses["loss"] = sum(w[k] * losses[f"loss_{k}"] for k in LOSS_NAMES if w[k] > 0)
         return losses
 

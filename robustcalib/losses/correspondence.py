@@ -72,19 +72,23 @@ def soft_bins(disp: torch.Tensor, radius: int) -> tuple[torch.Tensor, torch.Tens
 
 
 def match_term(corr: torch.Tensor, batch: dict, T_init: torch.Tensor, stride: int, radius: int,
-               temperature: float = 0.1, max_depth: float = 80.0) -> torch.Tensor:
+               temperature: float = 0.1, max_depth: float = 80.0,
+               sample_mask: torch.Tensor | None = None) -> torch.Tensor:
     """Cross-entropy of ``softmax(corr / temperature)`` over displacements against the true displacement.
 
     Args:
         corr: ``(B, (2r+1)^2, h, w)`` cosine cost volume (LiDAR cell vs image cell displaced by ``(dy, dx)``).
         batch: needs ``points``, ``point_mask``, ``K``, ``distortion``, ``T_gt``; T_init: ``(B, 4, 4)``.
         stride: pixels per cell; radius: ``r``.
+        sample_mask: optional ``(B,)`` bool, False for samples without a true correspondence (left out).
 
     Returns: scalar, the mean over labelled cells (0 when no cell has a label).
     """
     disp, count = displacement_labels(batch, T_init, tuple(corr.shape[-2:]), stride, max_depth)
     target, inside = soft_bins(disp, radius)
     mask = (count > 0) & inside
+    if sample_mask is not None:
+        mask = mask & sample_mask.view(-1, 1, 1).to(mask.device)
     logp = F.log_softmax(corr.float() / temperature, dim=1)
     ce = -(target * logp).sum(1)
     return (ce * mask).sum() / mask.sum().clamp_min(1)
