@@ -30,13 +30,14 @@ def small_checkpoint(path, randomize_heads=True, overrides=()):
     return path
 
 
-def test_onnx_parity_dynamic_batch(tmp_path):
+@pytest.mark.parametrize("overrides", [(), ("model.posenet.intensity_median=0.18",)], ids=["plain", "intensity_median"])
+def test_onnx_parity_dynamic_batch(tmp_path, overrides):
     pytest.importorskip("onnxruntime")
     from robustcalib.cli import main
     from robustcalib.engine.checkpoint import load_posenet
     from robustcalib.export import OnnxPoseNet
 
-    ckpt = small_checkpoint(tmp_path / "m.pt")
+    ckpt = small_checkpoint(tmp_path / "m.pt", overrides=overrides)
     with torch.no_grad():  # under no_grad the transformer layers take a fused kernel that ONNX lacks
         assert main(["export", str(ckpt), str(tmp_path / "m.onnx")]) == 0
     net, _ = load_posenet(ckpt)

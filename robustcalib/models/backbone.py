@@ -174,7 +174,10 @@ class PseudoImageNorm(nn.Module):
         """``(B, 1, H, W)`` intensities -> the power that moves each sample's median (occupied pixels) to
         ``intensity_median``; empty pixels stay 0, and a sample without points is left as it is."""
         i = inten.clamp(1e-6, 1.0)
-        med = torch.where(occupied, i, torch.nan).flatten(1).nanmedian(dim=1).values  # (B,), nan when empty
+        # the lower median of the occupied pixels by a sort (empty ones sort last), not nanmedian: ONNX lacks it
+        k = occupied.flatten(1).sum(1)                                       # (B,) points per sample
+        ranked = torch.where(occupied, i, torch.full_like(i, 2.0)).flatten(1).sort(dim=1).values
+        med = ranked.gather(1, ((k - 1).clamp_min(0) // 2)[:, None])[:, 0]
         g = (math.log(self.intensity_median) / med.clamp(1e-4, 0.9999).log()).clamp(0.25, 4.0)
-        g = torch.where(med.isnan(), torch.ones_like(g), g).view(-1, 1, 1, 1)
+        g = torch.where(k > 0, g, torch.ones_like(g)).view(-1, 1, 1, 1)
         return torch.where(occupied, i ** g, torch.zeros_like(i))
