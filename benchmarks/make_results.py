@@ -480,6 +480,19 @@ CANDIDATE_PROBES = {
                                       "correlation_real_jitter_mirror3`; probed from that run's last.pt, the weights of "
                                       "the shipped file). **kitti_raw is its training data**: its row is not a held-out "
                                       "figure. Published beside the default, not the default",
+    "crossmodal_real_jitter_mirror3_gamma": "the mirror-rig recipe plus a random power on every training sample's "
+                                            "LiDAR intensity (`data.intensity_gamma: [0.5, 2.5]`; `--variants "
+                                            "correlation_real_jitter_mirror3_gamma`, its run's last.pt): does learning "
+                                            "to ignore the sensor's intensity scale help the real sets?",
+    "crossmodal_real_jitter_mirror3_inorm": "the mirror-rig recipe with each sample's LiDAR intensity put to median "
+                                            "0.18 inside PoseNet (`model.posenet.intensity_median`; `--variants "
+                                            "correlation_real_jitter_mirror3_inorm`, its run's last.pt): removing the "
+                                            "scale instead of learning to ignore it",
+    "crossmodal_real_jitter_mirror3_gamma_mismatch": (
+        "the intensity-gamma recipe with mismatch negatives: 20 % of the training samples get another frame's image "
+        "and the target 'no correction' (`data.mismatch: 0.2`; `--variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch`, its run's last.pt). Its 'other image' condition is a trained "
+        "one; 180 deg and grey are not"),
     "crossmodal_real_jitter_iter2": "`crossmodal.pt` applied twice per estimate (`--iterations 2`: the pseudo-image "
                                     "rebuilt at the first estimate and the network applied again, LCCNet-style; the "
                                     "paper's method is one shot): does re-applying the candidate refine its answer?",

@@ -80,17 +80,17 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             "correlation_real_jitter_mirror3_inorm": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
                                                       "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true",
                                                       "model.posenet.intensity_median=0.18"],
-            # mismatch negatives: a fifth of the samples get another frame's image and the target "no correction"
-            # (data.mismatch): with a wrong image every model so far drifts t_y by -3 to -5 cm on held-out
-            # simulated rigs, and it does the same on real frames it cannot match
-            "correlation_real_jitter_mirror3_mismatch": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
-                                                         "data.color_jitter=[0.4,0.4,0.4,0.05]",
-                                                         "data.train.mirror=true", "data.mismatch=0.2"]}
+            # mismatch negatives on top of the gamma recipe: a fifth of the samples get another frame's image and
+            # the target "no correction" (data.mismatch): with a wrong image every model so far drifts t_y by -3 to
+            # -5 cm on held-out simulated rigs, and it does the same on real frames it cannot match
+            "correlation_real_jitter_mirror3_gamma_mismatch": [
+                f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}", "data.color_jitter=[0.4,0.4,0.4,0.05]",
+                "data.train.mirror=true", "data.intensity_gamma=[0.5,2.5]", "data.mismatch=0.2"]}
 #: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
 SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt",
              "correlation_real_jitter_more": "last.pt", "correlation_real_jitter_mirror": "last.pt",
              "correlation_real_jitter_mirror3": "last.pt", "correlation_real_jitter_mirror3_gamma": "last.pt",
-             "correlation_real_jitter_mirror3_inorm": "last.pt", "correlation_real_jitter_mirror3_mismatch": "last.pt"}
+             "correlation_real_jitter_mirror3_inorm": "last.pt", "correlation_real_jitter_mirror3_gamma_mismatch": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
 VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml",
@@ -99,7 +99,7 @@ VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3_gamma": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3_inorm": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_mismatch": REPO / "configs" / "crossmodal_real.yaml"}
+                  "correlation_real_jitter_mirror3_gamma_mismatch": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:
