@@ -51,6 +51,20 @@ def table(names: list, exclude=("kitti_raw",), command: str = "") -> list:
     return lines + ["| **mean score, held-out real sets** | | " + " | ".join(f"**{mean[n]:.3f}**" for n in names) + " |"]
 
 
+def summary(name: str, exclude=("kitti_raw",)) -> str:
+    """One line: on how many held-out real sets probe ``name`` beats the start in t, in r and in both."""
+    sc = scores(name)
+    real = [s for s in sc if s not in SIM and s not in exclude]
+    t_ok = [s for s in real if sc[s][2] < sc[s][0]]
+    r_ok = [s for s in real if sc[s][3] < sc[s][1]]
+    both = [s for s in t_ok if s in r_ok]
+    sim = sc.get("sim_random")
+    return (f"held-out real sets better than the start in translation on {len(t_ok)} of {len(real)}, in rotation on "
+            f"{len(r_ok)}, in both on {len(both)} ({', '.join(both) or 'none'}); mean score "
+            f"{sum(sc[s][4] for s in real) / len(real):.3f}"
+            + (f"; sim_random {sim[0]:.2f} cm / {sim[1]:.3f} deg -> {sim[2]:.2f} cm / {sim[3]:.3f} deg" if sim else ""))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("names", nargs="+", help="probe names (image_reliance_<name>.json in benchmarks/results)")

@@ -373,7 +373,7 @@ def assemble(total_s: float | None) -> tuple[str, str]:
     if (RESULTS / "methods.md").is_file():
         lines += ["", "## 5. learned vs learned+refine vs classical"] + cmd_block(RESULTS / "methods.txt")
         lines += [(RESULTS / "methods.md").read_text().split("\n", 1)[1].strip(), ""]
-    lines += joint_section(readme) + probe_section() + shortcut_section() + mutation_section()
+    lines += joint_section(readme) + probe_section(readme) + shortcut_section() + mutation_section()
     return "\n".join(lines) + "\n", "\n".join(readme)
 
 
@@ -436,11 +436,17 @@ def probe_verdicts(d: dict) -> list:
     return out
 
 
-def probe_section() -> list:
+def probe_section(readme: list) -> list:
     path = RESULTS / "image_reliance_default.json"
     if not path.is_file():
         return []
     d = load("image_reliance_default")
+    from compare_probes import summary  # benchmarks/ is on sys.path when this script runs
+
+    for name, ckpt in {"default": "default.pt", **CANDIDATE_CHECKPOINTS}.items():
+        if (RESULTS / f"image_reliance_{name}.json").is_file():
+            readme.append(f"* cross-modal probe of `robustcalib/weights/{ckpt}`: {summary(name)} "
+                          f"(`{load(f'image_reliance_{name}')['command']}`)")
     secs = sum(r.get("seconds", 0) for r in d["results"].values())
     lines = ["", "## 7. Does the model calibrate from the image? (cross-modal probe)", "",
              "Same LiDAR, same T_init per draw, four images: the true one, the same turned 180 deg, another scene's, "
@@ -474,16 +480,18 @@ CANDIDATE_PROBES = {
     "crossmodal_real_jitter_mirror": "stage 5: the same start, steps and schedule as stage 4 with mirror rigs on every "
                                      "frame (`data.train.mirror`: half the frames per epoch reflected left-right; "
                                      "`--variants correlation_real_jitter_mirror`, its run's last.pt)",
-    "crossmodal_real_jitter_mirror3": "`robustcalib/weights/crossmodal.pt` since session 7: stage 3 with jitter plus "
+    "crossmodal_real_jitter_mirror3": "`robustcalib/weights/crossmodal.pt` at commit 680f488: stage 3 with jitter plus "
                                       "mirror rigs -- stage 2's start, the stage-3 data with ColorJitter and "
                                       "`data.train.mirror`, 4000 steps (`benchmarks/train_crossmodal.py --variants "
                                       "correlation_real_jitter_mirror3`; probed from that run's last.pt, the weights of "
                                       "the shipped file). **kitti_raw is its training data**: its row is not a held-out "
-                                      "figure. Published beside the default, not the default",
-    "crossmodal_real_jitter_mirror3_gamma": "the mirror-rig recipe plus a random power on every training sample's "
-                                            "LiDAR intensity (`data.intensity_gamma: [0.5, 2.5]`; `--variants "
-                                            "correlation_real_jitter_mirror3_gamma`, its run's last.pt): does learning "
-                                            "to ignore the sensor's intensity scale help the real sets?",
+                                      "figure",
+    "crossmodal_real_jitter_mirror3_gamma": (
+        "`robustcalib/weights/crossmodal.pt` since session 7: the mirror-rig recipe plus a random power on every "
+        "training sample's LiDAR intensity (`data.intensity_gamma: [0.5, 2.5]`; `benchmarks/train_crossmodal.py "
+        "--variants correlation_real_jitter_mirror3_gamma`; probed from that run's last.pt, the weights of the shipped "
+        "file). **kitti_raw is its training data**: its row is not a held-out figure. Published beside the default, "
+        "not the default"),
     "crossmodal_real_jitter_mirror3_inorm": "the mirror-rig recipe with each sample's LiDAR intensity put to median "
                                             "0.18 inside PoseNet (`model.posenet.intensity_median`; `--variants "
                                             "correlation_real_jitter_mirror3_inorm`, its run's last.pt): removing the "
@@ -508,7 +516,7 @@ CANDIDATE_PROBES = {
 
 
 #: published non-default checkpoints probed by ``--only probe`` (name -> file under robustcalib/weights)
-CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3": "crossmodal.pt"}
+CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3_gamma": "crossmodal.pt"}
 
 
 def candidate_probe_lines() -> list:

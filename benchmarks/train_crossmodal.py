@@ -75,6 +75,10 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             "correlation_real_jitter_mirror3_gamma": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
                                                       "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true",
                                                       "data.intensity_gamma=[0.5,2.5]"],
+            # more of what helped: a wider power range (0.18 ** 4 = 0.001: almost no intensity; 0.18 ** 0.25 = 0.65)
+            "correlation_real_jitter_mirror3_gamma_wide": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
+                                                           "data.color_jitter=[0.4,0.4,0.4,0.05]",
+                                                           "data.train.mirror=true", "data.intensity_gamma=[0.25,4.0]"],
             # the alternative: remove the intensity scale instead of learning to ignore it -- each sample's
             # intensities put to median 0.18 inside PoseNet (model.posenet.intensity_median), so inference does it too
             "correlation_real_jitter_mirror3_inorm": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
@@ -90,7 +94,8 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
 SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt",
              "correlation_real_jitter_more": "last.pt", "correlation_real_jitter_mirror": "last.pt",
              "correlation_real_jitter_mirror3": "last.pt", "correlation_real_jitter_mirror3_gamma": "last.pt",
-             "correlation_real_jitter_mirror3_inorm": "last.pt", "correlation_real_jitter_mirror3_gamma_mismatch": "last.pt"}
+             "correlation_real_jitter_mirror3_inorm": "last.pt", "correlation_real_jitter_mirror3_gamma_mismatch": "last.pt",
+             "correlation_real_jitter_mirror3_gamma_wide": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
 VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml",
@@ -99,7 +104,8 @@ VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3_gamma": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3_inorm": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_gamma_mismatch": REPO / "configs" / "crossmodal_real.yaml"}
+                  "correlation_real_jitter_mirror3_gamma_mismatch": REPO / "configs" / "crossmodal_real.yaml",
+                  "correlation_real_jitter_mirror3_gamma_wide": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:
