@@ -68,6 +68,8 @@ def parse_args(argv=None):
     p.add_argument("--name", help="output stem suffix (default: the checkpoint's file stem)")
     p.add_argument("--iterations", type=int, default=1, help="PoseNet applications per estimate, the pseudo-image "
                    "rebuilt at each estimate (LCCNet-style; the paper's single shot: 1)")
+    p.add_argument("--intensity-median", type=float, help="diagnostic: put each real scan's intensities to this "
+                   "median by a power before the probe (does the model suffer from the sensor's intensity scale?)")
     p.add_argument("--quick", action="store_true", help="2 frames, 1 draw, at least 2 draws per set (smoke run)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     args = p.parse_args(argv)
@@ -177,6 +179,10 @@ def main(argv=None) -> int:
             skipped[name] = opened
             continue
         full, file_stem, seed = opened
+        if args.intensity_median is not None and not name.startswith("sim_"):
+            from robustcalib.data.augment import IntensityMedianSource
+
+            full = IntensityMedianSource(full, args.intensity_median)
         source = spread(full, args.frames)
         pairs = pairs_of(source, args)
         if len(pairs) > PERTURBATION_ROWS:

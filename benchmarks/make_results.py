@@ -492,6 +492,9 @@ CANDIDATE_PROBES = {
         "--variants correlation_real_jitter_mirror3_gamma`; probed from that run's last.pt, the weights of the shipped "
         "file). **kitti_raw is its training data**: its row is not a held-out figure. Published beside the default, "
         "not the default"),
+    "crossmodal_real_jitter_mirror3_imedian": (
+        "diagnostic, no training: the mirror-rig model probed with each real scan's intensities put to median 0.18 "
+        "by a power (`image_reliance.py --intensity-median 0.18`): does the sensor's intensity scale hurt it?"),
     "crossmodal_real_jitter_mirror3_inorm": "the mirror-rig recipe with each sample's LiDAR intensity put to median "
                                             "0.18 inside PoseNet (`model.posenet.intensity_median`; `--variants "
                                             "correlation_real_jitter_mirror3_inorm`, its run's last.pt): removing the "

@@ -111,6 +111,46 @@ def rotated_frame(frame: Frame, camera: str, R) -> Frame:
     return dataclasses.replace(frame, images=dict(frame.images, **{camera: warped}), cameras=cameras, extras=extras)
 
 
+def intensity_to_median(points: np.ndarray, median: float) -> np.ndarray:
+    """``(N, 4)`` points with intensities ``i`` in [0, 1] raised to the power that puts their median at ``median``
+    (a copy; geometry and order kept). A diagnostic of a model's dependence on the sensor's intensity scale
+    (``benchmarks/image_reliance.py --intensity-median``); inside a model the same idea is
+    ``model.posenet.intensity_median`` (:class:`~robustcalib.models.backbone.PseudoImageNorm`).
+
+    >>> p = np.array([[0, 0, 0, 0.01], [0, 0, 0, 0.04], [0, 0, 0, 0.5]], np.float32)
+    >>> [round(float(v), 3) for v in intensity_to_median(p, 0.2)[:, 3]]  # median 0.04 -> 0.2: power 1/2
+    [0.1, 0.2, 0.707]
+    """
+    if not 0.0 < median < 1.0:
+        raise fail("intensity_to_median", f"median must be in (0, 1), got {median!r}")
+    out = np.array(points, dtype=np.float32, copy=True)
+    i = np.clip(out[:, 3], 1e-6, 1.0)
+    med = float(np.median(i)) if len(i) else 0.0
+    g = np.clip(np.log(median) / np.log(np.clip(med, 1e-4, 0.9999)), 0.25, 4.0) if len(i) else 1.0
+    out[:, 3] = i ** g
+    return out
+
+
+class IntensityMedianSource:
+    """A source whose frames' intensities are put to ``median`` (:func:`intensity_to_median`)."""
+
+    def __init__(self, source, median: float):
+        if not 0.0 < median < 1.0:
+            raise fail("intensity median", f"must be in (0, 1), got {median!r}")
+        self.source, self.median = source, float(median)
+        self.camera_names = list(source.camera_names)
+
+    def frame_cameras(self, index: int) -> list:
+        return frame_cameras(self.source, index)
+
+    def __len__(self):
+        return len(self.source)
+
+    def __getitem__(self, index: int) -> Frame:
+        f = self.source[index]
+        return dataclasses.replace(f, points=intensity_to_median(f.points, self.median))
+
+
 class PerEpochRigSource:
     """Base of the sources that give every frame a fresh random rig per epoch: ``set_epoch(e)`` selects the epoch
     (``CalibrationDataset.set_epoch`` forwards it); draws depend only on ``(seed, epoch, index, ...)``, so a resumed
