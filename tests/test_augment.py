@@ -245,19 +245,10 @@ def test_mirror_source_draws_per_frame_and_epoch_and_is_wired():
 def test_intensity_median_source_remaps_only_the_intensities():
     from robustcalib.data.augment import IntensityMedianSource
 
-    class One:
-        camera_names = ["cam"]
-
-        def __len__(self):
-            return 1
-
-        def __getitem__(self, i):
-            return toy_frame()
-
     f = toy_frame()
-    g = IntensityMedianSource(One(), 0.2)[0]
+    g = IntensityMedianSource(Frames(), 0.2)[0]
     assert np.array_equal(g.points[:, :3], f.points[:, :3]) and abs(np.median(g.points[:, 3]) - 0.2) < 1e-3
     assert np.array_equal(np.argsort(g.points[:, 3], kind="stable"), np.argsort(np.clip(f.points[:, 3], 1e-6, 1),
                                                                                  kind="stable"))
     with pytest.raises(RobustCalibError, match="intensity median"):
-        IntensityMedianSource(One(), 1.5)
+        IntensityMedianSource(Frames(), 1.5)
