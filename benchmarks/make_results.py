@@ -74,6 +74,8 @@ SHORTCUT_CONFIGS = {"default_sim": ("configs/default_sim.yaml", ["data.source=si
                     "crossmodal_real": ("configs/crossmodal_real.yaml", ["--per-frame", "8"]),
                     "crossmodal_real_mirror": ("configs/crossmodal_real.yaml", ["--per-frame", "8",
                                                                                 "data.train.mirror=true"]),
+                    "crossmodal_real_mirror_gamma": ("configs/crossmodal_real.yaml", [
+                        "--per-frame", "8", "data.train.mirror=true", "data.intensity_gamma=[0.5,2.5]"]),
                     "kitti_raw": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
                                   f"data.train={{path: {KITTI_RIG}}}"]),
                     "kitti_raw_homography5": ("configs/default_sim.yaml", ["--per-frame", "8", "data.source=rig",
