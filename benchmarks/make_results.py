@@ -461,6 +461,9 @@ def probe_section(readme: list) -> list:
              "seed 31337 (never trained on), one street per frame.", "", f"`{d['command']}` ({secs:.0f} s)", ""]
     lines += probe_lines(d) + [""] + probe_verdicts(d) + [""] + tracking_lines(d) + candidate_probe_lines()
     write_model_card_probe(d)
+    for name, ckpt in CANDIDATE_CHECKPOINTS.items():
+        if (RESULTS / f"image_reliance_{name}.json").is_file():
+            write_model_card_probe(load(f"image_reliance_{name}"), ckpt)
     return lines
 
 
@@ -540,21 +543,23 @@ def candidate_probe_lines() -> list:
     return out
 
 
-def write_model_card_probe(d: dict) -> None:
-    """The probe section of robustcalib/weights/MODEL_CARD.md (between markers; appended when absent)."""
+def write_model_card_probe(d: dict, file: str = "default.pt") -> None:
+    """The probe section of ``file`` in robustcalib/weights/MODEL_CARD.md (between markers ``probe`` for the
+    default, ``probe_<stem>`` for the others; appended when absent)."""
     card = WEIGHTS / "MODEL_CARD.md"
     if not card.is_file() or RESULTS != REPO / "benchmarks" / "results":
         return
-    block = ["<!-- probe:begin -->", "## Does `default.pt` use the camera? (written by `benchmarks/make_results.py`)", "",
+    tag = "probe" if file == "default.pt" else f"probe_{Path(file).stem}"
+    block = [f"<!-- {tag}:begin -->", f"## Does `{file}` use the camera? (written by `benchmarks/make_results.py`)", "",
              "Image reliance per set (`benchmarks/image_reliance.py`, docs/RESULTS.md section 7): how much of the "
              "model's correction disappears when the image is replaced by a wrong one (180 deg, another scene, grey) "
              "with the same LiDAR and T_init. A model whose corrections survive a wrong image is not calibrating: it "
              "reads the decalibration from the LiDAR channels alone (a remembered rig).", ""]
-    block += probe_verdicts(d) + ["<!-- probe:end -->"]
+    block += probe_verdicts(d) + [f"<!-- {tag}:end -->"]
     text = card.read_text()
     new = "\n".join(block)
-    if "<!-- probe:begin -->" in text:
-        text = re.sub(r"<!-- probe:begin -->.*<!-- probe:end -->", lambda _: new, text, flags=re.S)
+    if f"<!-- {tag}:begin -->" in text:
+        text = re.sub(rf"<!-- {tag}:begin -->.*<!-- {tag}:end -->", lambda _: new, text, flags=re.S)
     else:
         text = text.rstrip("\n") + "\n\n" + new + "\n"
     card.write_text(text)
