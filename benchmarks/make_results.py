@@ -492,11 +492,10 @@ CANDIDATE_PROBES = {
                                       "the shipped file). **kitti_raw is its training data**: its row is not a held-out "
                                       "figure",
     "crossmodal_real_jitter_mirror3_gamma": (
-        "`robustcalib/weights/crossmodal.pt` since session 7: the mirror-rig recipe plus a random power on every "
+        "`robustcalib/weights/crossmodal.pt` at commit 226da46: the mirror-rig recipe plus a random power on every "
         "training sample's LiDAR intensity (`data.intensity_gamma: [0.5, 2.5]`; `benchmarks/train_crossmodal.py "
-        "--variants correlation_real_jitter_mirror3_gamma`; probed from that run's last.pt, the weights of the shipped "
-        "file). **kitti_raw is its training data**: its row is not a held-out figure. Published beside the default, "
-        "not the default"),
+        "--variants correlation_real_jitter_mirror3_gamma`; probed from that file). **kitti_raw is its training "
+        "data**: its row is not a held-out figure"),
     "crossmodal_real_jitter_mirror3_imedian": (
         "diagnostic, no training: the mirror-rig model probed with each real scan's intensities put to median 0.18 "
         "by a power (`image_reliance.py --intensity-median 0.18`): does the sensor's intensity scale hurt it?"),
@@ -505,10 +504,11 @@ CANDIDATE_PROBES = {
                                             "correlation_real_jitter_mirror3_inorm`, its run's last.pt): removing the "
                                             "scale instead of learning to ignore it",
     "crossmodal_real_jitter_mirror3_gamma_mismatch": (
-        "the intensity-gamma recipe with mismatch negatives: 20 % of the training samples get another frame's image "
-        "and the target 'no correction' (`data.mismatch: 0.2`; `--variants "
-        "correlation_real_jitter_mirror3_gamma_mismatch`, its run's last.pt). Its 'other image' condition is a trained "
-        "one; 180 deg and grey are not"),
+        "`robustcalib/weights/crossmodal.pt` since session 7: the intensity-gamma recipe with mismatch negatives, 20 % "
+        "of the training samples given another frame's image and the target 'no correction' (`data.mismatch: 0.2`; "
+        "`benchmarks/train_crossmodal.py --variants correlation_real_jitter_mirror3_gamma_mismatch`; probed from the "
+        "shipped file). Its 'other image' condition is a trained one; 180 deg and grey are not. **kitti_raw is its "
+        "training data**: its row is not a held-out figure. Published beside the default, not the default"),
     "crossmodal_real_jitter_iter2": "`crossmodal.pt` applied twice per estimate (`--iterations 2`: the pseudo-image "
                                     "rebuilt at the first estimate and the network applied again, LCCNet-style; the "
                                     "paper's method is one shot): does re-applying the candidate refine its answer?",
@@ -524,7 +524,7 @@ CANDIDATE_PROBES = {
 
 
 #: published non-default checkpoints probed by ``--only probe`` (name -> file under robustcalib/weights)
-CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3_gamma": "crossmodal.pt"}
+CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3_gamma_mismatch": "crossmodal.pt"}
 
 
 def candidate_probe_lines() -> list:

@@ -81,6 +81,10 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
                                                             "data.color_jitter=[0.4,0.4,0.4,0.05]",
                                                             "data.train.mirror=true", "data.intensity_gamma=[0.5,2.5]",
                                                             "seed=1"],
+            # the mismatch recipe again with another seed: how reproducible is the shipped recipe's score?
+            "correlation_real_jitter_mirror3_gamma_mismatch_seed1": [
+                f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}", "data.color_jitter=[0.4,0.4,0.4,0.05]",
+                "data.train.mirror=true", "data.intensity_gamma=[0.5,2.5]", "data.mismatch=0.2", "seed=1"],
             # more of what helped: a wider power range (0.18 ** 4 = 0.001: almost no intensity; 0.18 ** 0.25 = 0.65)
             "correlation_real_jitter_mirror3_gamma_wide": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
                                                            "data.color_jitter=[0.4,0.4,0.4,0.05]",
@@ -101,7 +105,8 @@ SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt"
              "correlation_real_jitter_more": "last.pt", "correlation_real_jitter_mirror": "last.pt",
              "correlation_real_jitter_mirror3": "last.pt", "correlation_real_jitter_mirror3_gamma": "last.pt",
              "correlation_real_jitter_mirror3_inorm": "last.pt", "correlation_real_jitter_mirror3_gamma_mismatch": "last.pt",
-             "correlation_real_jitter_mirror3_gamma_wide": "last.pt", "correlation_real_jitter_mirror3_gamma_seed1": "last.pt"}
+             "correlation_real_jitter_mirror3_gamma_wide": "last.pt", "correlation_real_jitter_mirror3_gamma_seed1": "last.pt",
+             "correlation_real_jitter_mirror3_gamma_mismatch_seed1": "last.pt"}
 #: variants with a config of their own (the others are CONFIG plus their overrides)
 VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml",
@@ -112,7 +117,8 @@ VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3_inorm": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3_gamma_mismatch": REPO / "configs" / "crossmodal_real.yaml",
                   "correlation_real_jitter_mirror3_gamma_wide": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_gamma_seed1": REPO / "configs" / "crossmodal_real.yaml"}
+                  "correlation_real_jitter_mirror3_gamma_seed1": REPO / "configs" / "crossmodal_real.yaml",
+                  "correlation_real_jitter_mirror3_gamma_mismatch_seed1": REPO / "configs" / "crossmodal_real.yaml"}
 
 
 def _render(args) -> int:
