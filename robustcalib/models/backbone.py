@@ -9,9 +9,8 @@ al. 2016): the RGB response is unchanged and the new channels start as a sensibl
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import math
+from pathlib import Path
 
 import torch
 import torch.nn as nn
