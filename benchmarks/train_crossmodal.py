@@ -64,61 +64,38 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
             # them reflected per epoch: data.train.mirror), to see what the mirror adds at one budget
             "correlation_real_jitter_mirror": [f"train.init_weights={RUNS / 'correlation_real_jitter' / 'last.pt'}",
                                                "data.color_jitter=[0.4,0.4,0.4,0.05]", "train.lr=0.0001",
-                                               "train.iterations=5000", "data.train.mirror=true"],
-            # stage 3 with jitter and mirror rigs: the same start (stage 2), data, steps and schedule as the shipped
-            # crossmodal.pt plus data.train.mirror -- what mirror rigs add against the published candidate
-            "correlation_real_jitter_mirror3": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
-                                                "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true"],
-            # the same plus a random power on every sample's LiDAR intensity (data.intensity_gamma): real sensors'
-            # intensity scales differ (median 0.03 tri_dgp, 0.05 nuScenes, 0.18 KITTI and the simulator), and the
-            # cost volume's LiDAR encoder sees intensity (issue 10, session 7)
-            "correlation_real_jitter_mirror3_gamma": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
-                                                      "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true",
-                                                      "data.intensity_gamma=[0.5,2.5]"],
-            # the gamma recipe again with another seed (decalibrations, jitter, mirror and power draws, sample order):
-            # how far apart are two runs of one recipe on the held-out score? (the noise of every comparison above)
-            "correlation_real_jitter_mirror3_gamma_seed1": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
-                                                            "data.color_jitter=[0.4,0.4,0.4,0.05]",
-                                                            "data.train.mirror=true", "data.intensity_gamma=[0.5,2.5]",
-                                                            "seed=1"],
-            # the mismatch recipe again with another seed: how reproducible is the shipped recipe's score?
-            "correlation_real_jitter_mirror3_gamma_mismatch_seed1": [
-                f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}", "data.color_jitter=[0.4,0.4,0.4,0.05]",
-                "data.train.mirror=true", "data.intensity_gamma=[0.5,2.5]", "data.mismatch=0.2", "seed=1"],
-            # more of what helped: a wider power range (0.18 ** 4 = 0.001: almost no intensity; 0.18 ** 0.25 = 0.65)
-            "correlation_real_jitter_mirror3_gamma_wide": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
-                                                           "data.color_jitter=[0.4,0.4,0.4,0.05]",
-                                                           "data.train.mirror=true", "data.intensity_gamma=[0.25,4.0]"],
-            # the alternative: remove the intensity scale instead of learning to ignore it -- each sample's
-            # intensities put to median 0.18 inside PoseNet (model.posenet.intensity_median), so inference does it too
-            "correlation_real_jitter_mirror3_inorm": [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}",
-                                                      "data.color_jitter=[0.4,0.4,0.4,0.05]", "data.train.mirror=true",
-                                                      "model.posenet.intensity_median=0.18"],
-            # mismatch negatives on top of the gamma recipe: a fifth of the samples get another frame's image and
-            # the target "no correction" (data.mismatch): with a wrong image every model so far drifts t_y by -3 to
-            # -5 cm on held-out simulated rigs, and it does the same on real frames it cannot match
-            "correlation_real_jitter_mirror3_gamma_mismatch": [
-                f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}", "data.color_jitter=[0.4,0.4,0.4,0.05]",
-                "data.train.mirror=true", "data.intensity_gamma=[0.5,2.5]", "data.mismatch=0.2"]}
-#: the checkpoint --ship takes (default best.pt, chosen on the simulated validation frames)
-SHIP_FILE = {"correlation_real": "last.pt", "correlation_real_jitter": "last.pt",
-             "correlation_real_jitter_more": "last.pt", "correlation_real_jitter_mirror": "last.pt",
-             "correlation_real_jitter_mirror3": "last.pt", "correlation_real_jitter_mirror3_gamma": "last.pt",
-             "correlation_real_jitter_mirror3_inorm": "last.pt", "correlation_real_jitter_mirror3_gamma_mismatch": "last.pt",
-             "correlation_real_jitter_mirror3_gamma_wide": "last.pt", "correlation_real_jitter_mirror3_gamma_seed1": "last.pt",
-             "correlation_real_jitter_mirror3_gamma_mismatch_seed1": "last.pt"}
-#: variants with a config of their own (the others are CONFIG plus their overrides)
-VARIANT_CONFIG = {"correlation_real": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_more": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_gamma": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_inorm": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_gamma_mismatch": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_gamma_wide": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_gamma_seed1": REPO / "configs" / "crossmodal_real.yaml",
-                  "correlation_real_jitter_mirror3_gamma_mismatch_seed1": REPO / "configs" / "crossmodal_real.yaml"}
+                                               "train.iterations=5000", "data.train.mirror=true"]}
+#: stage 3 with jitter and mirror rigs (the same start, stage 2, data, steps and schedule as the jitter stage,
+#: plus data.train.mirror), and the session-7 variants on top of it: name -> the overrides added to MIRROR3
+MIRROR3 = [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}", "data.color_jitter=[0.4,0.4,0.4,0.05]",
+           "data.train.mirror=true"]
+GAMMA = ["data.intensity_gamma=[0.5,2.5]"]
+MIRROR3_FAMILY = {
+    "correlation_real_jitter_mirror3": [],
+    # a random power on every sample's LiDAR intensity (data.intensity_gamma): real sensors' intensity scales differ
+    # (median 0.03 tri_dgp, 0.05 nuScenes, 0.18 KITTI and the simulator), and the cost volume's LiDAR encoder sees it
+    "correlation_real_jitter_mirror3_gamma": GAMMA,
+    # the alternative: remove the scale instead of learning to ignore it -- each sample's intensities put to median
+    # 0.18 inside PoseNet (model.posenet.intensity_median), so inference does it too
+    "correlation_real_jitter_mirror3_inorm": ["model.posenet.intensity_median=0.18"],
+    # more of what helped: a wider power range (0.18 ** 4 = 0.001: almost no intensity; 0.18 ** 0.25 = 0.65)
+    "correlation_real_jitter_mirror3_gamma_wide": ["data.intensity_gamma=[0.25,4.0]"],
+    # mismatch negatives on top of gamma: a fifth of the samples get another frame's image and the target "no
+    # correction" (data.mismatch): with a wrong image every earlier model drifted t_y by -3 to -5 cm on held-out
+    # simulated rigs, and it did the same on real frames it could not match
+    "correlation_real_jitter_mirror3_gamma_mismatch": GAMMA + ["data.mismatch=0.2"],
+    # the two recipes again with another seed (decalibration, jitter, mirror and power draws, sample order): how far
+    # apart do two runs of one recipe land on the held-out score? (the noise of the comparisons above)
+    "correlation_real_jitter_mirror3_gamma_seed1": GAMMA + ["seed=1"],
+    "correlation_real_jitter_mirror3_gamma_mismatch_seed1": GAMMA + ["data.mismatch=0.2", "seed=1"],
+}
+VARIANTS.update({name: MIRROR3 + extra for name, extra in MIRROR3_FAMILY.items()})
+#: stage 3 and after: configs/crossmodal_real.yaml, and --ship takes last.pt (the end of the cosine schedule; there
+#: is no real validation set that is not a test set). The others: CONFIG and best.pt (the simulated validation)
+REAL_STAGES = ["correlation_real", "correlation_real_jitter", "correlation_real_jitter_more",
+               "correlation_real_jitter_mirror", *MIRROR3_FAMILY]
+SHIP_FILE = {name: "last.pt" for name in REAL_STAGES}
+VARIANT_CONFIG = {name: REPO / "configs" / "crossmodal_real.yaml" for name in REAL_STAGES}
 
 
 def _render(args) -> int:
