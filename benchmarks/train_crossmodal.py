@@ -23,11 +23,17 @@
    correlation_real_jitter_more  stage 4: ``correlation_real_jitter``'s last.pt, 5000 more steps, same data, lr 1e-4
    correlation_real_jitter_mirror  stage 5: the same as stage 4 with mirror rigs (``data.train.mirror``)
    correlation_real_jitter_mirror3  ``correlation_real_jitter`` (stage 2's start, 4000 steps) with mirror rigs
+   ..._mirror3_gamma     + a random power on the LiDAR intensities (``data.intensity_gamma``)
+   ..._mirror3_inorm     + intensities put to one median inside PoseNet (``model.posenet.intensity_median``)
+   ..._mirror3_gamma_wide  gamma over a wider range
+   ..._mirror3_gamma_mismatch  gamma + mismatch negatives (``data.mismatch``): crossmodal.pt since session 7
+   ..._seed1             the gamma and gamma_mismatch recipes with seed 1 (run-to-run spread)
    ===================== =========================================================
 
 3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
-   never on an evaluation seed; ``correlation_real``: ``last.pt``, the end of its schedule, because simulated
-   validation frames do not measure what a real-frame fine-tune is for and every real set is a test set) without optimiser state to ``robustcalib/weights/NAME.pt`` (default
+   never on an evaluation seed; the real stages (``REAL_STAGES``): ``last.pt``, the end of the schedule, because
+   simulated validation frames do not measure what a real-frame fine-tune is for and every real set is a test set)
+   without optimiser state to ``robustcalib/weights/NAME.pt`` (default
    ``default.pt``) and writes its section of the model card. Ship only after
    ``benchmarks/image_reliance.py`` and the real-set comparison say it beats the current default.
 """
