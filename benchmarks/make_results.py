@@ -509,6 +509,12 @@ CANDIDATE_PROBES = {
         "`benchmarks/train_crossmodal.py --variants correlation_real_jitter_mirror3_gamma_mismatch`; probed from the "
         "shipped file). Its 'other image' condition is a trained one; 180 deg and grey are not. **kitti_raw is its "
         "training data**: its row is not a held-out figure. Published beside the default, not the default"),
+    "crossmodal_real_jitter_mirror3_gamma_seed1": (
+        "the intensity-gamma recipe again with seed 1 (`--variants correlation_real_jitter_mirror3_gamma_seed1`, its "
+        "run's last.pt): the run-to-run spread of one recipe, against which the differences above should be read"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_seed1": (
+        "the published recipe (gamma + mismatch negatives) again with seed 1 (`--variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_seed1`, its run's last.pt): is its score reproducible?"),
     "crossmodal_real_jitter_iter2": "`crossmodal.pt` applied twice per estimate (`--iterations 2`: the pseudo-image "
                                     "rebuilt at the first estimate and the network applied again, LCCNet-style; the "
                                     "paper's method is one shot): does re-applying the candidate refine its answer?",
