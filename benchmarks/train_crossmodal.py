@@ -28,6 +28,9 @@
    ..._mirror3_gamma_wide  gamma over a wider range
    ..._mirror3_gamma_mismatch  gamma + mismatch negatives (``data.mismatch``): crossmodal.pt since session 7
    ..._seed1             the gamma and gamma_mismatch recipes with seed 1 (run-to-run spread)
+   ..._gamma_mismatch_96  the shipped recipe at input 96x288 (does resolution buy translation?)
+   ..._gamma_mismatch_degrade  the shipped recipe + blur / sharpen and pixel noise (``data.sharpness``,
+                         ``data.noise_std``)
    ===================== =========================================================
 
 3. ``--ship VARIANT [--to NAME.pt]`` copies that variant's ``best.pt`` (chosen on the seed-2 validation frames,
@@ -94,6 +97,13 @@ MIRROR3_FAMILY = {
     # apart do two runs of one recipe land on the held-out score? (the noise of the comparisons above)
     "correlation_real_jitter_mirror3_gamma_seed1": GAMMA + ["seed=1"],
     "correlation_real_jitter_mirror3_gamma_mismatch_seed1": GAMMA + ["data.mismatch=0.2", "seed=1"],
+    # the shipped recipe at 96x288 instead of 64x192 (2.25x the pixels per step): at 64x192, 10 cm at 10 m is about
+    # 1 px, a quarter of a cost-volume cell -- does a larger input buy translation? (issue 10, session 8)
+    "correlation_real_jitter_mirror3_gamma_mismatch_96": GAMMA + ["data.mismatch=0.2", "data.image_size=[96,288]"],
+    # the shipped recipe + blur / sharpen and pixel noise on every training image (data.sharpness, data.noise_std):
+    # rendered streets are smoother and flatter than real photographs at the network's size (issue 10, session 8)
+    "correlation_real_jitter_mirror3_gamma_mismatch_degrade": GAMMA + ["data.mismatch=0.2", "data.sharpness=[0,3]",
+                                                                       "data.noise_std=0.04"],
 }
 VARIANTS.update({name: MIRROR3 + extra for name, extra in MIRROR3_FAMILY.items()})
 #: stage 3 and after: configs/crossmodal_real.yaml, and --ship takes last.pt (the end of the cosine schedule; there

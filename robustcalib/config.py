@@ -54,6 +54,9 @@ DEFAULTS = {
                                      # across sensors (median 0.03 on tri_dgp, 0.05 nuScenes, 0.18 KITTI)
         "mismatch": 0.0,             # training only: share of samples given another pair's image, with the
                                      # target "no correction" (a model that cannot match should not correct)
+        "sharpness": None,           # training only: [lo, hi] of torchvision's adjust_sharpness factor per image
+                                     # (0 smoothed, 1 as is, 2 sharpened); null: off. Lenses and resampling differ
+        "noise_std": 0.0,            # training only: Gaussian pixel noise, std uniform in [0, noise_std]; 0: off
     },
     "model": {
         "coord_scale": 10.0,         # metres per unit for the pseudo-image x, y, z channels inside the nets
@@ -258,6 +261,13 @@ def validate_config(cfg: dict, where: str) -> None:
     mm = d["mismatch"]
     if isinstance(mm, bool) or not isinstance(mm, (int, float)) or not 0.0 <= mm <= 0.5:
         raise fail(where, f"'data.mismatch' must be a share in [0, 0.5], got {mm!r}")
+    sh = d["sharpness"]
+    if sh is not None and not (isinstance(sh, list) and len(sh) == 2 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0 for v in sh) and sh[0] <= sh[1]):
+        raise fail(where, f"'data.sharpness' must be null or [lo, hi] with 0 <= lo <= hi, got {sh!r}")
+    ns = d["noise_std"]
+    if isinstance(ns, bool) or not isinstance(ns, (int, float)) or not 0.0 <= ns <= 0.5:
+        raise fail(where, f"'data.noise_std' must be a standard deviation in [0, 0.5], got {ns!r}")
     if lo["match_temperature"] <= 0:
         raise fail(where, f"'loss.match_temperature' must be > 0, got {lo['match_temperature']}")
     if m["dense"]["input_channels"] not in ("pseudo_image", "rgb"):

@@ -137,6 +137,41 @@ def test_intensity_gamma_is_a_seeded_power_that_keeps_geometry_order_and_range()
     assert build_dataset(cfg, "train").intensity_gamma == (0.5, 2.0) and build_dataset(cfg, "val").intensity_gamma is None
 
 
+def test_sharpness_and_noise_are_seeded_image_only_and_in_range():
+    from robustcalib.data.samples import CalibrationDataset
+
+    src = Renamed("cam", 2)
+    plain = CalibrationDataset(src, image_size=(32, 48), max_points=300)
+    p = plain[0]
+    assert torch.equal(CalibrationDataset(src, image_size=(32, 48), max_points=300, sharpness=[1, 1])[0]["rgb"], p["rgb"])
+
+    def tv(img):  # total variation: smoothing lowers it, sharpening and noise raise it
+        return float((img[:, 1:] - img[:, :-1]).abs().mean() + (img[:, :, 1:] - img[:, :, :-1]).abs().mean())
+
+    soft = CalibrationDataset(src, image_size=(32, 48), max_points=300, sharpness=[0, 0])[0]["rgb"]
+    sharp = CalibrationDataset(src, image_size=(32, 48), max_points=300, sharpness=[3, 3])[0]["rgb"]
+    assert tv(soft) < tv(p["rgb"]) < tv(sharp)
+    ds = CalibrationDataset(src, image_size=(32, 48), max_points=300, sharpness=[0, 2], noise_std=0.05)
+    a = ds[0]
+    assert torch.equal(a["rgb"], ds[0]["rgb"]) and not torch.allclose(a["rgb"], p["rgb"])      # seeded, and it acts
+    assert a["rgb"].min() >= 0 and a["rgb"].max() <= 1 and a["rgb"].shape == p["rgb"].shape
+    assert torch.equal(a["points"], p["points"]) and torch.equal(a["T_init"], p["T_init"])    # image only
+    assert torch.equal(ds.view(0)["rgb"], plain.view(0)["rgb"])                               # the cache is untouched
+    noisy = CalibrationDataset(src, image_size=(32, 48), max_points=300, noise_std=0.05)[0]["rgb"]
+    assert 0 < float((noisy - p["rgb"]).std()) <= 0.05
+    ds.set_epoch(1)
+    assert not torch.equal(ds[0]["rgb"], a["rgb"])                                            # new draws each epoch
+    for bad in ("data.sharpness=[2, 1]", "data.sharpness=[-1, 1]", "data.sharpness=[1]", "data.noise_std=0.9",
+                "data.noise_std=true"):
+        with pytest.raises(RobustCalibError, match=bad.split("=")[0]):
+            load_config(None, [bad])
+    cfg = load_config(None, ["data.source=simulator", "data.image_size=[32,64]", "data.sharpness=[0,2]",
+                             "data.noise_std=0.03", "data.train={n_frames: 1, render_scale: 0.1}",
+                             "data.val={n_frames: 1, render_scale: 0.1}"])
+    train, val = build_dataset(cfg, "train"), build_dataset(cfg, "val")
+    assert (train.sharpness, train.noise_std) == ((0.0, 2.0), 0.03) and (val.sharpness, val.noise_std) == (None, 0.0)
+
+
 def test_mismatch_swaps_in_another_frames_image_and_flags_it():
     from robustcalib.data.samples import CalibrationDataset, collate_samples
 

@@ -276,7 +276,8 @@ def build_dataset(cfg: dict, split: str, source=None) -> CalibrationDataset:
               max_translation=d["max_translation"], max_rotation_deg=d["max_rotation_deg"], max_depth=d["max_depth"])
     if split == "train":
         return CalibrationDataset(source, seed=cfg["seed"], color_jitter=d["color_jitter"],
-                                  intensity_gamma=d["intensity_gamma"], mismatch=d["mismatch"], **kw)
+                                  intensity_gamma=d["intensity_gamma"], mismatch=d["mismatch"],
+                                  sharpness=d["sharpness"], noise_std=d["noise_std"], **kw)
     n = len(CalibrationDataset(source, **kw))
     if d["val_perturbations"]:
         table = load_or_create_perturbations(d["val_perturbations"], n, d["max_translation"], d["max_rotation_deg"],

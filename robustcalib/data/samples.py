@@ -221,11 +221,17 @@ class CalibrationDataset(torch.utils.data.Dataset):
             ``image_matches = False``: the losses then ask for *no correction* (see
             :class:`~robustcalib.losses.consistency.ConsistencyCriterion`). Training only: a network that cannot
             match the image should leave ``T_init`` alone rather than answer from the LiDAR (issue 10).
+        sharpness: ``[lo, hi]``: each sample's image gets torchvision's ``adjust_sharpness`` with a factor uniform
+            in ``[lo, hi]`` (0: smoothed, 1: as is, 2: sharpened; training: real lenses, demosaicing and
+            resampling differ from the renderer's; ``None``: off).
+        noise_std: each sample's image gets Gaussian pixel noise of a standard deviation uniform in
+            ``[0, noise_std]``, clipped to [0, 1] (training: sensor noise and the fine texture rendered streets
+            lack; 0: off).
     """
 
     def __init__(self, source, image_size, cameras=None, max_points=None, max_translation=0.10,
                  max_rotation_deg=1.0, perturbations=None, seed=0, max_depth=80.0, fast_path=True, color_jitter=None,
-                 intensity_gamma=None, mismatch=0.0):
+                 intensity_gamma=None, mismatch=0.0, sharpness=None, noise_std=0.0):
         self.source, self.image_size, self.max_points = source, tuple(image_size), max_points
         self.max_translation, self.max_rotation_deg, self.seed = max_translation, max_rotation_deg, seed
         self.max_depth, self.epoch, self.fast_path = max_depth, 0, bool(fast_path)
@@ -236,6 +242,12 @@ class CalibrationDataset(torch.utils.data.Dataset):
             self.color_jitter = v2.ColorJitter(*(float(v) for v in color_jitter))
         self.intensity_gamma = None if intensity_gamma is None else tuple(float(v) for v in intensity_gamma)
         self.mismatch = float(mismatch)
+        self.sharpness = None if sharpness is None else tuple(float(v) for v in sharpness)
+        self.noise_std = float(noise_std)
+        if self.sharpness is not None and not 0.0 <= self.sharpness[0] <= self.sharpness[1]:
+            raise fail("data.sharpness", f"must be [lo, hi] with 0 <= lo <= hi, got {sharpness!r}")
+        if not 0.0 <= self.noise_std <= 0.5:
+            raise fail("data.noise_std", f"must be in [0, 0.5], got {noise_std!r}")
         if not 0.0 <= self.mismatch <= 0.5:
             raise fail("data.mismatch", f"must be in [0, 0.5], got {mismatch!r}")
         self.pairs = [(i, c) for i in range(len(source)) for c in _pair_cameras(source, i, cameras)]
@@ -298,6 +310,8 @@ class CalibrationDataset(torch.utils.data.Dataset):
             sample.update(self.mismatched(index))
         if self.color_jitter is not None:
             sample["rgb"] = self.jitter(sample["rgb"], index)
+        if self.sharpness is not None or self.noise_std > 0:
+            sample["rgb"] = self.degrade(sample["rgb"], index)
         if self.intensity_gamma is not None:
             sample["points"] = self.gamma(sample["points"], index)
         return sample
@@ -320,6 +334,20 @@ class CalibrationDataset(torch.utils.data.Dataset):
         g = float(np.exp(np.random.default_rng([self.seed, self.epoch, index, 3]).uniform(lo, hi)))
         out = points.clone()
         out[:, 3] = out[:, 3].clamp(0.0, 1.0) ** g
+        return out
+
+    def degrade(self, rgb: torch.Tensor, index: int) -> torch.Tensor:
+        """``sharpness`` then ``noise_std`` on ``rgb (3, H, W)`` in [0, 1] (a new tensor), the factor, the noise level
+        and the noise itself drawn from (seed, epoch, index) like the decalibration."""
+        from torchvision.transforms.v2 import functional as F
+
+        rng = np.random.default_rng([self.seed, self.epoch, index, 5])
+        factor, level, noise_seed = rng.uniform(*(self.sharpness or (1.0, 1.0))), rng.uniform(0, self.noise_std), \
+            int(rng.integers(2**62))
+        out = rgb if factor == 1.0 else F.adjust_sharpness(rgb, factor)
+        if level > 0:
+            noise = torch.randn(out.shape, generator=torch.Generator().manual_seed(noise_seed), dtype=out.dtype)
+            out = (out + level * noise).clamp(0.0, 1.0)
         return out
 
     def jitter(self, rgb: torch.Tensor, index: int) -> torch.Tensor:
