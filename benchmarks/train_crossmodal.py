@@ -203,6 +203,10 @@ def write_card_block(path: Path) -> None:
                 "training image" if d.get("color_jitter") else "")
              + (f"; LiDAR intensity i -> i ** g, g log-uniform in {d['intensity_gamma']}, on every training sample"
                 if d.get("intensity_gamma") else "")
+             + (f"; torchvision adjust_sharpness factor uniform in {d['sharpness']} on every training image"
+                if d.get("sharpness") else "")
+             + (f"; Gaussian pixel noise, std uniform in [0, {d['noise_std']:g}], on every training image"
+                if d.get("noise_std") else "")
              + (f"; {d['mismatch']:.0%} of the training samples given another frame's image with the target 'no "
                 "correction' (`data.mismatch`)" if d.get("mismatch") else ""),
              f"* model: PoseNet fusion `{pn.get('fusion')}` (cost volume radius {pn.get('corr_radius')} cells at stride 4, "
