@@ -515,6 +515,14 @@ CANDIDATE_PROBES = {
     "crossmodal_real_jitter_mirror3_gamma_mismatch_seed1": (
         "the published recipe (gamma + mismatch negatives) again with seed 1 (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_seed1`, its run's last.pt): is its score reproducible?"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_96": (
+        "the published recipe at input 96x288 instead of 64x192 (`--variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_96`, its run's last.pt; the same start, data and 4000 steps, "
+        "about 2x the compute per step): does a larger input buy translation? (session 8)"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_degrade": (
+        "the published recipe plus blur / sharpen and pixel noise on every training image (`data.sharpness: [0, 3]`, "
+        "`data.noise_std: 0.04`; `--variants correlation_real_jitter_mirror3_gamma_mismatch_degrade`, its run's "
+        "last.pt): rendered streets are smoother and flatter than photographs at the network's size (session 8)"),
     "crossmodal_real_jitter_iter2": "`crossmodal.pt` applied twice per estimate (`--iterations 2`: the pseudo-image "
                                     "rebuilt at the first estimate and the network applied again, LCCNet-style; the "
                                     "paper's method is one shot): does re-applying the candidate refine its answer?",
