@@ -79,6 +79,11 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
 MIRROR3 = [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}", "data.color_jitter=[0.4,0.4,0.4,0.05]",
            "data.train.mirror=true"]
 GAMMA = ["data.intensity_gamma=[0.5,2.5]"]
+#: configs/crossmodal_real.yaml's training data with only the first 25 kitti_raw frames (a YAML override of data.train)
+SPLIT_TRAIN = ("{mirror: true, parts: [{source: simulator, seed: 100, n_frames: 1280, rig: random, render_scale: 0.3, "
+               "frames_per_scene: 2, shadows: true, cache: true, cache_dir: ~/.cache/robustcalib/simframes}, "
+               "{source: rig, path: 'kitti-raw:../shared/data/kitti_raw/2011_09_26', cache: true, limit: 25, repeat: 19, "
+               "homography_deg: 5}]}")
 MIRROR3_FAMILY = {
     "correlation_real_jitter_mirror3": [],
     # a random power on every sample's LiDAR intensity (data.intensity_gamma): real sensors' intensity scales differ
@@ -102,6 +107,10 @@ MIRROR3_FAMILY = {
     "correlation_real_jitter_mirror3_gamma_mismatch_96": GAMMA + ["data.mismatch=0.2", "data.image_size=[96,288]"],
     # the shipped recipe + blur / sharpen and pixel noise on every training image (data.sharpness, data.noise_std):
     # rendered streets are smoother and flatter than real photographs at the network's size (issue 10, session 8)
+    # the shipped recipe with the kitti_raw drive split in time: frames 0-24 (drive frames 0-48) for training, 29-38
+    # (58-76, 2 s later) held out as the probe's kitti_raw_tail: does the real fine-tune carry to frames it has not
+    # seen, or does it learn these scenes? (repeat 19: the same real share of each epoch as 39 frames x 12)
+    "correlation_real_jitter_mirror3_gamma_mismatch_split": GAMMA + ["data.mismatch=0.2", f"data.train={SPLIT_TRAIN}"],
     "correlation_real_jitter_mirror3_gamma_mismatch_degrade": GAMMA + ["data.mismatch=0.2", "data.sharpness=[0,3]",
                                                                        "data.noise_std=0.04"],
 }
