@@ -46,13 +46,18 @@ SIM_SEED = 31337  # held out: training configs use seeds below 10_000
 #: Sets beyond compare_methods' table: name -> (spec relative to the data folder, perturbation seed).
 MORE_SETS = {"nuscenes_n015": ("rig:nuscenes_n015", 105), "pcd_rig": ("pcd-rig:pcd_rig/ours_1", 106),
              "pjlab_manual": ("rig:pjlab_manual", 107), "tri_dgp": ("rigs:tri_dgp", 108)}
+#: Parts of a set held out from one training run only, never in the default --sets: name -> (spec, seed, frames).
+#: kitti_raw_tail: the drive's frames 29-38 (drive frames 58-76), which train_crossmodal.py's ``..._split``
+#: variant never sees (it trains on frames 0-24); every other model trained on kitti_raw has seen them.
+PART_SETS = {"kitti_raw_tail": (REAL_SETS["kitti_raw"][0], 109, range(29, 39))}
 SETS = ("sim_random", "sim_kitti") + tuple(REAL_SETS) + tuple(MORE_SETS)
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="model to probe (PoseNet checkpoint)")
-    p.add_argument("--sets", default=",".join(SETS), help=f"comma-separated, from {','.join(SETS)}")
+    p.add_argument("--sets", default=",".join(SETS), help=f"comma-separated, from {','.join(SETS)} (also: "
+                   f"{', '.join(PART_SETS)}, see PART_SETS)")
     p.add_argument("--draws", type=int, default=3, help="decalibrations per (frame, camera)")
     p.add_argument("--min-draws", type=int, default=24, help="at least this many draws per set (more per pair)")
     p.add_argument("--frames", type=int, default=12, help="at most this many frames per set, spread evenly (simulated: exactly)")
@@ -75,9 +80,9 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     if args.quick:
         args.frames, args.draws, args.min_draws = 2, 1, 2
-    unknown = sorted(set(s for s in args.sets.split(",") if s) - set(SETS))
+    unknown = sorted(set(s for s in args.sets.split(",") if s) - set(SETS) - set(PART_SETS))
     if unknown:
-        p.error(f"unknown set(s) {unknown} (known: {', '.join(SETS)})")
+        p.error(f"unknown set(s) {unknown} (known: {', '.join(SETS + tuple(PART_SETS))})")
     if not Path(args.checkpoint).is_file():
         p.error(f"{args.checkpoint}: checkpoint not found")
     return args
@@ -104,7 +109,7 @@ def open_set(name: str, args):
             return (f"the simulator in this tree has no rig '{rig}' ({str(exc)[:120]}); the randomized rig comes "
                     f"with SimulatedSource(rig='random') -- rerun when it is merged")
         return src, "sim", 10_000  # the fixed sim perturbation file (its seed, kept for the file's header)
-    spec, seed = REAL_SETS[name] if name in REAL_SETS else MORE_SETS[name]
+    spec, seed, *frames = REAL_SETS.get(name) or MORE_SETS.get(name) or PART_SETS[name]
     fmt, rel = spec.split(":", 1)
     path = Path(args.data) / rel
     if not path.exists():
@@ -113,6 +118,10 @@ def open_set(name: str, args):
         src = ConcatSource(read_rig(p) for p in sorted(path.glob("*/*/rig.yaml")))  # one camera per rig
     else:
         src = open_source(f"{fmt}:{path}")
+    if frames:
+        if len(src) < max(frames[0]) + 1:
+            return f"{path} has {len(src)} frames, {name} needs frames {frames[0].start}-{frames[0].stop - 1}"
+        src = SubsetSource(src, list(frames[0]))
     return src, name, seed
 
 
