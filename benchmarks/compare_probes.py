@@ -33,14 +33,14 @@ def scores(name: str) -> dict:
     return out
 
 
-def table(names: list, exclude=("kitti_raw",), command: str = "") -> list:
+def table(names: list, exclude=("kitti_raw",), command: str = "", mean_label: str = "held-out real sets") -> list:
     """The comparison as markdown lines (also in docs/RESULTS.md section 7, by make_results.py)."""
     found = {n: scores(n) for n in names}
     sets = [s for s in found[names[0]] if all(s in t for t in found.values())]
     real = [s for s in sets if s not in SIM and s not in exclude]
     lines = [f"Probe comparison (`{command or 'python benchmarks/compare_probes.py ' + ' '.join(names)}`): corrected "
              "error with the true image, t (cm) / r (deg), and score = (t / t_start + r / r_start) / 2 (< 1: better "
-             f"than the start). Mean over the held-out real sets: {', '.join(real)} (left out: "
+             f"than the start). Mean over the {mean_label}: {', '.join(real)} (left out: "
              f"{', '.join(exclude) or 'none'}).", "",
              "| set | start | " + " | ".join(names) + " |", "|---" * (len(names) + 2) + "|"]
     for s in sets:
@@ -48,7 +48,7 @@ def table(names: list, exclude=("kitti_raw",), command: str = "") -> list:
         lines.append(f"| {s}{' (excluded)' if s in exclude else ''} | {st[0]:.2f} / {st[1]:.3f} | "
                      + " | ".join(f"{t[s][2]:.2f} / {t[s][3]:.3f} ({t[s][4]:.2f})" for t in found.values()) + " |")
     mean = {n: sum(t[s][4] for s in real) / len(real) for n, t in found.items()}
-    return lines + ["| **mean score, held-out real sets** | | " + " | ".join(f"**{mean[n]:.3f}**" for n in names) + " |"]
+    return lines + [f"| **mean score, {mean_label}** | | " + " | ".join(f"**{mean[n]:.3f}**" for n in names) + " |"]
 
 
 def summary(name: str, exclude=("kitti_raw",)) -> str:

@@ -504,11 +504,12 @@ CANDIDATE_PROBES = {
                                             "correlation_real_jitter_mirror3_inorm`, its run's last.pt): removing the "
                                             "scale instead of learning to ignore it",
     "crossmodal_real_jitter_mirror3_gamma_mismatch": (
-        "`robustcalib/weights/crossmodal.pt` since session 7: the intensity-gamma recipe with mismatch negatives, 20 % "
+        "`robustcalib/weights/crossmodal.pt` in session 7 (commit d394642): the intensity-gamma recipe with mismatch "
+        "negatives, 20 % "
         "of the training samples given another frame's image and the target 'no correction' (`data.mismatch: 0.2`; "
         "`benchmarks/train_crossmodal.py --variants correlation_real_jitter_mirror3_gamma_mismatch`; probed from the "
         "shipped file). Its 'other image' condition is a trained one; 180 deg and grey are not. **kitti_raw is its "
-        "training data**: its row is not a held-out figure. Published beside the default, not the default"),
+        "training data**: its row is not a held-out figure"),
     "crossmodal_real_jitter_mirror3_gamma_seed1": (
         "the intensity-gamma recipe again with seed 1 (`--variants correlation_real_jitter_mirror3_gamma_seed1`, its "
         "run's last.pt): the run-to-run spread of one recipe, against which the differences above should be read"),
@@ -516,9 +517,12 @@ CANDIDATE_PROBES = {
         "the published recipe (gamma + mismatch negatives) again with seed 1 (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_seed1`, its run's last.pt): is its score reproducible?"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_96": (
-        "the published recipe at input 96x288 instead of 64x192 (`--variants "
-        "correlation_real_jitter_mirror3_gamma_mismatch_96`, its run's last.pt; the same start, data and 4000 steps, "
-        "about 2x the compute per step): does a larger input buy translation? (session 8)"),
+        "`robustcalib/weights/crossmodal.pt` since session 8: session 7's recipe (gamma + mismatch negatives) at input "
+        "96x288 instead of 64x192 (`benchmarks/train_crossmodal.py --variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_96`; the same start, data and 4000 steps, about 1.6x the CPU "
+        "time per step; probed from the shipped file): does a larger input buy translation? Its 'other image' "
+        "condition is a trained one; 180 deg and grey are not. **kitti_raw is its training data**: its row is not a "
+        "held-out figure. Published beside the default, not the default"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_degrade": (
         "the published recipe plus blur / sharpen and pixel noise on every training image (`data.sharpness: [0, 3]`, "
         "`data.noise_std: 0.04`; `--variants correlation_real_jitter_mirror3_gamma_mismatch_degrade`, its run's "
@@ -538,7 +542,7 @@ CANDIDATE_PROBES = {
 
 
 #: published non-default checkpoints probed by ``--only probe`` (name -> file under robustcalib/weights)
-CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3_gamma_mismatch": "crossmodal.pt"}
+CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3_gamma_mismatch_96": "crossmodal.pt"}
 
 
 def candidate_probe_lines() -> list:
@@ -554,7 +558,31 @@ def candidate_probe_lines() -> list:
         from compare_probes import table  # benchmarks/ is on sys.path when this script runs
 
         out += ["### Which checkpoint to publish", ""] + table(names) + [""]
-    return out
+    return out + drive_split_lines()
+
+
+#: probes on kitti_raw_tail (benchmarks/image_reliance.py --sets kitti_raw_tail --name NAME): NAME -> the model
+TAIL_PROBES = {"crossmodal_match_tail": "stage 2 (simulated rigs only, never a real frame)",
+               "crossmodal_real_jitter_mirror3_gamma_mismatch_tail": "`crossmodal.pt` (trained on all 39 frames, "
+                                                                      "these included)",
+               "crossmodal_real_jitter_mirror3_gamma_mismatch_split_tail": "the same recipe on frames 0-24 only "
+                                                                            "(`--variants ..._split`): these are unseen"}
+
+
+def drive_split_lines() -> list:
+    """Section 7's within-a-drive check: does the real fine-tune carry to frames of its drive it has not seen?"""
+    names = [n for n in TAIL_PROBES if (RESULTS / f"image_reliance_{n}.json").is_file()]
+    if len(names) < 2:
+        return []
+    from compare_probes import table  # benchmarks/ is on sys.path when this script runs
+
+    cmd = load(f"image_reliance_{names[-1]}")["command"]
+    return ["### Within one drive: frames the fine-tune has not seen (kitti_raw_tail)", "",
+            "kitti_raw frames 29-38 (drive frames 58-76), probed with each model (`" + cmd + "`, the others with "
+            "their checkpoint). " + "; ".join(f"`{n}`: {TAIL_PROBES[n]}" for n in names) + ". A real fine-tune "
+            "that learns alignment scores on unseen frames of its own drive about as on the frames it saw; one that "
+            "learns its scenes scores like the model that never saw the drive.", ""] + table(
+                names, exclude=(), mean_label="probed frames (kitti_raw_tail)") + [""]
 
 
 def write_model_card_probe(d: dict, file: str = "default.pt") -> None:
