@@ -563,8 +563,9 @@ def candidate_probe_lines() -> list:
 
 #: probes on kitti_raw_tail (benchmarks/image_reliance.py --sets kitti_raw_tail --name NAME): NAME -> the model
 TAIL_PROBES = {"crossmodal_match_tail": "stage 2 (simulated rigs only, never a real frame)",
-               "crossmodal_real_jitter_mirror3_gamma_mismatch_tail": "`crossmodal.pt` (trained on all 39 frames, "
-                                                                      "these included)",
+               "crossmodal_real_jitter_mirror3_gamma_mismatch_tail": "session 7's `crossmodal.pt` (its run's "
+                                                                      "last.pt; trained on all 39 frames, these "
+                                                                      "included)",
                "crossmodal_real_jitter_mirror3_gamma_mismatch_split_tail": "the same recipe on frames 0-24 only "
                                                                             "(`--variants ..._split`): these are unseen"}
 
