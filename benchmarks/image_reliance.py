@@ -11,7 +11,9 @@ both from seed 31337 (never trained on), one street per frame, render scale 0.3;
 ../shared/data: kitti_raw, kitti_object, kitti_object_reduced, nuscenes (6 cameras), nuscenes_n015 (6 cameras),
 pcd_rig, pjlab_manual, tri_dgp (9 one-camera rigs in one set). The "other" image is another frame of the same
 set ``len // 2`` frames away; sets with fewer than ``--min-other`` frames take it from kitti_raw instead (real,
-another scene), or from a simulated street when kitti_raw is absent -- the JSON says which.
+another scene), or from a simulated street when kitti_raw is absent -- the JSON says which. Part sets
+(``PART_SETS``, only when named in ``--sets``): ``kitti_raw_tail``, the drive's last 10 frames, held out from
+``train_crossmodal.py``'s ``..._split`` run (does a real fine-tune carry to unseen frames of its own drive?).
 
     python benchmarks/image_reliance.py --checkpoint robustcalib/weights/default.pt
     python benchmarks/image_reliance.py --checkpoint CKPT --quick            # 2 draws a set, a smoke run
