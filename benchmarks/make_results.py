@@ -523,6 +523,10 @@ CANDIDATE_PROBES = {
         "time per step; probed from the shipped file): does a larger input buy translation? Its 'other image' "
         "condition is a trained one; 180 deg and grey are not. **kitti_raw is its training data**: its row is not a "
         "held-out figure. Published beside the default, not the default"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_split": (
+        "diagnostic, not a candidate: session 7's recipe with kitti_raw frames 0-24 only (`--variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_split`, its run's last.pt); frames 29-38 are held out as "
+        "kitti_raw_tail (below). Its kitti_raw row mixes seen and unseen frames"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_degrade": (
         "the published recipe plus blur / sharpen and pixel noise on every training image (`data.sharpness: [0, 3]`, "
         "`data.noise_std: 0.04`; `--variants correlation_real_jitter_mirror3_gamma_mismatch_degrade`, its run's "
