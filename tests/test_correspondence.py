@@ -88,7 +88,7 @@ def test_criterion_trains_the_cost_volume_and_checks_the_config():
     out = model(pseudo, batch["T_init"])
     assert out["corr"].shape == (1, (2 * R + 1) ** 2, H // 4, W // 4)
     losses = crit(out, batch)
-    assert float(losses["loss_match"]) > 0
+    assert float(losses["loss_match"].detach()) > 0
     losses["loss_match"].backward()
     enc = model.posenet.image_encoder
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
