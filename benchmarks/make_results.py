@@ -517,12 +517,17 @@ CANDIDATE_PROBES = {
         "the published recipe (gamma + mismatch negatives) again with seed 1 (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_seed1`, its run's last.pt): is its score reproducible?"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_96": (
-        "`robustcalib/weights/crossmodal.pt` since session 8: session 7's recipe (gamma + mismatch negatives) at input "
-        "96x288 instead of 64x192 (`benchmarks/train_crossmodal.py --variants "
-        "correlation_real_jitter_mirror3_gamma_mismatch_96`; the same start, data and 4000 steps, about 1.6x the CPU "
-        "time per step; probed from the shipped file): does a larger input buy translation? Its 'other image' "
-        "condition is a trained one; 180 deg and grey are not. **kitti_raw is its training data**: its row is not a "
-        "held-out figure. Published beside the default, not the default"),
+        "`robustcalib/weights/crossmodal.pt` at commit 107acb5 (session 8): session 7's recipe (gamma + mismatch "
+        "negatives) at input 96x288 instead of 64x192 (`benchmarks/train_crossmodal.py --variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_96`, its run's last.pt; the same start, data and 4000 steps, "
+        "about 1.6x the CPU time per step): does a larger input buy translation? **kitti_raw is its training "
+        "data**: its row is not a held-out figure"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_128": (
+        "`robustcalib/weights/crossmodal.pt` since session 8: the same recipe at input 128x384 with 2500 steps "
+        "(`benchmarks/train_crossmodal.py --variants correlation_real_jitter_mirror3_gamma_mismatch_128`; about the "
+        "96x288 run's CPU time; probed from the shipped file). Its 'other image' condition is a trained one; 180 deg "
+        "and grey are not. **kitti_raw is its training data**: its row is not a held-out figure. Published beside "
+        "the default, not the default"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_split": (
         "diagnostic, not a candidate: session 7's recipe with kitti_raw frames 0-24 only (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_split`, its run's last.pt); frames 29-38 are held out as "
@@ -546,7 +551,7 @@ CANDIDATE_PROBES = {
 
 
 #: published non-default checkpoints probed by ``--only probe`` (name -> file under robustcalib/weights)
-CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3_gamma_mismatch_96": "crossmodal.pt"}
+CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3_gamma_mismatch_128": "crossmodal.pt"}
 
 
 def candidate_probe_lines() -> list:
