@@ -29,7 +29,8 @@
    ..._mirror3_gamma_mismatch  gamma + mismatch negatives (``data.mismatch``): crossmodal.pt since session 7
    ..._seed1             the gamma and gamma_mismatch recipes with seed 1 (run-to-run spread)
    ..._gamma_mismatch_96  the shipped recipe at input 96x288 (does resolution buy translation?)
-   ..._gamma_mismatch_128  the same at 128x384, 2500 steps (about the 96x288 run's compute here)
+   ..._gamma_mismatch_128  the same at 128x384, 2500 steps (about the 96x288 run's compute here); ``_seed1``: again
+                         with seed 1 (its run-to-run spread)
    ..._gamma_mismatch_degrade  the shipped recipe + blur / sharpen and pixel noise (``data.sharpness``,
                          ``data.noise_std``)
    ===================== =========================================================
@@ -109,6 +110,9 @@ MIRROR3_FAMILY = {
     # and at 128x384 (4x the pixels; 2500 steps, about the 96x288 run's compute on this CPU): the resolution curve
     "correlation_real_jitter_mirror3_gamma_mismatch_128": GAMMA + ["data.mismatch=0.2", "data.image_size=[128,384]",
                                                                    "train.iterations=2500"],
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_seed1": GAMMA + ["data.mismatch=0.2", "seed=1",
+                                                                         "data.image_size=[128,384]",
+                                                                         "train.iterations=2500"],
     # the shipped recipe + blur / sharpen and pixel noise on every training image (data.sharpness, data.noise_std):
     # rendered streets are smoother and flatter than real photographs at the network's size (issue 10, session 8)
     # the shipped recipe with the kitti_raw drive split in time: frames 0-24 (drive frames 0-48) for training, 29-38
