@@ -528,6 +528,9 @@ CANDIDATE_PROBES = {
         "96x288 run's CPU time; probed from the shipped file). Its 'other image' condition is a trained one; 180 deg "
         "and grey are not. **kitti_raw is its training data**: its row is not a held-out figure. Published beside "
         "the default, not the default"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_128_seed1": (
+        "the 128x384 recipe again with seed 1 (`--variants correlation_real_jitter_mirror3_gamma_mismatch_128_seed1`, "
+        "its run's last.pt): the run-to-run spread of the published recipe"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_split": (
         "diagnostic, not a candidate: session 7's recipe with kitti_raw frames 0-24 only (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_split`, its run's last.pt); frames 29-38 are held out as "
