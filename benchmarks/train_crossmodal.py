@@ -26,10 +26,10 @@
    ..._mirror3_gamma     + a random power on the LiDAR intensities (``data.intensity_gamma``)
    ..._mirror3_inorm     + intensities put to one median inside PoseNet (``model.posenet.intensity_median``)
    ..._mirror3_gamma_wide  gamma over a wider range
-   ..._mirror3_gamma_mismatch  gamma + mismatch negatives (``data.mismatch``): crossmodal.pt since session 7
+   ..._mirror3_gamma_mismatch  gamma + mismatch negatives (``data.mismatch``): crossmodal.pt in session 7
    ..._seed1             the gamma and gamma_mismatch recipes with seed 1 (run-to-run spread)
    ..._gamma_mismatch_96  the shipped recipe at input 96x288 (does resolution buy translation?)
-   ..._gamma_mismatch_128  the same at 128x384, 2500 steps (about the 96x288 run's compute here); ``_seed1``: again
+   ..._gamma_mismatch_128  the same at 128x384, 2500 steps: crossmodal.pt since session 8; ``_seed1``: again
                          with seed 1 (its run-to-run spread)
    ..._gamma_mismatch_degrade  the shipped recipe + blur / sharpen and pixel noise (``data.sharpness``,
                          ``data.noise_std``)
@@ -110,15 +110,16 @@ MIRROR3_FAMILY = {
     # and at 128x384 (4x the pixels; 2500 steps, about the 96x288 run's compute on this CPU): the resolution curve
     "correlation_real_jitter_mirror3_gamma_mismatch_128": GAMMA + ["data.mismatch=0.2", "data.image_size=[128,384]",
                                                                    "train.iterations=2500"],
+    # the 128x384 recipe with seed 1: its run-to-run spread (a check, not a candidate)
     "correlation_real_jitter_mirror3_gamma_mismatch_128_seed1": GAMMA + ["data.mismatch=0.2", "seed=1",
                                                                          "data.image_size=[128,384]",
                                                                          "train.iterations=2500"],
-    # the shipped recipe + blur / sharpen and pixel noise on every training image (data.sharpness, data.noise_std):
-    # rendered streets are smoother and flatter than real photographs at the network's size (issue 10, session 8)
     # the shipped recipe with the kitti_raw drive split in time: frames 0-24 (drive frames 0-48) for training, 29-38
     # (58-76, 2 s later) held out as the probe's kitti_raw_tail: does the real fine-tune carry to frames it has not
     # seen, or does it learn these scenes? (repeat 19: the same real share of each epoch as 39 frames x 12)
     "correlation_real_jitter_mirror3_gamma_mismatch_split": GAMMA + ["data.mismatch=0.2", f"data.train={SPLIT_TRAIN}"],
+    # the shipped recipe + blur / sharpen and pixel noise on every training image (data.sharpness, data.noise_std):
+    # rendered streets are smoother and flatter than real photographs at the network's size (issue 10, session 8)
     "correlation_real_jitter_mirror3_gamma_mismatch_degrade": GAMMA + ["data.mismatch=0.2", "data.sharpness=[0,3]",
                                                                        "data.noise_std=0.04"],
 }
