@@ -342,8 +342,9 @@ class CalibrationDataset(torch.utils.data.Dataset):
         from torchvision.transforms.v2 import functional as F
 
         rng = np.random.default_rng([self.seed, self.epoch, index, 5])
-        factor, level, noise_seed = rng.uniform(*(self.sharpness or (1.0, 1.0))), rng.uniform(0, self.noise_std), \
-            int(rng.integers(2**62))
+        lo, hi = self.sharpness or (1.0, 1.0)
+        factor, level = rng.uniform(lo, hi), rng.uniform(0.0, self.noise_std)
+        noise_seed = int(rng.integers(2**62))
         out = rgb if factor == 1.0 else F.adjust_sharpness(rgb, factor)
         if level > 0:
             noise = torch.randn(out.shape, generator=torch.Generator().manual_seed(noise_seed), dtype=out.dtype)
