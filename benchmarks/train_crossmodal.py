@@ -31,6 +31,8 @@
    ..._gamma_mismatch_96  the shipped recipe at input 96x288 (does resolution buy translation?)
    ..._gamma_mismatch_128  the same at 128x384, 2500 steps: crossmodal.pt since session 8; ``_seed1``: again
                          with seed 1 (its run-to-run spread)
+   ..._gamma_mismatch_128_pts8k  the 128x384 recipe with 8000 LiDAR points per sample (2000 before)
+   ..._gamma_mismatch_160  the 2500-step recipe at 160x480
    ..._gamma_mismatch_degrade  the shipped recipe + blur / sharpen and pixel noise (``data.sharpness``,
                          ``data.noise_std``)
    ===================== =========================================================
@@ -114,6 +116,14 @@ MIRROR3_FAMILY = {
     "correlation_real_jitter_mirror3_gamma_mismatch_128_seed1": GAMMA + ["data.mismatch=0.2", "seed=1",
                                                                          "data.image_size=[128,384]",
                                                                          "train.iterations=2500"],
+    # the 128x384 recipe with 8000 points per sample instead of 2000: the sample window holds 9k-40k points on the
+    # simulated and the kitti_raw frames, so 2000 is under one point per stride-4 cost-volume cell (issue 10, s. 9)
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k": GAMMA + ["data.mismatch=0.2", "data.max_points=8000",
+                                                                         "data.image_size=[128,384]",
+                                                                         "train.iterations=2500"],
+    # and at 160x480 (6.25x the pixels of 64x192; 2500 steps): the next point of the resolution curve
+    "correlation_real_jitter_mirror3_gamma_mismatch_160": GAMMA + ["data.mismatch=0.2", "data.image_size=[160,480]",
+                                                                   "train.iterations=2500"],
     # the shipped recipe with the kitti_raw drive split in time: frames 0-24 (drive frames 0-48) for training, 29-38
     # (58-76, 2 s later) held out as the probe's kitti_raw_tail: does the real fine-tune carry to frames it has not
     # seen, or does it learn these scenes? (repeat 19: the same real share of each epoch as 39 frames x 12)
