@@ -23,6 +23,8 @@ probe      image reliance of the shipped model (benchmarks/image_reliance.py): t
 shortcut   can the training data's decalibration be read from the LiDAR alone (benchmarks/shortcut_check.py)
 joint      the default pipeline on recorded drives (kitti_raw, radiate_fog, tri_dgp, a simulated sequence), per
            axis, with its verdicts and sigmas; the joint cost's speed vs the per-frame loop
+monitor    each published model's limit for the miscalibration check (benchmarks/monitor_limit.py --write: what it
+           proposes on correct real rigs), with false alarms and detections on held-out rigs
 ========== ==================================================================================================
 
 Section 9 of RESULTS.md publishes the stored output of ``benchmarks/mutation_test.py`` (run separately, not here).
@@ -87,7 +89,7 @@ QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHO
 JOINT_DRAWS, JOINT_OTHER_DRAWS = 10, 1
 #: simulated randomized-rig seeds: the verdict threshold and sigma scale are chosen on the first range only
 JOINT_TUNE_SEEDS, JOINT_HELDOUT_SEEDS = "500-519", "31337-31342"
-SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "joint", "probe", "shortcut")
+SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "joint", "probe", "shortcut", "monitor")
 
 
 def speed_runs(default: Path) -> dict:
@@ -194,6 +196,11 @@ def measure(section: str) -> None:
                                 str(KITTI_RIG.parent)], cwd=REPO, check=True, stdout=subprocess.DEVNULL)
             run([PY, str(REPO / "benchmarks" / "shortcut_check.py"), "--config", config, "--name", name, "--out",
                  rel(RESULTS), "--samples", str(SHORTCUT_SAMPLES), *overrides], RESULTS / f"shortcut_{name}.txt")
+    elif section == "monitor":  # writes <stem>.limit.yaml beside each published checkpoint
+        for ckpt in ("default.pt", *CANDIDATE_CHECKPOINTS.values()):
+            if (WEIGHTS / ckpt).is_file():
+                run([PY, str(REPO / "benchmarks" / "monitor_limit.py"), "--checkpoint", rel(WEIGHTS / ckpt), "--out",
+                     rel(RESULTS), "--write"], RESULTS / f"monitor_limit_{Path(ckpt).stem}.txt")
     elif section == "joint":
         run([PY, str(REPO / "benchmarks" / "bench_joint_cost.py"), "--frames", "8", "--repeats", str(2 * REPEATS + 1),
              "--out", str(RESULTS / "speed_joint_cost")], RESULTS / "speed_joint_cost.txt")
@@ -376,6 +383,7 @@ def assemble(total_s: float | None) -> tuple[str, str]:
         lines += ["", "## 5. learned vs learned+refine vs classical"] + cmd_block(RESULTS / "methods.txt")
         lines += [(RESULTS / "methods.md").read_text().split("\n", 1)[1].strip(), ""]
     lines += joint_section(readme) + probe_section(readme) + shortcut_section() + mutation_section()
+    lines += monitor_section()
     return "\n".join(lines) + "\n", "\n".join(readme)
 
 
@@ -661,6 +669,22 @@ def mutation_section() -> list:
     if top:
         out += ["Functions with the most surviving (or untested) mutants: "
                 + ", ".join(f"`{fn}` {k}" for fn, k in top[:12]) + ".", ""]
+    return out
+
+
+def monitor_section() -> list:
+    """Section 10: each published model's limit for the single-shot miscalibration check (stored outputs of
+    ``benchmarks/monitor_limit.py``; a published model without one is an error, as its limit file would be missing)."""
+    out = ["", "## 10. Miscalibration check: what a model proposes on a correct rig (the model limit)", "",
+           "The single-shot check (`--method learned`, docs/evaluation.md) flags a camera when the correction exceeds "
+           "max(threshold, 3 x spread / sqrt(n), model limit). The model limit is the largest correction the model "
+           "proposed on real rigs at their true extrinsic, over the tuning sets; it sits beside the checkpoint as "
+           "`<stem>.limit.yaml` and `robustcalib calibrate` reads it. The check sets were not used to choose it.", ""]
+    for ckpt in ("default.pt", *CANDIDATE_CHECKPOINTS.values()):
+        if not (WEIGHTS / ckpt).is_file():
+            continue
+        md = need(RESULTS / f"monitor_limit_{Path(ckpt).stem}.md", "run benchmarks/make_results.py --only monitor")
+        out += [f"### `{ckpt}`", "", *md.read_text().strip().splitlines(), ""]
     return out
 
 

@@ -7,7 +7,8 @@ pipeline (:mod:`robustcalib.methods.registry`) runs up to two stages:
    frame without an image for the camera, or with fewer than ``min_points`` LiDAR points projecting into it,
    is skipped for that camera and counted. The estimates are aggregated by the SE(3) geometric median
    (:mod:`robustcalib.evaluation.aggregate`), with their spread, and the **miscalibration check** flags the
-   camera when the correction ``T @ inv(T_init)`` is larger than ``max(threshold, k * spread / sqrt(n))``;
+   camera when the correction ``T @ inv(T_init)`` is larger than ``max(threshold, k * spread / sqrt(n), model
+   limit)`` (the model limit: what the checkpoint proposes on correct rigs, :mod:`~robustcalib.evaluation.model_limit`);
 2. **joint** (methods ``joint``, ``learned+joint``): one extrinsic fitted to all selected frames at once
    (:mod:`robustcalib.methods.joint`), started from ``T_init`` and from stage 1's answer, with per-axis
    sigmas and the cross-validated verdict. The camera's ``status`` is then the verdict: ``ok`` (the
@@ -33,6 +34,7 @@ from robustcalib.engine.checkpoint import load_posenet
 from robustcalib.errors import RobustCalibError, fail
 from robustcalib.evaluation.aggregate import aggregate_transforms
 from robustcalib.evaluation.metrics import calibration_errors
+from robustcalib.evaluation.model_limit import read_model_limit
 from robustcalib.geometry.transforms import EULER_CONVENTION, check_rigid, invert_np, matrix_to_euler_np
 from robustcalib.methods.base import MethodContext
 from robustcalib.methods.joint import refine_joint, select_frames
@@ -44,7 +46,7 @@ __all__ = ["MethodContext", "METHODS", "calibrate_camera", "calibrate_rig", "loa
 
 #: Where the shipped default model lives (used when no checkpoint is given).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "default.pt"
-#: Miscalibration check defaults: flag above max(threshold, k * spread / sqrt(n)).
+#: Miscalibration check defaults: flag above max(threshold, k * spread / sqrt(n), model limit).
 CHECK_THRESHOLD_CM, CHECK_THRESHOLD_DEG, CHECK_K = 2.0, 0.2, 3.0
 #: Joint refinement: frames kept for the joint cost (selection cap), and frames prepared at most per camera
 #: (a uniform stride over a longer sequence; each prepared frame holds ~10k points and 6 small images).
@@ -73,6 +75,7 @@ def load_context(checkpoint=None, device: str = "cpu", expect: dict | None = Non
     path = resolve_checkpoint(checkpoint)
     posenet, cfg = load_posenet(path, device, expect={"in_channels": 7, **(expect or {})})
     posenet.eval()
+    kwargs.setdefault("model_limit", read_model_limit(path))
     return MethodContext(posenet=posenet, cfg=cfg, device=device, checkpoint=str(path), **kwargs)
 
 
@@ -90,9 +93,12 @@ def correction_of(T: np.ndarray, T_init: np.ndarray) -> dict:
 
 
 def miscalibration_check(correction: dict, spread: dict, frames_used: int, threshold_cm: float = CHECK_THRESHOLD_CM,
-                         threshold_deg: float = CHECK_THRESHOLD_DEG, k: float = CHECK_K) -> dict:
-    """Is the correction significant? Flag when ``|t| > max(threshold_cm, k * spread_t / sqrt(n))`` or the same
-    for the rotation angle (deg).
+                         threshold_deg: float = CHECK_THRESHOLD_DEG, k: float = CHECK_K,
+                         model_limit: dict | None = None) -> dict:
+    """Is the correction significant? Flag when ``|t| > max(threshold_cm, k * spread_t / sqrt(n), model_t)`` or
+    the same for the rotation angle (deg). ``model_limit`` (``{"translation_cm", "rotation_deg"}``, optional):
+    the largest correction the model proposed on correct rigs it never trained on
+    (:mod:`~robustcalib.evaluation.model_limit`) -- its bias on a new rig, which no number of frames averages out.
 
     >>> miscalibration_check({"translation_cm": [3.0, 0, 0], "rotation_deg": [0, 0, 0]},
     ...                      {"translation_cm": 1.0, "rotation_deg": 0.0}, 9)["miscalibrated"]
@@ -100,12 +106,17 @@ def miscalibration_check(correction: dict, spread: dict, frames_used: int, thres
     >>> miscalibration_check({"translation_cm": [3.0, 0, 0], "rotation_deg": [0, 0, 0]},
     ...                      {"translation_cm": 6.0, "rotation_deg": 0.0}, 9)["miscalibrated"]
     False
+    >>> miscalibration_check({"translation_cm": [3.0, 0, 0], "rotation_deg": [0, 0, 0]},
+    ...                      {"translation_cm": 1.0, "rotation_deg": 0.0}, 9,
+    ...                      model_limit={"translation_cm": 4.0, "rotation_deg": 0.5})["miscalibrated"]
+    False
     """
     t = float(np.linalg.norm(correction["translation_cm"]))
     r = float(np.degrees(np.linalg.norm(Rotation.from_euler(EULER_CONVENTION, np.radians(correction["rotation_deg"])).as_rotvec())))
     root_n = np.sqrt(max(frames_used, 1))
-    limit_t = max(threshold_cm, k * spread["translation_cm"] / root_n)
-    limit_r = max(threshold_deg, k * spread["rotation_deg"] / root_n)
+    model = model_limit or {"translation_cm": 0.0, "rotation_deg": 0.0}
+    limit_t = max(threshold_cm, k * spread["translation_cm"] / root_n, model["translation_cm"])
+    limit_r = max(threshold_deg, k * spread["rotation_deg"] / root_n, model["rotation_deg"])
     return {"miscalibrated": bool(t > limit_t or r > limit_r),
             "correction_norm": {"translation_cm": t, "rotation_deg": r},
             "limit": {"translation_cm": float(limit_t), "rotation_deg": float(limit_r)}}
@@ -172,7 +183,8 @@ class CameraCalibration:
         agg = aggregate_transforms(estimates)
         spread = {"translation_cm": agg["spread_translation_cm"], "rotation_deg": agg["spread_rotation_deg"]}
         correction = correction_of(agg["T"], self.T_init)
-        verdict = miscalibration_check(correction, spread, len(estimates), **(check or {}))
+        check = {"model_limit": self.ctx.model_limit, **(check or {})}
+        verdict = miscalibration_check(correction, spread, len(estimates), **check)
         return {
             "T_cam_lidar": agg["T"].tolist(),
             "correction": correction,
@@ -180,7 +192,8 @@ class CameraCalibration:
             "spread": spread,
             "status": "ok",
             "miscalibrated": verdict["miscalibrated"],
-            "check": {"correction_norm": verdict["correction_norm"], "limit": verdict["limit"]},
+            "check": {"correction_norm": verdict["correction_norm"], "limit": verdict["limit"],
+                      "model_limit": check["model_limit"]},
             "per_frame": [dict(frame=n, **correction_of(T, self.T_init)) for n, T in zip(self.names, estimates)],
             "T_per_frame": estimates,
             "frame_names": list(self.names),
@@ -367,6 +380,9 @@ def format_summary(result: dict) -> str:
         else:
             s_ = e["spread"]
             flag = "LOOKS MISCALIBRATED" if e["miscalibrated"] else "looks fine"
+            lim = e.get("check", {}).get("limit")
+            if lim:  # result files of earlier versions have no check block
+                flag += f" (limit {lim['translation_cm']:.2f} cm / {lim['rotation_deg']:.3f} deg)"
             line = (f"  {cam}: correction t [{t}] cm, r [{r}] deg; spread {s_['translation_cm']:.2f} cm / "
                     f"{s_['rotation_deg']:.3f} deg over {e['frames_used']} frame(s)"
                     + (f" ({e['frames_skipped']} skipped)" if e["frames_skipped"] else "") + f" -> {flag}")

@@ -23,6 +23,9 @@ class MethodContext:
     checkpoint: str | None = None
     min_points: int = 20
     seed: int = 0
+    #: the checkpoint's measured model limit (robustcalib.evaluation.model_limit) or None; used by the
+    #: miscalibration check only
+    model_limit: dict | None = None
 
     @property
     def image_size(self) -> tuple[int, int]:
