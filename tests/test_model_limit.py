@@ -58,6 +58,15 @@ def test_a_bias_within_the_model_limit_is_not_flagged():
     assert biased_entry({"translation_cm": 4.0, "rotation_deg": 0.4})["miscalibrated"]
 
 
+def test_the_limit_is_only_for_the_learned_single_shot():
+    """Measured for ``learned``; the classical estimator's errors are its own (and its context may hold a model)."""
+    frames = [make_frame(i, {"cam": make_camera("cam")}) for i in range(2)]
+    ctx = ctx_for(ShiftNet([0.0] * 6))
+    ctx.model_limit = {"translation_cm": 4.0, "rotation_deg": 0.6}
+    entry = calibrate_camera(frames, "cam", "classical", ctx)
+    assert entry["check"]["model_limit"] is None and entry["check"]["limit"]["rotation_deg"] >= 0.2
+
+
 def test_a_correction_beyond_the_limit_is_still_found():
     truth = np.array([0.08, 0.0, 0.0, 0.0, np.radians(1.0), 0.0])
     frames = [make_frame(i, {"cam": make_camera("cam", invert_np(pose_to_matrix_np(truth)) @ T_BASE)}) for i in range(3)]

@@ -183,7 +183,8 @@ class CameraCalibration:
         agg = aggregate_transforms(estimates)
         spread = {"translation_cm": agg["spread_translation_cm"], "rotation_deg": agg["spread_rotation_deg"]}
         correction = correction_of(agg["T"], self.T_init)
-        check = {"model_limit": self.ctx.model_limit, **(check or {})}
+        # the limit was measured for the learned single shot (benchmarks/monitor_limit.py): not for another estimator
+        check = {"model_limit": self.ctx.model_limit if self.method == "learned" else None, **(check or {})}
         verdict = miscalibration_check(correction, spread, len(estimates), **check)
         return {
             "T_cam_lidar": agg["T"].tolist(),
