@@ -15,6 +15,10 @@ sets** (``TUNE``); the false-alarm and detection rates without and with it are r
 (``CHECK``), never used to choose it. kitti_raw is in neither: it is crossmodal.pt's training drive.
 
     python benchmarks/monitor_limit.py --checkpoint robustcalib/weights/crossmodal.pt --write
+    python benchmarks/monitor_limit.py --checkpoint my.pt --rigs /data/rig_a kitti-raw:/data/drive --write
+
+``--rigs``: your own correctly calibrated recordings (anything ``robustcalib calibrate`` reads) become the tuning
+sets (decalibrated from a seeded draw of the same range); the check sets are still run where they exist.
 
 Writes ``benchmarks/results/monitor_limit_<stem>.json`` and ``.md``; ``--write`` also writes the limit beside
 the checkpoint (``<stem>.limit.yaml``), where ``robustcalib calibrate`` finds it.
@@ -38,12 +42,14 @@ from image_reliance import SHARED, open_set, spread  # noqa: E402  (the probe's 
 from robustcalib.errors import RobustCalibError  # noqa: E402
 from robustcalib.evaluation.calibrate import calibrate_camera, load_context, miscalibration_check  # noqa: E402
 from robustcalib.evaluation.model_limit import write_model_limit  # noqa: E402
-from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations  # noqa: E402
+from robustcalib.geometry.perturbation import (apply_perturbation, load_or_create_perturbations,  # noqa: E402
+                                               sample_perturbations)
 
 REPO = Path(__file__).resolve().parents[1]
 #: sets that choose the limit, and sets that only judge it
 TUNE = ("kitti_object", "nuscenes", "tri_dgp")
 CHECK = ("kitti_object_reduced", "nuscenes_n015", "pcd_rig", "pjlab_manual")
+USER_SEED = 110  # the decalibration draws of --rigs recordings
 
 
 def instances(source) -> list:
@@ -58,15 +64,28 @@ def instances(source) -> list:
     return list(groups.values())
 
 
+def open_any(name: str, args):
+    """``(source, decalibrations (n, 6))`` of a shared set (its fixed file) or of a ``--rigs`` spec (a seeded
+    draw), or a string saying why it is skipped."""
+    if name not in TUNE + CHECK:
+        from robustcalib.data.sources import open_source
+
+        return open_source(name), sample_perturbations(PERTURBATION_ROWS, 0.10, 1.0, rng=USER_SEED)
+    opened = open_set(name, argparse.Namespace(data=args.data))
+    if isinstance(opened, str):
+        return opened
+    full, stem, seed = opened
+    return full, load_or_create_perturbations(Path(args.perturbations) / f"{stem}_t0.1_r1.csv", PERTURBATION_ROWS,
+                                              0.10, 1.0, seed)
+
+
 def run_set(name: str, ctx, args) -> list:
     """Every null and decal run of one set: ``[{set, camera, kind, draw, t, r, spread, n}]``."""
-    opened = open_set(name, argparse.Namespace(data=args.data))
+    opened = open_any(name, args)
     if isinstance(opened, str):
         print(f"skipping {name}: {opened}", file=sys.stderr)
         return []
-    full, stem, seed = opened
-    table = load_or_create_perturbations(Path(args.perturbations) / f"{stem}_t0.1_r1.csv", PERTURBATION_ROWS,
-                                         0.10, 1.0, seed)
+    full, table = opened
     runs, row = [], 0
     for cam, T_true, frames in instances(spread(full, args.frames)):
         starts = [("null", -1, T_true)]
@@ -102,14 +121,14 @@ def rates(runs: list, limit: dict | None) -> dict:
     return out
 
 
-def report(runs: list, limit: dict, args, seconds: float) -> str:
+def report(runs: list, limit: dict, tune_sets: list, args, seconds: float) -> str:
     cmd = "python benchmarks/monitor_limit.py " + " ".join(sys.argv[1:])
-    tune = [r for r in runs if r["set"] in TUNE]
+    tune = [r for r in runs if r["set"] in tune_sets]
     check = [r for r in runs if r["set"] in CHECK]
     lines = [f"Model limit of `{args.checkpoint}` (`{cmd}`, {seconds:.0f} s). Single-shot `learned` over at most "
              f"{args.frames} frames per rig instance; null = from the true extrinsic, decal = from {args.draws} "
              "+-10 cm / +-1 deg draws per instance. The limit is the largest null correction over the tuning sets "
-             f"({', '.join(TUNE)}): **{limit['translation_cm']:.2f} cm / {limit['rotation_deg']:.3f} deg**.", "",
+             f"({', '.join(tune_sets)}): **{limit['translation_cm']:.2f} cm / {limit['rotation_deg']:.3f} deg**.", "",
              "| sets | model limit | false alarms (null runs flagged) | detections (decal runs flagged) |",
              "|---|---|---|---|"]
     for label, sel in (("tuning (chose the limit)", tune), ("check (held out)", check)):
@@ -132,27 +151,33 @@ def main(argv=None) -> int:
     p.add_argument("--data", default=str(SHARED))
     p.add_argument("--perturbations", default=str(REPO / "benchmarks" / "perturbations"))
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
+    p.add_argument("--rigs", nargs="+", metavar="RIG", help="your correctly calibrated recordings as the tuning "
+                   "sets (rig.yaml folders or FORMAT:PATH, as `robustcalib calibrate` reads them)")
     p.add_argument("--write", action="store_true", help="write the limit beside the checkpoint (<stem>.limit.yaml)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     t0 = time.time()
     ctx = load_context(args.checkpoint, model_limit=None)  # measure the bare check, whatever file lies beside it
-    runs = [run for name in TUNE + CHECK for run in run_set(name, ctx, args)]
-    null = [r for r in runs if r["kind"] == "null" and r["set"] in TUNE]
+    tune_sets = list(args.rigs or TUNE)
+    try:
+        runs = [run for name in tune_sets + list(CHECK) for run in run_set(name, ctx, args)]
+    except RobustCalibError as exc:  # e.g. a --rigs path that is not a recording: one line, exit status 1
+        raise SystemExit(f"monitor_limit: {exc}") from None
+    null = [r for r in runs if r["kind"] == "null" and r["set"] in tune_sets]
     if not null:
-        raise SystemExit(f"monitor_limit: no tuning set could be run under {args.data}")
+        raise SystemExit(f"monitor_limit: no tuning set could be run ({', '.join(tune_sets)}; data {args.data})")
     limit = {"translation_cm": max(r["t"] for r in null), "rotation_deg": max(r["r"] for r in null)}
     stem = Path(args.checkpoint).stem
     out = Path(args.out)
-    md = report(runs, limit, args, time.time() - t0)
+    md = report(runs, limit, tune_sets, args, time.time() - t0)
     (out / f"monitor_limit_{stem}.md").write_text(md)
     (out / f"monitor_limit_{stem}.json").write_text(json.dumps(
-        {"checkpoint": args.checkpoint, "limit": limit, "tune": TUNE, "check": CHECK, "runs": runs}, indent=1))
+        {"checkpoint": args.checkpoint, "limit": limit, "tune": tune_sets, "check": CHECK, "runs": runs}, indent=1))
     print(md)
     if args.write:
         path = write_model_limit(args.checkpoint, limit["translation_cm"], limit["rotation_deg"],
-                                 sets=list(TUNE), frames=args.frames, null_runs=len(null),
-                                 command=f"python benchmarks/monitor_limit.py --checkpoint {args.checkpoint} --write",
+                                 sets=tune_sets, frames=args.frames, null_runs=len(null),
+                                 command="python benchmarks/monitor_limit.py " + " ".join(sys.argv[1:]),
                                  results=f"benchmarks/results/monitor_limit_{stem}.md")
         print(f"wrote {path}")
     return 0

@@ -111,3 +111,25 @@ def test_shipped_limit_files_match_their_checkpoints(name):
     assert limit_path(ckpt).is_file(), f"{limit_path(ckpt)} missing: run benchmarks/make_results.py --only monitor"
     lim = read_model_limit(ckpt)
     assert lim is not None and lim["translation_cm"] > 0 and lim["rotation_deg"] > 0
+
+
+def test_monitor_limit_script_on_a_users_rig(ckpt, tmp_path):
+    """``benchmarks/monitor_limit.py --rigs``: a user's correct recording is the tuning set; the limit is written
+    beside the checkpoint and read back; a bad path is a one-line exit."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import monitor_limit
+
+    from robustcalib.data.rig import write_rig_dataset
+    from robustcalib.sim.source import SimulatedSource
+
+    rig = write_rig_dataset(tmp_path / "rig", [SimulatedSource(seed=3, n_frames=2, render_scale=0.2)[i] for i in range(2)])
+    out = tmp_path / "out"
+    out.mkdir()
+    args = ["--checkpoint", str(ckpt), "--rigs", str(rig), "--draws", "1", "--data", str(tmp_path / "none"),
+            "--out", str(out), "--perturbations", str(tmp_path / "p")]
+    assert monitor_limit.main(args + ["--write"]) == 0
+    lim = read_model_limit(ckpt)
+    md = (out / "monitor_limit_small.md").read_text()
+    assert lim is not None and f"{lim['translation_cm']:.2f} cm / {lim['rotation_deg']:.3f} deg" in md
+    with pytest.raises(SystemExit, match="data path not found"):
+        monitor_limit.main(["--checkpoint", str(ckpt), "--rigs", str(tmp_path / "missing"), "--out", str(out)])

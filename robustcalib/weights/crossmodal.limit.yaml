@@ -8,5 +8,5 @@ measured:
   - tri_dgp
   frames: 12
   null_runs: 16
-  command: python benchmarks/monitor_limit.py --checkpoint robustcalib/weights/crossmodal.pt --write
+  command: python benchmarks/monitor_limit.py --checkpoint robustcalib/weights/crossmodal.pt --out benchmarks/results --write
   results: benchmarks/results/monitor_limit_crossmodal.md
