@@ -618,7 +618,16 @@ def write_model_card_probe(d: dict, file: str = "default.pt") -> None:
              "model's correction disappears when the image is replaced by a wrong one (180 deg, another scene, grey) "
              "with the same LiDAR and T_init. A model whose corrections survive a wrong image is not calibrating: it "
              "reads the decalibration from the LiDAR channels alone (a remembered rig).", ""]
-    block += probe_verdicts(d) + [f"<!-- {tag}:end -->"]
+    block += probe_verdicts(d)
+    limit = RESULTS / f"monitor_limit_{Path(file).stem}.json"
+    if limit.is_file():  # the miscalibration check's model limit (section 10), read from the file beside the weights
+        lim = json.loads(limit.read_text())["limit"]
+        block += ["", f"Miscalibration check: the largest correction this model proposed on a correct real rig it never "
+                      f"trained on is {lim['translation_cm']:.2f} cm / {lim['rotation_deg']:.3f} deg "
+                      f"(`{Path(file).stem}.limit.yaml`, `benchmarks/monitor_limit.py`, docs/RESULTS.md section 10); "
+                      "`--method learned` reports no miscalibration below it. Smaller decalibrations need a sequence "
+                      "and `learned+joint`."]
+    block += [f"<!-- {tag}:end -->"]
     text = card.read_text()
     new = "\n".join(block)
     if f"<!-- {tag}:begin -->" in text:
