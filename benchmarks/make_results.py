@@ -539,6 +539,11 @@ CANDIDATE_PROBES = {
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_seed1": (
         "the 128x384 recipe again with seed 1 (`--variants correlation_real_jitter_mirror3_gamma_mismatch_128_seed1`, "
         "its run's last.pt): the run-to-run spread of the published recipe"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k": (
+        "the 128x384 recipe with 8000 LiDAR points per sample instead of 2000 (`data.max_points: 8000`; `--variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k`, its run's last.pt; about the same time per step): "
+        "the sample window holds 9k-40k points, so 2000 was under one point per cost-volume cell (session 9). "
+        "**kitti_raw is its training data**: its row is not a held-out figure"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_split": (
         "diagnostic, not a candidate: session 7's recipe with kitti_raw frames 0-24 only (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_split`, its run's last.pt); frames 29-38 are held out as "
