@@ -33,7 +33,7 @@
                          with seed 1 (its run-to-run spread)
    ..._gamma_mismatch_128_pts8k  the 128x384 recipe with 8000 LiDAR points per sample (2000 before); ``_pts16k``:
                          16000
-   ..._gamma_mismatch_160  the 2500-step recipe at 160x480
+   ..._gamma_mismatch_160  the 2500-step recipe at 160x480; ``_160_pts8k``: with 8000 points
    ..._gamma_mismatch_degrade  the shipped recipe + blur / sharpen and pixel noise (``data.sharpness``,
                          ``data.noise_std``)
    ===================== =========================================================
@@ -113,6 +113,10 @@ MIRROR3_FAMILY = {
     # and at 128x384 (4x the pixels; 2500 steps, about the 96x288 run's compute on this CPU): the resolution curve
     "correlation_real_jitter_mirror3_gamma_mismatch_128": GAMMA + ["data.mismatch=0.2", "data.image_size=[128,384]",
                                                                    "train.iterations=2500"],
+    # 160x480 with 8000 points: does resolution pay once the LiDAR is dense? (160 alone, 2000 points: hardly)
+    "correlation_real_jitter_mirror3_gamma_mismatch_160_pts8k": GAMMA + ["data.mismatch=0.2", "data.max_points=8000",
+                                                                         "data.image_size=[160,480]",
+                                                                         "train.iterations=2500"],
     # the 128x384 recipe with seed 1: its run-to-run spread (a check, not a candidate)
     "correlation_real_jitter_mirror3_gamma_mismatch_128_seed1": GAMMA + ["data.mismatch=0.2", "seed=1",
                                                                          "data.image_size=[128,384]",
