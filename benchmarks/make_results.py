@@ -544,6 +544,10 @@ CANDIDATE_PROBES = {
         "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k`, its run's last.pt; about the same time per step): "
         "the sample window holds 9k-40k points, so 2000 was under one point per cost-volume cell (session 9). "
         "**kitti_raw is its training data**: its row is not a held-out figure"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_160": (
+        "the 128x384 recipe at 160x480 (2000 points, 2500 steps; `--variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_160`, its run's last.pt; about 1.4x the time per step): the "
+        "next point of the resolution curve (session 9)"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_split": (
         "diagnostic, not a candidate: session 7's recipe with kitti_raw frames 0-24 only (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_split`, its run's last.pt); frames 29-38 are held out as "
