@@ -544,6 +544,9 @@ CANDIDATE_PROBES = {
         "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k`, its run's last.pt; about the same time per step): "
         "the sample window holds 9k-40k points, so 2000 was under one point per cost-volume cell (session 9). "
         "**kitti_raw is its training data**: its row is not a held-out figure"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts16k": (
+        "the same with 16000 points per sample (`--variants correlation_real_jitter_mirror3_gamma_mismatch_128_pts16k`, "
+        "its run's last.pt): the points curve (session 9)"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_160": (
         "the 128x384 recipe at 160x480 (2000 points, 2500 steps; `--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_160`, its run's last.pt; about 1.4x the time per step): the "

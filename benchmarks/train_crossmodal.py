@@ -32,7 +32,7 @@
    ..._gamma_mismatch_128  the same at 128x384, 2500 steps: crossmodal.pt since session 8; ``_seed1``: again
                          with seed 1 (its run-to-run spread)
    ..._gamma_mismatch_128_pts8k  the 128x384 recipe with 8000 LiDAR points per sample (2000 before); ``_pts16k``:
-                         16000
+                         16000; ``_pts8k_seed1``: 8000 again with seed 1
    ..._gamma_mismatch_160  the 2500-step recipe at 160x480; ``_160_pts8k``: with 8000 points
    ..._gamma_mismatch_degrade  the shipped recipe + blur / sharpen and pixel noise (``data.sharpness``,
                          ``data.noise_std``)
@@ -126,6 +126,11 @@ MIRROR3_FAMILY = {
     "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k": GAMMA + ["data.mismatch=0.2", "data.max_points=8000",
                                                                          "data.image_size=[128,384]",
                                                                          "train.iterations=2500"],
+    # the 8000-point recipe with seed 1: its run-to-run spread (a check, not a candidate)
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1": GAMMA + ["data.mismatch=0.2", "seed=1",
+                                                                               "data.max_points=8000",
+                                                                               "data.image_size=[128,384]",
+                                                                               "train.iterations=2500"],
     # and 16000 points (most of the window on the simulated frames; all of it on many real ones): the points curve
     "correlation_real_jitter_mirror3_gamma_mismatch_128_pts16k": GAMMA + ["data.mismatch=0.2", "data.max_points=16000",
                                                                           "data.image_size=[128,384]",
