@@ -531,19 +531,20 @@ CANDIDATE_PROBES = {
         "about 1.6x the CPU time per step): does a larger input buy translation? **kitti_raw is its training "
         "data**: its row is not a held-out figure"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128": (
-        "`robustcalib/weights/crossmodal.pt` since session 8: the same recipe at input 128x384 with 2500 steps "
-        "(`benchmarks/train_crossmodal.py --variants correlation_real_jitter_mirror3_gamma_mismatch_128`; about the "
-        "96x288 run's CPU time; probed from the shipped file). Its 'other image' condition is a trained one; 180 deg "
-        "and grey are not. **kitti_raw is its training data**: its row is not a held-out figure. Published beside "
-        "the default, not the default"),
+        "`robustcalib/weights/crossmodal.pt` at commit 7a8dea6 (session 8): the same recipe at input 128x384 with "
+        "2500 steps (`benchmarks/train_crossmodal.py --variants correlation_real_jitter_mirror3_gamma_mismatch_128`; "
+        "about the 96x288 run's CPU time; probed from the shipped file). Its 'other image' condition is a trained "
+        "one; 180 deg and grey are not. **kitti_raw is its training data**: its row is not a held-out figure"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_seed1": (
         "the 128x384 recipe again with seed 1 (`--variants correlation_real_jitter_mirror3_gamma_mismatch_128_seed1`, "
         "its run's last.pt): the run-to-run spread of the published recipe"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k": (
-        "the 128x384 recipe with 8000 LiDAR points per sample instead of 2000 (`data.max_points: 8000`; `--variants "
-        "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k`, its run's last.pt; about the same time per step): "
-        "the sample window holds 9k-40k points, so 2000 was under one point per cost-volume cell (session 9). "
-        "**kitti_raw is its training data**: its row is not a held-out figure"),
+        "`robustcalib/weights/crossmodal.pt` since session 9: the 128x384 recipe with 8000 LiDAR points per sample "
+        "instead of 2000 (`data.max_points: 8000`; `benchmarks/train_crossmodal.py --variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k`; about the same time per step; probed from the "
+        "shipped file): the sample window holds 9k-40k points, so 2000 was under one point per cost-volume cell. "
+        "Its 'other image' condition is a trained one; 180 deg and grey are not. **kitti_raw is its training "
+        "data**: its row is not a held-out figure. Published beside the default, not the default"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts16k": (
         "the same with 16000 points per sample (`--variants correlation_real_jitter_mirror3_gamma_mismatch_128_pts16k`, "
         "its run's last.pt): the points curve (session 9)"),
@@ -551,6 +552,9 @@ CANDIDATE_PROBES = {
         "the 128x384 recipe at 160x480 (2000 points, 2500 steps; `--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_160`, its run's last.pt; about 1.4x the time per step): the "
         "next point of the resolution curve (session 9)"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_160_pts8k": (
+        "160x480 with 8000 points (`--variants correlation_real_jitter_mirror3_gamma_mismatch_160_pts8k`, its run's "
+        "last.pt): does resolution pay once the LiDAR is dense? (session 9)"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_split": (
         "diagnostic, not a candidate: session 7's recipe with kitti_raw frames 0-24 only (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_split`, its run's last.pt); frames 29-38 are held out as "
@@ -574,7 +578,7 @@ CANDIDATE_PROBES = {
 
 
 #: published non-default checkpoints probed by ``--only probe`` (name -> file under robustcalib/weights)
-CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3_gamma_mismatch_128": "crossmodal.pt"}
+CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k": "crossmodal.pt"}
 
 
 def candidate_probe_lines() -> list:

@@ -29,9 +29,10 @@
    ..._mirror3_gamma_mismatch  gamma + mismatch negatives (``data.mismatch``): crossmodal.pt in session 7
    ..._seed1             the gamma and gamma_mismatch recipes with seed 1 (run-to-run spread)
    ..._gamma_mismatch_96  the shipped recipe at input 96x288 (does resolution buy translation?)
-   ..._gamma_mismatch_128  the same at 128x384, 2500 steps: crossmodal.pt since session 8; ``_seed1``: again
+   ..._gamma_mismatch_128  the same at 128x384, 2500 steps: crossmodal.pt in session 8; ``_seed1``: again
                          with seed 1 (its run-to-run spread)
-   ..._gamma_mismatch_128_pts8k  the 128x384 recipe with 8000 LiDAR points per sample (2000 before); ``_pts16k``:
+   ..._gamma_mismatch_128_pts8k  the 128x384 recipe with 8000 LiDAR points per sample (2000 before):
+                         crossmodal.pt since session 9; ``_pts16k``:
                          16000; ``_pts8k_seed1``: 8000 again with seed 1
    ..._gamma_mismatch_160  the 2500-step recipe at 160x480; ``_160_pts8k``: with 8000 points
    ..._gamma_mismatch_degrade  the shipped recipe + blur / sharpen and pixel noise (``data.sharpness``,

@@ -75,7 +75,8 @@ def load_context(checkpoint=None, device: str = "cpu", expect: dict | None = Non
     path = resolve_checkpoint(checkpoint)
     posenet, cfg = load_posenet(path, device, expect={"in_channels": 7, **(expect or {})})
     posenet.eval()
-    kwargs.setdefault("model_limit", read_model_limit(path))
+    if "model_limit" not in kwargs:  # not read (nor hashed) when the caller sets it
+        kwargs["model_limit"] = read_model_limit(path)
     return MethodContext(posenet=posenet, cfg=cfg, device=device, checkpoint=str(path), **kwargs)
 
 

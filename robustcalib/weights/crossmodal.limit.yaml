@@ -1,6 +1,6 @@
-checkpoint_sha256: 6465ef0066a19169f7f291ca5b283d394fb8d29f794b9548156d45647c2aaf64
-translation_cm: 5.077
-rotation_deg: 0.6923
+checkpoint_sha256: 4cbbbf41d78bc591e523e765ffe59b35d45eb6b4311ee325eeda3f338f17eb30
+translation_cm: 4.243
+rotation_deg: 0.5793
 measured:
   sets:
   - kitti_object
