@@ -545,6 +545,9 @@ CANDIDATE_PROBES = {
         "shipped file): the sample window holds 9k-40k points, so 2000 was under one point per cost-volume cell. "
         "Its 'other image' condition is a trained one; 180 deg and grey are not. **kitti_raw is its training "
         "data**: its row is not a held-out figure. Published beside the default, not the default"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1": (
+        "the published 8000-point recipe again with seed 1 (`--variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1`, its run's last.pt): its run-to-run spread"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts16k": (
         "the same with 16000 points per sample (`--variants correlation_real_jitter_mirror3_gamma_mismatch_128_pts16k`, "
         "its run's last.pt): the points curve (session 9)"),
