@@ -80,7 +80,8 @@ def open_any(name: str, args):
 
 
 def run_set(name: str, ctx, args) -> list:
-    """Every null and decal run of one set: ``[{set, camera, kind, draw, t, r, spread, n}]``."""
+    """Every null and decal run of one set: ``[{set, camera, kind, row, n, t, r, spread, correction}]`` (``row``:
+    the decalibration's row, -1 for null; ``t``, ``r``: the correction's norm, cm and deg)."""
     opened = open_any(name, args)
     if isinstance(opened, str):
         print(f"skipping {name}: {opened}", file=sys.stderr)
@@ -89,7 +90,7 @@ def run_set(name: str, ctx, args) -> list:
     runs, row = [], 0
     for cam, T_true, frames in instances(spread(full, args.frames)):
         starts = [("null", -1, T_true)]
-        for d in range(args.draws):
+        for _ in range(args.draws):
             starts.append(("decal", row, apply_perturbation(T_true, table[row])))
             row += 1
         for kind, r, T_init in starts:
@@ -107,8 +108,8 @@ def run_set(name: str, ctx, args) -> list:
 
 
 def flagged(run: dict, limit: dict | None) -> bool:
-    corr = run["correction"]
-    return miscalibration_check(corr, run["spread"], run["n"], model_limit=limit)["miscalibrated"]
+    """The library's check (default thresholds) on a stored run, with or without a model limit."""
+    return miscalibration_check(run["correction"], run["spread"], run["n"], model_limit=limit)["miscalibrated"]
 
 
 def rates(runs: list, limit: dict | None) -> dict:

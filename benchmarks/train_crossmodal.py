@@ -114,16 +114,12 @@ MIRROR3_FAMILY = {
     # and at 128x384 (4x the pixels; 2500 steps, about the 96x288 run's compute on this CPU): the resolution curve
     "correlation_real_jitter_mirror3_gamma_mismatch_128": GAMMA + ["data.mismatch=0.2", "data.image_size=[128,384]",
                                                                    "train.iterations=2500"],
-    # 160x480 with 8000 points: does resolution pay once the LiDAR is dense? (160 alone, 2000 points: hardly)
-    "correlation_real_jitter_mirror3_gamma_mismatch_160_pts8k": GAMMA + ["data.mismatch=0.2", "data.max_points=8000",
-                                                                         "data.image_size=[160,480]",
-                                                                         "train.iterations=2500"],
     # the 128x384 recipe with seed 1: its run-to-run spread (a check, not a candidate)
     "correlation_real_jitter_mirror3_gamma_mismatch_128_seed1": GAMMA + ["data.mismatch=0.2", "seed=1",
                                                                          "data.image_size=[128,384]",
                                                                          "train.iterations=2500"],
     # the 128x384 recipe with 8000 points per sample instead of 2000: the sample window holds 9k-40k points on the
-    # simulated and the kitti_raw frames, so 2000 is under one point per stride-4 cost-volume cell (issue 10, s. 9)
+    # simulated and the kitti_raw frames, so 2000 is under one point per stride-4 cost-volume cell (issue 10, session 9)
     "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k": GAMMA + ["data.mismatch=0.2", "data.max_points=8000",
                                                                          "data.image_size=[128,384]",
                                                                          "train.iterations=2500"],
@@ -139,6 +135,10 @@ MIRROR3_FAMILY = {
     # and at 160x480 (6.25x the pixels of 64x192; 2500 steps): the next point of the resolution curve
     "correlation_real_jitter_mirror3_gamma_mismatch_160": GAMMA + ["data.mismatch=0.2", "data.image_size=[160,480]",
                                                                    "train.iterations=2500"],
+    # 160x480 with 8000 points: does resolution pay once the LiDAR is dense? (160 alone, 2000 points: hardly)
+    "correlation_real_jitter_mirror3_gamma_mismatch_160_pts8k": GAMMA + ["data.mismatch=0.2", "data.max_points=8000",
+                                                                         "data.image_size=[160,480]",
+                                                                         "train.iterations=2500"],
     # the shipped recipe with the kitti_raw drive split in time: frames 0-24 (drive frames 0-48) for training, 29-38
     # (58-76, 2 s later) held out as the probe's kitti_raw_tail: does the real fine-tune carry to frames it has not
     # seen, or does it learn these scenes? (repeat 19: the same real share of each epoch as 39 frames x 12)
