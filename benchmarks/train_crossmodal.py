@@ -85,6 +85,13 @@ VARIANTS = {"correlation": [], "correlation_pose_only": ["loss.match=0"],
 MIRROR3 = [f"train.init_weights={RUNS / 'correlation_r1' / 'best.pt'}", "data.color_jitter=[0.4,0.4,0.4,0.05]",
            "data.train.mirror=true"]
 GAMMA = ["data.intensity_gamma=[0.5,2.5]"]
+
+
+def sized(h: int, w: int) -> list:
+    """Session 8's input-size recipe: gamma + mismatch negatives at input ``h`` x ``w``, 2500 steps."""
+    return GAMMA + ["data.mismatch=0.2", f"data.image_size=[{h},{w}]", "train.iterations=2500"]
+
+
 #: configs/crossmodal_real.yaml's training data with only the first 25 kitti_raw frames (a YAML override of data.train)
 SPLIT_TRAIN = ("{mirror: true, parts: [{source: simulator, seed: 100, n_frames: 1280, rig: random, render_scale: 0.3, "
                "frames_per_scene: 2, shadows: true, cache: true, cache_dir: ~/.cache/robustcalib/simframes}, "
@@ -112,33 +119,21 @@ MIRROR3_FAMILY = {
     # 1 px, a quarter of a cost-volume cell -- does a larger input buy translation? (issue 10, session 8)
     "correlation_real_jitter_mirror3_gamma_mismatch_96": GAMMA + ["data.mismatch=0.2", "data.image_size=[96,288]"],
     # and at 128x384 (4x the pixels; 2500 steps, about the 96x288 run's compute on this CPU): the resolution curve
-    "correlation_real_jitter_mirror3_gamma_mismatch_128": GAMMA + ["data.mismatch=0.2", "data.image_size=[128,384]",
-                                                                   "train.iterations=2500"],
+    "correlation_real_jitter_mirror3_gamma_mismatch_128": sized(128, 384),
     # the 128x384 recipe with seed 1: its run-to-run spread (a check, not a candidate)
-    "correlation_real_jitter_mirror3_gamma_mismatch_128_seed1": GAMMA + ["data.mismatch=0.2", "seed=1",
-                                                                         "data.image_size=[128,384]",
-                                                                         "train.iterations=2500"],
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_seed1": sized(128, 384) + ["seed=1"],
     # the 128x384 recipe with 8000 points per sample instead of 2000: the sample window holds 9k-40k points on the
     # simulated and the kitti_raw frames, so 2000 is under one point per stride-4 cost-volume cell (issue 10, session 9)
-    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k": GAMMA + ["data.mismatch=0.2", "data.max_points=8000",
-                                                                         "data.image_size=[128,384]",
-                                                                         "train.iterations=2500"],
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k": sized(128, 384) + ["data.max_points=8000"],
     # the 8000-point recipe with seed 1: its run-to-run spread (a check, not a candidate)
-    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1": GAMMA + ["data.mismatch=0.2", "seed=1",
-                                                                               "data.max_points=8000",
-                                                                               "data.image_size=[128,384]",
-                                                                               "train.iterations=2500"],
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1": sized(128, 384) + ["data.max_points=8000",
+                                                                                         "seed=1"],
     # and 16000 points (most of the window on the simulated frames; all of it on many real ones): the points curve
-    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts16k": GAMMA + ["data.mismatch=0.2", "data.max_points=16000",
-                                                                          "data.image_size=[128,384]",
-                                                                          "train.iterations=2500"],
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts16k": sized(128, 384) + ["data.max_points=16000"],
     # and at 160x480 (6.25x the pixels of 64x192; 2500 steps): the next point of the resolution curve
-    "correlation_real_jitter_mirror3_gamma_mismatch_160": GAMMA + ["data.mismatch=0.2", "data.image_size=[160,480]",
-                                                                   "train.iterations=2500"],
+    "correlation_real_jitter_mirror3_gamma_mismatch_160": sized(160, 480),
     # 160x480 with 8000 points: does resolution pay once the LiDAR is dense? (160 alone, 2000 points: hardly)
-    "correlation_real_jitter_mirror3_gamma_mismatch_160_pts8k": GAMMA + ["data.mismatch=0.2", "data.max_points=8000",
-                                                                         "data.image_size=[160,480]",
-                                                                         "train.iterations=2500"],
+    "correlation_real_jitter_mirror3_gamma_mismatch_160_pts8k": sized(160, 480) + ["data.max_points=8000"],
     # the shipped recipe with the kitti_raw drive split in time: frames 0-24 (drive frames 0-48) for training, 29-38
     # (58-76, 2 s later) held out as the probe's kitti_raw_tail: does the real fine-tune carry to frames it has not
     # seen, or does it learn these scenes? (repeat 19: the same real share of each epoch as 39 frames x 12)
