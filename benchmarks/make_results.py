@@ -639,7 +639,7 @@ def write_model_card_probe(d: dict, file: str = "default.pt") -> None:
              "reads the decalibration from the LiDAR channels alone (a remembered rig).", ""]
     block += probe_verdicts(d)
     limit = RESULTS / f"monitor_limit_{Path(file).stem}.json"
-    if limit.is_file():  # the miscalibration check's model limit (section 10), read from the file beside the weights
+    if limit.is_file():  # the miscalibration check's model limit (section 10), from monitor_limit's stored output
         lim = json.loads(limit.read_text())["limit"]
         block += ["", f"Miscalibration check: the largest correction this model proposed on a correct real rig it never "
                       f"trained on is {lim['translation_cm']:.2f} cm / {lim['rotation_deg']:.3f} deg "
