@@ -33,7 +33,8 @@
                          with seed 1 (its run-to-run spread)
    ..._gamma_mismatch_128_pts8k  the 128x384 recipe with 8000 LiDAR points per sample (2000 before):
                          crossmodal.pt since session 9; ``_pts16k``:
-                         16000; ``_pts8k_seed1``: 8000 again with seed 1
+                         16000; ``_pts8k_seed1``: 8000 again with seed 1; ``_pts8k_long``: 4500
+                         steps; ``_pts8k_tw2``: translation weighted 2x in the pose term
    ..._gamma_mismatch_160  the 2500-step recipe at 160x480; ``_160_pts8k``: with 8000 points
    ..._gamma_mismatch_degrade  the shipped recipe + blur / sharpen and pixel noise (``data.sharpness``,
                          ``data.noise_std``)
@@ -128,6 +129,14 @@ MIRROR3_FAMILY = {
     # the 8000-point recipe with seed 1: its run-to-run spread (a check, not a candidate)
     "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1": sized(128, 384) + ["data.max_points=8000",
                                                                                          "seed=1"],
+    # the 8000-point recipe with 4500 steps instead of 2500 (one cosine schedule): its validation curve was still
+    # falling at 2500 (r 0.219 -> 0.203 deg over the last 2000 steps) (issue 10, session 10)
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_long": sized(128, 384) + ["data.max_points=8000",
+                                                                                        "train.iterations=4500"],
+    # the 8000-point recipe with translation weighted 2x against rotation inside the pose term
+    # (loss.pose_translation_weight): on held-out simulated rigs it reached 0.40x its start in rotation, 0.82x in t
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_tw2": sized(128, 384) + ["data.max_points=8000",
+                                                                                       "loss.pose_translation_weight=2"],
     # and 16000 points (most of the window on the simulated frames; all of it on many real ones): the points curve
     "correlation_real_jitter_mirror3_gamma_mismatch_128_pts16k": sized(128, 384) + ["data.max_points=16000"],
     # and at 160x480 (6.25x the pixels of 64x192; 2500 steps): the next point of the resolution curve

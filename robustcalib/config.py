@@ -85,6 +85,7 @@ DEFAULTS = {
         "pose": 0.0,                 # optional direct pose term (the paper uses none)
         "match": 0.0,                # correspondence CE on the correlation cost volume (losses/correspondence.py)
         "match_temperature": 0.1,    # softmax temperature of that term (on cosines)
+        "pose_translation_weight": 1.0,  # translation : rotation weight inside the pose term (their mean stays 1)
         "detach_dense_in_pred_branch": True,
         "pyramid_levels": 1,         # >1: also sample 2x, 4x ... average-pooled maps (wider basin)
         "outside": "drop",           # points T_pred moves out of the image: drop | border | zeros
@@ -268,6 +269,9 @@ def validate_config(cfg: dict, where: str) -> None:
     ns = d["noise_std"]
     if isinstance(ns, bool) or not isinstance(ns, (int, float)) or not 0.0 <= ns <= 0.5:
         raise fail(where, f"'data.noise_std' must be a standard deviation in [0, 0.5], got {ns!r}")
+    ptw = lo["pose_translation_weight"]
+    if isinstance(ptw, bool) or not isinstance(ptw, (int, float)) or not 0.0 < ptw <= 100.0:
+        raise fail(where, f"'loss.pose_translation_weight' must be a number in (0, 100], got {ptw!r}")
     if lo["match_temperature"] <= 0:
         raise fail(where, f"'loss.match_temperature' must be > 0, got {lo['match_temperature']}")
     if m["dense"]["input_channels"] not in ("pseudo_image", "rgb"):

@@ -209,6 +209,30 @@ def test_pose_term_and_ablation_switches():
         ConsistencyCriterion({"appearance": 1.0})
 
 
+def test_pose_translation_weight_tilts_the_pose_term():
+    """w_t = 2: a translation error weighs twice a rotation error of the same size in units, the mean weight stays 1."""
+    batch, _, _ = scene(n=100)
+    t_only = torch.tensor([[0.05, 0.0, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    r_only = torch.tensor([[0.0, 0.0, 0.0, math.radians(0.5), 0.0, 0.0]], dtype=torch.float64)
+
+    def loss(w_t, delta):
+        crit = ConsistencyCriterion({"intensity": 0.0, "depth": 0.0, "pose": 1.0}, pose_translation_weight=w_t)
+        return float(crit({"T_pred": pose_to_matrix(delta) @ T_GT}, batch)["loss"])
+
+    assert loss(2.0, t_only) == pytest.approx(2 * loss(2.0, r_only), rel=1e-3)
+    assert loss(1.0, t_only) == pytest.approx(loss(1.0, r_only), rel=1e-3)
+    # the mean weight is 1: an error of one unit on every axis costs the same at any w_t
+    both = torch.tensor([[0.1, 0.1, 0.1] + [math.radians(1.0)] * 3], dtype=torch.float64)
+    assert loss(2.0, both) == pytest.approx(loss(1.0, both), rel=2e-2)
+    with pytest.raises(ValueError, match="pose_translation_weight"):
+        ConsistencyCriterion({"pose": 1.0}, pose_translation_weight=0.0)
+    from robustcalib.config import load_config
+    from robustcalib.errors import RobustCalibError
+    for bad in ("0", "-1", "true", "'two'", "1000"):
+        with pytest.raises(RobustCalibError, match="pose_translation_weight"):
+            load_config(None, [f"loss.pose_translation_weight={bad}"])
+
+
 def test_pyramid_widens_the_basin():
     """With a shift of several pixels, the coarse levels still give a gradient toward T_gt."""
     batch, logits, depth = scene()
@@ -229,13 +253,14 @@ def test_build_criterion_reads_the_config():
     cfg = load_config(None, ["loss.intensity=0.7", "loss.depth=0.3", "loss.pose=2", "data.intensity_threshold=0.25",
                              "loss.detach_dense_in_pred_branch=false", "loss.pyramid_levels=3", "data.max_depth=40",
                              "data.max_translation=0.2", "data.max_rotation_deg=2", "loss.outside=border",
-                             "loss.match_temperature=0.05"])
+                             "loss.match_temperature=0.05", "loss.pose_translation_weight=3"])
     crit = build_criterion(cfg)
     assert crit.weight_dict == {"intensity": 0.7, "depth": 0.3, "pose": 2.0, "match": 0.0}
     assert crit.match_temperature == 0.05
     assert crit.intensity_threshold == 0.25 and crit.detach is False and crit.pyramid_levels == 3
     assert crit.max_depth == 40.0 and crit.min_depth == 0.1 and crit.outside == "border"
-    assert crit.pose_scale == (0.2,) * 3 + (math.radians(2.0),) * 3
+    assert crit.pose_scale == pytest.approx((0.2 * 4 / 6,) * 3 + (math.radians(2.0) * 2,) * 3)
+    assert build_criterion(load_config(None, [])).pose_scale == (0.1,) * 3 + (math.radians(1.0),) * 3
     assert build_criterion(load_config(None, [])).detach is True  # the default
 
 

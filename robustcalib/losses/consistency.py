@@ -11,6 +11,8 @@ For every LiDAR point ``P_i`` (LiDAR frame) of a sample:
   ``L_P = mean |pose(T_pred @ inv(T_gt)) / pose_scale|`` over the 6-vector, in units of the decalibration
   range (default 0.10 m and 1 deg), so that metres and radians weigh alike and ``w_P = 1`` is of the same
   order as the consistency terms (in raw metres and radians the term is ~100x smaller and has no effect).
+  ``pose_translation_weight`` w_t tilts it: the translation components weigh ``2 w_t / (w_t + 1)`` and the
+  rotation ones ``2 / (w_t + 1)`` (ratio w_t, mean 1, so the term's weight against the others is unchanged).
 
 * optional correspondence term (weight 0 by default; simulated / homography-rig data with exact labels):
   ``L_M`` = cross-entropy of a correlation PoseNet's cost volume against the true displacement of each
@@ -95,6 +97,7 @@ class ConsistencyCriterion(nn.Module):
         pyramid_levels: see the module docstring.
         max_depth, min_depth: depth range of the points used (m).
         pose_scale: ``(translation m, rotation rad)`` units of the direct pose term.
+        pose_translation_weight: translation : rotation weight ratio inside the pose term (mean weight 1).
 
     ``outputs``: ``"T_pred" (B, 4, 4)``; ``"intensity_logits" (B, 2, H, W)`` and ``"depth" (B, 1, H, W)`` (m)
     when their weight is > 0. ``batch``: ``"points" (B, N, 4)``, ``"point_mask" (B, N)``, ``"K" (B, 3, 3)``,
@@ -112,7 +115,7 @@ class ConsistencyCriterion(nn.Module):
     def __init__(self, weight_dict: dict, intensity_threshold: float = KITTI_INTENSITY_THRESHOLD, detach_dense_in_pred_branch: bool = True,
                  pyramid_levels: int = 1, max_depth: float = 80.0, min_depth: float = 0.1,
                  pose_scale: tuple = (MAX_TRANSLATION_M, ONE_DEGREE), outside: str = "drop",
-                 match_temperature: float = 0.1):
+                 match_temperature: float = 0.1, pose_translation_weight: float = 1.0):
         super().__init__()
         unknown = set(weight_dict) - set(LOSS_NAMES)
         if unknown:
@@ -122,7 +125,12 @@ class ConsistencyCriterion(nn.Module):
         self.detach = bool(detach_dense_in_pred_branch)
         self.pyramid_levels = int(pyramid_levels)
         self.max_depth, self.min_depth = float(max_depth), float(min_depth)
-        self.pose_scale = (float(pose_scale[0]),) * 3 + (float(pose_scale[1]),) * 3
+        if not float(pose_translation_weight) > 0:
+            raise ValueError(f"pose_translation_weight must be > 0, got {pose_translation_weight!r}")
+        w_t = float(pose_translation_weight)
+        # each component's unit divided by its weight: |residual / scale| * weight in one division
+        self.pose_scale = ((float(pose_scale[0]) * (w_t + 1) / (2 * w_t),) * 3
+                           + (float(pose_scale[1]) * (w_t + 1) / 2,) * 3)
         if outside not in OUTSIDE_RULES:
             raise ValueError(f"loss.outside must be one of {OUTSIDE_RULES}, got {outside!r}")
         self.outside = outside
@@ -215,4 +223,5 @@ def build_criterion(cfg: dict) -> ConsistencyCriterion:
     return ConsistencyCriterion({k: lo[k] for k in LOSS_NAMES}, d["intensity_threshold"],
                                 lo["detach_dense_in_pred_branch"], lo["pyramid_levels"], d["max_depth"],
                                 pose_scale=(d["max_translation"], math.radians(d["max_rotation_deg"])),
-                                outside=lo["outside"], match_temperature=lo["match_temperature"])
+                                outside=lo["outside"], match_temperature=lo["match_temperature"],
+                                pose_translation_weight=lo.get("pose_translation_weight", 1.0))
