@@ -102,7 +102,7 @@ def run_set(name: str, ctx, args) -> list:
             runs.append({"set": name, "camera": cam, "kind": kind, "row": r, "n": e["frames_used"],
                          "t": e["check"]["correction_norm"]["translation_cm"],
                          "r": e["check"]["correction_norm"]["rotation_deg"], "spread": e["spread"],
-                         "correction": e["correction"]})
+                         "correction": e["candidate_correction"]})  # what it proposed, applied or not
     print(f"{name}: {len(runs)} runs", file=sys.stderr, flush=True)
     return runs
 

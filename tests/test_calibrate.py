@@ -9,7 +9,7 @@ import torch
 from robustcalib.data.frame import Camera, Frame
 from robustcalib.errors import RobustCalibError
 from robustcalib.evaluation.aggregate import aggregate_transforms
-from robustcalib.evaluation.calibrate import (MethodContext, calibrate_camera, calibrate_rig, format_summary,
+from robustcalib.evaluation.calibrate import (MethodContext, add_ground_truth, calibrate_camera, calibrate_rig, format_summary,
                                               method_estimator, read_result, resolve_checkpoint, write_result)
 from robustcalib.geometry.transforms import invert_np, pose_to_matrix, pose_to_matrix_np
 
@@ -70,13 +70,45 @@ def test_learned_recovers_known_correction_and_flags_it():
     np.testing.assert_allclose(entry["correction"]["translation_cm"], truth[:3] * 100, atol=1e-3)
     np.testing.assert_allclose(entry["correction"]["rotation_deg"], np.degrees(truth[3:]), atol=1e-4)
     assert entry["spread"]["translation_cm"] < 1e-3 and entry["miscalibrated"]
+    assert entry["applied"] and "beyond the check's limit" in entry["reason"]
+    np.testing.assert_allclose(entry["T_cam_lidar_candidate"], entry["T_cam_lidar"])
+
+
+@pytest.mark.parametrize("method", ["learned", "learned+joint"])
+def test_a_correction_within_the_check_limit_is_not_applied(method):
+    """1 cm / 0.1 deg (below the 2 cm / 0.2 deg floor), or 4 cm / 0.5 deg within a model limit of 5 cm / 0.6 deg:
+    T_cam_lidar stays T_init, the median is the candidate beside it, and learned+joint starts from that median."""
+    from robustcalib.evaluation.calibrate import NOT_SIGNIFICANT
+
+    for fix, limit in (([0.01, 0.0, 0.0, 0.0, np.radians(0.1), 0.0], None),
+                       ([0.04, 0.0, 0.0, 0.0, np.radians(0.5), 0.0], {"translation_cm": 5.0, "rotation_deg": 0.6})):
+        frames = [make_frame(i, {"cam": make_camera("cam")}) for i in range(2)]
+        ctx = ctx_for(ShiftNet(fix))
+        ctx.model_limit = limit
+        entry = calibrate_camera(frames, "cam", method, ctx)
+        proposed = pose_to_matrix_np(np.array(fix)) @ T_BASE
+        assert entry["applied"] is False and entry["miscalibrated"] is False
+        np.testing.assert_array_equal(entry["T_cam_lidar"], T_BASE)  # exactly the initial extrinsic
+        np.testing.assert_allclose(entry["correction"]["translation_cm"], 0.0, atol=1e-9)
+        if method == "learned":
+            assert entry["status"] == NOT_SIGNIFICANT and "within the check's limit" in entry["reason"]
+            np.testing.assert_allclose(entry["T_cam_lidar_candidate"], proposed, atol=1e-5)
+            np.testing.assert_allclose(entry["candidate_correction"]["translation_cm"][0], fix[0] * 100, atol=1e-3)
+            result = add_ground_truth({"method": method, "frames_total": 2, "cameras": {"cam": entry}},
+                                      {"cam": proposed})
+            summary = format_summary(result)
+            assert "looks fine" in summary and "initial kept" in summary
+            assert "(candidate: 0.00 cm, 0.000 deg)" in summary  # the truth was the candidate here
+        else:  # 2 frames: the joint verdict is unobservable, but it was handed the single shot's median
+            assert entry["status"] == "unobservable"
+            np.testing.assert_allclose(entry["single_shot"]["T_cam_lidar"], proposed, atol=1e-5)
 
 
 def test_zero_correction_is_not_flagged():
     frames = [make_frame(i, {"cam": make_camera("cam")}) for i in range(2)]
     entry = calibrate_camera(frames, "cam", "learned", ctx_for(ShiftNet([0.0] * 6)))
-    assert not entry["miscalibrated"]
-    np.testing.assert_allclose(entry["T_cam_lidar"], T_BASE, atol=1e-6)
+    assert not entry["miscalibrated"] and not entry["applied"]
+    np.testing.assert_array_equal(entry["T_cam_lidar"], T_BASE)
 
 
 def test_median_ignores_an_outlier_frame():
@@ -107,7 +139,7 @@ def test_failures_are_per_camera(tmp_path):
         f.cameras["blind"] = make_camera("blind", pose_to_matrix_np([0, 0, 0, 0, np.pi, 0]) @ T_BASE)
     result = calibrate_rig(ListSource(frames), "learned", ctx_for(ShiftNet([0.0] * 6)))
     cams_out = result["cameras"]
-    assert cams_out["good"]["status"] == "ok"
+    assert cams_out["good"]["status"] == "not_significant"  # a zero correction: not applied, nothing failed
     assert cams_out["bad"]["status"] == "failed" and "not orthonormal" in cams_out["bad"]["error"]
     assert cams_out["blind"]["status"] == "failed" and "camera blind: no usable frame out of 2" in cams_out["blind"]["error"]
     assert "no point in front of camera blind" in cams_out["blind"]["error"]

@@ -76,6 +76,21 @@ def test_corrected_overlay_differs_from_initial(tmp_path):
     assert np.abs(ini - cor).mean() > 1.0 and np.abs(cor - gt).mean() < 0.5 * np.abs(ini - gt).mean()
 
 
+def test_a_correction_not_applied_shows_its_candidate(tmp_path):
+    """A model limit above the fake model's 5 cm / 1 deg: the table says it was not applied, the overlay is labelled
+    the candidate, and the error row compares the initial extrinsic kept with the truth."""
+    src = Src(invert_np(pose_to_matrix_np(FIX)) @ T_BASE)
+    ctx = MethodContext(posenet=FixNet(), cfg={"data": {"image_size": list(SIZE), "max_points": None}},
+                        model_limit={"translation_cm": 6.0, "rotation_deg": 1.5})
+    gt = {"left": T_BASE, "right": T_BASE}
+    result = add_ground_truth(calibrate_rig(src, "learned", ctx), gt)
+    assert result["cameras"]["left"]["status"] == "not_significant"
+    page = write_report(tmp_path / "report.html", src, result, gt, frames=1).read_text()
+    assert page.count("candidate (not applied)") == 2 + 1             # one overlay per camera + the legend
+    assert "not applied (initial kept)" in page and "not_significant" in page
+    assert "5.00 &rarr; 5.00 cm" in page                              # the kept initial extrinsic's error
+
+
 @pytest.mark.slow
 def test_report_renders_in_chromium(tmp_path):
     exe = shutil.which("chromium") or shutil.which("chromium-browser")

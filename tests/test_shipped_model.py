@@ -78,9 +78,10 @@ def test_calibrate_cli_with_the_shipped_model(tmp_path):
         assert cli_main(["calibrate", str(rig), "--method", "learned", "--out", str(out)]) == 0
         outs.append(read_result(out))
     cam = outs[0]["cameras"]["cam"]
-    assert cam["status"] == "ok" and cam["frames_used"] == 2
-    T = np.asarray(cam["T_cam_lidar"])
+    assert cam["status"] in ("ok", "not_significant") and cam["frames_used"] == 2
+    T = np.asarray(cam["T_cam_lidar_candidate"])  # the model's answer; applied only when the check flags it
     assert T.shape == (4, 4) and np.isfinite(T).all()
     np.testing.assert_allclose(np.asarray(cam["T_cam_lidar_initial"]), decal, atol=1e-6)
     assert not np.allclose(T, decal, atol=1e-9)  # the model did correct something
-    np.testing.assert_array_equal(T, np.asarray(outs[1]["cameras"]["cam"]["T_cam_lidar"]))  # deterministic
+    np.testing.assert_array_equal(np.asarray(cam["T_cam_lidar"]), T if cam["applied"] else decal)
+    np.testing.assert_array_equal(T, np.asarray(outs[1]["cameras"]["cam"]["T_cam_lidar_candidate"]))  # deterministic

@@ -1,8 +1,9 @@
 """``robustcalib calibrate [--checkpoint CKPT] RIG [--out result.yaml]``: correct every camera of a rig.
 
 Exit status: 0 when at least one camera did not fail (failed cameras are reported in the summary and in
-``result.yaml`` with ``status: failed``; a camera whose correction is not applied, ``status: unobservable``
-etc., keeps its initial extrinsic and counts as done), 2 when every camera failed or the input is unusable.
+``result.yaml`` with ``status: failed``; a camera whose correction is not applied, ``status: not_significant``
+(a single-shot correction within the check's limit), ``unobservable`` etc., keeps its initial extrinsic and counts
+as done), 2 when every camera failed or the input is unusable.
 """
 
 from __future__ import annotations

@@ -8,7 +8,9 @@ pipeline (:mod:`robustcalib.methods.registry`) runs up to two stages:
    is skipped for that camera and counted. The estimates are aggregated by the SE(3) geometric median
    (:mod:`robustcalib.evaluation.aggregate`), with their spread, and the **miscalibration check** flags the
    camera when the correction ``T @ inv(T_init)`` is larger than ``max(threshold, k * spread / sqrt(n), model
-   limit)`` (the model limit: what the checkpoint proposes on correct rigs, :mod:`~robustcalib.evaluation.model_limit`);
+   limit)`` (the model limit: what the checkpoint proposes on correct rigs, :mod:`~robustcalib.evaluation.model_limit`).
+   Only a flagged correction is applied: below the limit nothing tells it from the estimator's own error, so
+   ``T_cam_lidar`` stays ``T_init`` (``status: not_significant``) and the median is ``T_cam_lidar_candidate``;
 2. **joint** (methods ``joint``, ``learned+joint``): one extrinsic fitted to all selected frames at once
    (:mod:`robustcalib.methods.joint`), started from ``T_init`` and from stage 1's answer, with per-axis
    sigmas and the cross-validated verdict. The camera's ``status`` is then the verdict: ``ok`` (the
@@ -51,8 +53,9 @@ CHECK_THRESHOLD_CM, CHECK_THRESHOLD_DEG, CHECK_K = 2.0, 0.2, 3.0
 #: Joint refinement: frames kept for the joint cost (selection cap), and frames prepared at most per camera
 #: (a uniform stride over a longer sequence; each prepared frame holds ~10k points and 6 small images).
 JOINT_FRAMES, JOINT_CANDIDATES = 12, 60
-#: Status values of a camera entry besides the joint verdicts.
-FAILED = "failed"
+#: Status values of a camera entry besides ``ok`` and the joint verdicts: a camera that could not be calibrated,
+#: and a per-frame correction within the miscalibration check's limit (not applied; the median kept beside).
+FAILED, NOT_SIGNIFICANT = "failed", "not_significant"
 
 
 def resolve_checkpoint(checkpoint) -> Path:
@@ -174,28 +177,40 @@ class CameraCalibration:
                 raise fail(f"camera {camera}", f"no usable frame out of {self.seen} ({reasons})")
             entry.update(self._single_shot(check))
         if self.pipeline.joint:
-            entry.update(self._joint(entry.get("T_cam_lidar")))
+            entry.update(self._joint(entry.get("T_cam_lidar_candidate")))
         entry["frames_skipped"] = len(self.skipped)
         entry["skipped"] = dict(self.skipped)
         return entry
 
     def _single_shot(self, check) -> dict:
+        """The per-frame stage's entry keys. Its median is applied only when the check flags it: a correction
+        within the check's limit is one that nothing tells from the estimator's own error (frame noise, or the
+        model's bias on a new rig), so ``T_cam_lidar`` stays ``T_init`` and the median is kept beside it."""
         estimates = np.stack(self.estimates)
         agg = aggregate_transforms(estimates)
         spread = {"translation_cm": agg["spread_translation_cm"], "rotation_deg": agg["spread_rotation_deg"]}
-        correction = correction_of(agg["T"], self.T_init)
+        candidate = correction_of(agg["T"], self.T_init)
         # the limit was measured for the learned single shot (benchmarks/monitor_limit.py): not for another estimator
         check = {"model_limit": self.ctx.model_limit if self.method == "learned" else None, **(check or {})}
-        verdict = miscalibration_check(correction, spread, len(estimates), **check)
+        verdict = miscalibration_check(candidate, spread, len(estimates), **check)
+        applied = verdict["miscalibrated"]
+        norm, lim = verdict["correction_norm"], verdict["limit"]
+        size = (f"{norm['translation_cm']:.2f} cm / {norm['rotation_deg']:.3f} deg, limit "
+                f"{lim['translation_cm']:.2f} cm / {lim['rotation_deg']:.3f} deg")
+        T = agg["T"] if applied else self.T_init
         return {
-            "T_cam_lidar": agg["T"].tolist(),
-            "correction": correction,
+            "T_cam_lidar": T.tolist(),
+            "T_cam_lidar_candidate": agg["T"].tolist(),
+            "correction": correction_of(T, self.T_init),
+            "candidate_correction": candidate,
             "frames_used": len(estimates),
             "spread": spread,
-            "status": "ok",
-            "miscalibrated": verdict["miscalibrated"],
-            "check": {"correction_norm": verdict["correction_norm"], "limit": verdict["limit"],
-                      "model_limit": check["model_limit"]},
+            "status": "ok" if applied else NOT_SIGNIFICANT,
+            "reason": (f"the correction is beyond the check's limit ({size})" if applied else
+                       f"the correction is within the check's limit ({size}): not told from the estimator's own error"),
+            "applied": applied,
+            "miscalibrated": applied,
+            "check": {"correction_norm": norm, "limit": lim, "model_limit": check["model_limit"]},
             "per_frame": [dict(frame=n, **correction_of(T, self.T_init)) for n, T in zip(self.names, estimates)],
             "T_per_frame": estimates,
             "frame_names": list(self.names),
@@ -372,7 +387,7 @@ def format_summary(result: dict) -> str:
         c = e["correction"] if e.get("applied", True) else e.get("candidate_correction", e["correction"])
         t = ", ".join(f"{x:+.2f}" for x in c["translation_cm"])
         r = ", ".join(f"{x:+.3f}" for x in c["rotation_deg"])
-        if "applied" in e:  # joint verdict
+        if "frames_prepared" in e:  # joint verdict
             u = e.get("uncertainty", {})
             word = "applied" if e["applied"] else f"NOT applied ({e['status']}: {e['reason']}), initial kept"
             line = f"  {cam}: correction t [{t}] cm, r [{r}] deg over {e['frames_used']} frame(s) -> {word}"
@@ -385,6 +400,8 @@ def format_summary(result: dict) -> str:
             lim = e.get("check", {}).get("limit")
             if lim:  # result files of earlier versions have no check block
                 flag += f" (limit {lim['translation_cm']:.2f} cm / {lim['rotation_deg']:.3f} deg)"
+            if "applied" in e:  # earlier versions always applied the median and did not say so
+                flag += ", applied" if e["applied"] else ", initial kept (the median is the candidate)"
             line = (f"  {cam}: correction t [{t}] cm, r [{r}] deg; spread {s_['translation_cm']:.2f} cm / "
                     f"{s_['rotation_deg']:.3f} deg over {e['frames_used']} frame(s)"
                     + (f" ({e['frames_skipped']} skipped)" if e["frames_skipped"] else "") + f" -> {flag}")
@@ -392,6 +409,9 @@ def format_summary(result: dict) -> str:
             i, k = e["error"]["initial"], e["error"]["corrected"]
             line += (f"; error vs truth {i['translation_norm_cm']:.2f} -> {k['translation_norm_cm']:.2f} cm, "
                      f"{i['rotation_angle_deg']:.3f} -> {k['rotation_angle_deg']:.3f} deg")
+            cand = e["error"].get("candidate")
+            if cand is not None and not e.get("applied", True):
+                line += f" (candidate: {cand['translation_norm_cm']:.2f} cm, {cand['rotation_angle_deg']:.3f} deg)"
         lines.append(line)
     return "\n".join(lines)
 

@@ -6,7 +6,8 @@ mailed, archived by a fleet monitor or opened offline. Contents:
 * a table per camera: status, correction, spread, frames used, the miscalibration verdict and, when the
   ground truth is known, the initial and corrected errors;
 * per shown frame and camera the three overlays of the paper's Fig. 1 / 5 / 6 -- LiDAR points projected
-  with the initial, the corrected and (when known) the ground-truth extrinsic, coloured by depth;
+  with the initial, the corrected (or, when the correction was not applied, the candidate) and (when known) the
+  ground-truth extrinsic, coloured by depth;
 * per camera, histograms of the single-frame estimates' errors (against the ground truth when known,
   otherwise against the aggregate: the spread);
 * the LiDAR intensity distribution with the binary-label threshold (the paper's Fig. 4).
@@ -26,9 +27,10 @@ import numpy as np
 from PIL import Image
 
 from robustcalib.constants import KITTI_INTENSITY_THRESHOLD
+from robustcalib.evaluation.calibrate import FAILED
 from robustcalib.geometry.transforms import check_rigid, pose_to_matrix_np
 
-COLORS = {"initial": "#d62728", "corrected": "#2ca02c", "ground truth": "#1f77b4"}
+COLORS = {"initial": "#d62728", "corrected": "#2ca02c", "candidate (not applied)": "#ff7f0e", "ground truth": "#1f77b4"}
 
 
 def image_data_uri(image: np.ndarray, width: int | None = None, quality: int = 85) -> str:
@@ -162,21 +164,25 @@ def _camera_table(result: dict) -> str:
             "<th>spread</th><th>frames</th><th>verdict</th><th>error initial &rarr; corrected</th></tr>")
     rows = []
     for cam, e in result["cameras"].items():
-        if e.get("status") != "ok":
+        if e.get("status") == FAILED:
             rows.append(f'<tr><td>{html.escape(cam)}</td><td class="bad">failed</td>'
                         f'<td colspan="6">{html.escape(str(e.get("error")))}</td></tr>')
             continue
-        c, s = e["correction"], e["spread"]
+        applied = e.get("applied", True)  # result files of earlier versions always applied the correction
+        c = e["correction"] if applied else e.get("candidate_correction", e["correction"])
+        s = e.get("spread")  # the joint pipeline alone has no per-frame spread
         err = ""
         if "error" in e:
             i, k = e["error"]["initial"], e["error"]["corrected"]
             err = (f"{i['translation_norm_cm']:.2f} &rarr; {k['translation_norm_cm']:.2f} cm, "
                    f"{i['rotation_angle_deg']:.3f} &rarr; {k['rotation_angle_deg']:.3f} deg")
         verdict = '<span class="bad">miscalibrated</span>' if e.get("miscalibrated") else '<span class="ok">looks fine</span>'
-        rows.append(f"<tr><td>{html.escape(cam)}</td><td>ok</td>"
+        verdict += ", applied" if applied else ", not applied (initial kept)"
+        spread = f"{s['translation_cm']:.2f} cm / {s['rotation_deg']:.3f} deg" if s else "-"
+        rows.append(f"<tr><td>{html.escape(cam)}</td><td>{html.escape(str(e.get('status', 'ok')))}</td>"
                     f"<td>{', '.join(f'{x:+.2f}' for x in c['translation_cm'])}</td>"
                     f"<td>{', '.join(f'{x:+.3f}' for x in c['rotation_deg'])}</td>"
-                    f"<td>{s['translation_cm']:.2f} cm / {s['rotation_deg']:.3f} deg</td>"
+                    f"<td>{spread}</td>"
                     f"<td>{e['frames_used']}{' (+%d skipped)' % e['frames_skipped'] if e.get('frames_skipped') else ''}</td>"
                     f"<td>{verdict}</td><td>{err}</td></tr>")
     return f"<table>{head}{''.join(rows)}</table>"
@@ -217,8 +223,12 @@ def write_report(out, source, result: dict, ground_truth: dict | None = None, fr
             if cam not in frame.images or entry.get("T_cam_lidar_initial") is None:
                 continue
             panels = [("initial", entry["T_cam_lidar_initial"])]
-            if entry.get("status") == "ok":
+            if entry.get("status") == FAILED:
+                pass  # its T_cam_lidar_initial only
+            elif entry.get("applied", True):  # result files of earlier versions always applied
                 panels.append(("corrected", entry["T_cam_lidar"]))
+            elif entry.get("T_cam_lidar_candidate") is not None:
+                panels.append(("candidate (not applied)", entry["T_cam_lidar_candidate"]))
             if cam in gt:
                 panels.append(("ground truth", gt[cam]))
             cells = "".join(f'<figure><figcaption style="color:{COLORS[k]}">{html.escape(cam)}: {k}</figcaption>'
@@ -227,7 +237,7 @@ def write_report(out, source, result: dict, ground_truth: dict | None = None, fr
             body.append(f'<div class="overlays">{cells}</div>')
     body.append("<h2>Single-frame estimates</h2>")
     for cam, entry in result["cameras"].items():
-        if entry.get("status") == "ok":
+        if entry.get("status") != FAILED:
             body.append(_error_section(cam, entry, gt.get(cam)))
     if intensities:
         body.append("<h2>LiDAR intensity distribution</h2><p class='note'>Points of the shown frames, intensity on the "
