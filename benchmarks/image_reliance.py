@@ -176,7 +176,9 @@ def summary_table(results: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
+def main(argv=None, command: str | None = None) -> int:
+    """``command``: the command line stored with the outputs, for a script that runs this probe with its own
+    estimator (benchmarks/flow_solver_probe.py); default: this script's."""
     args = parse_args(argv)
     torch.set_num_threads(1) if args.device == "cpu" else None
     stem = args.name or Path(args.checkpoint).stem
@@ -212,7 +214,7 @@ def main(argv=None) -> int:
               flush=True)
     if not results:
         raise SystemExit(fail("image_reliance", f"no set could be run ({skipped})"))
-    cmd = "python benchmarks/image_reliance.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    cmd = command or "python benchmarks/image_reliance.py " + " ".join(argv if argv is not None else sys.argv[1:])
     md = [f"Image reliance of `{args.checkpoint}` (`{cmd}`, {time.time() - t0:.0f} s on {args.device}). Decalibration "
           f"+-{100 * args.range[0]:g} cm / +-{args.range[1]:g} deg per axis from the fixed files; reliance = (gain with the true image - gain with a wrong "
           "one) / |gain with the true image|, mean over the three wrong images (180 deg, another scene, grey); "

@@ -569,6 +569,12 @@ CANDIDATE_PROBES = {
     "crossmodal_real_jitter_iter2": "`crossmodal.pt` applied twice per estimate (`--iterations 2`: the pseudo-image "
                                     "rebuilt at the first estimate and the network applied again, LCCNet-style; the "
                                     "paper's method is one shot): does re-applying the candidate refine its answer?",
+    "flow_flow": "session 9's `crossmodal.pt` (commit 467a73f) with its pose heads replaced by a solver that has no "
+                 "trained part (`benchmarks/flow_solver_probe.py --solver flow`): the cost volume's soft-argmax flow "
+                 "per LiDAR pixel, and the pose that reprojects the points onto it (Huber Gauss-Newton). Does the "
+                 "volume alone carry the pose, translation through depth parallax included? (session 10)",
+    "flow_head_then_flow": "the same solver after the heads (`--solver head_then_flow`): the heads' answer, the "
+                           "pseudo-image rebuilt there, then the pose from the flow of that second cost volume",
     "crossmodal_real": "stage 3 without ColorJitter (`--variants correlation_real`, its run's last.pt; "
                        "`crossmodal.pt` at commit 0457040): the same budget and data, for comparison",
     "crossmodal_match": "stage 2, the previous `crossmodal.pt` (in git history, commit 13f3b1d): CorrelationPoseNet "
