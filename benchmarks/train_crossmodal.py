@@ -152,12 +152,28 @@ MIRROR3_FAMILY = {
     "correlation_real_jitter_mirror3_gamma_mismatch_degrade": GAMMA + ["data.mismatch=0.2", "data.sharpness=[0,3]",
                                                                        "data.noise_std=0.04"],
 }
+#: runs made before session 10's fix of PerEpochRigSource.set_epoch: under a top-level ``mirror`` the real part's
+#: homography rotations stayed at epoch 0 (one fixed rig per copy for the whole run, not a fresh one per epoch).
+#: Every mirror variant above (all trained before the fix); the model card says so for their checkpoints.
+EPOCH_BUG_RUNS = frozenset({"correlation_real_jitter_mirror", *MIRROR3_FAMILY})
+#: configs/crossmodal_real.yaml's training data with zoom rigs on the kitti_raw part (a YAML override of data.train)
+ZOOM_TRAIN = SPLIT_TRAIN.replace("limit: 25, repeat: 19", "repeat: 12").replace("homography_deg: 5}",
+                                                                                 "homography_deg: 5, zoom: [0.6, 1.0]}")
+# variants from the fix on: the real part's rotations are redrawn every epoch
+MIRROR3_FAMILY.update({
+    # the 8000-point recipe with zoom rigs on the real part: each kitti_raw camera sees a random window of 60-100 %
+    # of its width (a focal length up to 1.67x KITTI's in input pixels; the held-out rigs' range from 0.5 to 0.8
+    # image widths), plus the epoch fix (session 10)
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_zoom": sized(128, 384) + [
+        "data.max_points=8000", f"data.train={ZOOM_TRAIN}"],
+})
 VARIANTS.update({name: MIRROR3 + extra for name, extra in MIRROR3_FAMILY.items()})
 #: stage 3 and after: configs/crossmodal_real.yaml, and --ship takes last.pt (the end of the cosine schedule; there
 #: is no real validation set that is not a test set). The others: CONFIG and best.pt (the simulated validation)
 REAL_STAGES = ["correlation_real", "correlation_real_jitter", "correlation_real_jitter_more",
                "correlation_real_jitter_mirror", *MIRROR3_FAMILY]
 SHIP_FILE = {name: "last.pt" for name in REAL_STAGES}
+
 VARIANT_CONFIG = {name: REPO / "configs" / "crossmodal_real.yaml" for name in REAL_STAGES}
 
 
@@ -222,6 +238,8 @@ def describe_data(spec: dict) -> str:
         what += f" x{spec['repeat']}"
     if spec.get("homography_deg"):
         what += f" as homography rigs (+-{spec['homography_deg']} deg per axis, a fresh rotation per copy and epoch)"
+    if spec.get("zoom"):
+        what += f", each camera seeing a random window of {spec['zoom'][0]:g}-{spec['zoom'][1]:g} of its width"
     return what
 
 
@@ -238,12 +256,15 @@ def write_card_block(path: Path) -> None:
     tr, va = d["train"], d["val"]
     n_params = sum(v.numel() for net in ck["model"].values() for v in net.values() if v.is_floating_point())
     tag = path.stem
+    nested_bug = ck.get("export", {}).get("variant") in EPOCH_BUG_RUNS
     lines = [f"<!-- {tag}:begin -->", f"## `{path.name}` ({path.stat().st_size / 1e6:.1f} MB, {n_params / 1e6:.2f} M values)",
              "", f"Written by `python benchmarks/train_crossmodal.py --ship {ck.get('export', {}).get('variant', '?')} "
              f"--to {path.name}`. Not the default: use it with `--checkpoint robustcalib/weights/{path.name}`; its probe "
              "and held-out errors are in docs/RESULTS.md section 7.", "",
              f"* data: {describe_data(tr)} for training, {describe_data(va)} for validation"
-             f"{' (checkpoint choice)' if ck.get('export', {}).get('source') == 'best.pt' else ''}; "
+             f"{' (checkpoint choice)' if ck.get('export', {}).get('source') == 'best.pt' else ''}"
+             + (" (as run: the homography rotations were drawn once per copy, not per epoch -- under `mirror` the "
+                "epoch did not reach the inner source before session 10's fix)" if nested_bug else "") + "; "
              f"decalibration +-{d['max_translation'] * 100:g} cm / +-{d['max_rotation_deg']:g} deg; input "
              f"{d['image_size'][0]}x{d['image_size'][1]}; {d['max_points']} points per sample"
              + (f"; torchvision ColorJitter {d['color_jitter']} (brightness, contrast, saturation, hue) on every "

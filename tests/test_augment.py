@@ -252,3 +252,63 @@ def test_intensity_median_source_remaps_only_the_intensities():
                                                                                  kind="stable"))
     with pytest.raises(RobustCalibError, match="intensity median"):
         IntensityMedianSource(Frames(), 1.5)
+
+
+@pytest.mark.parametrize("distortion", [(), DISTORTION])
+def test_cropped_frame_is_the_camera_that_sees_the_window(distortion):
+    """Every LiDAR point lands in the window's image at its old pixel minus the window's corner (distortion
+    included), so the colours under it are the same; extrinsic, focal lengths and points are unchanged."""
+    from robustcalib.data.augment import cropped_frame
+
+    frame = toy_frame(distortion)
+    x0, y0, w, h = 17, 9, 72, 54
+    new = cropped_frame(frame, "cam", (x0, y0, w, h))
+    cam = new.cameras["cam"]
+    assert (cam.width, cam.height) == (w, h) and new.images["cam"].shape == (h, w, 3)
+    assert np.array_equal(new.images["cam"], frame.images["cam"][y0:y0 + h, x0:x0 + w])
+    assert np.allclose(cam.K[[0, 1], [0, 1]], K[[0, 1], [0, 1]]) and np.allclose(cam.K[:2, 2], K[:2, 2] - [x0, y0])
+    assert np.array_equal(cam.T_cam_lidar, T_GT) and np.array_equal(new.points, frame.points)
+    dist = torch.as_tensor(cam.distortion)[None] if len(cam.distortion) else None
+    p = project_lidar(torch.as_tensor(frame.points[:, :3], dtype=torch.float64)[None], torch.as_tensor(T_GT)[None],
+                      torch.as_tensor(cam.K)[None], dist, (h, w))
+    (uv, _) = lidar_uv(frame)
+    assert np.abs(p["uv"][0].numpy() - (uv - [x0, y0])).max() < 1e-9
+    with pytest.raises(RobustCalibError, match="not inside"):
+        cropped_frame(frame, "cam", (60, 0, 72, 54))
+
+
+def test_zoom_source_draws_windows_per_frame_and_epoch_and_is_wired():
+    from robustcalib.data.augment import ZoomRigSource
+    from robustcalib.data.build import build_source
+
+    src = ZoomRigSource(Frames(), [0.5, 0.9], seed=3)
+    boxes = [[src.box(i, "cam", W, H) for i in range(20)] for src.epoch in (0, 1)]
+    assert boxes[0] != boxes[1] and len(set(boxes[0])) == 20  # anew per frame and epoch
+    for x0, y0, w, h in boxes[0] + boxes[1]:
+        assert 0.5 * W - 1 <= w <= 0.9 * W + 1 and abs(h / w - H / W) < 0.03  # the share, the image's aspect
+        assert 0 <= x0 <= W - w and 0 <= y0 <= H - h
+    src.epoch = 0
+    assert [src.box(i, "cam", W, H) for i in range(20)] == boxes[0]  # deterministic per (seed, epoch, frame)
+    frame = src[2]
+    assert (frame.cameras["cam"].width, frame.cameras["cam"].height) == boxes[0][2][2:] and src.varies_per_epoch(0)
+    for bad in ([0.0, 1.0], [0.8, 0.5], [0.5, 1.2], 0.5, ["a", 1]):
+        with pytest.raises(RobustCalibError, match="zoom"):
+            build_source({"source": "simulator", "train": {"n_frames": 2, "zoom": bad}}, "train")
+    wired = build_source({"source": "simulator", "train": {"n_frames": 2, "render_scale": 0.1, "zoom": [0.6, 1.0],
+                                                            "homography_deg": 5, "mirror": True}}, "train")
+    assert isinstance(wired.source, ZoomRigSource) and isinstance(wired.source.source, HomographyRigSource)
+
+
+def test_an_outer_per_epoch_source_forwards_the_epoch():
+    """configs/crossmodal_real.yaml with data.train.mirror: a mirror over a mix whose real part is a homography rig.
+    Before session 10 the rotations inside never left epoch 0 (each copy kept one rig for the whole run)."""
+    from robustcalib.data.build import build_source
+
+    sim = {"source": "simulator", "n_frames": 2, "render_scale": 0.1}
+    src = build_source({"source": "mix", "train": {"mirror": True, "parts": [sim, dict(sim, homography_deg=5)]}},
+                       "train")
+    homography = src.source.parts[1]
+    assert isinstance(homography, HomographyRigSource)
+    ds = CalibrationDataset(src, image_size=(32, 48))
+    ds.set_epoch(3)
+    assert src.epoch == 3 and homography.epoch == 3

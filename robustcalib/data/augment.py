@@ -21,6 +21,13 @@ frame seen by ``T' = M_c T M_l`` -- a proper rigid transform (two reflections), 
 of the LiDAR -- is exactly the horizontally flipped image, with ``cx' = W - 1 - cx``, skew and the tangential
 coefficient ``p2`` negated (``p1`` and the radial terms are even in x). It doubles the scenes and rigs a handful
 of real frames give, and it needs no depth, no resampling and no rotation range.
+
+Zoom rigs: a window of an image is the image of another camera, exactly. The camera that sees only the pixels
+``[x0, x0 + w) x [y0, y0 + h)`` has the same focal lengths and distortion (both act on normalised coordinates),
+the principal point moved to ``(cx - x0, cy - y0)`` and the size ``(w, h)``; points and extrinsic are unchanged.
+Resized to the network's input, a window of a fraction ``s`` of the width is a camera with ``1 / s`` times the
+focal length in input pixels: the one real drive of the training mix is then seen through many fields of view
+(the held-out rigs' focal lengths range from 0.5 to 0.8 image widths; KITTI's is 0.58).
 """
 
 from __future__ import annotations
@@ -163,6 +170,9 @@ class PerEpochRigSource:
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
+        # and the sources inside: a mirror over a mix whose real part is a homography rig (configs/crossmodal_real.yaml
+        # with data.train.mirror) must redraw the rotations too (before session 10 they stayed at epoch 0)
+        getattr(self.source, "set_epoch", lambda e: None)(epoch)
 
     def frame_cameras(self, index: int) -> list:
         return frame_cameras(self.source, index)
@@ -201,6 +211,54 @@ class HomographyRigSource(PerEpochRigSource):
         frame = self.source[index]
         for cam in frame.images:
             frame = rotated_frame(frame, cam, self.rotation(index, cam))
+        return frame
+
+
+def cropped_frame(frame: Frame, camera: str, box) -> Frame:
+    """``frame`` with ``camera``'s image cut to ``box = (x0, y0, w, h)`` (whole pixels inside the image): its
+    camera becomes the one that sees that window (module doc), its depth map (if any) is cut alike; the points,
+    the extrinsic and the other cameras are unchanged."""
+    cam = frame.camera(camera)
+    x0, y0, w, h = (int(v) for v in box)
+    if not (0 <= x0 and 0 <= y0 and w >= 1 and h >= 1 and x0 + w <= cam.width and y0 + h <= cam.height):
+        raise fail(frame.name, f"crop box {tuple(box)} of camera {camera} is not inside its {cam.width}x{cam.height} image")
+    K = np.array(cam.K, dtype=np.float64)
+    K[0, 2], K[1, 2] = K[0, 2] - x0, K[1, 2] - y0
+    cameras = dict(frame.cameras, **{camera: dataclasses.replace(cam, K=K, width=w, height=h)})
+    extras = dict(frame.extras)
+    if isinstance(extras.get("depth"), dict) and camera in extras["depth"]:
+        extras["depth"] = dict(extras["depth"], **{camera: np.asarray(extras["depth"][camera])[y0:y0 + h, x0:x0 + w]})
+    image = np.ascontiguousarray(np.asarray(frame.image(camera))[y0:y0 + h, x0:x0 + w])
+    return dataclasses.replace(frame, images=dict(frame.images, **{camera: image}), cameras=cameras, extras=extras)
+
+
+class ZoomRigSource(PerEpochRigSource):
+    """A frame source whose cameras see a random window of their image per (frame, epoch, camera): the window keeps
+    the image's aspect, its width is a fraction ``s`` uniform in ``scale = [lo, hi]`` (``0 < lo <= hi <= 1``) of the
+    image's, its position uniform (:func:`cropped_frame`; draws from ``(seed, epoch, index, camera)``, as
+    :class:`HomographyRigSource`)."""
+
+    def __init__(self, source, scale, seed: int = 0):
+        ok = (isinstance(scale, (list, tuple)) and len(scale) == 2
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in scale))
+        if not ok or not 0 < scale[0] <= scale[1] <= 1:
+            raise fail("zoom", f"must be [lo, hi] with 0 < lo <= hi <= 1 (the window's share of the width), got {scale!r}")
+        super().__init__(source, seed)
+        self.scale = (float(scale[0]), float(scale[1]))
+
+    def box(self, index: int, camera: str, width: int, height: int) -> tuple:
+        """The window ``(x0, y0, w, h)`` of camera ``camera`` of frame ``index`` in the current epoch."""
+        k = self.camera_names.index(camera) if camera in self.camera_names else len(self.camera_names)
+        rng = np.random.default_rng([self.seed, self.epoch, int(index), k, 0x5A])
+        s = rng.uniform(*self.scale)
+        w, h = max(1, round(s * width)), max(1, round(s * height))
+        return int(rng.integers(0, width - w + 1)), int(rng.integers(0, height - h + 1)), w, h
+
+    def __getitem__(self, index: int) -> Frame:
+        frame = self.source[index]
+        for cam in frame.images:
+            c = frame.camera(cam)
+            frame = cropped_frame(frame, cam, self.box(index, cam, c.width, c.height))
         return frame
 
 

@@ -25,6 +25,9 @@ every source        ``stride`` (take every n-th frame), ``limit`` (at most this 
                     K R K^-1, T_gt' = R T_gt; :mod:`robustcalib.data.augment`; a number or [rx, ry, rz]),
                     ``mirror`` (true: half the frames, drawn per frame and epoch, reflected left-right -- the
                     points y -> -y, the images flipped, each camera on the mirrored side of the LiDAR)
+                    ``zoom`` ([lo, hi]: each camera sees a random window of its image per frame and epoch, of
+                    a share of the width uniform in [lo, hi] and the image's aspect -- a camera with a longer
+                    focal length, exactly: principal point moved, size cut; :mod:`robustcalib.data.augment`)
 ==================  ===================================================================================
 """
 
@@ -36,9 +39,9 @@ from pathlib import Path
 import numpy as np
 
 from robustcalib.data.samples import CalibrationDataset, frame_cameras, varies_per_epoch
-from robustcalib.errors import fail
+from robustcalib.errors import RobustCalibError, fail
 
-COMMON_KEYS = {"stride", "limit", "cache", "root", "homography_deg", "repeat", "mirror"}
+COMMON_KEYS = {"stride", "limit", "cache", "root", "homography_deg", "repeat", "mirror", "zoom"}
 SOURCE_KEYS = {
     "simulator": {"seed", "n_frames", "rig", "render_scale", "frames_per_scene", "shadows", "rig_ranges", "cache_dir"},
     "rig": {"path"},
@@ -227,6 +230,13 @@ def build_source(data_cfg: dict, split: str):
         from robustcalib.data.augment import HomographyRigSource
 
         src = HomographyRigSource(src, _degrees(spec["homography_deg"], where), seed=0 if split == "train" else 1)
+    if spec.get("zoom") is not None:  # after the homography (its black corners may be cut), before the mirror
+        from robustcalib.data.augment import ZoomRigSource
+
+        try:
+            src = ZoomRigSource(src, spec["zoom"], seed=0 if split == "train" else 1)
+        except RobustCalibError as exc:  # name the config section too
+            raise fail(where, str(exc)) from None
     if spec.get("mirror") is not None:
         if not isinstance(spec["mirror"], bool):
             raise fail(where, f"mirror must be true or false, got {spec['mirror']!r}")
