@@ -34,7 +34,8 @@
    ..._gamma_mismatch_128_pts8k  the 128x384 recipe with 8000 LiDAR points per sample (2000 before):
                          crossmodal.pt since session 9; ``_pts16k``:
                          16000; ``_pts8k_seed1``: 8000 again with seed 1; ``_pts8k_long``: 4500
-                         steps; ``_pts8k_tw2``: translation weighted 2x in the pose term
+                         steps; ``_pts8k_tw2``: translation weighted 2x in the pose term; ``_pts8k_zoom``:
+                         zoom rigs on the real part (and the first run with the epoch fix, EPOCH_BUG_RUNS)
    ..._gamma_mismatch_160  the 2500-step recipe at 160x480; ``_160_pts8k``: with 8000 points
    ..._gamma_mismatch_degrade  the shipped recipe + blur / sharpen and pixel noise (``data.sharpness``,
                          ``data.noise_std``)
