@@ -197,11 +197,11 @@ class CameraCalibration:
         norm, lim = verdict["correction_norm"], verdict["limit"]
         size = (f"{norm['translation_cm']:.2f} cm / {norm['rotation_deg']:.3f} deg, limit "
                 f"{lim['translation_cm']:.2f} cm / {lim['rotation_deg']:.3f} deg")
-        T = agg["T"] if applied else self.T_init
+        T_rec = agg["T"] if applied else self.T_init  # the recommendation
         return {
-            "T_cam_lidar": T.tolist(),
+            "T_cam_lidar": T_rec.tolist(),
             "T_cam_lidar_candidate": agg["T"].tolist(),
-            "correction": correction_of(T, self.T_init),
+            "correction": correction_of(T_rec, self.T_init),
             "candidate_correction": candidate,
             "frames_used": len(estimates),
             "spread": spread,
