@@ -548,6 +548,11 @@ CANDIDATE_PROBES = {
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1": (
         "the published 8000-point recipe again with seed 1 (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1`, its run's last.pt): its run-to-run spread"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_tw2": (
+        "the 8000-point recipe with translation weighted 2x against rotation inside the pose term "
+        "(`loss.pose_translation_weight: 2`; `--variants correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_tw2`, "
+        "its run's last.pt): the published model reached 0.40x its start in rotation on held-out simulated rigs, "
+        "0.82x in translation (session 10)"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts16k": (
         "the same with 16000 points per sample (`--variants correlation_real_jitter_mirror3_gamma_mismatch_128_pts16k`, "
         "its run's last.pt): the points curve (session 9)"),
