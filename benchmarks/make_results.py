@@ -548,6 +548,10 @@ CANDIDATE_PROBES = {
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1": (
         "the published 8000-point recipe again with seed 1 (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1`, its run's last.pt): its run-to-run spread"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_long": (
+        "the 8000-point recipe with 4500 steps instead of 2500, one cosine schedule (`--variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_long`, its run's last.pt; 1.8x the compute): its "
+        "validation curve was still falling at 2500 (session 10)"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_tw2": (
         "the 8000-point recipe with translation weighted 2x against rotation inside the pose term "
         "(`loss.pose_translation_weight: 2`; `--variants correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_tw2`, "
