@@ -552,6 +552,11 @@ CANDIDATE_PROBES = {
         "the 8000-point recipe with 4500 steps instead of 2500, one cosine schedule (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_long`, its run's last.pt; 1.8x the compute): its "
         "validation curve was still falling at 2500 (session 10)"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_zoom": (
+        "the 8000-point recipe with zoom rigs on the kitti_raw part (`zoom: [0.6, 1.0]`: each camera sees a random "
+        "window of 60-100 % of its width, a focal length up to 1.67x in input pixels) and the first run with the "
+        "epoch fix (the homography rotations redrawn each epoch under `mirror`; `--variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_zoom`, its run's last.pt; session 10)"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_tw2": (
         "the 8000-point recipe with translation weighted 2x against rotation inside the pose term "
         "(`loss.pose_translation_weight: 2`; `--variants correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_tw2`, "

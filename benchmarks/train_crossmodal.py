@@ -35,7 +35,8 @@
                          crossmodal.pt since session 9; ``_pts16k``:
                          16000; ``_pts8k_seed1``: 8000 again with seed 1; ``_pts8k_long``: 4500
                          steps; ``_pts8k_tw2``: translation weighted 2x in the pose term; ``_pts8k_zoom``:
-                         zoom rigs on the real part (and the first run with the epoch fix, EPOCH_BUG_RUNS)
+                         zoom rigs on the real part (and the first run with the epoch fix, EPOCH_BUG_RUNS);
+                         ``_pts8k_1500`` / ``_pts8k_2000``: 1500 / 2000 steps
    ..._gamma_mismatch_160  the 2500-step recipe at 160x480; ``_160_pts8k``: with 8000 points
    ..._gamma_mismatch_degrade  the shipped recipe + blur / sharpen and pixel noise (``data.sharpness``,
                          ``data.noise_std``)
@@ -167,6 +168,12 @@ MIRROR3_FAMILY.update({
     # image widths), plus the epoch fix (session 10)
     "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_zoom": sized(128, 384) + [
         "data.max_points=8000", f"data.train={ZOOM_TRAIN}"],
+    # the 8000-point recipe with fewer steps (one cosine schedule each): 4500 steps fit the training drive and lost
+    # on the held-out real sets -- does the curve fall the other way? (session 10)
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_1500": sized(128, 384) + [
+        "data.max_points=8000", "train.iterations=1500"],
+    "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_2000": sized(128, 384) + [
+        "data.max_points=8000", "train.iterations=2000"],
 })
 VARIANTS.update({name: MIRROR3 + extra for name, extra in MIRROR3_FAMILY.items()})
 #: stage 3 and after: configs/crossmodal_real.yaml, and --ship takes last.pt (the end of the cosine schedule; there
