@@ -375,3 +375,8 @@ def test_joint_entry_in_result_yaml(tmp_path):
         "tx", "ty", "tz", "rx", "ry", "rz"}
     assert back["frames_selected"] == [f"toy{i}" for i in range(6)] and back["frames_used"] == 6
     assert "applied" in format_summary(result) and "1-sigma" in format_summary(result)
+    from robustcalib.evaluation.report import write_report
+
+    # the HTML report of a joint result (no per-frame spread): the status and "-" for the spread, not a crash
+    page = write_report(tmp_path / "r.html", ListSource(frames), result, frames=1).read_text()
+    assert "<td>ok</td>" in page and "<td>-</td>" in page and "applied" in page
