@@ -557,6 +557,13 @@ CANDIDATE_PROBES = {
         "window of 60-100 % of its width, a focal length up to 1.67x in input pixels) and the first run with the "
         "epoch fix (the homography rotations redrawn each epoch under `mirror`; `--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_zoom`, its run's last.pt; session 10)"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_1500": (
+        "the 8000-point recipe with 1500 steps, one cosine schedule (`--variants "
+        "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_1500`, its run's last.pt; with the epoch fix): the "
+        "other side of the 4500-step run's curve (session 10)"),
+    "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_2000": (
+        "the same with 2000 steps (`--variants correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_2000`, its "
+        "run's last.pt; with the epoch fix; session 10)"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_tw2": (
         "the 8000-point recipe with translation weighted 2x against rotation inside the pose term "
         "(`loss.pose_translation_weight: 2`; `--variants correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_tw2`, "
