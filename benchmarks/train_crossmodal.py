@@ -181,7 +181,6 @@ VARIANTS.update({name: MIRROR3 + extra for name, extra in MIRROR3_FAMILY.items()
 REAL_STAGES = ["correlation_real", "correlation_real_jitter", "correlation_real_jitter_more",
                "correlation_real_jitter_mirror", *MIRROR3_FAMILY]
 SHIP_FILE = {name: "last.pt" for name in REAL_STAGES}
-
 VARIANT_CONFIG = {name: REPO / "configs" / "crossmodal_real.yaml" for name in REAL_STAGES}
 
 
