@@ -224,4 +224,4 @@ def build_criterion(cfg: dict) -> ConsistencyCriterion:
                                 lo["detach_dense_in_pred_branch"], lo["pyramid_levels"], d["max_depth"],
                                 pose_scale=(d["max_translation"], math.radians(d["max_rotation_deg"])),
                                 outside=lo["outside"], match_temperature=lo["match_temperature"],
-                                pose_translation_weight=lo.get("pose_translation_weight", 1.0))
+                                pose_translation_weight=lo["pose_translation_weight"])
