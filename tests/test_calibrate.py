@@ -309,16 +309,17 @@ def test_demo_on_a_given_rig_and_bad_rig(sim_rig, small_ckpt, tmp_path, capsys):
 
 
 def test_shipped_default_model():
-    """The checkpoint in the repository loads as PoseNet + both dense nets and stays within 20 MB."""
-    from robustcalib.engine.checkpoint import load_dense_nets, load_posenet
+    """The checkpoint in the repository loads as PoseNet, stays within 20 MB and is the cross-modal model (issue
+    10): a correlation PoseNet at 128x384, trained without dense nets (learned+refine needs another checkpoint)."""
+    from robustcalib.engine.checkpoint import load_checkpoint, load_posenet
     from robustcalib.evaluation.calibrate import DEFAULT_CHECKPOINT
 
     if not DEFAULT_CHECKPOINT.is_file():
         pytest.skip(f"{DEFAULT_CHECKPOINT} is not in this checkout")
     assert DEFAULT_CHECKPOINT.stat().st_size <= 20e6
     net, cfg = load_posenet(DEFAULT_CHECKPOINT)
-    dense, _ = load_dense_nets(DEFAULT_CHECKPOINT)
-    assert set(dense) == {"intensitynet", "depthnet"} and cfg["data"]["image_size"] == [64, 192]
+    assert cfg["data"]["image_size"] == [128, 384] and cfg["model"]["posenet"]["fusion"] == "correlation"
+    assert set(load_checkpoint(DEFAULT_CHECKPOINT)["model"]) == {"posenet"}
 
 
 # ----------------------------------------------------------------------------- one composition, the joint entry

@@ -135,24 +135,27 @@ def test_bad_inputs():
 ISSUE10_MODEL = "490ce59a2e1dd780398b9962aa31fea370457f6d03ef60f1895641c8e5f27b0c"
 
 
-def test_shipped_model_probe():
-    """The shipped model on a few held-out simulated frames: every axis and condition is reported; for the
-    issue-10 model (identified by its hash) the documented finding holds: its rotation gain survives wrong
-    images (reliance near 0; measured 0.03 and 0.08 on two such small sets, 0.01 on 36 draws)."""
+def test_probe_flags_the_one_rig_model():
+    """The former default ``robustcalib/weights/default.pt`` (the probe's negative control) on a few held-out
+    simulated frames: every axis and condition is reported; for the issue-10 model (identified by its hash) the
+    documented finding holds: its rotation gain survives wrong images (reliance near 0; measured 0.03 and 0.08 on
+    two such small sets, 0.01 on 36 draws)."""
     import hashlib
 
     from robustcalib.evaluation.calibrate import DEFAULT_CHECKPOINT
     from robustcalib.sim.source import SimulatedSource
 
-    if not DEFAULT_CHECKPOINT.is_file():
-        pytest.skip("no shipped model in this tree")
+    one_rig = DEFAULT_CHECKPOINT.parent / "default.pt"
+    if not one_rig.is_file():
+        pytest.skip(f"{one_rig} is not in this tree")
+    assert one_rig != DEFAULT_CHECKPOINT  # a model that does not look at the camera is not the default
     src = SimulatedSource(seed=31338, n_frames=3, render_scale=0.2, frames_per_scene=1, shadows=False)
     pairs = [(i, "cam_front") for _ in range(3) for i in range(3)]
-    res = image_reliance(DEFAULT_CHECKPOINT, src, sample_perturbations(9, 0.1, 1.0, rng=1), pairs=pairs)
+    res = image_reliance(one_rig, src, sample_perturbations(9, 0.1, 1.0, rng=1), pairs=pairs)
     assert res["n"] == 9 and set(res["corrected"]) == {"true", "rot180", "other", "grey"}
     assert set(res["reliance"]) == set(WRONG_CONDITIONS) | {"mean"}
     assert set(res["start"]) == set(AXES + GROUPS)
-    if hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest() == ISSUE10_MODEL:
+    if hashlib.sha256(one_rig.read_bytes()).hexdigest() == ISSUE10_MODEL:
         assert "r" not in res["no_gain"] and "rx" not in res["no_gain"]  # it does correct rotation ...
         assert abs(res["reliance"]["mean"]["r"]) < 0.4 and abs(res["reliance"]["mean"]["rx"]) < 0.4  # ... blind
 

@@ -1,4 +1,5 @@
-"""The shipped model ``robustcalib/weights/default.pt`` end to end: it loads without unpickling code
+"""The shipped default model (``DEFAULT_CHECKPOINT``: ``robustcalib/weights/crossmodal.pt`` since session 11)
+end to end: it loads without unpickling code
 (``weights_only=True``), its PoseNet runs on a frame with finite, correctly shaped, deterministic output, and
 ``robustcalib calibrate`` with it (the default model) corrects a rig and writes a finite result."""
 
@@ -17,12 +18,14 @@ from toy_frames import ToyPlanes  # noqa: E402
 from robustcalib.cli import main as cli_main  # noqa: E402
 from robustcalib.data.rig import write_rig_dataset  # noqa: E402
 from robustcalib.engine.checkpoint import load_checkpoint, load_posenet  # noqa: E402
-from robustcalib.evaluation.calibrate import read_result  # noqa: E402
+from robustcalib.evaluation.calibrate import DEFAULT_CHECKPOINT, read_result  # noqa: E402
 from robustcalib.geometry.perturbation import apply_perturbation  # noqa: E402
 from robustcalib.geometry.projection import build_pseudo_image, resize_image, resize_intrinsics  # noqa: E402
 from robustcalib.geometry.transforms import check_rigid  # noqa: E402
 
-SHIPPED = Path(__file__).resolve().parents[1] / "robustcalib" / "weights" / "default.pt"
+SHIPPED = DEFAULT_CHECKPOINT
+#: its input size: 128x384 (session 9's published cross-modal recipe)
+SIZE = [128, 384]
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -32,7 +35,7 @@ def test_shipped_checkpoint_loads_with_weights_only():
     raw = torch.load(SHIPPED, map_location="cpu", weights_only=True)  # raises on any pickled code object
     assert isinstance(raw, dict) and "posenet" in raw["model"]
     ck = load_checkpoint(SHIPPED)
-    assert "optimizer" not in ck and ck["config"]["data"]["image_size"] == [64, 192]
+    assert "optimizer" not in ck and ck["config"]["data"]["image_size"] == SIZE
 
 
 def _pseudo_input(posenet_cfg, frame, T_init):
@@ -50,13 +53,15 @@ def test_shipped_posenet_runs_on_a_frame_deterministically():
     frame = ToyPlanes(5, 1, 2000)[0]
     T_init = apply_perturbation(frame.camera("cam").T_cam_lidar, [0.05, -0.03, 0.02, 0.01, -0.008, 0.012])
     pseudo = _pseudo_input(cfg, frame, T_init)
-    assert pseudo.shape == (1, 7, 64, 192)
+    assert pseudo.shape == (1, 7, *SIZE)
     with torch.no_grad():
         a = posenet(pseudo, torch.as_tensor(T_init)[None].float())
         b = posenet(pseudo.clone(), torch.as_tensor(T_init)[None].float())
     assert a["pose"].shape == (1, 6) and a["T_delta"].shape == (1, 4, 4) and a["T_pred"].shape == (1, 4, 4)
-    assert all(torch.isfinite(v).all() for v in a.values())
-    assert all(torch.equal(a[k], b[k]) for k in a)
+    tensors = [k for k, v in a.items() if torch.is_tensor(v)]  # CorrelationPoseNet adds its stride and radius
+    assert {"pose", "T_delta", "T_pred", "corr"} <= set(tensors)
+    assert all(torch.isfinite(a[k]).all() for k in tensors)
+    assert all(torch.equal(a[k], b[k]) for k in tensors)
     # a trained model: the correction is not zero, and of the order of the decalibration range (< 0.5 m, < 5 deg)
     pose = a["pose"][0]
     assert pose.abs().sum() > 0 and pose[:3].abs().max() < 0.5 and pose[3:].abs().max() < np.radians(5)
@@ -85,3 +90,27 @@ def test_calibrate_cli_with_the_shipped_model(tmp_path):
     assert not np.allclose(T, decal, atol=1e-9)  # the model did correct something
     np.testing.assert_array_equal(np.asarray(cam["T_cam_lidar"]), T if cam["applied"] else decal)
     np.testing.assert_array_equal(T, np.asarray(outs[1]["cameras"]["cam"]["T_cam_lidar_candidate"]))  # deterministic
+
+
+def test_refine_with_the_default_model_is_a_one_line_error(tmp_path, capsys):
+    """The default model is trained without the consistency losses (no IntensityNet/DepthNet in the file), so
+    ``learned+refine`` without ``--checkpoint`` cannot run: a one-line error naming the file and the way out."""
+    if "intensitynet" in load_checkpoint(SHIPPED)["model"]:
+        pytest.skip("this default model holds dense nets")
+    rig = write_rig_dataset(tmp_path / "rig", [ToyPlanes(6, 1, 2000)[0]])
+    capsys.readouterr()
+    assert cli_main(["calibrate", str(rig), "--method", "learned+refine", "--out", str(tmp_path / "r.yaml")]) != 0
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and SHIPPED.name in err and "IntensityNet/DepthNet" in err and "loss.intensity" in err
+    assert not (tmp_path / "r.yaml").exists()
+
+
+def test_refine_check_runs_before_any_frame():
+    """The API raises at once (not per frame): ``calibrate_camera`` with an empty frame list already fails."""
+    from robustcalib.errors import RobustCalibError
+    from robustcalib.evaluation.calibrate import calibrate_camera, load_context
+
+    if "intensitynet" in load_checkpoint(SHIPPED)["model"]:
+        pytest.skip("this default model holds dense nets")
+    with pytest.raises(RobustCalibError, match=r"crossmodal\.pt: checkpoint holds no IntensityNet/DepthNet"):
+        calibrate_camera([], "cam", "learned+refine", load_context())

@@ -15,7 +15,7 @@ from robustcalib.methods.registry import METHODS
 def add_arguments(p):
     p.add_argument("rig", help="rig.yaml (or a folder holding one) whose T_cam_lidar are the current extrinsics, "
                                "or a ROS bag (.bag, ROS 2 bag folder, .mcap) with the bag options below")
-    p.add_argument("--checkpoint", help="trained checkpoint (default: the built-in model robustcalib/weights/default.pt)")
+    p.add_argument("--checkpoint", help="trained checkpoint (default: the built-in model robustcalib/weights/crossmodal.pt)")
     p.add_argument("--out", default="result.yaml", help="where to write the result (default: result.yaml)")
     p.add_argument("--method", choices=METHODS, default=None,
                    help="pipeline (default: learned for one frame, learned+joint for a sequence; docs/methods.md)")

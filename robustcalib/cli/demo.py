@@ -22,7 +22,7 @@ DEMO_SEED = 20_261
 def add_arguments(p):
     p.add_argument("--out", default="robustcalib_demo", help="output folder (default: ./robustcalib_demo)")
     p.add_argument("--rig", help="run on this rig (its T_cam_lidar are taken as the truth) instead of the simulator")
-    p.add_argument("--checkpoint", help="model to use (default: the shipped robustcalib/weights/default.pt)")
+    p.add_argument("--checkpoint", help="model to use (default: the shipped robustcalib/weights/crossmodal.pt)")
     p.add_argument("--frames", type=int, default=4, help="frames to simulate / use (default: 4)")
     p.add_argument("--seed", type=int, default=DEMO_SEED, help="scene and perturbation seed")
     p.add_argument("--max-translation-cm", type=float, default=MAX_TRANSLATION_M * 100, help="decalibration range (cm, per axis)")

@@ -155,7 +155,9 @@ def load_dense_nets(path, device="cpu") -> tuple[dict, dict]:
             load_state_checked(net, ckpt["model"][name], path, name)
             nets[name] = net.to(device).eval()
     if not nets:
-        raise fail(path, "checkpoint holds no IntensityNet/DepthNet weights (a PoseNet-only export?)")
+        raise fail(path, "checkpoint holds no IntensityNet/DepthNet weights (a PoseNet-only export, or a model "
+                         "trained without the consistency losses such as the shipped crossmodal.pt; learned+refine "
+                         "needs a training checkpoint with loss.intensity or loss.depth > 0)")
     return nets, cfg
 
 

@@ -46,8 +46,10 @@ from robustcalib.methods.registry import METHODS, default_method, get_pipeline
 __all__ = ["MethodContext", "METHODS", "calibrate_camera", "calibrate_rig", "load_context", "write_result",
            "read_result", "format_summary", "add_ground_truth"]
 
-#: Where the shipped default model lives (used when no checkpoint is given).
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "default.pt"
+#: Where the shipped default model lives (used when no checkpoint is given): the cross-modal model (issue 10).
+#: ``weights/default.pt``, the default until session 11, calibrates from a remembered rig and not from the image
+#: (RESULTS section 7); it stays in the package as the cross-modal probe's negative control.
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "crossmodal.pt"
 #: Miscalibration check defaults: flag above max(threshold, k * spread / sqrt(n), model limit).
 CHECK_THRESHOLD_CM, CHECK_THRESHOLD_DEG, CHECK_K = 2.0, 0.2, 3.0
 #: Joint refinement: frames kept for the joint cost (selection cap), and frames prepared at most per camera
@@ -139,6 +141,8 @@ class CameraCalibration:
                  joint_frames: int | None = JOINT_FRAMES, stride: int = 1):
         self.camera, self.method, self.ctx = camera, method, ctx or MethodContext()
         self.pipeline = get_pipeline(method)
+        if self.pipeline.check is not None:  # e.g. learned+refine with a model that has no dense nets
+            self.pipeline.check(self.ctx)
         self.T_init = None if T_init is None else check_rigid(T_init, f"camera {camera} T_cam_lidar")
         self.estimates, self.names, self.skipped, self.seen = [], [], {}, 0
         self.prepared, self.joint_frames, self.stride = [], joint_frames, max(1, int(stride))
@@ -299,7 +303,8 @@ def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None =
     names = list(cameras) if cameras else list(source.camera_names)
     n = len(source) if frames is None else min(int(frames), len(source))
     method = default_method(n) if method is None else method
-    get_pipeline(method)  # an unknown method is an error for the whole run
+    get_pipeline(method)  # an unknown method is an error for the whole run (and so is a model that cannot serve
+    # the pipeline: CameraCalibration runs the pipeline's check before any frame)
     stride = int(np.ceil(n / JOINT_CANDIDATES)) if n > JOINT_CANDIDATES else 1
     calibs = {cam: CameraCalibration(cam, method, ctx, joint_frames=joint_frames, stride=stride) for cam in names}
     errors, failed = {}, {}

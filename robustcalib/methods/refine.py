@@ -183,15 +183,22 @@ def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict,
 _DENSE_CACHE: dict = {}
 
 
-def estimate_frame(frame, camera: str, T_init: np.ndarray, ctx) -> np.ndarray:
-    """Plug-in of method ``learned+refine`` (:mod:`robustcalib.methods.registry`): PoseNet single shot, then
-    :func:`refine_with_consistency` with the dense nets of the same checkpoint. Returns the refined ``(4, 4)``."""
-    T_learned = learned.estimate_frame(frame, camera, T_init, ctx)
-    if ctx.checkpoint is None:
+def check_context(ctx) -> dict:
+    """The dense nets of ``ctx.checkpoint`` (loaded once, cached); a one-line error naming the file when it has
+    none -- before any frame, since no frame could be refined (the pipeline's ``check``)."""
+    if ctx is None or ctx.checkpoint is None:
         raise fail("calibrate", "method 'learned+refine' needs a training checkpoint with IntensityNet/DepthNet")
     key = (str(ctx.checkpoint), str(ctx.device))
     if key not in _DENSE_CACHE:
+        nets = load_dense_nets(ctx.checkpoint, ctx.device)[0]
         _DENSE_CACHE.clear()
-        _DENSE_CACHE[key] = load_dense_nets(ctx.checkpoint, ctx.device)[0]
-    return refine_with_consistency(_DENSE_CACHE[key], [frame], camera, T_learned, ctx.cfg, device=ctx.device,
-                                   seed=ctx.seed)["T"]
+        _DENSE_CACHE[key] = nets
+    return _DENSE_CACHE[key]
+
+
+def estimate_frame(frame, camera: str, T_init: np.ndarray, ctx) -> np.ndarray:
+    """Plug-in of method ``learned+refine`` (:mod:`robustcalib.methods.registry`): PoseNet single shot, then
+    :func:`refine_with_consistency` with the dense nets of the same checkpoint. Returns the refined ``(4, 4)``."""
+    nets = check_context(ctx)
+    T_learned = learned.estimate_frame(frame, camera, T_init, ctx)
+    return refine_with_consistency(nets, [frame], camera, T_learned, ctx.cfg, device=ctx.device, seed=ctx.seed)["T"]

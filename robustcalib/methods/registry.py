@@ -33,11 +33,12 @@ class Pipeline:
     estimate_frame: Callable | None   # per-frame estimator, or None
     joint: bool                       # run the joint refinement over all frames afterwards
     needs_model: bool
+    check: Callable | None = None     # check(ctx): raise before any frame when the context cannot serve it
 
 
 PIPELINES = {p.name: p for p in (
     Pipeline("learned", learned.estimate_frame, False, True),
-    Pipeline("learned+refine", refine.estimate_frame, False, True),
+    Pipeline("learned+refine", refine.estimate_frame, False, True, refine.check_context),
     Pipeline("classical", classical.estimate_frame, False, False),
     Pipeline("joint", None, True, False),
     Pipeline("learned+joint", learned.estimate_frame, True, True),
