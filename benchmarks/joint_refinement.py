@@ -169,12 +169,20 @@ def rescore(data: dict) -> dict:
     return data
 
 
+def checkpoint_name(checkpoint) -> str:
+    """The PoseNet file a run used, relative to the repository (the default model when none was given)."""
+    from robustcalib.evaluation.calibrate import DEFAULT_CHECKPOINT
+
+    return os.path.relpath(Path(checkpoint or DEFAULT_CHECKPOINT).resolve(), REPO)
+
+
 def write(rows: list, args, started: float) -> str:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
             "machine": platform.processor() or platform.machine(), "threads": args.threads,
-            "total_s": time.perf_counter() - started, "perturbations": os.path.relpath(args.perturbations, REPO)}
+            "total_s": time.perf_counter() - started, "perturbations": os.path.relpath(args.perturbations, REPO),
+            "checkpoint": checkpoint_name(args.checkpoint)}
     (out / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
     md = format_tables(rows, meta)
     (out / f"{args.name}.md").write_text(md)
@@ -187,7 +195,8 @@ def format_tables(rows: list, meta: dict) -> str:
     rescored = (f" Verdicts re-derived from the stored held-back tests with the library's rule "
                 f"({meta['rescored']}; `--tables-only --rescore`)." if meta.get("rescored") else "")
     note = f" {meta['note']}." if meta.get("note") else ""
-    lines = [f"Command: `{meta['command']}` ({meta['threads']} thread(s), total {meta['total_s']:.0f} s).{rescored}{note} "
+    model = f" Single-shot model: `{meta['checkpoint']}`." if meta.get("checkpoint") else ""
+    lines = [f"Command: `{meta['command']}` ({meta['threads']} thread(s), total {meta['total_s']:.0f} s).{model}{rescored}{note} "
              "`n` counts decalibration draws x cameras; errors are mean |error| per axis over them; "
              "'recommended' is the extrinsic result.yaml recommends (the candidate only where the verdict applied it).", ""]
     for label in dict.fromkeys(r["set"].split("/")[0] for r in rows):   # tri_dgp: its 9 rigs in one table

@@ -109,7 +109,8 @@ def run(args):
                   + (f" | t {e['heldout']['t']:.2f}" if u else "") + f" | {row['time_s']:.0f} s", flush=True)
             meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
                     "machine": platform.machine(), "threads": args.threads,
-                    "total_s": time.perf_counter() - started, "frames": args.frames}
+                    "total_s": time.perf_counter() - started, "frames": args.frames,
+                    "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO)}
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
 
@@ -180,7 +181,9 @@ def report(rows, meta, z: float, scale: float, limit, title: str) -> str:
     null = [r for r in rows if r["kind"] == "null"]
     pert = [r for r in rows if r["kind"] == "pert"]
     lines = [f"{title}. Command: `{meta['command']}` ({meta['threads']} thread(s), {meta['frames']} frames per "
-             f"sequence, total {meta['total_s']:.0f} s); rule: VERDICT_Z = {z:g}, SIGMA_SCALE = {scale:g}, "
+             f"sequence, total {meta['total_s']:.0f} s"
+             + (f"; single-shot model `{meta['checkpoint']}`" if meta.get("checkpoint") else "")
+             + f"); rule: VERDICT_Z = {z:g}, SIGMA_SCALE = {scale:g}, "
              f"VERDICT_SIGMA_LIMIT = {limit[0]:g} cm / {limit[1]:g} deg." + (f" {meta['note']}." if meta.get('note') else ""), ""]
     for label, rs in (("pert (+-10 cm / +-1 deg)", pert), ("null (start at the truth)", null)):
         if not rs:
@@ -216,6 +219,20 @@ def report(rows, meta, z: float, scale: float, limit, title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def merge(paths: list, out: Path) -> None:
+    """One stored run file from several (rows concatenated; commands joined with ``+``, times summed); a seed and
+    kind stored twice is a one-line error."""
+    parts = [json.loads(p.read_text()) for p in paths]
+    rows = [r for d in parts for r in d["rows"]]
+    keys = [(r["seed"], r["kind"]) for r in rows]
+    if len(set(keys)) != len(keys):
+        raise SystemExit(f"--merge: {', '.join(map(str, paths))}: a seed is stored twice")
+    meta = dict(parts[0]["meta"], command="` + `".join(d["meta"]["command"] for d in parts),
+                total_s=sum(d["meta"]["total_s"] for d in parts), note=f"{len(parts)} processes side by side")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"meta": meta, "rows": sorted(rows, key=lambda r: (r["seed"], r["kind"]))}, indent=1))
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", default="500-519", help="first-last simulated seeds")
@@ -228,7 +245,12 @@ def main(argv=None):
     p.add_argument("--analyse", metavar="NAME", help="choose VERDICT_Z and SIGMA_SCALE from stored tuning runs")
     p.add_argument("--check", metavar="NAME", help="report stored runs under the library's VERDICT_Z, SIGMA_SCALE")
     p.add_argument("--target", type=float, default=0.05, help="false-apply rate allowed on the null runs")
+    p.add_argument("--merge", nargs="+", metavar="JSON", help="join the runs of processes run side by side (each "
+                   "with its own --out) into <out>/<name>.json")
     args = p.parse_args(argv)
+    if args.merge:
+        merge([Path(m) for m in args.merge], Path(args.out) / f"{args.name}.json")
+        return
     if args.analyse or args.check:
         name = args.analyse or args.check
         data = json.loads((Path(args.out) / f"{name}.json").read_text())

@@ -33,8 +33,8 @@ valley the issue measured; frames with vertical structure at several depths brea
 The delete-a-group jackknife of the cross-validation folds' answers is a second estimate. The reported
 sigma per axis is ``SIGMA_SCALE * max(sandwich, jackknife)`` (:func:`calibrated_sigma`): the sandwich alone
 was 10x too small on kitti_raw (subsets of frames fall into different basins) and both are noisy with three
-folds, so the scale was chosen on simulated randomized-rig sequences (tuning seeds 500-503 and 510-513,
-never the real drives) as the one that puts 95 % of the candidates' per-axis errors inside 2 sigma
+folds, so the scale was chosen on simulated randomized-rig sequences (tuning seeds 500-519 with the default
+model's single shot, never the real drives) as the one that puts 95 % of the candidates' per-axis errors inside 2 sigma
 (``benchmarks/joint_verdict_calibration.py --analyse``); other seeds check it (docs/RESULTS.md section 6).
 
 **Verdict (never silently worse).** The frames are split into contiguous folds (in time order); each fold's
@@ -80,8 +80,9 @@ OBSERVABLE_LIMIT = (2.0, 0.2)
 MIN_FRAMES = 6
 #: Held-back improvement must exceed this many standard errors (t threshold; chosen on simulated tuning seeds).
 VERDICT_Z = 4.0
-#: Scale of the reported sigma over max(sandwich, jackknife) (chosen on simulated tuning seeds).
-SIGMA_SCALE = 2.15
+#: Scale of the reported sigma over max(sandwich, jackknife) (chosen on simulated tuning seeds; 2.15 on 8 seeds
+#: with the former default model's single shot, 2.57 on all 20 with the current one, session 11).
+SIGMA_SCALE = 2.57
 #: The verdict needs every axis's sigma (cm, deg) at most this (``inf``: only a positive definite Hessian);
 #: chosen on simulated tuning seeds. The per-axis ``observable`` flag of the result uses :data:`OBSERVABLE_LIMIT`.
 VERDICT_SIGMA_LIMIT = (np.inf, np.inf)
