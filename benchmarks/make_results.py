@@ -12,12 +12,13 @@ section    what is measured (the command is printed in RESULTS.md beside its tab
 sim        shipped model, simulator held-out streets (seed 10000, never used in training), single frame
 multiframe the same model, k-frame SE(3) medians on another held-out street (seed 10001)
 real       real frames of ../shared/data (kitti_object 000007, kitti_object_reduced 000134, nuScenes 6 cams),
-           many fixed draws each, for the simulator-only model and the kitti_raw fine-tuned one
+           many fixed draws each, for the default model and the former default (default.pt)
 ablation   the four variants of benchmarks/train_default.py (last step: same budget) on the held-out streets
 speed      pseudo-image vs two numpy baselines; PoseNet forward torch / onnxruntime, single shot vs 5x iterative
            (each alone); training samples/s legacy vs default data path; simulator split and process pool
            (``--speed projection,train`` picks some of SPEED_RUNS)
-methods    learned vs learned+refine vs classical, same perturbations, error and time per frame
+methods    learned vs classical (default model), learned vs learned+refine (default.pt: it has the dense nets),
+           same perturbations, error and time per frame
 probe      image reliance of the shipped model (benchmarks/image_reliance.py): true vs wrong images, per axis,
            on simulated held-out frames and every real set; also written into robustcalib/weights/MODEL_CARD.md
 shortcut   can the training data's decalibration be read from the LiDAR alone (benchmarks/shortcut_check.py)
@@ -55,6 +56,15 @@ PERTURBATIONS = REPO / "benchmarks" / "perturbations"   # fixed files, created o
 WEIGHTS = REPO / "robustcalib" / "weights"
 RUNS = REPO / "runs" / "default"
 PY = sys.executable
+sys.path.insert(0, str(REPO))
+from robustcalib.evaluation.calibrate import DEFAULT_CHECKPOINT  # noqa: E402  (the default model: one home)
+
+#: the default model's file, and the former default (simulator-only, one rig; the probe's negative control and
+#: the one shipped checkpoint with the dense nets learned+refine needs)
+DEFAULT_NAME, ONE_RIG = DEFAULT_CHECKPOINT.name, "default.pt"
+#: section 2's models: stored output -> heading
+REAL_MODELS = {"real_default": f"the default model (`{DEFAULT_NAME}`)",
+               "real_one_rig": f"the former default, simulator-only with one rig (`{ONE_RIG}`)"}
 VARIANT_LABELS = {"full": "full (pure consistency, the paper)", "pose_term": "+ direct pose term (loss.pose=1)",
                   "no_appearance": "without appearance consistency (loss.intensity=0)",
                   "no_geometric": "without geometric consistency (loss.depth=0)"}
@@ -150,8 +160,9 @@ def need(path: Path, how: str) -> Path:
 
 
 def measure(section: str) -> None:
-    default = need(WEIGHTS / "default.pt", "run benchmarks/train_default.py --ship first")
-    finetuned = WEIGHTS / "kitti_raw_finetuned.pt"
+    default = need(WEIGHTS / DEFAULT_NAME, "run benchmarks/train_crossmodal.py --ship VARIANT --to "
+                   f"{DEFAULT_NAME} first")
+    one_rig = WEIGHTS / ONE_RIG
     if section == "sim":
         compare("sim_single", default, "--sets", "sim", "--methods", "learned", "--frames", SIM_FRAMES,
                 "--sim-scale", SIM_SCALE)
@@ -160,8 +171,8 @@ def measure(section: str) -> None:
              "--frames", str(MF_FRAMES), "--draws", str(MF_DRAWS), "--render-scale", str(SIM_SCALE), "--perturbations",
              str(PERTURBATIONS / f"multiframe_t0.1_r1_{MF_DRAWS}draws.csv")], RESULTS / "multiframe.txt")
     elif section == "real":
-        need(finetuned, "run benchmarks/train_default.py --finetune-kitti, then --ship")
-        for name, ckpt in (("real_default", default), ("real_finetuned", finetuned)):
+        need(one_rig, "run benchmarks/train_default.py --ship first")
+        for name, ckpt in (("real_default", default), ("real_one_rig", one_rig)):
             compare(name, ckpt, "--sets", "kitti_object,kitti_object_reduced,nuscenes", "--methods", "learned",
                     "--real-frames", 1, "--draws", REAL_DRAWS, "--frames", 0)
     elif section == "ablation":
@@ -174,11 +185,14 @@ def measure(section: str) -> None:
             script, *args = speed_runs(default)[name]
             run([PY, str(REPO / "benchmarks" / script), *map(str, args)], RESULTS / f"speed_{name}.txt")
     elif section == "methods":
-        compare("methods", default, "--sets", "sim,kitti_object,kitti_object_reduced,nuscenes",
-                "--methods", "learned,learned+refine,classical", "--frames", METHOD_FRAMES, "--sim-scale", 0.5,
-                "--real-frames", 1, "--draws", METHOD_DRAWS)
+        # learned+refine needs the consistency nets, which only the former default holds
+        for name, ckpt, methods in (("methods", default, "learned,classical"),
+                                    ("methods_one_rig", need(one_rig, "run benchmarks/train_default.py --ship first"),
+                                     "learned,learned+refine")):
+            compare(name, ckpt, "--sets", "sim,kitti_object,kitti_object_reduced,nuscenes", "--methods", methods,
+                    "--frames", METHOD_FRAMES, "--sim-scale", 0.5, "--real-frames", 1, "--draws", METHOD_DRAWS)
     elif section == "probe":
-        run([PY, str(REPO / "benchmarks" / "image_reliance.py"), "--checkpoint", rel(default), "--out", rel(RESULTS),
+        run([PY, str(REPO / "benchmarks" / "image_reliance.py"), "--checkpoint", rel(one_rig), "--out", rel(RESULTS),
              "--perturbations", rel(PERTURBATIONS), "--name", "default"] + (["--quick"] if QUICK_RUN else []),
             RESULTS / "image_reliance_default.txt")
         for name, ckpt in CANDIDATE_CHECKPOINTS.items():
@@ -197,7 +211,7 @@ def measure(section: str) -> None:
             run([PY, str(REPO / "benchmarks" / "shortcut_check.py"), "--config", config, "--name", name, "--out",
                  rel(RESULTS), "--samples", str(SHORTCUT_SAMPLES), *overrides], RESULTS / f"shortcut_{name}.txt")
     elif section == "monitor":  # writes <stem>.limit.yaml beside each published checkpoint
-        for ckpt in ("default.pt", *CANDIDATE_CHECKPOINTS.values()):
+        for ckpt in (ONE_RIG, *CANDIDATE_CHECKPOINTS.values()):
             if (WEIGHTS / ckpt).is_file():
                 run([PY, str(REPO / "benchmarks" / "monitor_limit.py"), "--checkpoint", rel(WEIGHTS / ckpt), "--out",
                      rel(RESULTS), "--write"], RESULTS / f"monitor_limit_{Path(ckpt).stem}.txt")
@@ -243,6 +257,13 @@ def cmd_block(log: Path) -> list:
     return ["", f"`{cmd}` ({secs})", ""]
 
 
+def facts_size(path: Path) -> list:
+    """The input size ``[H, W]`` of a checkpoint (its config)."""
+    from robustcalib.engine.checkpoint import load_checkpoint
+
+    return load_checkpoint(path)["config"]["data"]["image_size"]
+
+
 def model_card_facts(path: Path) -> dict:
     from robustcalib.engine.checkpoint import load_checkpoint
 
@@ -254,8 +275,9 @@ def model_card_facts(path: Path) -> dict:
 def stored_outputs() -> list:
     """Every stored output RESULTS.md is assembled from, with the section that writes it."""
     out = [("sim", "sim_single.json"), ("sim", "sim_single.txt"), ("multiframe", "multiframe.txt"),
-           ("methods", "methods.md"), ("methods", "methods.txt")]
-    out += [("real", f"{n}.{e}") for n in ("real_default", "real_finetuned") for e in ("json", "txt")]
+           ("methods", "methods.md"), ("methods", "methods.txt"), ("methods", "methods_one_rig.md"),
+           ("methods", "methods_one_rig.txt")]
+    out += [("real", f"{n}.{e}") for n in REAL_MODELS for e in ("json", "txt")]
     out += [("ablation", f"ablation_{v}.{e}") for v in VARIANT_LABELS for e in ("json", "txt")]
     out += [("speed", f"{p}.txt") for p in ("speed_inference", "speed_inference_paper", "speed_projection")]
     return out
@@ -288,13 +310,18 @@ def assemble(total_s: float | None) -> tuple[str, str]:
              "files in `benchmarks/perturbations/`. The paper's KITTI figures, for scale: 0.806 cm / 0.046 deg "
              "(LCCNet 1.292 cm / 0.173 deg).", ""]
     readme = []
-    default = WEIGHTS / "default.pt"
+    default = WEIGHTS / DEFAULT_NAME
     if default.is_file():
-        f = model_card_facts(default)
+        f, old = model_card_facts(default), model_card_facts(WEIGHTS / ONE_RIG)
         lines += ["## The shipped model", "",
-                  f"`robustcalib/weights/default.pt` ({f['size_mb']:.1f} MB): `configs/default_sim.yaml`, variant "
-                  f"`{f['variant']}`, checkpoint at step {f['step']} of the run "
-                  "`benchmarks/train_default.py` (simulator seed 0 for training, seed 1 for validation). "
+                  f"The default model (`robustcalib calibrate` without `--checkpoint`) is `robustcalib/weights/"
+                  f"{DEFAULT_NAME}` ({f['size_mb']:.1f} MB): CorrelationPoseNet, `configs/crossmodal_real.yaml`, variant "
+                  f"`{f['variant']}` of `benchmarks/train_crossmodal.py`, step {f['step']} (randomized simulated "
+                  "rigs, then the 39 kitti_raw frames as homography and mirror rigs). **kitti_raw is its training "
+                  "data**: its kitti_raw figures are not held out. Sections 1, 2, 4 (inference), 5 and 6 measure it. "
+                  f"The former default, `{ONE_RIG}` ({old['size_mb']:.1f} MB, `configs/default_sim.yaml`, variant "
+                  f"`{old['variant']}`, step {old['step']}, one simulated rig), does not use the camera (section 7); "
+                  "it stays as the probe's negative control and for `learned+refine`, which needs its dense nets. "
                   "See `robustcalib/weights/MODEL_CARD.md`.", ""]
     if (RESULTS / "sim_single.json").is_file():
         d = load("sim_single")
@@ -310,17 +337,15 @@ def assemble(total_s: float | None) -> tuple[str, str]:
         text = (RESULTS / "multiframe.txt").read_text().split("\n", 2)[2]
         lines += ["", "### Multi-frame (SE(3) median of the per-frame estimates)"]
         lines += cmd_block(RESULTS / "multiframe.txt") + [text.strip(), ""]
-    real = [(n, lab) for n, lab in (("real_default", "simulator-only model (`default.pt`)"),
-                                     ("real_finetuned", "fine-tuned on the 39 kitti_raw frames "
-                                                        "(`kitti_raw_finetuned.pt`)")) if (RESULTS / f"{n}.json").is_file()]
+    real = [(n, lab) for n, lab in REAL_MODELS.items() if (RESULTS / f"{n}.json").is_file()]
     if real:
         lines += ["", "## 2. Real frames", "",
                   "Each (frame, camera) pair is perturbed many times from the set's fixed file, so `n` counts "
                   "perturbation draws of ONE frame per set (the line under each table says how many draws of how many "
                   "(frame, camera) pairs), not independent frames. `failed`: estimates that raised an error "
                   "(those samples keep the initial extrinsic in the errors). `kitti_object` "
-                  "000007 shares the 2011_09_26 extrinsic (and drive date) of the kitti_raw frames used for "
-                  "fine-tuning; `kitti_object_reduced` 000134 has the 2011_09_30 extrinsic; nuScenes: the 6 cameras "
+                  "000007 shares the 2011_09_26 extrinsic (and drive date) of the kitti_raw frames the default "
+                  "model was fine-tuned on; `kitti_object_reduced` 000134 has the 2011_09_30 extrinsic; nuScenes: the 6 cameras "
                   "of one keyframe."]
         for n, lab in real:
             d = load(n)
@@ -331,7 +356,7 @@ def assemble(total_s: float | None) -> tuple[str, str]:
                     "", f"n = {n} = {draws} perturbation draws x {n // draws} (frame, camera) pair(s) of one frame"
                         f"{'' if n // draws == 1 else f' ({n // draws} cameras)'}; not {n} independent frames.", ""]
                 i, c = rows["initial"], rows["learned"]
-                readme.append(f"* {set_name}, {lab.split(' (')[0]}: {i['t_mean_cm']:.2f} cm / {i['r_mean_deg']:.3f} deg "
+                readme.append(f"* {set_name}, {lab.split(' (`')[1].rstrip('`)')}: {i['t_mean_cm']:.2f} cm / {i['r_mean_deg']:.3f} deg "
                               f"-> {c['t_mean_cm']:.2f} cm / {c['r_mean_deg']:.3f} deg ({c['n']} perturbation draws of "
                               f"one frame, {c.get('failures', 'unrecorded')} failed)")
     abl = [v for v in VARIANT_LABELS if (RESULTS / f"ablation_{v}.json").is_file()]
@@ -358,8 +383,8 @@ def assemble(total_s: float | None) -> tuple[str, str]:
         lines += cmd_block(RESULTS / f"ablation_{abl[0]}.txt")[:-1] + ["(and likewise for each variant)", ""]
     speed_labels = {
         "speed_projection": "120k-point KITTI scan -> 375×1242 7-channel pseudo-image with z-buffer",
-        "speed_inference": "shipped model, 64×192", "speed_inference_paper": "paper config, ResNet-50 at 256×512, "
-        "random weights", "speed_train": "training, configs/default_sim.yaml",
+        "speed_inference": "default model ({}, {}×{})".format(DEFAULT_NAME, *facts_size(default)),
+        "speed_inference_paper": "paper config, ResNet-50 at 256×512, random weights", "speed_train": "training, configs/default_sim.yaml",
         "speed_train_crossmodal": "training, configs/crossmodal_real.yaml (the cross-modal candidate)",
         "speed_correlation": "CorrelationPoseNet's cost volume, numba kernel vs torch loop", "speed_bf16_learning": "bfloat16 vs "
         "float32, the same short training", "speed_sim": "simulator at the "
@@ -382,6 +407,11 @@ def assemble(total_s: float | None) -> tuple[str, str]:
     if (RESULTS / "methods.md").is_file():
         lines += ["", "## 5. learned vs learned+refine vs classical"] + cmd_block(RESULTS / "methods.txt")
         lines += [(RESULTS / "methods.md").read_text().split("\n", 1)[1].strip(), ""]
+        if (RESULTS / "methods_one_rig.md").is_file():
+            lines += ["", f"`learned+refine` needs the consistency nets (IntensityNet, DepthNet), which the default model "
+                      f"does not have (it is trained without those losses): measured with the former default `{ONE_RIG}`, "
+                      "against its own single shot."] + cmd_block(RESULTS / "methods_one_rig.txt")
+            lines += [(RESULTS / "methods_one_rig.md").read_text().split("\n", 1)[1].strip(), ""]
     lines += joint_section(readme) + probe_section(readme) + shortcut_section() + mutation_section()
     lines += monitor_section()
     return "\n".join(lines) + "\n", "\n".join(readme)
@@ -446,14 +476,27 @@ def probe_verdicts(d: dict) -> list:
     return out
 
 
+def published_probes() -> dict:
+    """Stored probe name -> published file: ``default`` is the former default ``default.pt``."""
+    return {"default": ONE_RIG, **CANDIDATE_CHECKPOINTS}
+
+
+def shipped_probe() -> str:
+    """The stored probe of the default model (a one-line error when the default model has none)."""
+    names = [n for n, f in published_probes().items() if f == DEFAULT_NAME]
+    if not names:
+        raise SystemExit(f"make_results.py: no probe of the default model {DEFAULT_NAME} in CANDIDATE_CHECKPOINTS")
+    return names[0]
+
+
 def probe_section(readme: list) -> list:
-    path = RESULTS / "image_reliance_default.json"
-    if not path.is_file():
+    lead = shipped_probe()
+    if not (RESULTS / f"image_reliance_{lead}.json").is_file():
         return []
-    d = load("image_reliance_default")
+    d = load(f"image_reliance_{lead}")
     from compare_probes import summary  # benchmarks/ is on sys.path when this script runs
 
-    for name, ckpt in {"default": "default.pt", **CANDIDATE_CHECKPOINTS}.items():
+    for name, ckpt in published_probes().items():
         if (RESULTS / f"image_reliance_{name}.json").is_file():
             readme.append(f"* cross-modal probe of `robustcalib/weights/{ckpt}`: {summary(name)} "
                           f"(`{load(f'image_reliance_{name}')['command']}`)")
@@ -462,14 +505,22 @@ def probe_section(readme: list) -> list:
              "Same LiDAR, same T_init per draw, four images: the true one, the same turned 180 deg, another scene's, "
              "uniform grey. gain = start error - corrected error (mean over draws); image reliance = (gain with the "
              "true image - gain with a wrong one) / |gain with the true image|, here the mean over the three wrong "
-             "images (per wrong image and with standard errors: `benchmarks/results/image_reliance_default.md`). "
+             f"images (per wrong image and with standard errors: `benchmarks/results/image_reliance_{lead}.md`). "
              "~1: the correction comes through the image; ~0: it survives a wrong image (it comes from the LiDAR "
              "alone). \"no gain\": the true image reduces that axis' error by less than 5 % of its start or than "
              "two standard errors, so no reliance is defined. t, r: the means of the three axes. Simulated sets: "
-             "seed 31337 (never trained on), one street per frame.", "", f"`{d['command']}` ({secs:.0f} s)", ""]
-    lines += probe_lines(d) + [""] + probe_verdicts(d) + [""] + tracking_lines(d) + candidate_probe_lines()
-    write_model_card_probe(d)
-    for name, ckpt in CANDIDATE_CHECKPOINTS.items():
+             "seed 31337 (never trained on), one street per frame.", "",
+             f"**The default model, `robustcalib/weights/{DEFAULT_NAME}`** (probe `{lead}`): {CANDIDATE_PROBES[lead]}.",
+             "", f"`{d['command']}` ({secs:.0f} s)", ""]
+    lines += probe_lines(d) + [""] + probe_verdicts(d) + [""] + tracking_lines(d)
+    if (RESULTS / "image_reliance_default.json").is_file():
+        old = load("image_reliance_default")
+        lines += [f"### `{ONE_RIG}`, the former default (the probe's negative control)", "",
+                  "The first shipped model (one simulated rig, `configs/default_sim.yaml`), the default until session "
+                  "11: its corrections survive a wrong image, so it reads the decalibration from the LiDAR alone.", "",
+                  f"`{old['command']}`", ""] + probe_lines(old) + [""] + probe_verdicts(old) + [""] + tracking_lines(old)
+    lines += candidate_probe_lines(skip=lead)
+    for name, ckpt in published_probes().items():
         if (RESULTS / f"image_reliance_{name}.json").is_file():
             write_model_card_probe(load(f"image_reliance_{name}"), ckpt)
     return lines
@@ -544,7 +595,8 @@ CANDIDATE_PROBES = {
         "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k`; about the same time per step; probed from the "
         "shipped file): the sample window holds 9k-40k points, so 2000 was under one point per cost-volume cell. "
         "Its 'other image' condition is a trained one; 180 deg and grey are not. **kitti_raw is its training "
-        "data**: its row is not a held-out figure. Published beside the default, not the default"),
+        "data**: its row is not a held-out figure. Published beside the default in session 9, the default model since "
+        "session 11"),
     "crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1": (
         "the published 8000-point recipe again with seed 1 (`--variants "
         "correlation_real_jitter_mirror3_gamma_mismatch_128_pts8k_seed1`, its run's last.pt): its run-to-run spread"),
@@ -611,10 +663,12 @@ CANDIDATE_PROBES = {
 CANDIDATE_CHECKPOINTS = {"crossmodal_real_jitter_mirror3_gamma_mismatch_128_pts8k": "crossmodal.pt"}
 
 
-def candidate_probe_lines() -> list:
+def candidate_probe_lines(skip: str = "") -> list:
+    """Section 7's candidates (each stored probe of CANDIDATE_PROBES but ``skip``, the lead table) and the
+    comparison of all of them."""
     out = []
     for name, what in CANDIDATE_PROBES.items():
-        if not (RESULTS / f"image_reliance_{name}.json").is_file():
+        if name == skip or not (RESULTS / f"image_reliance_{name}.json").is_file():
             continue
         d = load(f"image_reliance_{name}")
         out += [f"### Candidate `{name}`: {what}", "", f"`{d['command']}`", ""] + probe_lines(d) + [""]
@@ -652,13 +706,13 @@ def drive_split_lines() -> list:
                 names, exclude=(), mean_label="probed frames (kitti_raw_tail)") + [""]
 
 
-def write_model_card_probe(d: dict, file: str = "default.pt") -> None:
+def write_model_card_probe(d: dict, file: str = ONE_RIG) -> None:
     """The probe section of ``file`` in robustcalib/weights/MODEL_CARD.md (between markers ``probe`` for the
     default, ``probe_<stem>`` for the others; appended when absent)."""
     card = WEIGHTS / "MODEL_CARD.md"
     if not card.is_file() or RESULTS != REPO / "benchmarks" / "results":
         return
-    tag = "probe" if file == "default.pt" else f"probe_{Path(file).stem}"
+    tag = "probe" if file == ONE_RIG else f"probe_{Path(file).stem}"  # the marker the first card used
     block = [f"<!-- {tag}:begin -->", f"## Does `{file}` use the camera? (written by `benchmarks/make_results.py`)", "",
              "Image reliance per set (`benchmarks/image_reliance.py`, docs/RESULTS.md section 7): how much of the "
              "model's correction disappears when the image is replaced by a wrong one (180 deg, another scene, grey) "
@@ -735,7 +789,7 @@ def monitor_section() -> list:
            "max(threshold, 3 x spread / sqrt(n), model limit). The model limit is the largest correction the model "
            "proposed on real rigs at their true extrinsic, over the tuning sets; it sits beside the checkpoint as "
            "`<stem>.limit.yaml` and `robustcalib calibrate` reads it. The check sets were not used to choose it.", ""]
-    for ckpt in ("default.pt", *CANDIDATE_CHECKPOINTS.values()):
+    for ckpt in (DEFAULT_NAME, *(f for f in published_probes().values() if f != DEFAULT_NAME)):
         if not (WEIGHTS / ckpt).is_file():
             continue
         md = need(RESULTS / f"monitor_limit_{Path(ckpt).stem}.md", "run benchmarks/make_results.py --only monitor")
@@ -753,7 +807,10 @@ def joint_section(readme: list) -> list:
     if missing:
         raise SystemExit(f"joint section: {', '.join(missing)} missing in {rel(RESULTS)}; run --only joint")
     out = ["", "## 6. Joint refinement of a recorded drive (the default for a sequence)", "",
-           "`robustcalib calibrate RIG` without `--method` on a sequence runs `learned+joint` (docs/methods.md). "
+           "`robustcalib calibrate RIG` without `--method` on a sequence runs `learned+joint` (docs/methods.md), its "
+           f"single shot with the default model `{DEFAULT_NAME}` (every table below, since session 11). kitti_raw is "
+           "that model's training drive, so its table is not a held-out figure for the pipeline as a whole; "
+           "radiate_fog, tri_dgp and the held-out simulated seeds are. "
            "Each table: the fixed draws of `benchmarks/perturbations/joint_t0.1_r1.csv` (+-10 cm / +-1 deg per axis) "
            "of every camera, all frames of the set.", ""]
     speed = json.loads((RESULTS / "speed_joint_cost.json").read_text())
@@ -777,7 +834,8 @@ def joint_section(readme: list) -> list:
             i = np.mean([r["initial"] for r in rows], 0)
             k = np.mean([r["recommended"] for r in rows], 0)
             applied = sum(r["status"] == "ok" for r in rows)
-            readme.append(f"* kitti_raw drive ({rows[0]['frames']} frames), default command, {len(rows)} draws: "
+            readme.append(f"* kitti_raw drive ({rows[0]['frames']} frames; the default model's training drive), "
+                          f"default command, {len(rows)} draws: "
                           f"{i[:3].mean():.2f} cm / {i[3:].mean():.3f} deg -> {k[:3].mean():.2f} cm / {k[3:].mean():.3f} deg "
                           f"(mean per axis; correction applied in {applied} of {len(rows)}) (`{data['meta']['command']}`)")
     return out
@@ -796,7 +854,8 @@ def reach_section() -> list:
                    f"{i['r_roll_deg']:.3f} -> {c['r_roll_deg']:.3f} deg, yaw {i['r_yaw_deg']:.3f} -> {c['r_yaw_deg']:.3f} deg, "
                    f"pitch {i['r_pitch_deg']:.3f} -> {c['r_pitch_deg']:.3f} deg, t_y {i['t_y_cm']:.2f} -> {c['t_y_cm']:.2f} cm, "
                    f"t_x {i['t_x_cm']:.2f} -> {c['t_x_cm']:.2f} cm, t_z {i['t_z_cm']:.2f} -> {c['t_z_cm']:.2f} cm.")
-    for n, lab in (("real_default", "simulator-only"), ("real_finetuned", "kitti_raw fine-tuned")):
+    for n, lab in REAL_MODELS.items():
+        lab = lab.split(" (`")[1].rstrip("`)")
         if not (RESULTS / f"{n}.json").is_file():
             continue
         for set_name, rows in load(n)["results"].items():
@@ -814,15 +873,18 @@ def reach_section() -> list:
             (learned if rows["learned"][key] < 0.8 * rows["initial"][key] else not_learned).append(name)
     from robustcalib.engine.checkpoint import load_checkpoint
 
-    cfg = load_checkpoint(WEIGHTS / "default.pt")["config"]
+    cfg = load_checkpoint(WEIGHTS / DEFAULT_NAME)["config"]
     t, d, pn = cfg["train"], cfg["data"], cfg["model"]["posenet"]
     out += ["",
             f"On this CPU (no GPU in this task) the shipped model had {t['iterations']} steps of batch "
-            f"{t['batch_size']} at {d['image_size'][0]}×{d['image_size'][1]} with a {pn['backbone']} PoseNet; the "
+            f"{t['batch_size']} at {d['image_size'][0]}×{d['image_size'][1]} with a {pn['backbone']} PoseNet"
+            + (" (its last stage; fine-tuned from the previous stages' weights)" if t.get("init_weights") else "")
+            + "; the "
             "paper's recipe is 240k steps of ResNet-50 at 256×512 with a batch of 16-32 (`configs/kitti_paper.yaml`). "
             f"On the held-out streets it learned (error below 0.8x the initial) {', '.join(learned) or 'nothing'}; "
-            f"not {', '.join(not_learned) or '-'}. `docs/training.md` (\"What limits pure consistency here\") "
-            "shows why, with `benchmarks/diagnose_consistency.py`. The paper-scale runs, on GPUs:", "",
+            f"not {', '.join(not_learned) or '-'}. `docs/training.md` (\"Cross-modal training\" and its session "
+            "subsections) measures what was tried for translation: input size, LiDAR points, steps, loss weight, "
+            "the cost volume without its heads. The paper-scale runs, on GPUs:", "",
             "```",
             "torchrun --nproc_per_node=8 -m robustcalib train configs/kitti_paper.yaml data.root=/data/kitti/odometry",
             "torchrun --nproc_per_node=8 -m robustcalib train configs/nuscenes_paper.yaml data.root=/data/nuscenes",
@@ -847,15 +909,16 @@ def main() -> None:
         RESULTS = RESULTS / "quick"
         PERTURBATIONS = RESULTS / "perturbations"
     speed_items = tuple(args.speed.split(","))
-    unknown = set(speed_items) - set(speed_runs(WEIGHTS / "default.pt"))
+    unknown = set(speed_items) - set(speed_runs(WEIGHTS / DEFAULT_NAME))
     if unknown:
         raise SystemExit(f"unknown speed item(s) {sorted(unknown)} (known: {', '.join(speed_runs(WEIGHTS))})")
     SPEED_ITEMS = speed_items
     RESULTS.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     if not args.assemble_only:
-        if not (WEIGHTS / "default.pt").is_file():
-            raise SystemExit(f"{WEIGHTS / 'default.pt'}: missing; run benchmarks/train_default.py --ship first")
+        if not (WEIGHTS / DEFAULT_NAME).is_file():
+            raise SystemExit(f"{WEIGHTS / DEFAULT_NAME}: missing; run benchmarks/train_crossmodal.py --ship VARIANT "
+                             f"--to {DEFAULT_NAME} first")
         for section in args.only.split(","):
             if section not in SECTIONS:
                 raise SystemExit(f"unknown section '{section}' (known: {', '.join(SECTIONS)})")

@@ -39,11 +39,15 @@ def test_missing_stored_output_is_a_one_line_error(make_results, tmp_path, monke
 def test_missing_checkpoint_stops_the_measurement(make_results, tmp_path, monkeypatch):
     monkeypatch.setattr(make_results, "WEIGHTS", tmp_path)
     monkeypatch.setattr(make_results, "run", lambda *a, **k: pytest.fail("must not measure without the checkpoint"))
-    with pytest.raises(SystemExit, match="default.pt: missing; run benchmarks/train_default.py --ship first"):
+    # the default model (crossmodal.pt since session 11) first, then the former default for the sections that
+    # compare with it
+    with pytest.raises(SystemExit, match=r"crossmodal\.pt: missing; run benchmarks/train_crossmodal.py --ship VARIANT "
+                                         r"--to crossmodal\.pt first"):
         make_results.measure("sim")
-    (tmp_path / "default.pt").write_bytes(b"")
-    with pytest.raises(SystemExit, match="kitti_raw_finetuned.pt: missing; run benchmarks/train_default.py --finetune-kitti"):
-        make_results.measure("real")
+    (tmp_path / "crossmodal.pt").write_bytes(b"")
+    for section in ("real", "methods"):
+        with pytest.raises(SystemExit, match=r"default\.pt: missing; run benchmarks/train_default.py --ship first"):
+            make_results.measure(section)
     monkeypatch.setattr(make_results, "RUNS", tmp_path / "runs")
     with pytest.raises(SystemExit, match="full/last.pt: missing; run benchmarks/train_default.py first"):
         make_results.measure("ablation")
