@@ -256,6 +256,7 @@ def write_card_block(path: Path) -> None:
     import re
 
     from robustcalib.engine.checkpoint import load_checkpoint
+    from robustcalib.evaluation.calibrate import DEFAULT_CHECKPOINT
 
     ck = load_checkpoint(path)
     cfg, m = ck["config"], ck.get("metrics", {})
@@ -266,8 +267,11 @@ def write_card_block(path: Path) -> None:
     nested_bug = ck.get("export", {}).get("variant") in EPOCH_BUG_RUNS
     lines = [f"<!-- {tag}:begin -->", f"## `{path.name}` ({path.stat().st_size / 1e6:.1f} MB, {n_params / 1e6:.2f} M values)",
              "", f"Written by `python benchmarks/train_crossmodal.py --ship {ck.get('export', {}).get('variant', '?')} "
-             f"--to {path.name}`. Not the default: use it with `--checkpoint robustcalib/weights/{path.name}`; its probe "
-             "and held-out errors are in docs/RESULTS.md section 7.", "",
+             f"--to {path.name}`. " + (
+                 "The default model: `robustcalib calibrate` uses it without `--checkpoint` (since session 11)"
+                 if path.resolve() == DEFAULT_CHECKPOINT.resolve() else
+                 f"Not the default: use it with `--checkpoint robustcalib/weights/{path.name}`")
+             + "; its probe and held-out errors are in docs/RESULTS.md section 7.", "",
              f"* data: {describe_data(tr)} for training, {describe_data(va)} for validation"
              f"{' (checkpoint choice)' if ck.get('export', {}).get('source') == 'best.pt' else ''}"
              + (" (as run: the homography rotations were drawn once per copy, not per epoch -- under `mirror` the "

@@ -131,7 +131,12 @@ def write_model_card(scores: dict) -> None:
     from robustcalib.engine.checkpoint import load_checkpoint
 
     lines = ["# Shipped checkpoints", "",
-             "Written by `python benchmarks/train_default.py --ship`; the measured test errors are in "
+             "The default model is `crossmodal.pt` (`robustcalib calibrate` without `--checkpoint`; its section below, "
+             "written by `benchmarks/train_crossmodal.py --ship`). `default.pt`, the first shipped model and the "
+             "default until session 11, does not use the camera (its probe below): it stays in the package as the "
+             "cross-modal probe's negative control and for `learned+refine`, which needs its dense nets.", "",
+             "This header and the `default.pt` section are written by `python benchmarks/train_default.py --ship`; "
+             "the measured test errors are in "
              "[docs/RESULTS.md](../../docs/RESULTS.md) (`benchmarks/make_results.py`). The data paths are made by "
              "`benchmarks/train_default.py` (simulator seeds 0 and 1, see its docstring; `runs/data/kitti_raw` is "
              "`robustcalib convert kitti-raw` of the 39 shared kitti_raw frames).", ""]
@@ -170,7 +175,7 @@ def write_model_card(scores: dict) -> None:
                          f"r mean {m['r_mean_deg']:.4f} deg")
         lines.append("")
     if scores:
-        lines += ["Choice of the default: the lower validation score (corrected / initial error, mean of translation "
+        lines += ["Choice of `default.pt` among `train_default.py`'s variants: the lower validation score (corrected / initial error, mean of translation "
                   "and rotation) of " + ", ".join(f"`{n}` {v:.3f}" for n, v in scores.items()) + ".", ""]
     card = WEIGHTS / "MODEL_CARD.md"
     # blocks other scripts write between markers (make_results' probe, train_crossmodal's checkpoints) stay
