@@ -30,7 +30,8 @@ def small_checkpoint(path, randomize_heads=True, overrides=()):
     return path
 
 
-@pytest.mark.parametrize("overrides", [(), ("model.posenet.intensity_median=0.18",)], ids=["plain", "intensity_median"])
+@pytest.mark.parametrize("overrides", [(), ("model.posenet.intensity_median=0.18",), ("model.posenet.fusion=correlation",)],
+                         ids=["plain", "intensity_median", "correlation"])  # correlation: the default model's PoseNet
 def test_onnx_parity_dynamic_batch(tmp_path, overrides):
     pytest.importorskip("onnxruntime")
     from robustcalib.cli import main
