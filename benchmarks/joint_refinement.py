@@ -55,6 +55,22 @@ def sets_of(name: str, sim_frames: int):
     raise SystemExit(f"unknown set {name}")
 
 
+def windows(sets: list, k: int) -> list:
+    """Each ``(label, frames)`` as ``k`` contiguous windows ``(label[w i of k], frames)`` (``k = 1``: unchanged); a
+    window shorter than 2 frames is a one-line error."""
+    if k < 1:
+        raise SystemExit(f"--windows: must be >= 1, got {k}")
+    if k == 1:
+        return sets
+    out = []
+    for label, frames in sets:
+        if len(frames) < 2 * k:
+            raise SystemExit(f"--windows {k}: {label} has {len(frames)} frames, under 2 per window")
+        edges = np.linspace(0, len(frames), k + 1).round().astype(int)
+        out += [(f"{label}[w{i + 1} of {k}]", frames[a:b]) for i, (a, b) in enumerate(zip(edges[:-1], edges[1:]))]
+    return out
+
+
 def decalibrate(frames, cam: str, T_init):
     import dataclasses
 
@@ -81,6 +97,10 @@ def main(argv=None):
     p.add_argument("--name", default="joint_refinement")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="1 draw, 6 frames (a smoke run)")
+    p.add_argument("--windows", type=int, default=1, help="split each sequence into this many contiguous windows, "
+                   "each calibrated as its own drive (more runs from one recording)")
+    p.add_argument("--null", action="store_true", help="start every camera at its true extrinsic, one run each: "
+                   "any applied correction is a false apply")
     p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
     p.add_argument("--rescore", action="store_true", help="with --tables-only: re-derive each verdict, sigma and "
                    "recommendation from the stored held-back test and sigmas with the library's current VERDICT_Z and "
@@ -95,6 +115,8 @@ def main(argv=None):
         return
     if args.quick:
         args.draws, args.frames = 1, args.frames or 6
+    if args.null:
+        args.draws = 1  # the start is the truth: further draws would repeat the same run
     import numba
     import torch
 
@@ -109,13 +131,13 @@ def main(argv=None):
     ctx = load_context(args.checkpoint)
     rows, started = [], time.perf_counter()
     for set_name in args.sets.split(","):
-        for label, frames in sets_of(set_name, args.sim_frames):
+        for label, frames in windows(sets_of(set_name, args.sim_frames), args.windows):
             frames = frames[: args.frames] if args.frames else frames
             method = args.method or default_method(len(frames))
             for cam in frames[0].images:
                 T_gt = frames[0].cameras[cam].T_cam_lidar
                 for d in range(args.draws):
-                    T_init = apply_perturbation(T_gt, perts[d])
+                    T_init = T_gt if args.null else apply_perturbation(T_gt, perts[d])
                     t0 = time.perf_counter()
                     e = calibrate_camera(decalibrate(frames, cam, T_init), cam, method, ctx)
                     dt = time.perf_counter() - t0
@@ -182,7 +204,7 @@ def write(rows: list, args, started: float) -> str:
     meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
             "machine": platform.processor() or platform.machine(), "threads": args.threads,
             "total_s": time.perf_counter() - started, "perturbations": os.path.relpath(args.perturbations, REPO),
-            "checkpoint": checkpoint_name(args.checkpoint)}
+            "checkpoint": checkpoint_name(args.checkpoint), "null": bool(args.null)}
     (out / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
     md = format_tables(rows, meta)
     (out / f"{args.name}.md").write_text(md)
@@ -196,21 +218,26 @@ def format_tables(rows: list, meta: dict) -> str:
                 f"({meta['rescored']}; `--tables-only --rescore`)." if meta.get("rescored") else "")
     note = f" {meta['note']}." if meta.get("note") else ""
     model = f" Single-shot model: `{meta['checkpoint']}`." if meta.get("checkpoint") else ""
-    lines = [f"Command: `{meta['command']}` ({meta['threads']} thread(s), total {meta['total_s']:.0f} s).{model}{rescored}{note} "
+    lines = [f"Command: `{meta['command']}` ({meta['threads']} thread(s), total {meta['total_s']:.0f} s)."
+             f"{model}{rescored}{note} "
              "`n` counts decalibration draws x cameras; errors are mean |error| per axis over them; "
              "'recommended' is the extrinsic result.yaml recommends (the candidate only where the verdict applied it).", ""]
-    for label in dict.fromkeys(r["set"].split("/")[0] for r in rows):   # tri_dgp: its 9 rigs in one table
-        rs = [r for r in rows if r["set"].split("/")[0] == label]
+    group = lambda r: r["set"].split("[")[0].split("/")[0]  # noqa: E731  (tri_dgp's 9 rigs, a drive's windows)
+    for label in dict.fromkeys(map(group, rows)):
+        rs = [r for r in rows if group(r) == label]
         rigs = len({r["set"] for r in rs})
         frames = "/".join(str(f) for f in sorted({r["frames"] for r in rs}))
-        lines += [f"**{label}** ({rigs} rig(s), {frames} frames, method `{rs[0]['method']}`, n = {len(rs)})", "",
+        lines += [f"**{label}** ({rigs} rig(s) or window(s), {frames} frames, method `{rs[0]['method']}`, "
+                  f"n = {len(rs)})", "",
                   "| | t mean cm | r mean deg | " + " | ".join(AXES) + " |", "|---|---|---|" + "---|" * 6]
         for key in ("initial", "recommended", "candidate"):
             m = np.mean([r[key] for r in rs], 0)
             lines.append(f"| {key} | {m[:3].mean():.2f} | {m[3:].mean():.3f} | "
                          + " | ".join(f"{x:.2f}" if i < 3 else f"{x:.3f}" for i, x in enumerate(m)) + " |")
         status = {s: sum(r["status"] == s for r in rs) for s in dict.fromkeys(r["status"] for r in rs)}
-        lines += ["", "verdicts: " + ", ".join(f"{k} {v}" for k, v in status.items())
+        false = (f"; started at the truth, so every `ok` is a false apply: {status.get('ok', 0)} of {len(rs)}"
+                 if meta.get("null") else "")
+        lines += ["", "verdicts: " + ", ".join(f"{k} {v}" for k, v in status.items()) + false
                   + f"; time per frame and camera: median {np.median([r['time_per_frame_s'] for r in rs]):.2f} s", ""]
         with_sigma = [r for r in rs if "sigma" in r and np.all(np.isfinite(r["sigma"]))]
         if with_sigma:

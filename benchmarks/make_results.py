@@ -223,6 +223,12 @@ def measure(section: str) -> None:
             run([PY, str(REPO / "benchmarks" / "joint_refinement.py"), "--sets", sets, "--draws", str(draws),
                  "--out", str(RESULTS), "--name", name, "--perturbations", str(PERTURBATIONS / "joint_t0.1_r1.csv")],
                 RESULTS / f"{name}.txt")
+        # from the truth: what a correct rig is told
+        for name, sets, windows in (("joint_null_kitti_raw", "kitti_raw", 1),
+                                    ("joint_null_kitti_raw_windows", "kitti_raw", 3),
+                                    ("joint_null_other_real", "radiate_fog,tri_dgp", 1)):
+            run([PY, str(REPO / "benchmarks" / "joint_refinement.py"), "--sets", sets, "--null", "--windows",
+                 str(windows), "--out", str(RESULTS), "--name", name], RESULTS / f"{name}.txt")
         # simulated randomized-rig sequences: the verdict's and the sigmas' tuning seeds, then held-out seeds
         verdict = str(REPO / "benchmarks" / "joint_verdict_calibration.py")
         for name, seeds in (("joint_verdict_tune", JOINT_TUNE_SEEDS), ("joint_verdict_heldout", JOINT_HELDOUT_SEEDS)):
@@ -345,8 +351,8 @@ def assemble(total_s: float | None) -> tuple[str, str]:
                   "(frame, camera) pairs), not independent frames. `failed`: estimates that raised an error "
                   "(those samples keep the initial extrinsic in the errors). `kitti_object` "
                   "000007 shares the 2011_09_26 extrinsic (and drive date) of the kitti_raw frames the default "
-                  "model was fine-tuned on; `kitti_object_reduced` 000134 has the 2011_09_30 extrinsic; nuScenes: the 6 cameras "
-                  "of one keyframe."]
+                  "model was fine-tuned on; `kitti_object_reduced` 000134 has the 2011_09_30 extrinsic; nuScenes: "
+                  "the 6 cameras of one keyframe."]
         for n, lab in real:
             d = load(n)
             lines += ["", f"### {lab}"] + cmd_block(RESULTS / f"{n}.txt")
@@ -356,7 +362,8 @@ def assemble(total_s: float | None) -> tuple[str, str]:
                     "", f"n = {n} = {draws} perturbation draws x {n // draws} (frame, camera) pair(s) of one frame"
                         f"{'' if n // draws == 1 else f' ({n // draws} cameras)'}; not {n} independent frames.", ""]
                 i, c = rows["initial"], rows["learned"]
-                readme.append(f"* {set_name}, {lab.split(' (`')[1].rstrip('`)')}: {i['t_mean_cm']:.2f} cm / {i['r_mean_deg']:.3f} deg "
+                model = lab.split(" (`")[1].rstrip("`)")
+                readme.append(f"* {set_name}, {model}: {i['t_mean_cm']:.2f} cm / {i['r_mean_deg']:.3f} deg "
                               f"-> {c['t_mean_cm']:.2f} cm / {c['r_mean_deg']:.3f} deg ({c['n']} perturbation draws of "
                               f"one frame, {c.get('failures', 'unrecorded')} failed)")
     abl = [v for v in VARIANT_LABELS if (RESULTS / f"ablation_{v}.json").is_file()]
@@ -384,7 +391,8 @@ def assemble(total_s: float | None) -> tuple[str, str]:
     speed_labels = {
         "speed_projection": "120k-point KITTI scan -> 375×1242 7-channel pseudo-image with z-buffer",
         "speed_inference": "default model ({}, {}×{})".format(DEFAULT_NAME, *facts_size(default)),
-        "speed_inference_paper": "paper config, ResNet-50 at 256×512, random weights", "speed_train": "training, configs/default_sim.yaml",
+        "speed_inference_paper": "paper config, ResNet-50 at 256×512, random weights",
+        "speed_train": "training, configs/default_sim.yaml",
         "speed_train_crossmodal": "training, configs/crossmodal_real.yaml (the cross-modal candidate)",
         "speed_correlation": "CorrelationPoseNet's cost volume, numba kernel vs torch loop", "speed_bf16_learning": "bfloat16 vs "
         "float32, the same short training", "speed_sim": "simulator at the "
@@ -408,9 +416,9 @@ def assemble(total_s: float | None) -> tuple[str, str]:
         lines += ["", "## 5. learned vs learned+refine vs classical"] + cmd_block(RESULTS / "methods.txt")
         lines += [(RESULTS / "methods.md").read_text().split("\n", 1)[1].strip(), ""]
         if (RESULTS / "methods_one_rig.md").is_file():
-            lines += ["", f"`learned+refine` needs the consistency nets (IntensityNet, DepthNet), which the default model "
-                      f"does not have (it is trained without those losses): measured with the former default `{ONE_RIG}`, "
-                      "against its own single shot."] + cmd_block(RESULTS / "methods_one_rig.txt")
+            lines += ["", "`learned+refine` needs the consistency nets (IntensityNet, DepthNet), which the default "
+                      "model does not have (it is trained without those losses): measured with the former default "
+                      f"`{ONE_RIG}`, against its own single shot."] + cmd_block(RESULTS / "methods_one_rig.txt")
             lines += [(RESULTS / "methods_one_rig.md").read_text().split("\n", 1)[1].strip(), ""]
     lines += joint_section(readme) + probe_section(readme) + shortcut_section() + mutation_section()
     lines += monitor_section()
@@ -799,7 +807,8 @@ def monitor_section() -> list:
 
 def joint_section(readme: list) -> list:
     """Section 6 from the joint benchmarks' stored outputs; fails loudly when one of them is missing."""
-    names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_verdict_tune", "joint_verdict_heldout")
+    names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_null_kitti_raw",
+             "joint_null_kitti_raw_windows", "joint_null_other_real", "joint_verdict_tune", "joint_verdict_heldout")
     present = [n for n in names if (RESULTS / f"{n}.json").is_file()]
     if not present:
         return []
@@ -820,6 +829,16 @@ def joint_section(readme: list) -> list:
                   f"{speed['ratio_batched']:.1f} (`{speed['command']}`)")
     for n in names[1:]:
         data = json.loads((RESULTS / f"{n}.json").read_text())
+        if n.startswith("joint_null_"):
+            applied = sum(r["status"] == "ok" for r in data["rows"])
+            sets = ", ".join(dict.fromkeys(r["set"].split("[")[0].split("/")[0] for r in data["rows"]))
+            readme.append(f"* started at the true extrinsic ({sets}, {len(data['rows'])} run(s)): correction applied "
+                          f"(a false apply) in {applied} "
+                          f"(`{data['meta']['command']}`)")
+        if n == "joint_null_kitti_raw":
+            out += ["**Real drives started at their true extrinsic** (`--null`, one run per camera; `--windows 3`: the "
+                    "drive cut into three 13-frame drives): a correct rig should be told so, so every applied "
+                    "correction below is a false apply.", ""]
         if n == "joint_verdict_tune":
             out += ["**Simulated randomized-rig sequences** (`robustcalib.sim` with `rig=\"random\"`: a new rig and "
                     "street per seed, 12 frames 0.3 s apart; `benchmarks/joint_verdict_calibration.py`). Each seed is "
