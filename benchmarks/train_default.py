@@ -175,7 +175,8 @@ def write_model_card(scores: dict) -> None:
                          f"r mean {m['r_mean_deg']:.4f} deg")
         lines.append("")
     if scores:
-        lines += ["Choice of `default.pt` among `train_default.py`'s variants: the lower validation score (corrected / initial error, mean of translation "
+        lines += ["Choice of `default.pt` among `train_default.py`'s variants: the lower validation score "
+                  "(corrected / initial error, mean of translation "
                   "and rotation) of " + ", ".join(f"`{n}` {v:.3f}" for n, v in scores.items()) + ".", ""]
     card = WEIGHTS / "MODEL_CARD.md"
     # blocks other scripts write between markers (make_results' probe, train_crossmodal's checkpoints) stay

@@ -303,8 +303,9 @@ def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None =
     names = list(cameras) if cameras else list(source.camera_names)
     n = len(source) if frames is None else min(int(frames), len(source))
     method = default_method(n) if method is None else method
-    get_pipeline(method)  # an unknown method is an error for the whole run (and so is a model that cannot serve
-    # the pipeline: CameraCalibration runs the pipeline's check before any frame)
+    # an unknown method is an error for the whole run; so is a model the pipeline cannot use (CameraCalibration
+    # runs the pipeline's check before any frame)
+    get_pipeline(method)
     stride = int(np.ceil(n / JOINT_CANDIDATES)) if n > JOINT_CANDIDATES else 1
     calibs = {cam: CameraCalibration(cam, method, ctx, joint_frames=joint_frames, stride=stride) for cam in names}
     errors, failed = {}, {}

@@ -34,7 +34,8 @@ The delete-a-group jackknife of the cross-validation folds' answers is a second 
 sigma per axis is ``SIGMA_SCALE * max(sandwich, jackknife)`` (:func:`calibrated_sigma`): the sandwich alone
 was 10x too small on kitti_raw (subsets of frames fall into different basins) and both are noisy with three
 folds, so the scale was chosen on simulated randomized-rig sequences (tuning seeds 500-519 with the default
-model's single shot, never the real drives) as the one that puts 95 % of the candidates' per-axis errors inside 2 sigma
+model's single shot, never the real drives) as the one that puts 95 % of the candidates' per-axis errors inside
+2 sigma
 (``benchmarks/joint_verdict_calibration.py --analyse``); other seeds check it (docs/RESULTS.md section 6).
 
 **Verdict (never silently worse).** The frames are split into contiguous folds (in time order); each fold's
@@ -59,7 +60,6 @@ import time
 
 import numpy as np
 
-from robustcalib.errors import fail
 from robustcalib.geometry.transforms import check_rigid, invert_np, matrix_to_pose_np, pose_to_matrix_np
 from robustcalib.methods.joint_cost import JointCost
 
