@@ -81,7 +81,7 @@ def run(args):
     started = time.perf_counter()
     for seed in seeds_of(args.seeds):
         src = SimulatedSource(seed=seed, n_frames=args.frames, rig="random", render_scale=0.5, dt=0.3,
-                              cache_dir=CACHE)
+                              cache_dir=CACHE, lidar_sweep_s=args.lidar_sweep_s)
         frames = [src[i] for i in range(len(src))]
         cam = next(iter(frames[0].images))
         T_gt = frames[0].cameras[cam].T_cam_lidar
@@ -110,6 +110,7 @@ def run(args):
             meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
                     "machine": platform.machine(), "threads": args.threads,
                     "total_s": time.perf_counter() - started, "frames": args.frames,
+                    "lidar_sweep_s": args.lidar_sweep_s,
                     "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO)}
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
@@ -183,6 +184,7 @@ def report(rows, meta, z: float, scale: float, limit, title: str) -> str:
     lines = [f"{title}. Command: `{meta['command']}` ({meta['threads']} thread(s), {meta['frames']} frames per "
              f"sequence, total {meta['total_s']:.0f} s"
              + (f"; single-shot model `{meta['checkpoint']}`" if meta.get("checkpoint") else "")
+             + (f"; LiDAR sweep {meta['lidar_sweep_s']:g} s, not motion-compensated" if meta.get("lidar_sweep_s") else "")
              + f"); rule: VERDICT_Z = {z:g}, SIGMA_SCALE = {scale:g}, "
              f"VERDICT_SIGMA_LIMIT = {limit[0]:g} cm / {limit[1]:g} deg." + (f" {meta['note']}." if meta.get('note') else ""), ""]
     for label, rs in (("pert (+-10 cm / +-1 deg)", pert), ("null (start at the truth)", null)):
@@ -241,6 +243,8 @@ def main(argv=None):
     p.add_argument("--name", default="joint_verdict_tune")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--lidar-sweep-s", type=float, default=0.0, help="LiDAR revolution time (s) while the ego moves "
+                   "on: points not motion-compensated, like KITTI raw's (default 0: an instantaneous sweep)")
     p.add_argument("--resume", action="store_true", help="keep the runs already in <name>.json")
     p.add_argument("--analyse", metavar="NAME", help="choose VERDICT_Z and SIGMA_SCALE from stored tuning runs")
     p.add_argument("--check", metavar="NAME", help="report stored runs under the library's VERDICT_Z, SIGMA_SCALE")
@@ -263,7 +267,7 @@ def main(argv=None):
             from robustcalib.methods import joint as J
 
             text = report(data["rows"], data["meta"], J.VERDICT_Z, J.SIGMA_SCALE, J.VERDICT_SIGMA_LIMIT,
-                          "Held-out seeds (not used to choose)")
+                          "Checked with the library's rule (these runs were not used to choose it)")
         (Path(args.out) / f"{name}.md").write_text(text)
         print(text)
         return

@@ -95,10 +95,11 @@ SHORTCUT_CONFIGS = {"default_sim": ("configs/default_sim.yaml", ["data.source=si
 SHARED_KITTI_RAW = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26"
 QUICK = {"SIM_FRAMES": 4, "REAL_DRAWS": 2, "MF_FRAMES": 3, "MF_DRAWS": 2, "METHOD_FRAMES": 2, "METHOD_DRAWS": 1,
          "REPEATS": 1, "SHORTCUT_SAMPLES": 60, "QUICK_RUN": True, "JOINT_DRAWS": 1,
-         "JOINT_OTHER_DRAWS": 1, "JOINT_TUNE_SEEDS": "500-501", "JOINT_HELDOUT_SEEDS": "31337"}  # --quick: a smoke run of the whole script (minutes)
+         "JOINT_OTHER_DRAWS": 1, "JOINT_TUNE_SEEDS": "500-501", "JOINT_HELDOUT_SEEDS": "31337",
+         "JOINT_SWEEP_SEEDS": "500"}  # --quick: a smoke run of the whole script (minutes)
 JOINT_DRAWS, JOINT_OTHER_DRAWS = 10, 1
 #: simulated randomized-rig seeds: the verdict threshold and sigma scale are chosen on the first range only
-JOINT_TUNE_SEEDS, JOINT_HELDOUT_SEEDS = "500-519", "31337-31342"
+JOINT_TUNE_SEEDS, JOINT_HELDOUT_SEEDS, JOINT_SWEEP_SEEDS = "500-519", "31337-31342", "500-509"
 SECTIONS = ("sim", "multiframe", "real", "ablation", "speed", "methods", "joint", "probe", "shortcut", "monitor")
 
 
@@ -235,6 +236,10 @@ def measure(section: str) -> None:
             run([PY, verdict, "--seeds", seeds, "--name", name, "--out", str(RESULTS)], RESULTS / f"{name}.txt")
         run([PY, verdict, "--analyse", "joint_verdict_tune", "--out", str(RESULTS)], RESULTS / "joint_verdict_tune_analysis.txt")
         run([PY, verdict, "--check", "joint_verdict_heldout", "--out", str(RESULTS)], RESULTS / "joint_verdict_heldout_check.txt")
+        # the tuning seeds' first half again with a LiDAR that is not motion-compensated (what KITTI raw delivers)
+        run([PY, verdict, "--seeds", JOINT_SWEEP_SEEDS, "--lidar-sweep-s", "0.1", "--name", "joint_verdict_sweep", "--out",
+             str(RESULTS)], RESULTS / "joint_verdict_sweep.txt")
+        run([PY, verdict, "--check", "joint_verdict_sweep", "--out", str(RESULTS)], RESULTS / "joint_verdict_sweep_check.txt")
 
 
 def load(name: str) -> dict:
@@ -808,7 +813,8 @@ def monitor_section() -> list:
 def joint_section(readme: list) -> list:
     """Section 6 from the joint benchmarks' stored outputs; fails loudly when one of them is missing."""
     names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_null_kitti_raw",
-             "joint_null_kitti_raw_windows", "joint_null_other_real", "joint_verdict_tune", "joint_verdict_heldout")
+             "joint_null_kitti_raw_windows", "joint_null_other_real", "joint_verdict_tune", "joint_verdict_heldout",
+             "joint_verdict_sweep")
     present = [n for n in names if (RESULTS / f"{n}.json").is_file()]
     if not present:
         return []
@@ -835,6 +841,11 @@ def joint_section(readme: list) -> list:
             readme.append(f"* started at the true extrinsic ({sets}, {len(data['rows'])} run(s)): correction applied "
                           f"(a false apply) in {applied} "
                           f"(`{data['meta']['command']}`)")
+        if n == "joint_verdict_sweep":
+            out += ["**The same tuning seeds with a LiDAR that is not motion-compensated** (`--lidar-sweep-s 0.1`: "
+                    "a 10 Hz revolution while the ego drives on, the camera firing at mid-sweep, as in KITTI raw). "
+                    "Not used to choose anything; it tests why real drives started at the truth are confirmed away "
+                    "from it (above).", ""]
         if n == "joint_null_kitti_raw":
             out += ["**Real drives started at their true extrinsic** (`--null`, one run per camera; `--windows 3`: the "
                     "drive cut into three 13-frame drives): a correct rig should be told so, so every applied "

@@ -291,3 +291,58 @@ def test_cli_random_rig_writes_one_rig_per_street(tmp_path):
         np.testing.assert_allclose(rig.cameras["cam"].T_cam_lidar, src.rig_of_scene(scene).cameras["cam"].T_cam_lidar,
                                    atol=1e-9)
         np.testing.assert_array_equal(rig[1].points, src[2 * scene + 1].points)
+
+
+# ------------------------------------------------------------------ motion distortion within a LiDAR sweep
+def _sweep(poses, seed: int = 4):
+    from robustcalib.sim.lidar import hdl64, scan
+    from robustcalib.sim.raycast import RayCaster
+    from robustcalib.sim.scene import generate_scene
+
+    scene = generate_scene(seed)
+    _, mats, tints = scene.triangles_at(0.0)
+    model = hdl64(azimuth_step_deg=2.0)
+    return scan(RayCaster(scene.tris), scene, (mats, tints), model, poses, np.random.default_rng(0)), model, scene
+
+
+def test_one_pose_per_azimuth_step_equal_poses_is_the_instantaneous_sweep():
+    import robustcalib.sim.lidar as lidar
+
+    pose = np.eye(4)
+    pose[:3, 3] = [20.0, -1.5, 1.73]
+    lidar.FAST = False  # the numpy code of the single-pose sweep, the one the per-step poses share
+    try:
+        one, model, _ = _sweep(pose)
+    finally:
+        lidar.FAST = True
+    many, _, _ = _sweep(np.repeat(pose[None], int(round(360 / model.azimuth_step_deg)), 0))
+    assert len(one["points"]) > 5000 and len(one["points"]) == len(many["points"])
+    np.testing.assert_allclose(many["points"], one["points"], atol=1e-4)
+
+
+def test_each_azimuth_step_fires_from_its_own_pose_and_returns_points_in_its_frame():
+    """Half the columns fire from a sensor 1 m higher: their ground points sit 1 m lower in the sensor frame
+    (the points are not motion-compensated), the other half's at the mount height."""
+    pose = np.eye(4)
+    pose[:3, 3] = [20.0, -1.5, 1.73]
+    steps = 180
+    poses = np.repeat(pose[None], steps, 0)
+    poses[steps // 2:, 2, 3] += 1.0  # azimuth steps 90..179: +180 - 2k deg, i.e. the sensor's right and front
+    out, model, _ = _sweep(poses)
+    p = out["points"]
+    k = np.round((180.0 - np.degrees(np.arctan2(p[:, 1], p[:, 0]))) / model.azimuth_step_deg).astype(int) % steps
+    low = lambda z: np.percentile(z, 5)  # noqa: E731  (the ground, seen by the lower beams)
+    assert abs(low(p[k < steps // 2, 2]) + 1.73) < 0.15 and abs(low(p[k >= steps // 2, 2]) + 2.73) < 0.15
+    with pytest.raises(ValueError, match="sweep poses do not divide"):
+        _sweep(poses[:7])
+
+
+def test_simulated_source_sweep_time():
+    """``lidar_sweep_s``: the same scene and ego pose, other points; a bad value is a one-line error."""
+    from robustcalib.errors import RobustCalibError
+
+    a = SimulatedSource(seed=6, n_frames=2, render_scale=0.06, frames_per_scene=2)[1]
+    b = SimulatedSource(seed=6, n_frames=2, render_scale=0.06, frames_per_scene=2, lidar_sweep_s=0.1)[1]
+    assert np.array_equal(a.ego_pose, b.ego_pose) and a.points.tobytes() != b.points.tobytes()
+    with pytest.raises(RobustCalibError, match="lidar_sweep_s must be in"):
+        SimulatedSource(seed=6, n_frames=2, lidar_sweep_s=-0.1)

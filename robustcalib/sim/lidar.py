@@ -8,7 +8,12 @@ along the sweep, starting behind the sensor (azimuth +180 deg) and turning clock
 Intensity (in [0, 1]) = surface reflectivity x incidence term (``0.45 + 0.55 cos``: rough surfaces scatter
 widely; retro-reflective paint and signs barely depend on it) x a mild range fall-off, plus noise. Returns drop out with a
 probability that grows on dark, far, grazing and glass-like hits; the sky returns nothing. Range noise is
-Gaussian along the beam (sigma 2 cm by default). No motion distortion within a sweep.
+Gaussian along the beam (sigma 2 cm by default).
+
+Motion distortion: given one sensor pose per azimuth step (``world_T_lidar`` of shape ``(A, 4, 4)``, the
+sensor where it was when it fired that column), each ray leaves from its own pose and its point is returned in
+the sensor frame *of that moment*, as a spinning LiDAR that is not motion-compensated delivers it (KITTI raw).
+A single ``(4, 4)`` pose is the instantaneous sweep (no distortion).
 """
 
 from __future__ import annotations
@@ -75,24 +80,34 @@ MODELS = {"hdl64": hdl64, "hdl32": hdl32}
 
 def scan(caster: RayCaster, scene, tints_mats, model: LidarModel, world_T_lidar: np.ndarray,
          rng: np.random.Generator, directions=None) -> dict:
-    """One sweep.
+    """One sweep from ``world_T_lidar``: ``(4, 4)``, or ``(A, 4, 4)`` one pose per azimuth step (motion
+    distortion, module doc).
 
     Returns ``{"points" (N, 4) float32 (x, y, z LiDAR frame, intensity [0, 1]), "ring" (N,) int16}`` in scan
     order (see module doc).
     """
     mats, tints = tints_mats
     d_lidar, ring = model.directions() if directions is None else directions
-    R, t = world_T_lidar[:3, :3], world_T_lidar[:3, 3]
-    d_world = (d_lidar @ R.T).astype(np.float32)
-    res = caster.intersect(np.broadcast_to(t.astype(np.float32), d_world.shape), d_world)
-    if FAST and _fast_ok(model, t, d_lidar):
-        return _returns_fast(res, d_world, d_lidar, ring, t, mats, scene, model, rng)
+    world_T_lidar = np.asarray(world_T_lidar)
+    if world_T_lidar.ndim == 3:  # rays in scan order are ring-major, so ray i fired at azimuth step i % A
+        if len(d_lidar) % len(world_T_lidar):
+            raise ValueError(f"{len(world_T_lidar)} sweep poses do not divide {len(d_lidar)} rays")
+        col = np.arange(len(d_lidar)) % len(world_T_lidar)
+        R, t = world_T_lidar[col, :3, :3], world_T_lidar[col, :3, 3]
+        d_world = np.einsum("nij,nj->ni", R, d_lidar).astype(np.float32)
+        res = caster.intersect(np.ascontiguousarray(t, np.float32), d_world)
+    else:
+        R, t = world_T_lidar[:3, :3], world_T_lidar[:3, 3]
+        d_world = (d_lidar @ R.T).astype(np.float32)
+        res = caster.intersect(np.broadcast_to(t.astype(np.float32), d_world.shape), d_world)
+        if FAST and _fast_ok(model, t, d_lidar):
+            return _returns_fast(res, d_world, d_lidar, ring, t, mats, scene, model, rng)
     rng_ = res["t"]
     keep = res["hit"] & (rng_ < model.max_range) & (rng_ > model.min_range)
     idx = np.nonzero(keep)[0]
     tri = res["triangle"][idx]
     r = rng_[idx]
-    p = t + d_world[idx] * r[:, None]
+    p = (t if t.ndim == 1 else t[idx]) + d_world[idx] * r[:, None]
     surf = surface_at(mats[tri], p, tints[tri], scene.road, scene.seed, "lidar")
     cos_inc = np.abs(np.einsum("ij,ij->i", res["normal"][idx], d_world[idx]))
     refl = surf["reflectivity"]

@@ -30,8 +30,12 @@ from robustcalib.sim.scene import generate_scene
 
 
 def render_frame(scene, rig, time: float, rng: np.random.Generator, name: str = "sim", cache: dict | None = None,
-                 shadows: bool = True) -> Frame:
+                 shadows: bool = True, sweep_s: float = 0.0) -> Frame:
     """Render every camera of ``rig`` and one LiDAR sweep of ``scene`` at ``time`` (s) -> :class:`Frame`.
+
+    ``sweep_s`` > 0: the LiDAR takes that long per revolution while the ego drives on, and the camera fires when
+    it faces forward (at ``time``, mid-sweep, as KITTI's trigger does); the points are not motion-compensated
+    (:func:`~robustcalib.sim.lidar.scan`). ``Frame.ego_pose`` is the pose at ``time``.
 
     ``Frame.extras``: ``"ring"`` (N,) int16 ring per point (0 = top beam), ``"depth"`` camera name ->
     (H, W) float32 ray-cast depth (m, inf = sky), ``"scene_seed"``, ``"time"``.
@@ -45,7 +49,12 @@ def render_frame(scene, rig, time: float, rng: np.random.Generator, name: str = 
     world_T_lidar = scene.ego_pose(time, rig.lidar.mount_height) @ rig.lidar.mount()
     if "lidar_dirs" not in cache:
         cache["lidar_dirs"] = rig.lidar.directions()
-    sweep = scan(caster, scene, (mats, tints), rig.lidar, world_T_lidar, rng, cache["lidar_dirs"])
+    poses = world_T_lidar
+    if sweep_s > 0:  # azimuth step k of A fires at +180 deg - k * 360 / A: forward (the camera's time) at k = A / 2
+        steps = len(cache["lidar_dirs"][0]) // rig.lidar.n_rings
+        taus = time + (np.arange(steps) / steps - 0.5) * sweep_s
+        poses = np.stack([scene.ego_pose(tau, rig.lidar.mount_height) @ rig.lidar.mount() for tau in taus])
+    sweep = scan(caster, scene, (mats, tints), rig.lidar, poses, rng, cache["lidar_dirs"])
     images, depths = {}, {}
     for cam_name, cam in rig.cameras.items():
         key = ("rays", cam_name)
@@ -74,6 +83,8 @@ class SimulatedSource:
         frames_per_scene: frames per street before a new one starts.
         dt: seconds between consecutive frames (10 Hz like KITTI).
         shadows: cast shadow rays (costs ~20 % of the render time).
+        lidar_sweep_s: seconds per LiDAR revolution during which the ego moves on (0.1 for a 10 Hz Velodyne;
+            0, the default: an instantaneous sweep); the points are then not motion-compensated, like KITTI raw's.
 
     >>> src = SimulatedSource(seed=3, n_frames=2, render_scale=0.1)
     >>> len(src), src.camera_names
@@ -82,13 +93,16 @@ class SimulatedSource:
 
     def __init__(self, seed: int = 0, n_frames: int = 100, rig="kitti", render_scale: float = 1.0,
                  frames_per_scene: int = 50, dt: float = 0.1, shadows: bool = True, rig_ranges: dict | None = None,
-                 cache_dir=None):
+                 cache_dir=None, lidar_sweep_s: float = 0.0):
         if n_frames < 1 or frames_per_scene < 1:
             raise fail("SimulatedSource", f"n_frames and frames_per_scene must be >= 1, got {n_frames}, {frames_per_scene}")
         if not 0 < render_scale <= 4:
             raise fail("SimulatedSource", f"render_scale must be in (0, 4], got {render_scale}")
         self.seed, self.n_frames, self.frames_per_scene, self.dt = int(seed), int(n_frames), int(frames_per_scene), dt
         self.render_scale, self.shadows = float(render_scale), bool(shadows)
+        if not 0 <= lidar_sweep_s <= 1:
+            raise fail("SimulatedSource", f"lidar_sweep_s must be in [0, 1] seconds, got {lidar_sweep_s}")
+        self.lidar_sweep_s = float(lidar_sweep_s)
         self.random_rig = isinstance(rig, str) and rig == "random"
         self.rig_ranges = dict(rig_ranges or {})
         if rig_ranges and not self.random_rig:
@@ -99,7 +113,7 @@ class SimulatedSource:
         self.cache_dir = None
         if cache_dir is not None:
             key = json.dumps([self.seed, str(rig), self.rig_ranges, self.render_scale, self.frames_per_scene, self.dt,
-                              self.shadows], sort_keys=True)
+                              self.shadows] + ([self.lidar_sweep_s] if self.lidar_sweep_s else []), sort_keys=True)
             self.cache_dir = Path(cache_dir).expanduser() / hashlib.sha1(key.encode()).hexdigest()[:16]
 
     def rig_of_scene(self, scene_index: int):
@@ -144,7 +158,7 @@ class SimulatedSource:
             scene = self.scene(scene_index)
             frame = render_frame(scene, self.rig_of_scene(scene_index), step * self.dt, rng,
                                  name=f"sim/seed{self.seed}/{index:06d}", cache=self._caches[scene_index],
-                                 shadows=self.shadows)
+                                 shadows=self.shadows, sweep_s=self.lidar_sweep_s)
         if path is not None:
             _write_frame(path, frame)
         return frame
