@@ -82,6 +82,10 @@ def run(args):
     for seed in seeds_of(args.seeds):
         src = SimulatedSource(seed=seed, n_frames=args.frames, rig="random", render_scale=0.5, dt=0.3,
                               cache_dir=CACHE, lidar_sweep_s=args.lidar_sweep_s)
+        if args.deskew:  # motion-compensate with the frames' ego poses and times (robustcalib.data.deskew)
+            from robustcalib.data.deskew import DeskewSource
+
+            src = DeskewSource(src, args.lidar_sweep_s)
         frames = [src[i] for i in range(len(src))]
         cam = next(iter(frames[0].images))
         T_gt = frames[0].cameras[cam].T_cam_lidar
@@ -110,7 +114,7 @@ def run(args):
             meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
                     "machine": platform.machine(), "threads": args.threads,
                     "total_s": time.perf_counter() - started, "frames": args.frames,
-                    "lidar_sweep_s": args.lidar_sweep_s,
+                    "lidar_sweep_s": args.lidar_sweep_s, "deskew": bool(args.deskew),
                     "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO)}
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
@@ -184,7 +188,9 @@ def report(rows, meta, z: float, scale: float, limit, title: str) -> str:
     lines = [f"{title}. Command: `{meta['command']}` ({meta['threads']} thread(s), {meta['frames']} frames per "
              f"sequence, total {meta['total_s']:.0f} s"
              + (f"; single-shot model `{meta['checkpoint']}`" if meta.get("checkpoint") else "")
-             + (f"; LiDAR sweep {meta['lidar_sweep_s']:g} s, not motion-compensated" if meta.get("lidar_sweep_s") else "")
+             + (f"; LiDAR sweep {meta['lidar_sweep_s']:g} s, "
+                + ("motion-compensated (`--deskew`)" if meta.get("deskew") else "not motion-compensated")
+                if meta.get("lidar_sweep_s") else "")
              + f"); rule: VERDICT_Z = {z:g}, SIGMA_SCALE = {scale:g}, "
              f"VERDICT_SIGMA_LIMIT = {limit[0]:g} cm / {limit[1]:g} deg." + (f" {meta['note']}." if meta.get('note') else ""), ""]
     for label, rs in (("pert (+-10 cm / +-1 deg)", pert), ("null (start at the truth)", null)):
@@ -245,6 +251,8 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--lidar-sweep-s", type=float, default=0.0, help="LiDAR revolution time (s) while the ego moves "
                    "on: points not motion-compensated, like KITTI raw's (default 0: an instantaneous sweep)")
+    p.add_argument("--deskew", action="store_true", help="with --lidar-sweep-s: motion-compensate the points with "
+                   "the frames' ego poses before calibrating")
     p.add_argument("--resume", action="store_true", help="keep the runs already in <name>.json")
     p.add_argument("--analyse", metavar="NAME", help="choose VERDICT_Z and SIGMA_SCALE from stored tuning runs")
     p.add_argument("--check", metavar="NAME", help="report stored runs under the library's VERDICT_Z, SIGMA_SCALE")
@@ -252,6 +260,8 @@ def main(argv=None):
     p.add_argument("--merge", nargs="+", metavar="JSON", help="join the runs of processes run side by side (each "
                    "with its own --out) into <out>/<name>.json")
     args = p.parse_args(argv)
+    if args.deskew and not args.lidar_sweep_s:
+        raise SystemExit("--deskew needs --lidar-sweep-s (an instantaneous sweep has nothing to compensate)")
     if args.merge:
         merge([Path(m) for m in args.merge], Path(args.out) / f"{args.name}.json")
         return

@@ -236,10 +236,12 @@ def measure(section: str) -> None:
             run([PY, verdict, "--seeds", seeds, "--name", name, "--out", str(RESULTS)], RESULTS / f"{name}.txt")
         run([PY, verdict, "--analyse", "joint_verdict_tune", "--out", str(RESULTS)], RESULTS / "joint_verdict_tune_analysis.txt")
         run([PY, verdict, "--check", "joint_verdict_heldout", "--out", str(RESULTS)], RESULTS / "joint_verdict_heldout_check.txt")
-        # the tuning seeds' first half again with a LiDAR that is not motion-compensated (what KITTI raw delivers)
-        run([PY, verdict, "--seeds", JOINT_SWEEP_SEEDS, "--lidar-sweep-s", "0.1", "--name", "joint_verdict_sweep", "--out",
-             str(RESULTS)], RESULTS / "joint_verdict_sweep.txt")
-        run([PY, verdict, "--check", "joint_verdict_sweep", "--out", str(RESULTS)], RESULTS / "joint_verdict_sweep_check.txt")
+        # the tuning seeds' first half with a LiDAR that is not motion-compensated (what KITTI raw delivers), then
+        # the same sweeps motion-compensated with the frames' ego poses (robustcalib.data.deskew)
+        for name, extra in (("joint_verdict_sweep", []), ("joint_verdict_deskew", ["--deskew"])):
+            run([PY, verdict, "--seeds", JOINT_SWEEP_SEEDS, "--lidar-sweep-s", "0.1", *extra, "--name", name,
+                 "--out", str(RESULTS)], RESULTS / f"{name}.txt")
+            run([PY, verdict, "--check", name, "--out", str(RESULTS)], RESULTS / f"{name}_check.txt")
 
 
 def load(name: str) -> dict:
@@ -814,7 +816,7 @@ def joint_section(readme: list) -> list:
     """Section 6 from the joint benchmarks' stored outputs; fails loudly when one of them is missing."""
     names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_null_kitti_raw",
              "joint_null_kitti_raw_windows", "joint_null_other_real", "joint_verdict_tune", "joint_verdict_heldout",
-             "joint_verdict_sweep")
+             "joint_verdict_sweep", "joint_verdict_deskew")
     present = [n for n in names if (RESULTS / f"{n}.json").is_file()]
     if not present:
         return []
@@ -846,6 +848,9 @@ def joint_section(readme: list) -> list:
                     "a 10 Hz revolution while the ego drives on, the camera firing at mid-sweep, as in KITTI raw). "
                     "Not used to choose anything; it tests why real drives started at the truth are confirmed away "
                     "from it (above).", ""]
+        if n == "joint_verdict_deskew":
+            out += ["**The same sweeps motion-compensated** (`--deskew`: `robustcalib.data.deskew` with the frames' "
+                    "ego poses and times, what `lidar.sweep_s` in rig.yaml does on load).", ""]
         if n == "joint_null_kitti_raw":
             out += ["**Real drives started at their true extrinsic** (`--null`, one run per camera; `--windows 3`: the "
                     "drive cut into three 13-frame drives): a correct rig should be told so, so every applied "

@@ -14,10 +14,14 @@
       - lidar: frames/000000.bin            # .bin (float32 x point_size), .npy (N x 4), .pcd
         images: {cam_front: frames/000000_cam_front.png}   # paths relative to rig.yaml
         ego_pose: [[...]]                   # optional: world <- LiDAR 4x4
+        time: 12.30                         # optional: seconds (the camera's time)
         name: "..."                         # optional: id used in reports
 
-Optional keys: ``lidar.point_size`` (float32 values per point in ``.bin``; 4), per frame ``ego_pose`` and
-``name``; any other top-level key (e.g. ``source``) is kept as metadata in :attr:`RigSource.extra`.
+Optional keys: ``lidar.point_size`` (float32 values per point in ``.bin``; 4), ``lidar.sweep_s`` (seconds per
+revolution of a spinning LiDAR whose points are *not* motion-compensated: the frames are then deskewed with
+their ``ego_pose`` and ``time``, :class:`robustcalib.data.deskew.DeskewSource`, and every frame needs both), per
+frame ``ego_pose``, ``time`` and ``name``; any other top-level key (e.g. ``source``) is kept as metadata in
+:attr:`RigSource.extra`.
 A frame may list images for only some cameras. Every field is validated with a one-line error naming
 ``rig.yaml`` and the key.
 """
@@ -85,8 +89,9 @@ def _parse_camera(rig: Path, name: str, spec) -> Camera:
         raise fail(key, str(exc)) from None
 
 
-def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True) -> RigSource:
-    """Parse and validate ``rig.yaml`` (or a folder holding one) -> a lazily loading :class:`RigSource`.
+def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True):
+    """Parse and validate ``rig.yaml`` (or a folder holding one) -> a lazily loading :class:`RigSource` (inside a
+    :class:`~robustcalib.data.deskew.DeskewSource` when ``lidar.sweep_s`` asks for motion compensation).
 
     Checks every key, every calibration (rigid ``T_cam_lidar``, positive focal lengths, distortion size),
     camera names used by frames and, with ``check_files``, that every referenced file exists.
@@ -104,6 +109,10 @@ def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True) -> 
     point_size = lidar.get("point_size", 4)
     if not isinstance(point_size, int) or point_size < 4:
         raise fail(f"{path}: lidar.point_size", f"must be an integer >= 4, got {point_size!r}")
+    sweep_s = lidar.get("sweep_s")
+    if sweep_s is not None and (not isinstance(sweep_s, (int, float)) or isinstance(sweep_s, bool)
+                                or not 0 < sweep_s <= 1):
+        raise fail(f"{path}: lidar.sweep_s", f"must be a number of seconds in (0, 1], got {sweep_s!r}")
     cams = doc.get("cameras")
     if not isinstance(cams, dict) or not cams:
         raise fail(f"{path}: cameras", "must be a non-empty mapping of camera name -> calibration")
@@ -127,13 +136,28 @@ def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True) -> 
                "cameras": cameras, "name": str(fr.get("name", fr["lidar"]))}
         if fr.get("ego_pose") is not None:
             rec["ego_pose"] = check_rigid(_matrix(fr["ego_pose"], (4, 4), f"{key}.ego_pose"), f"{key}.ego_pose")
+        if fr.get("time") is not None:
+            t = fr["time"]
+            if not isinstance(t, (int, float)) or isinstance(t, bool) or not np.isfinite(t):
+                raise fail(f"{key}.time", f"must be a number of seconds, got {t!r}")
+            rec["extras"] = {"time": float(t)}
+        if sweep_s is not None and ("ego_pose" not in rec or "extras" not in rec):
+            raise fail(key, "lidar.sweep_s asks for motion compensation: every frame needs ego_pose and time")
         if check_files:
             for f in [rec["lidar"], *rec["images"].values()]:
                 if not f.is_file():
                     raise fail(key, f"file not found: {f}")
         records.append(rec)
     extra = {k: v for k, v in doc.items() if k not in ("lidar", "cameras", "frames")}
-    return RigSource(path, records, cameras, point_size, float(scale), extra, nonfinite)
+    source = RigSource(path, records, cameras, point_size, float(scale), extra, nonfinite)
+    if sweep_s is None:
+        return source
+    from robustcalib.data.deskew import DeskewSource
+
+    times = [r["extras"]["time"] for r in records]
+    if len(records) < 2 or any(b <= a for a, b in zip(times, times[1:])):
+        raise fail(f"{path}: frames", "lidar.sweep_s needs at least two frames with increasing time")
+    return DeskewSource(source, float(sweep_s), poses_times=[(r["ego_pose"], r["extras"]["time"]) for r in records])
 
 
 def camera_to_yaml(cam: Camera) -> dict:
@@ -173,7 +197,8 @@ def _same_camera(a: Camera, b: Camera) -> bool:
 
 def write_rig_dataset(out_dir, frames: Iterable, cameras: dict | None = None) -> Path:
     """Write in-memory frames as a rig: ``frames/NNNNNN.bin`` (float32 x 4, intensity already in [0, 1]),
-    ``frames/NNNNNN_<cam>.png`` and ``rig.yaml`` (with each frame's ``ego_pose`` when it has one).
+    ``frames/NNNNNN_<cam>.png`` and ``rig.yaml`` (with each frame's ``ego_pose`` and ``extras["time"]`` when it
+    has them).
 
     Args:
         out_dir: output folder (created).
@@ -202,6 +227,8 @@ def write_rig_dataset(out_dir, frames: Iterable, cameras: dict | None = None) ->
             entry["images"][name] = f"{stem}_{name}.png"
         if frame.ego_pose is not None:
             entry["ego_pose"] = np.asarray(frame.ego_pose, dtype=np.float64).tolist()
+        if frame.extras.get("time") is not None:
+            entry["time"] = float(frame.extras["time"])
         entry["name"] = str(frame.name)
         entries.append(entry)
     if not entries:
