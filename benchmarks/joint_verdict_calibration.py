@@ -24,6 +24,10 @@ and ``--check`` reports them on other seeds (never used to choose):
     python benchmarks/joint_verdict_calibration.py --seeds 31337-31342 --name joint_verdict_heldout
     python benchmarks/joint_verdict_calibration.py --check joint_verdict_heldout
 
+``--lidar-sweep-s 0.1`` renders a LiDAR that is not motion-compensated (the ego moves during the sweep, as in KITTI
+raw), and ``--deskew`` motion-compensates those frames with their ego poses (``robustcalib.data.deskew``) before
+calibrating: what a shared skew does to the verdict, and what deskewing gives back (RESULTS section 6).
+
 Writes ``<out>/<name>.json`` (every run, after each) and, with ``--analyse`` / ``--check``, ``<out>/<name>.md``.
 """
 

@@ -69,3 +69,8 @@ def test_windows_split_a_drive_into_contiguous_parts():
         mod.windows(sets, 2)
     with pytest.raises(SystemExit, match="must be >= 1"):
         mod.windows(sets, 0)
+
+
+def test_deskew_needs_a_sweep(tmp_path):
+    with pytest.raises(SystemExit, match="--deskew needs --lidar-sweep-s"):
+        _script().main(["--deskew", "--out", str(tmp_path)])
