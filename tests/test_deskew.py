@@ -122,3 +122,23 @@ def test_rig_yaml_sweep_s_deskews_on_load(tmp_path):
     path.write_text(yaml.safe_dump(doc))
     with pytest.raises(RobustCalibError, match="increasing time"):
         read_rig(path)
+
+
+def test_calibrate_records_the_deskew(tmp_path):
+    """A rig deskewed on load says so in the result (and its summary line); a plain rig does not."""
+    import yaml
+
+    from robustcalib.data.rig import write_rig_dataset
+    from robustcalib.data.sources import open_source
+    from robustcalib.evaluation.calibrate import calibrate_rig, format_summary
+    from robustcalib.sim.source import SimulatedSource
+
+    src = SimulatedSource(seed=6, n_frames=2, render_scale=0.06, frames_per_scene=2, lidar_sweep_s=0.1)
+    path = write_rig_dataset(tmp_path / "rig", [src[0], src[1]])
+    plain = calibrate_rig(open_source(path), "classical", frames=1)
+    doc = yaml.safe_load(path.read_text())
+    doc["lidar"]["sweep_s"] = 0.1
+    path.write_text(yaml.safe_dump(doc))
+    out = calibrate_rig(open_source(path), "classical", frames=1)
+    assert "deskew" not in plain and out["deskew"]["sweep_s"] == 0.1
+    assert "motion-compensated (sweep 0.1 s)" in format_summary(out).splitlines()[0]

@@ -53,7 +53,8 @@ def deskew_points(points: np.ndarray, omega: np.ndarray, v: np.ndarray, sweep_s:
     frame of the reference time: ``p_ref = R(tau omega) p + tau v`` with ``tau`` from :func:`point_times`.
     Extra columns (intensity, ...) are kept; the dtype too."""
     tau = point_times(points, sweep_s)
-    xyz = Rotation.from_rotvec(tau[:, None] * np.asarray(omega, np.float64)[None]).apply(points[:, :3].astype(np.float64))
+    turn = Rotation.from_rotvec(tau[:, None] * np.asarray(omega, np.float64)[None])
+    xyz = turn.apply(points[:, :3].astype(np.float64))
     out = points.copy()
     out[:, :3] = xyz + tau[:, None] * np.asarray(v, np.float64)[None]
     return out
@@ -82,6 +83,8 @@ class DeskewSource:
             raise fail("deskew", "needs at least two frames (the ego motion comes from consecutive ego poses)")
         self.source, self.sweep_s, self.frame_dt, self.poses_times = source, float(sweep_s), frame_dt, poses_times
         self.camera_names = source.camera_names
+        #: what was done to the points, for result.yaml (``calibrate_rig`` copies it)
+        self.deskew = {"sweep_s": self.sweep_s, "method": "robustcalib.data.deskew (ego poses, central difference)"}
 
     def __getattr__(self, name):  # cameras, extra, ...: the wrapped source's (not called for the names above)
         if name == "source":

@@ -333,6 +333,8 @@ def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None =
                                       "T_cam_lidar_initial": T0, "T_cam_lidar": T0}
     if ctx is not None and ctx.checkpoint:
         result["checkpoint"] = ctx.checkpoint
+    if getattr(source, "deskew", None):  # the points were motion-compensated on load (rig.yaml lidar.sweep_s)
+        result["deskew"] = dict(source.deskew)
     return result
 
 
@@ -385,7 +387,9 @@ def read_result(path) -> dict:
 
 def format_summary(result: dict) -> str:
     """A short human summary, one line per camera (two for a joint verdict)."""
-    lines = [f"method {result['method']}, {result['frames_total']} frame(s)"]
+    deskew = result.get("deskew")
+    lines = [f"method {result['method']}, {result['frames_total']} frame(s)"
+             + (f", points motion-compensated (sweep {deskew['sweep_s']:g} s)" if deskew else "")]
     for cam, e in result["cameras"].items():
         if e.get("status") == FAILED:
             lines.append(f"  {cam}: FAILED - {e['error']}")
