@@ -62,9 +62,9 @@ from robustcalib.evaluation.calibrate import DEFAULT_CHECKPOINT  # noqa: E402  (
 #: the default model's file, and the former default (simulator-only, one rig; the probe's negative control and
 #: the one shipped checkpoint with the dense nets learned+refine needs)
 DEFAULT_NAME, ONE_RIG = DEFAULT_CHECKPOINT.name, "default.pt"
-#: section 2's models: stored output -> heading
-REAL_MODELS = {"real_default": f"the default model (`{DEFAULT_NAME}`)",
-               "real_one_rig": f"the former default, simulator-only with one rig (`{ONE_RIG}`)"}
+#: section 2's models: stored output -> (checkpoint file, what it is)
+REAL_MODELS = {"real_default": (DEFAULT_NAME, "the default model"),
+               "real_one_rig": (ONE_RIG, "the former default, simulator-only with one rig")}
 VARIANT_LABELS = {"full": "full (pure consistency, the paper)", "pose_term": "+ direct pose term (loss.pose=1)",
                   "no_appearance": "without appearance consistency (loss.intensity=0)",
                   "no_geometric": "without geometric consistency (loss.depth=0)"}
@@ -350,7 +350,7 @@ def assemble(total_s: float | None) -> tuple[str, str]:
         text = (RESULTS / "multiframe.txt").read_text().split("\n", 2)[2]
         lines += ["", "### Multi-frame (SE(3) median of the per-frame estimates)"]
         lines += cmd_block(RESULTS / "multiframe.txt") + [text.strip(), ""]
-    real = [(n, lab) for n, lab in REAL_MODELS.items() if (RESULTS / f"{n}.json").is_file()]
+    real = [(n, *m) for n, m in REAL_MODELS.items() if (RESULTS / f"{n}.json").is_file()]
     if real:
         lines += ["", "## 2. Real frames", "",
                   "Each (frame, camera) pair is perturbed many times from the set's fixed file, so `n` counts "
@@ -360,16 +360,15 @@ def assemble(total_s: float | None) -> tuple[str, str]:
                   "000007 shares the 2011_09_26 extrinsic (and drive date) of the kitti_raw frames the default "
                   "model was fine-tuned on; `kitti_object_reduced` 000134 has the 2011_09_30 extrinsic; nuScenes: "
                   "the 6 cameras of one keyframe."]
-        for n, lab in real:
+        for n, model, what in real:
             d = load(n)
-            lines += ["", f"### {lab}"] + cmd_block(RESULTS / f"{n}.txt")
+            lines += ["", f"### {what} (`{model}`)"] + cmd_block(RESULTS / f"{n}.txt")
             for set_name, rows in d["results"].items():
                 n, draws = rows["initial"]["n"], d["draws"]
                 lines += [f"**{set_name}**", ""] + table(rows) + [
                     "", f"n = {n} = {draws} perturbation draws x {n // draws} (frame, camera) pair(s) of one frame"
                         f"{'' if n // draws == 1 else f' ({n // draws} cameras)'}; not {n} independent frames.", ""]
                 i, c = rows["initial"], rows["learned"]
-                model = lab.split(" (`")[1].rstrip("`)")
                 readme.append(f"* {set_name}, {model}: {i['t_mean_cm']:.2f} cm / {i['r_mean_deg']:.3f} deg "
                               f"-> {c['t_mean_cm']:.2f} cm / {c['r_mean_deg']:.3f} deg ({c['n']} perturbation draws of "
                               f"one frame, {c.get('failures', 'unrecorded')} failed)")
@@ -889,8 +888,7 @@ def reach_section() -> list:
                    f"{i['r_roll_deg']:.3f} -> {c['r_roll_deg']:.3f} deg, yaw {i['r_yaw_deg']:.3f} -> {c['r_yaw_deg']:.3f} deg, "
                    f"pitch {i['r_pitch_deg']:.3f} -> {c['r_pitch_deg']:.3f} deg, t_y {i['t_y_cm']:.2f} -> {c['t_y_cm']:.2f} cm, "
                    f"t_x {i['t_x_cm']:.2f} -> {c['t_x_cm']:.2f} cm, t_z {i['t_z_cm']:.2f} -> {c['t_z_cm']:.2f} cm.")
-    for n, lab in REAL_MODELS.items():
-        lab = lab.split(" (`")[1].rstrip("`)")
+    for n, (lab, _) in REAL_MODELS.items():
         if not (RESULTS / f"{n}.json").is_file():
             continue
         for set_name, rows in load(n)["results"].items():

@@ -86,13 +86,10 @@ class DeskewSource:
         #: what was done to the points, for result.yaml (``calibrate_rig`` copies it)
         self.deskew = {"sweep_s": self.sweep_s, "method": "robustcalib.data.deskew (ego poses, central difference)"}
 
-    def __getattr__(self, name):  # cameras, extra, ...: the wrapped source's (not called for the names above)
+    def __getattr__(self, name):  # cameras, extra, frame_cameras, ...: the wrapped source's
         if name == "source":
             raise AttributeError(name)
         return getattr(self.source, name)
-
-    def frame_cameras(self, index: int) -> list:
-        return self.source.frame_cameras(index) if hasattr(self.source, "frame_cameras") else self.camera_names
 
     def __len__(self) -> int:
         return len(self.source)
@@ -115,8 +112,8 @@ class DeskewSource:
         import dataclasses
 
         index %= len(self)
-        _, T, t = self._pose_time(index)
-        frame = self.source[index]
+        frame, T, t = self._pose_time(index)
+        frame = self.source[index] if frame is None else frame  # read once
         a, b = max(index - 1, 0), min(index + 1, len(self) - 1)
         (_, Ta, ta), (_, Tb, tb) = [(frame, T, t) if i == index else self._pose_time(i) for i in (a, b)]
         omega, v = body_twist(T, Ta, Tb, tb - ta)

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robustcalib.data.deskew import point_times
 from robustcalib.data.frame import Camera, Frame
 from robustcalib.errors import fail
 from robustcalib.geometry.transforms import invert_np
@@ -50,9 +51,9 @@ def render_frame(scene, rig, time: float, rng: np.random.Generator, name: str = 
     if "lidar_dirs" not in cache:
         cache["lidar_dirs"] = rig.lidar.directions()
     poses = world_T_lidar
-    if sweep_s > 0:  # azimuth step k of A fires at +180 deg - k * 360 / A: forward (the camera's time) at k = A / 2
+    if sweep_s > 0:  # each azimuth step's firing time: the convention deskew undoes (one home, point_times)
         steps = len(cache["lidar_dirs"][0]) // rig.lidar.n_rings
-        taus = time + (np.arange(steps) / steps - 0.5) * sweep_s
+        taus = time + point_times(cache["lidar_dirs"][0][:steps], sweep_s)  # ring 0's columns, in scan order
         poses = np.stack([scene.ego_pose(tau, rig.lidar.mount_height) @ rig.lidar.mount() for tau in taus])
     sweep = scan(caster, scene, (mats, tints), rig.lidar, poses, rng, cache["lidar_dirs"])
     images, depths = {}, {}
