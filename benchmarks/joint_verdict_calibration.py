@@ -84,7 +84,7 @@ def run(args):
     done = {(r["seed"], r["kind"]) for r in rows}
     started = time.perf_counter()
     for seed in seeds_of(args.seeds):
-        src = SimulatedSource(seed=seed, n_frames=args.frames, rig="random", render_scale=0.5, dt=0.3,
+        src = SimulatedSource(seed=seed, n_frames=args.frames, rig="random", render_scale=0.5, dt=args.dt,
                               cache_dir=CACHE, lidar_sweep_s=args.lidar_sweep_s)
         if args.deskew:  # motion-compensate with the frames' ego poses and times (robustcalib.data.deskew)
             from robustcalib.data.deskew import DeskewSource
@@ -118,7 +118,7 @@ def run(args):
             meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
                     "machine": platform.machine(), "threads": args.threads,
                     "total_s": time.perf_counter() - started, "frames": args.frames,
-                    "lidar_sweep_s": args.lidar_sweep_s, "deskew": bool(args.deskew),
+                    "lidar_sweep_s": args.lidar_sweep_s, "deskew": bool(args.deskew), "dt": args.dt,
                     "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO)}
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
@@ -250,6 +250,7 @@ def main(argv=None):
     p.add_argument("--seeds", default="500-519", help="first-last simulated seeds")
     p.add_argument("--kinds", default="pert,null")
     p.add_argument("--frames", type=int, default=12)
+    p.add_argument("--dt", type=float, default=0.3, help="seconds between frames (0: a parked ego, every frame one view)")
     p.add_argument("--name", default="joint_verdict_tune")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--threads", type=int, default=1)

@@ -214,7 +214,10 @@ def test_cli_calibrate_untrained_keeps_extrinsic(sim_rig, small_ckpt, tmp_path, 
     assert result["method"] == "learned+joint" and entry["status"] == "unobservable" and not entry["applied"]
     # An untrained PoseNet predicts no correction: the result is the initial extrinsic, error unchanged (6 cm, 0.8 deg).
     np.testing.assert_allclose(entry["T_cam_lidar"], entry["T_cam_lidar_initial"], atol=1e-6)
-    assert entry["frames_used"] == 2 and not entry["miscalibrated"]
+    # the two frames are 0.1 s apart (under 1 m of driving): one view, so one frame is used and the other is
+    # dropped as its repeat; the ego poses come from the data (the simulator writes them)
+    assert entry["frames_used"] == 1 and not entry["miscalibrated"] and entry["motion"] == "ego_pose"
+    assert [r.startswith("same view as") for r in entry["frames_dropped"].values()] == [True]
     assert entry["error"]["initial"]["translation_norm_cm"] == pytest.approx(6.0, abs=1e-3)
     assert "cam_front" in capsys.readouterr().out
 

@@ -72,6 +72,8 @@ def convert_source(source, dst, link: bool = False, source_name: str = "", progr
             entry = {"lidar": lidar_rel, "images": images, "name": frame.name}
             if frame.ego_pose is not None:
                 entry["ego_pose"] = np.asarray(frame.ego_pose).tolist()
+            if frame.extras.get("time") is not None:  # a drive's frame time (KITTI raw): keeps it a drive
+                entry["time"] = float(frame.extras["time"])
             entries.append(entry)
         outputs.append(write_rig(out, cams, entries, extra={"source": {"format": source_name,
                                                                          "path": str(getattr(source, "where", ""))}}))

@@ -139,7 +139,9 @@ def read_kitti_raw(root, drives=None) -> FileFrameSource:
     ``*_sync/{image_02/data/*.png, velodyne_points/data/*.bin}`` drives (``root`` may be one drive folder).
 
     Camera 2: ``K = P_rect_02[:3, :3]``, size ``S_rect_02``,
-    ``T = T(K^-1 P_rect_02[:, 3]) @ R_rect_00 @ [R|T]_velo_to_cam``.
+    ``T = T(K^-1 P_rect_02[:, 3]) @ R_rect_00 @ [R|T]_velo_to_cam``. Each frame's ``extras["time"]`` (s): the
+    camera's ``image_02/timestamps.txt`` when present, else the frame number at 10 Hz; the frames are a drive
+    (the sequence pipeline follows its ego motion by LiDAR odometry).
     """
     root = Path(root)
     date = root if (root / "calib_cam_to_cam.txt").is_file() else root.parent
@@ -157,12 +159,44 @@ def read_kitti_raw(root, drives=None) -> FileFrameSource:
         raise fail(date, "no *_sync drive folders found")
     records = []
     for drive in drive_dirs:
+        stamps = _camera_times(drive / "image_02" / "timestamps.txt")
         for lidar, img in _pair(drive / "velodyne_points" / "data", drive / "image_02" / "data"):
             if img is None:
                 raise fail(lidar, f"no matching image in {drive / 'image_02' / 'data'}")
             records.append({"lidar": lidar, "images": {"image_02": img}, "cameras": {"image_02": cam},
-                            "name": f"{drive.name}/{lidar.stem}"})
+                            "name": f"{drive.name}/{lidar.stem}", "extras": {"time": _frame_time(lidar, stamps)}})
     return FileFrameSource(records, ["image_02"], where=str(root))
+
+
+#: KITTI raw's synced frames are 10 Hz (the Velodyne's rate; it triggers the cameras when facing forward).
+RAW_FRAME_S = 0.1
+
+
+def _camera_times(path: Path) -> list | None:
+    """Seconds of each line of a KITTI raw ``timestamps.txt`` (``2011-09-26 13:02:25.964389445``), relative to the
+    first, or ``None`` when the file is absent (many copies of KITTI raw leave it out)."""
+    if not path.is_file():
+        return None
+    from datetime import datetime
+
+    try:
+        lines = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
+        secs = [datetime.strptime(ln[:26], "%Y-%m-%d %H:%M:%S.%f").timestamp() for ln in lines]
+    except ValueError as exc:
+        raise fail(path, f"not a KITTI timestamps file ({exc})") from None
+    return [t - secs[0] for t in secs]
+
+
+def _frame_time(lidar: Path, stamps: list | None) -> float:
+    """A synced frame's time (s): its camera timestamp, else its frame number (the file name) at 10 Hz."""
+    if not lidar.stem.isdigit():
+        raise fail(lidar, "a KITTI raw scan is named by its frame number (e.g. 0000000042.bin)")
+    k = int(lidar.stem)
+    if stamps is None:
+        return k * RAW_FRAME_S
+    if k >= len(stamps):
+        raise fail(lidar, f"frame {k} has no line in image_02/timestamps.txt ({len(stamps)} lines)")
+    return stamps[k]
 
 
 # --------------------------------------------------------------------------------------- object

@@ -25,6 +25,7 @@ one-line ``error``; the other cameras are still calibrated.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from robustcalib.data.io import read_yaml_mapping
+from robustcalib.data.odometry import EgoMotion
 from robustcalib.engine.checkpoint import load_posenet
 from robustcalib.errors import RobustCalibError, fail
 from robustcalib.evaluation.aggregate import aggregate_transforms
@@ -138,8 +140,10 @@ class CameraCalibration:
     """
 
     def __init__(self, camera: str, method: str = "learned", ctx: MethodContext | None = None, T_init=None,
-                 joint_frames: int | None = JOINT_FRAMES, stride: int = 1):
+                 joint_frames: int | None = JOINT_FRAMES, stride: int = 1, motion: EgoMotion | None = None):
         self.camera, self.method, self.ctx = camera, method, ctx or MethodContext()
+        #: the drive's ego motion, for counting independent views (shared by the cameras of a rig)
+        self.motion = motion or EgoMotion()
         self.pipeline = get_pipeline(method)
         if self.pipeline.check is not None:  # e.g. learned+refine with a model that has no dense nets
             self.pipeline.check(self.ctx)
@@ -163,8 +167,11 @@ class CameraCalibration:
                 T = self.pipeline.estimate_frame(frame, self.camera, self.T_init, self.ctx)
                 self.estimates.append(check_rigid(T, f"{frame.name} estimate"))
                 self.names.append(frame.name)
-            if self.pipeline.joint and (self.seen - 1) % self.stride == 0:
-                self.prepared.append(prepare_frame(frame, self.camera, self.T_init, seed=self.ctx.seed + self.seen))
+            if self.pipeline.joint:
+                pose = self.motion.pose(frame)  # every frame: odometry follows the drive scan by scan
+                if (self.seen - 1) % self.stride == 0:
+                    data = prepare_frame(frame, self.camera, self.T_init, seed=self.ctx.seed + self.seen)
+                    self.prepared.append(dataclasses.replace(data, ego_pose=pose))
         except RobustCalibError as exc:
             self.skipped[frame.name] = str(exc)
 
@@ -228,7 +235,7 @@ class CameraCalibration:
         if T_single is not None:
             single = {"T_cam_lidar": T_single, "correction": correction_of(T_single, T_init)}
         out = {"single_shot": single, "frames_dropped": dropped,
-               "frames_prepared": len(self.prepared)}
+               "frames_prepared": len(self.prepared), "motion": self.motion.source}
         if not idx:
             why = "no frame with texture and enough LiDAR points" if self.prepared or self.seen else "no frame"
             out.update(_not_applied(T_init, T_init, "unobservable", why))
@@ -307,7 +314,9 @@ def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None =
     # runs the pipeline's check before any frame)
     get_pipeline(method)
     stride = int(np.ceil(n / JOINT_CANDIDATES)) if n > JOINT_CANDIDATES else 1
-    calibs = {cam: CameraCalibration(cam, method, ctx, joint_frames=joint_frames, stride=stride) for cam in names}
+    motion = EgoMotion()  # one odometry for all cameras: they share the LiDAR frames
+    calibs = {cam: CameraCalibration(cam, method, ctx, joint_frames=joint_frames, stride=stride, motion=motion)
+              for cam in names}
     errors, failed = {}, {}
     for i in range(n):
         try:

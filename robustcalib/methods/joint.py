@@ -87,6 +87,9 @@ SIGMA_SCALE = 2.57
 #: chosen on simulated tuning seeds. The per-axis ``observable`` flag of the result uses :data:`OBSERVABLE_LIMIT`.
 VERDICT_SIGMA_LIMIT = (np.inf, np.inf)
 STATUSES = ("ok", "unobservable", "no_improvement", "inconsistent_frames")
+#: A frame opens a new view when the ego has moved this far (m) or turned this much (rad) since the first frame
+#: of the current view: LIO-SAM's keyframe thresholds (1 m, 0.2 rad), taken from the field, not tuned here.
+VIEW_DISTANCE_M, VIEW_TURN_RAD = 1.0, 0.2
 
 
 def design() -> np.ndarray:
@@ -328,7 +331,8 @@ def verdict(n_frames: int, observable_axes, heldout: dict, z: float | None = Non
     z = VERDICT_Z if z is None else z
     axes = ("tx", "ty", "tz", "rx", "ry", "rz")
     if n_frames < MIN_FRAMES:
-        return "unobservable", f"{n_frames} usable frame(s); cross-validation needs {MIN_FRAMES}"
+        return "unobservable", (f"{n_frames} usable frame(s), at most one per independent view; cross-validation "
+                                f"needs {MIN_FRAMES}")
     if not all(observable_axes):
         bad = [a for a, ok in zip(axes, observable_axes) if not ok]
         return "unobservable", f"axes {', '.join(bad)} not observable (sigma above limit or flat cost)"
@@ -342,13 +346,35 @@ def verdict(n_frames: int, observable_axes, heldout: dict, z: float | None = Non
     return "ok", "held-back frames improve beyond their noise"
 
 
+def independent_views(poses) -> np.ndarray:
+    """``(F,)`` view index of each of the ``(F, 4, 4)`` world <- LiDAR ``poses`` (in time order): a frame opens a
+    new view when the ego has moved :data:`VIEW_DISTANCE_M` or turned :data:`VIEW_TURN_RAD` since the current
+    view's first frame. Frames of one view are one scene seen again: as held-back evidence they repeat it.
+
+    >>> T = np.tile(np.eye(4), (5, 1, 1)); T[:, 0, 3] = [0.0, 0.4, 0.8, 1.2, 1.3]  # 1.2 m from the first
+    >>> independent_views(T).tolist()
+    [0, 0, 0, 1, 1]
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    view, first, out = 0, poses[0], []
+    for T in poses:
+        D = invert_np(first) @ T
+        turn = np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1.0, 1.0))
+        if np.linalg.norm(D[:3, 3]) >= VIEW_DISTANCE_M or turn >= VIEW_TURN_RAD:
+            view, first = view + 1, T
+        out.append(view)
+    return np.asarray(out, dtype=int)
+
+
 def select_frames(frames: list, cap: int | None = 12, min_grey_std: float = 2.0) -> tuple[list, dict]:
-    """Pick at most ``cap`` informative frames of ``frames`` (prepared :class:`FrameData`, in time order).
+    """Pick at most ``cap`` informative frames of ``frames`` (prepared :class:`FrameData`, in time order), at most
+    one per independent view.
 
     A frame is dropped when its image is flat (grey std below ``min_grey_std`` of 255: grey, black,
     saturated). The rest are scored by texture (mean image gradient), structure (fraction of depth-edge
     points), range spread (10-90 % depth range) and, with ``ego_pose``, minus the ego speed (motion
-    distortion), each standardised; the sequence is cut into ``cap`` equal segments and the best frame of
+    distortion), each standardised. With ``ego_pose`` on every frame, only the best frame of each view
+    (:func:`independent_views`) stays. The sequence is then cut into ``cap`` equal segments and the best frame of
     each is kept (spread over the drive: neighbouring frames add little). Returns ``(indices, dropped)``,
     ``dropped`` mapping frame names to the reason.
     """
@@ -362,6 +388,15 @@ def select_frames(frames: list, cap: int | None = 12, min_grey_std: float = 2.0)
         feats = np.concatenate([feats, -speed[:, None]], 1)
     spread = feats.std(0)
     score = ((feats - feats.mean(0)) / np.where(spread > 0, spread, 1.0)).sum(1)
+    if speed is not None:  # one frame per view: the others would repeat it in the held-back test
+        views = independent_views(np.stack([frames[i].ego_pose for i in keep]))
+        best = {v: max(np.flatnonzero(views == v), key=lambda j: score[j]) for v in np.unique(views)}
+        for j, i in enumerate(keep):
+            if best[views[j]] != j:
+                dropped[frames[i].name] = f"same view as {frames[keep[best[views[j]]]].name} (the ego moved under " \
+                                          f"{VIEW_DISTANCE_M:g} m and turned under {VIEW_TURN_RAD:g} rad)"
+        rows = sorted(best.values())
+        keep, score = [keep[j] for j in rows], score[rows]
     if cap is None or len(keep) <= cap:
         return keep, dropped
     chosen = []
