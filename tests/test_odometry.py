@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from robustcalib.data.frame import Frame
-from robustcalib.data.odometry import EgoMotion, LidarOdometry, lidar_odometry
+from robustcalib.data.odometry import EgoMotion, LidarOdometry, add_ego_motion, lidar_odometry
 from robustcalib.errors import RobustCalibError
 
 
@@ -120,3 +120,53 @@ def test_odometry_bad_input():
         odo.update(np.zeros((5, 2)))
     with pytest.raises(RobustCalibError, match="lidar odometry: no scans"):
         lidar_odometry([])
+
+
+def _drive_rig(tmp_path, town, times=True, sweep=True):
+    """A rig of five frames through the town at 12 m/s, 10 Hz, scans not motion-compensated, no ego poses."""
+    from robustcalib.data.frame import Camera
+    from robustcalib.data.rig import write_rig_dataset
+
+    truth = [_pose(20.0 + 1.2 * k, -1.5, 0.0) for k in range(5)]
+    scans = _scans(town, truth, sweep_s=0.1 if sweep else 0.0, v=np.array([12.0, 0, 0]))
+    T = np.array([[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1.0]])
+    cam = Camera("cam", 64, 48, np.array([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]), T)
+    img = np.full((48, 64, 3), 128, np.uint8)
+    frames = [Frame(np.c_[s, np.full(len(s), 0.5)].astype(np.float32), {"cam": img}, {"cam": cam}, f"f{k}",
+                    extras={"time": 0.1 * k} if times else {}) for k, s in enumerate(scans)]
+    return write_rig_dataset(tmp_path / "rig", frames), truth
+
+
+def test_add_ego_motion_makes_a_skewed_drive_deskewable(tmp_path, town):
+    """convert --lidar-odometry --sweep-s: odometry poses go into rig.yaml, and the loader's deskew with them puts
+    the points where an instantaneous scan sees them (the skew was up to 60 cm behind the car)."""
+    from robustcalib.data.deskew import DeskewSource
+    from robustcalib.data.rig import read_rig
+
+    rig, truth = _drive_rig(tmp_path, town)
+    add_ego_motion(rig, sweep_s=0.1, progress=False)
+    src = read_rig(rig)
+    assert isinstance(src, DeskewSource) and src.extra["ego_motion"]["ego_pose"] == EgoMotion.ODOMETRY
+    instant = _scans(town, truth[2:3])[0]  # the middle frame seen at its reference time (same points)
+    off = lambda p: np.median(np.linalg.norm(p[:, :3] - instant, axis=1))  # noqa: E731
+    assert off(src.source[2].points) > 0.08  # the sweep skew is there (the median point: ~10 cm) ...
+    assert off(src[2].points) < 0.03  # ... and gone after the deskew with the odometry's poses (1 cm noise)
+
+
+def test_add_ego_motion_bad_input(tmp_path, town):
+    rig, _ = _drive_rig(tmp_path, town, times=False, sweep=False)
+    with pytest.raises(RobustCalibError, match=r"rig.yaml: frames\[0\]: has no time"):
+        add_ego_motion(rig, progress=False)
+    rig, _ = _drive_rig(tmp_path / "b", town, sweep=False)
+    with pytest.raises(RobustCalibError, match="sweep_s: must be a number of seconds in"):
+        add_ego_motion(rig, sweep_s=3.0, progress=False)
+    add_ego_motion(rig, progress=False)
+    with pytest.raises(RobustCalibError, match=r"frames\[0\]: already has an ego_pose"):
+        add_ego_motion(rig, progress=False)
+
+
+def test_cli_convert_sweep_needs_odometry(tmp_path, capsys):
+    from robustcalib.cli import main
+
+    assert main(["convert", "kitti-raw", str(tmp_path), str(tmp_path / "out"), "--sweep-s", "0.1"]) != 0
+    assert "--sweep-s: needs --lidar-odometry" in capsys.readouterr().err

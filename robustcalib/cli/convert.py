@@ -2,6 +2,8 @@
 
 ``convert rosbag BAG DST --lidar-topic T --camera-topic NAME=IMAGE_TOPIC[:CAMERA_INFO_TOPIC] ...`` reads ROS 1
 ``.bag``, ROS 2 bag folders (sqlite3 / mcap) and plain ``.mcap`` (see :mod:`robustcalib.data.rosbag`).
+``--lidar-odometry [--sweep-s S]`` adds each frame's ego pose from LiDAR odometry (and has the loader deskew
+scans that are not motion-compensated; :func:`robustcalib.data.odometry.add_ego_motion`).
 """
 
 from __future__ import annotations
@@ -36,6 +38,12 @@ def add_arguments(p):
     p.add_argument("--link", action="store_true", help="hard-link scans and images instead of copying")
     p.add_argument("--nuscenes-version", default="v1.0-mini", help="nuScenes table version folder")
     p.add_argument("--cameras", default=None, help="comma-separated nuScenes cameras (default: all six)")
+    m = p.add_argument_group("ego motion (a drive without poses: KITTI raw, a ROS bag)")
+    m.add_argument("--lidar-odometry", action="store_true",
+                   help="give every frame an ego_pose from LiDAR odometry (KISS-ICP); needs frame times")
+    m.add_argument("--sweep-s", type=float, metavar="S",
+                   help="with --lidar-odometry: seconds per LiDAR revolution of a scan that is not motion-compensated "
+                        "(0.1 for a 10 Hz Velodyne, as KITTI raw); the loader then deskews every frame")
     add_bag_arguments(p)
 
 
@@ -64,17 +72,27 @@ def bag_as_rig(args, bag, max_frames=None):
 
 
 def run(args) -> int:
-    if args.format == "rosbag":
-        print(f"wrote {convert_bag(args, args.src, args.dst)}")
-        return 0
-    from robustcalib.data.convert import convert
+    from robustcalib.errors import fail
 
-    kwargs = {}
-    if args.format == "nuscenes":
-        kwargs["version"] = args.nuscenes_version
-        if args.cameras:
-            kwargs["cameras"] = args.cameras.split(",")
-    outputs = convert(args.format, args.src, args.dst, link=args.link, **kwargs)
+    if args.sweep_s is not None and not args.lidar_odometry:
+        raise fail("convert --sweep-s", "needs --lidar-odometry (deskewing needs every frame's ego pose)")
+    if args.format == "rosbag":
+        outputs = [convert_bag(args, args.src, args.dst)]
+    else:
+        from robustcalib.data.convert import convert
+
+        kwargs = {}
+        if args.format == "nuscenes":
+            kwargs["version"] = args.nuscenes_version
+            if args.cameras:
+                kwargs["cameras"] = args.cameras.split(",")
+        outputs = convert(args.format, args.src, args.dst, link=args.link, **kwargs)
     for path in outputs:
-        print(f"wrote {path}")
+        if args.lidar_odometry:
+            from robustcalib.data.odometry import add_ego_motion
+
+            add_ego_motion(path, sweep_s=args.sweep_s)
+        print(f"wrote {path}" + (" (ego poses from LiDAR odometry"
+                                 + (f", deskewed on load, sweep {args.sweep_s:g} s)" if args.sweep_s else ")")
+                                 if args.lidar_odometry else ""))
     return 0

@@ -16,6 +16,8 @@ matter, a frame-to-frame error of centimetres does not either.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from robustcalib.errors import fail
@@ -107,3 +109,48 @@ class EgoMotion:
             T = self._odo.update(frame.points)
         self._cache[frame.name] = T
         return T
+
+
+def add_ego_motion(rig, sweep_s: float | None = None, progress: bool = True):
+    """Give every frame of a rig (``rig.yaml`` or its folder) an ``ego_pose`` from LiDAR odometry, and with
+    ``sweep_s`` set ``lidar.sweep_s``, so that the loader deskews the frames (:mod:`robustcalib.data.deskew`).
+    Rewrites ``rig.yaml`` in place and returns its path; records what was done under ``ego_motion``.
+
+    Every frame needs a ``time`` (``convert`` writes it for KITTI raw and ROS bags); frames that already have an
+    ``ego_pose`` are refused (the data's own poses are better than odometry), and so is a rig that already
+    asks for deskewing.
+    """
+    import yaml
+    from tqdm import tqdm
+
+    from robustcalib.data.io import read_yaml_mapping
+    from robustcalib.data.rig import RIG_FILE, read_rig
+
+    path = Path(rig)
+    path = path / RIG_FILE if path.is_dir() else path
+    doc = read_yaml_mapping(path, "rig file", "must be a mapping with keys lidar, cameras, frames")
+    if (doc.get("lidar") or {}).get("sweep_s") is not None:
+        raise fail(f"{path}: lidar.sweep_s", "is already set: its frames' ego poses are the data's, not odometry's")
+    frames = doc.get("frames") or []
+    for i, fr in enumerate(frames):
+        if isinstance(fr, dict) and fr.get("ego_pose") is not None:
+            raise fail(f"{path}: frames[{i}]", "already has an ego_pose (the data's own): odometry is not needed")
+        if not isinstance(fr, dict) or fr.get("time") is None:
+            raise fail(f"{path}: frames[{i}]", "has no time: LiDAR odometry follows a drive in time order")
+    source = read_rig(path)  # validates the rig, its files and that the times are numbers
+    times = [float(fr["time"]) for fr in frames]
+    if any(b <= a for a, b in zip(times, times[1:])):
+        raise fail(f"{path}: frames", "times must increase (frames in time order)")
+    odo = LidarOdometry()
+    for i in tqdm(range(len(source)), desc="lidar odometry", disable=not progress):
+        frames[i]["ego_pose"] = odo.update(source[i].points).tolist()
+    if sweep_s is not None:
+        if not 0 < sweep_s <= 1:
+            raise fail(f"{path}: sweep_s", f"must be a number of seconds in (0, 1], got {sweep_s}")
+        doc.setdefault("lidar", {})["sweep_s"] = float(sweep_s)
+    doc["ego_motion"] = {"ego_pose": EgoMotion.ODOMETRY, "world": "the first frame's LiDAR frame"}
+    tmp = path.with_suffix(".yaml.tmp")
+    tmp.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=200))
+    tmp.replace(path)
+    read_rig(path)  # the rewritten rig must load (deskewing, when sweep_s is set)
+    return path

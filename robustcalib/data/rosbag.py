@@ -381,6 +381,7 @@ def _plan(bag, lidar_topic, idx: _Index, every, max_frames, max_offset_ms):
     stats = {"sweeps": len(stamps), "sweeps_considered": len(sweeps), "sweeps_paired": len(pairs),
              "paired": {n: sum(n in chosen for _, chosen in pairs) for n in idx.img_stamps}, "skipped_pairs": skipped}
     plan, entries = {}, []
+    t0 = int(stamps[int(sweeps[pairs[0][0]])])  # the first paired sweep: frame times count from it
     for f, (i, chosen) in enumerate(pairs[:max_frames] if max_frames else pairs):
         s = int(sweeps[i])
         stamp = int(stamps[s])
@@ -389,6 +390,7 @@ def _plan(bag, lidar_topic, idx: _Index, every, max_frames, max_offset_ms):
             plan.setdefault(idx.img_ords[name][j], []).append((f, name))
         entries.append({"lidar": f"frames/{f:06d}.bin", "images": {},
                         "name": f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}", "stamp_ns": stamp,
+                        "time": (stamp - t0) / 1e9,  # s since the first frame: a drive (docs/data.md)
                         "offsets_ms": {n: round(off / 1e6, 3) for n, (_, off) in chosen.items()}})
     return plan, entries, stats
 
