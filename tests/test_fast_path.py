@@ -79,8 +79,9 @@ def test_superset_is_what_makes_them_equal():
 def test_fixed_seed_run_has_the_same_losses(tmp_path):
     """Legacy (full-frame samples, NCHW) vs default (cached views, channels_last): the same samples; the
     convolutions differ only in summation order, so the losses agree to float rounding -- which SGD amplifies a
-    little per step: over 4 steps up to ~1e-5 relative was seen on this machine (different samples or a different
-    point subset change the loss by percent)."""
+    little per step: over 4 steps up to ~1e-5 relative was seen on one machine, 2e-4 on an AMD EPYC (AVX-512) one
+    (different samples or a different point subset change the loss by percent). The first step, before any
+    update, agrees to float rounding on both."""
     cfg = lambda fast: load_config(None, TINY + ["train.batch_size=2", "train.iterations=4", "train.val_every=0",  # noqa: E731
                                                  "train.ckpt_every=100", "train.image_every=0",
                                                  f"data.fast_path={str(fast).lower()}",
@@ -88,4 +89,5 @@ def test_fixed_seed_run_has_the_same_losses(tmp_path):
     torch.set_num_threads(1)
     runs = {fast: train(cfg(fast), tmp_path / str(fast), train_source=ToyPlanes(0, 4, 600)) for fast in (True, False)}
     la, lb = ([s[1]["loss"] for s in r["trainer"].loss_history] for r in runs.values())
-    assert len(la) == 4 and la == pytest.approx(lb, rel=1e-4, abs=1e-6)
+    assert len(la) == 4 and la[0] == pytest.approx(lb[0], rel=1e-5)
+    assert la == pytest.approx(lb, rel=1e-3, abs=1e-6)
