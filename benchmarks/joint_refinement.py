@@ -38,6 +38,16 @@ def sets_of(name: str, sim_frames: int):
     if name == "kitti_raw":
         src = open_source(f"kitti-raw:{SHARED / 'kitti_raw' / '2011_09_26'}")
         return [("kitti_raw", [src[i] for i in range(len(src))])]
+    if name == "kitti_raw_deskewed":  # the drive converted with LiDAR odometry poses and deskewed on load
+        from robustcalib.data.convert import convert
+        from robustcalib.data.odometry import add_ego_motion
+
+        rig = Path.home() / ".cache" / "robustcalib" / "kitti_raw_deskewed"
+        if not (rig / "rig.yaml").is_file() or "sweep_s" not in (rig / "rig.yaml").read_text():
+            convert("kitti-raw", SHARED / "kitti_raw" / "2011_09_26", rig, link=True, progress=False)
+            add_ego_motion(rig, sweep_s=0.1, progress=False)
+        src = open_source(rig)
+        return [("kitti_raw_deskewed", [src[i] for i in range(len(src))])]
     if name == "radiate_fog":
         src = open_source(SHARED / "radiate_fog")
         return [("radiate_fog", [src[i] for i in range(len(src))])]
@@ -86,7 +96,8 @@ def decalibrate(frames, cam: str, T_init):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--sets", default="kitti_raw", help="comma list: kitti_raw, radiate_fog, tri_dgp, sim")
+    p.add_argument("--sets", default="kitti_raw", help="comma list: kitti_raw, kitti_raw_deskewed (converted with "
+                                                       "--lidar-odometry --sweep-s 0.1), radiate_fog, tri_dgp, sim")
     p.add_argument("--draws", type=int, default=10)
     p.add_argument("--frames", type=int, help="use the first N frames of each set (default: all)")
     p.add_argument("--sim-frames", type=int, default=12)

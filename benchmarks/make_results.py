@@ -220,6 +220,7 @@ def measure(section: str) -> None:
         run([PY, str(REPO / "benchmarks" / "bench_joint_cost.py"), "--frames", "8", "--repeats", str(2 * REPEATS + 1),
              "--out", str(RESULTS / "speed_joint_cost")], RESULTS / "speed_joint_cost.txt")
         for name, sets, draws in (("joint_kitti_raw", "kitti_raw", JOINT_DRAWS),
+                                  ("joint_kitti_raw_deskewed", "kitti_raw_deskewed", JOINT_DRAWS),
                                   ("joint_other_real", "radiate_fog,tri_dgp", JOINT_OTHER_DRAWS)):
             run([PY, str(REPO / "benchmarks" / "joint_refinement.py"), "--sets", sets, "--draws", str(draws),
                  "--out", str(RESULTS), "--name", name, "--perturbations", str(PERTURBATIONS / "joint_t0.1_r1.csv")],
@@ -236,6 +237,15 @@ def measure(section: str) -> None:
             run([PY, verdict, "--seeds", seeds, "--name", name, "--out", str(RESULTS)], RESULTS / f"{name}.txt")
         run([PY, verdict, "--analyse", "joint_verdict_tune", "--out", str(RESULTS)], RESULTS / "joint_verdict_tune_analysis.txt")
         run([PY, verdict, "--check", "joint_verdict_heldout", "--out", str(RESULTS)], RESULTS / "joint_verdict_heldout_check.txt")
+        # how far the ego moves in the real drives, and the independent views counted there
+        run([PY, str(REPO / "benchmarks" / "ego_motion.py"), "--sets", "kitti_raw,radiate_fog,tri_dgp", "--windows",
+             "3", "--out", str(RESULTS), "--name", "ego_motion_real"], RESULTS / "ego_motion_real.txt")
+        # a parked ego (every frame one view), started at the truth; joint_verdict_parked_before is the same run
+        # with the library before views were counted (commit ca9d290), kept as it was measured
+        run([PY, verdict, "--seeds", JOINT_SWEEP_SEEDS, "--kinds", "null", "--dt", "0", "--name", "joint_verdict_parked",
+             "--out", str(RESULTS)], RESULTS / "joint_verdict_parked.txt")
+        run([PY, verdict, "--check", "joint_verdict_parked", "--out", str(RESULTS)],
+            RESULTS / "joint_verdict_parked_check.txt")
         # the tuning seeds' first half with a LiDAR that is not motion-compensated (what KITTI raw delivers), then
         # the same sweeps motion-compensated with the frames' ego poses (robustcalib.data.deskew)
         for name, extra in (("joint_verdict_sweep", []), ("joint_verdict_deskew", ["--deskew"])):
@@ -814,8 +824,9 @@ def monitor_section() -> list:
 def joint_section(readme: list) -> list:
     """Section 6 from the joint benchmarks' stored outputs; fails loudly when one of them is missing."""
     names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_null_kitti_raw",
-             "joint_null_kitti_raw_windows", "joint_null_other_real", "joint_verdict_tune", "joint_verdict_heldout",
-             "joint_verdict_sweep", "joint_verdict_deskew")
+             "joint_null_kitti_raw_windows", "joint_null_other_real", "ego_motion_real", "joint_verdict_tune",
+             "joint_verdict_heldout", "joint_verdict_parked_before", "joint_verdict_parked", "joint_verdict_sweep",
+             "joint_verdict_deskew", "joint_kitti_raw_deskewed")
     present = [n for n in names if (RESULTS / f"{n}.json").is_file()]
     if not present:
         return []
@@ -842,14 +853,33 @@ def joint_section(readme: list) -> list:
             readme.append(f"* started at the true extrinsic ({sets}, {len(data['rows'])} run(s)): correction applied "
                           f"(a false apply) in {applied} "
                           f"(`{data['meta']['command']}`)")
+        if n == "ego_motion_real":
+            out += ["**How far the ego moves in the real drives** (`benchmarks/ego_motion.py`): the ego motion "
+                    "`calibrate` follows (the frames' `ego_pose`, else KISS-ICP LiDAR odometry; radiate_fog's frames "
+                    "carry neither a pose nor a time, so it is not followed there) and the independent views the joint "
+                    "stage counts in it (docs/methods.md, \"Independent views\"). The kitti_raw window that was "
+                    "confirmed away from the truth before views were counted (session 11) is the one where the car "
+                    "stands.", ""]
+        if n == "joint_verdict_parked_before":
+            out += ["**A parked ego: every frame one view** (`--dt 0`: the tuning seeds' first ten with the ego "
+                    "standing, twelve scans and images of one place, only the sensor noise new; started at the "
+                    "truth, so every applied correction is a false apply). First with the library before it counted "
+                    "independent views (the stored run's meta: commit ca9d290 with this benchmark script), then with "
+                    "it. Not used to choose anything: the view thresholds are LIO-SAM's.", ""]
         if n == "joint_verdict_sweep":
             out += ["**The same tuning seeds with a LiDAR that is not motion-compensated** (`--lidar-sweep-s 0.1`: "
                     "a 10 Hz revolution while the ego drives on, the camera firing at mid-sweep, as in KITTI raw). "
-                    "Not used to choose anything; it tests why real drives started at the truth are confirmed away "
-                    "from it (above).", ""]
+                    "Not used to choose anything; it tests what a sweep skew does to the verdict (session 11 took it for "
+                    "the cause of the kitti_raw false apply above; the ego motion table shows that window stands "
+                    "still).", ""]
         if n == "joint_verdict_deskew":
             out += ["**The same sweeps motion-compensated** (`--deskew`: `robustcalib.data.deskew` with the frames' "
                     "ego poses and times, what `lidar.sweep_s` in rig.yaml does on load).", ""]
+        if n == "joint_kitti_raw_deskewed":
+            out += ["**The kitti_raw drive deskewed** (`--sets kitti_raw_deskewed`: converted with `convert kitti-raw "
+                    "--lidar-odometry --sweep-s 0.1`, so the loader deskews every scan with the LiDAR odometry's ego "
+                    "poses), the same ten draws as the kitti_raw table above. The car drives at most 2.5 m/s here "
+                    "(the ego motion table), so the skew in the camera's view is a few centimetres at most.", ""]
         if n == "joint_null_kitti_raw":
             out += ["**Real drives started at their true extrinsic** (`--null`, one run per camera; `--windows 3`: the "
                     "drive cut into three 13-frame drives): a correct rig should be told so, so every applied "
