@@ -218,6 +218,7 @@ def test_cli_calibrate_untrained_keeps_extrinsic(sim_rig, small_ckpt, tmp_path, 
     # dropped as its repeat; the ego poses come from the data (the simulator writes them)
     assert entry["frames_used"] == 1 and not entry["miscalibrated"] and entry["motion"] == "ego_pose"
     assert [r.startswith("same view as") for r in entry["frames_dropped"].values()] == [True]
+    assert entry["reason"].startswith("1 independent view(s) in ") and "a verdict needs 6 views" in entry["reason"]
     assert entry["error"]["initial"]["translation_norm_cm"] == pytest.approx(6.0, abs=1e-3)
     assert "cam_front" in capsys.readouterr().out
 
@@ -351,6 +352,29 @@ def test_one_composition_with_nonzero_heads():
     np.testing.assert_allclose(out["T_pred"][0].numpy(), D @ T_init, atol=1e-5)
     assert np.abs(D @ T_init - T_init @ D).max() > 0.01           # 1000x the tolerance: the order matters
     np.testing.assert_allclose(predict_batch(net, batch)[0], D @ T_init, atol=1e-5)
+
+
+def test_joint_parked_drive_is_one_view():
+    """Six frames of one place with times and no poses (a parked car): the LiDAR odometry finds no motion, so they
+    are one view and the verdict is not even tried -- before views were counted, such near-copies confirmed
+    each other (benchmarks/results/joint_verdict_parked_before.md)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("_rc_toy", Path(__file__).with_name("test_classical.py"))
+    toy = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(toy)
+    from robustcalib.geometry.perturbation import apply_perturbation
+
+    T_init = apply_perturbation(toy.T_GT, [0.03, -0.02, 0.02, 0.006, -0.005, 0.007])
+    f = toy.toy_frame(0, width=160, height=112, n_points=3000)
+    cam = f.cameras["cam"]
+    frames = [Frame(f.points, f.images, {"cam": Camera("cam", cam.width, cam.height, cam.K, T_init)}, f"p{i}",
+                    extras={"time": 0.1 * i}) for i in range(6)]
+    e = calibrate_rig(ListSource(frames), "joint", MethodContext())["cameras"]["cam"]
+    assert e["motion"] == "lidar odometry (KISS-ICP)" and e["status"] == "unobservable" and not e["applied"]
+    assert e["frames_used"] == 1 and e["reason"].startswith("1 independent view(s) in 0.0 m of driving (5 frame(s)")
+    np.testing.assert_allclose(e["T_cam_lidar"], T_init, atol=1e-9)
 
 
 def test_joint_entry_in_result_yaml(tmp_path):

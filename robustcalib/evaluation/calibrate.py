@@ -41,7 +41,7 @@ from robustcalib.evaluation.metrics import calibration_errors
 from robustcalib.evaluation.model_limit import read_model_limit
 from robustcalib.geometry.transforms import EULER_CONVENTION, check_rigid, invert_np, matrix_to_euler_np
 from robustcalib.methods.base import MethodContext
-from robustcalib.methods.joint import refine_joint, select_frames
+from robustcalib.methods.joint import MIN_FRAMES, VIEW_DISTANCE_M, refine_joint, select_frames
 from robustcalib.methods.joint_cost import JointCost, prepare_frame
 from robustcalib.methods.registry import METHODS, default_method, get_pipeline
 
@@ -243,6 +243,12 @@ class CameraCalibration:
             return out
         cost = JointCost([self.prepared[i] for i in idx])
         res = refine_joint(cost, T_init, starts=[np.asarray(T_single)] if T_single is not None else [])
+        repeats = sum(r.startswith("same view as") for r in dropped.values())
+        if len(idx) < MIN_FRAMES and repeats:  # say what the drive lacks: distance, not frames
+            pos = np.stack([f.ego_pose[:3, 3] for f in self.prepared])
+            driven = float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum())
+            res["reason"] = (f"{len(idx)} independent view(s) in {driven:.1f} m of driving ({repeats} frame(s) repeat "
+                             f"a view); a verdict needs {MIN_FRAMES} views, {VIEW_DISTANCE_M:g} m apart")
         unc = res["uncertainty"]
         axes = ("tx", "ty", "tz", "rx", "ry", "rz")
         out.update({
