@@ -12,6 +12,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from conftest import shared_subdir  # noqa: E402
 from robustcalib.data.kitti import read_kitti_object, read_kitti_odometry, read_kitti_raw
 from robustcalib.data.pcd_rig import read_pcd_rig
+from robustcalib.errors import RobustCalibError
 from robustcalib.data.sources import open_source
 from robustcalib.evaluation.alignment import edge_alignment_score
 from robustcalib.geometry.perturbation import apply_perturbation
@@ -47,6 +48,39 @@ def test_kitti_raw():
     # a full 360 deg scan: the ~90 deg camera sees about a fifth of it
     assert 0.12 < in_image_share(f, "image_02") < 0.3
     assert_gt_beats_perturbations(f, "image_02")
+
+
+def _kitti_raw_copy(tmp_path, stamps=None):
+    """Frames 0 and 2 of the shared drive (linked) in a drive folder of their own, with ``timestamps.txt`` lines."""
+    date = shared_subdir("kitti_raw") / "2011_09_26"
+    src = next(date.glob("*_sync"))
+    out = tmp_path / "2011_09_26"
+    drive = out / "2011_09_26_drive_0001_sync"
+    for sub, ext in (("image_02", ".png"), ("velodyne_points", ".bin")):
+        (drive / sub / "data").mkdir(parents=True)
+        for k in (0, 2):
+            (drive / sub / "data" / f"{k:010d}{ext}").symlink_to(src / sub / "data" / f"{k:010d}{ext}")
+    for f in date.glob("calib_*.txt"):
+        (out / f.name).symlink_to(f)
+    if stamps is not None:
+        (drive / "image_02" / "timestamps.txt").write_text("\n".join(stamps) + "\n")
+    return out
+
+
+def test_kitti_raw_frames_carry_their_time(tmp_path):
+    """The camera's timestamps.txt when the drive has it, else the frame number at 10 Hz (the shared drive)."""
+    src = read_kitti_raw(shared_subdir("kitti_raw") / "2011_09_26")
+    assert [src[i].extras["time"] for i in range(3)] == pytest.approx([0.0, 0.2, 0.4])  # every 2nd frame
+    lines = ["2011-09-26 13:02:25.964389445", "2011-09-26 13:02:26.074669312", "2011-09-26 13:02:26.174893580"]
+    copy = read_kitti_raw(_kitti_raw_copy(tmp_path, lines))
+    assert [copy[i].extras["time"] for i in range(2)] == pytest.approx([0.0, 0.210504], abs=1e-6)
+
+
+def test_kitti_raw_bad_timestamps(tmp_path):
+    with pytest.raises(RobustCalibError, match=r"timestamps.txt: not a KITTI timestamps file"):
+        read_kitti_raw(_kitti_raw_copy(tmp_path / "a", ["yesterday, about noon"]))
+    with pytest.raises(RobustCalibError, match=r"0000000002.bin: frame 2 has no line in image_02/timestamps.txt"):
+        read_kitti_raw(_kitti_raw_copy(tmp_path / "b", ["2011-09-26 13:02:25.964389445"]))
 
 
 def _calib_lines(path):

@@ -164,7 +164,7 @@ def read_kitti_raw(root, drives=None) -> FileFrameSource:
             if img is None:
                 raise fail(lidar, f"no matching image in {drive / 'image_02' / 'data'}")
             records.append({"lidar": lidar, "images": {"image_02": img}, "cameras": {"image_02": cam},
-                            "name": f"{drive.name}/{lidar.stem}", "extras": {"time": _frame_time(lidar, stamps)}})
+                            "name": f"{drive.name}/{lidar.stem}", "extras": _frame_time(lidar, stamps)})
     return FileFrameSource(records, ["image_02"], where=str(root))
 
 
@@ -187,16 +187,17 @@ def _camera_times(path: Path) -> list | None:
     return [t - secs[0] for t in secs]
 
 
-def _frame_time(lidar: Path, stamps: list | None) -> float:
-    """A synced frame's time (s): its camera timestamp, else its frame number (the file name) at 10 Hz."""
+def _frame_time(lidar: Path, stamps: list | None) -> dict:
+    """A synced frame's extras: ``{"time": s}``, its camera timestamp, else its frame number (the file name) at
+    10 Hz; ``{}`` for a scan not named by its frame number (a renamed copy: no time, so not followed as a drive)."""
     if not lidar.stem.isdigit():
-        raise fail(lidar, "a KITTI raw scan is named by its frame number (e.g. 0000000042.bin)")
+        return {}
     k = int(lidar.stem)
     if stamps is None:
-        return k * RAW_FRAME_S
+        return {"time": k * RAW_FRAME_S}
     if k >= len(stamps):
         raise fail(lidar, f"frame {k} has no line in image_02/timestamps.txt ({len(stamps)} lines)")
-    return stamps[k]
+    return {"time": stamps[k]}
 
 
 # --------------------------------------------------------------------------------------- object

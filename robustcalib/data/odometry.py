@@ -60,7 +60,8 @@ class LidarOdometry:
         if pts.ndim != 2 or pts.shape[1] < 3 or len(pts) == 0:
             raise fail("lidar odometry", f"a scan must be a non-empty (N, >= 3) array, got shape {pts.shape}")
         xyz = np.ascontiguousarray(pts[:, :3], dtype=np.float64)
-        self._icp.register_frame(xyz[np.isfinite(xyz).all(1)], np.zeros(len(xyz)))
+        xyz = xyz[np.isfinite(xyz).all(1)]
+        self._icp.register_frame(xyz, np.zeros(len(xyz)))  # per-point stamps: unused without KISS-ICP's deskew
         return np.array(self._icp.last_pose, dtype=np.float64)
 
 
@@ -137,6 +138,8 @@ def add_ego_motion(rig, sweep_s: float | None = None, progress: bool = True):
             raise fail(f"{path}: frames[{i}]", "already has an ego_pose (the data's own): odometry is not needed")
         if not isinstance(fr, dict) or fr.get("time") is None:
             raise fail(f"{path}: frames[{i}]", "has no time: LiDAR odometry follows a drive in time order")
+    if sweep_s is not None and not 0 < sweep_s <= 1:
+        raise fail(f"{path}: sweep_s", f"must be a number of seconds in (0, 1], got {sweep_s}")
     source = read_rig(path)  # validates the rig, its files and that the times are numbers
     times = [float(fr["time"]) for fr in frames]
     if any(b <= a for a, b in zip(times, times[1:])):
@@ -145,8 +148,6 @@ def add_ego_motion(rig, sweep_s: float | None = None, progress: bool = True):
     for i in tqdm(range(len(source)), desc="lidar odometry", disable=not progress):
         frames[i]["ego_pose"] = odo.update(source[i].points).tolist()
     if sweep_s is not None:
-        if not 0 < sweep_s <= 1:
-            raise fail(f"{path}: sweep_s", f"must be a number of seconds in (0, 1], got {sweep_s}")
         doc.setdefault("lidar", {})["sweep_s"] = float(sweep_s)
     doc["ego_motion"] = {"ego_pose": EgoMotion.ODOMETRY, "world": "the first frame's LiDAR frame"}
     tmp = path.with_suffix(".yaml.tmp")
