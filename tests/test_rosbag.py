@@ -216,6 +216,23 @@ def test_round_trip(tmp_path, frames, kind):
         np.testing.assert_array_equal(fr.images[cam_name], frames[i].images[cam_name])  # not the decoy
 
 
+def test_bag_frames_carry_time_and_take_odometry(tmp_path, frames):
+    """A bag's frames are a drive: rig.yaml has each frame's time (s since the first paired sweep), so `convert
+    --lidar-odometry --sweep-s` can add ego poses and have the loader deskew."""
+    from robustcalib.data.deskew import DeskewSource
+    from robustcalib.data.odometry import add_ego_motion
+
+    frames, _ = frames
+    cam_name = next(iter(frames[0].images))
+    msgs, img_topic = rig_messages("mcap", frames, cam_name)
+    rig = convert_rosbag(write_bag(tmp_path / "rec", "mcap", msgs), tmp_path / "out", "/velodyne_points",
+                         [f"{cam_name}={img_topic}"], progress=False, log=lambda _: None)
+    assert [fr.extras["time"] for fr in read_rig(rig)] == pytest.approx([0.0, 0.1])
+    src = read_rig(add_ego_motion(rig, sweep_s=0.1, progress=False))
+    assert isinstance(src, DeskewSource) and len(src) == 2
+    np.testing.assert_allclose(src.source[0].ego_pose, np.eye(4), atol=1e-9)  # odometry's world: the first frame
+
+
 def test_round_trip_nuscenes_jpeg_uint8(tmp_path):
     """Two nuScenes cameras as CompressedImage (the recorded JPEG bytes), uint8 intensity -> scale 1/255."""
     root = SHARED_DATA / "nuscenes"
