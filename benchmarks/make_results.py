@@ -242,6 +242,9 @@ def measure(section: str) -> None:
              "3", "--out", str(RESULTS), "--name", "ego_motion_real"], RESULTS / "ego_motion_real.txt")
         # a parked ego (every frame one view), started at the truth; joint_verdict_parked_before is the same run
         # with the library before views were counted (commit ca9d290), kept as it was measured
+        run([PY, verdict, "--seeds", JOINT_SWEEP_SEEDS, "--dt", "0.1", "--frames", "24", "--name", "joint_verdict_dt01",
+             "--out", str(RESULTS)], RESULTS / "joint_verdict_dt01.txt")
+        run([PY, verdict, "--check", "joint_verdict_dt01", "--out", str(RESULTS)], RESULTS / "joint_verdict_dt01_check.txt")
         run([PY, verdict, "--seeds", JOINT_SWEEP_SEEDS, "--kinds", "null", "--dt", "0", "--name", "joint_verdict_parked",
              "--out", str(RESULTS)], RESULTS / "joint_verdict_parked.txt")
         run([PY, verdict, "--check", "joint_verdict_parked", "--out", str(RESULTS)],
@@ -825,7 +828,8 @@ def joint_section(readme: list) -> list:
     """Section 6 from the joint benchmarks' stored outputs; fails loudly when one of them is missing."""
     names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_null_kitti_raw",
              "joint_null_kitti_raw_windows", "joint_null_other_real", "ego_motion_real", "joint_verdict_tune",
-             "joint_verdict_heldout", "joint_verdict_parked_before", "joint_verdict_parked", "joint_verdict_sweep",
+             "joint_verdict_heldout", "joint_verdict_dt01", "joint_verdict_parked_before", "joint_verdict_parked",
+             "joint_verdict_sweep",
              "joint_verdict_deskew", "joint_kitti_raw_deskewed")
     present = [n for n in names if (RESULTS / f"{n}.json").is_file()]
     if not present:
@@ -860,6 +864,15 @@ def joint_section(readme: list) -> list:
                     "stage counts in it (docs/methods.md, \"Independent views\"). The kitti_raw window that was "
                     "confirmed away from the truth before views were counted (session 11) is the one where the car "
                     "stands.", ""]
+        if n == "joint_verdict_dt01":
+            old = need(RESULTS / "joint_verdict_dt01_before.json", "kept from session 12")
+            pairs = list(zip(data["rows"], json.loads(old.read_text())["rows"]))
+            same = sum(all(a[k] == b[k] for k in ("status", "candidate", "recommended")) for a, b in pairs)
+            out += ["**Frames closer together** (`--dt 0.1 --frames 24`: 10 Hz, 0.6-1.2 m apart at the simulator's "
+                    "6-12 m/s): does counting independent views (one frame per 1 m) cost a moving drive anything? The "
+                    "library before views were counted (commit ca9d290, run from a worktree with this script; "
+                    f"`{rel(old)}`) gave the same verdict, candidate and recommendation on {same} of {len(pairs)} "
+                    "runs.", ""]
         if n == "joint_verdict_parked_before":
             out += ["**A parked ego: every frame one view** (`--dt 0`: the tuning seeds' first ten with the ego "
                     "standing, twelve scans and images of one place, only the sensor noise new; started at the "

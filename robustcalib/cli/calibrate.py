@@ -26,6 +26,8 @@ def add_arguments(p):
     p.add_argument("--ground-truth", help="a rig whose T_cam_lidar are the true extrinsics: adds per-camera errors")
     p.add_argument("--threshold-cm", type=float, default=CHECK_THRESHOLD_CM, help="miscalibration check: translation floor (cm)")
     p.add_argument("--threshold-deg", type=float, default=CHECK_THRESHOLD_DEG, help="miscalibration check: rotation floor (deg)")
+    p.add_argument("--confirm", metavar="OTHER", help="another drive of the same rig (a rig or dataset folder): a "
+                                                     "correction is applied only when its frames confirm it too")
     from robustcalib.cli.convert import add_bag_arguments
 
     add_bag_arguments(p)
@@ -64,8 +66,13 @@ def run(args) -> int:
     else:
         ctx = load_context(args.checkpoint, args.device)
     check = {"threshold_cm": args.threshold_cm, "threshold_deg": args.threshold_deg}
+    other = open_rig(args.confirm) if args.confirm else None  # a wrong path fails before the calibration runs
     result = calibrate_rig(source, method, ctx, args.frames, args.cameras, check, joint_frames=args.joint_frames)
     result["rig"] = str(args.rig)
+    if args.confirm:
+        from robustcalib.evaluation.confirm import confirm_on_drive
+
+        confirm_on_drive(result, other, cap=args.joint_frames, name=str(args.confirm))
     if args.ground_truth:
         add_ground_truth(result, ground_truth_of(args.ground_truth))
     write_result(args.out, result)

@@ -437,6 +437,10 @@ def format_summary(result: dict) -> str:
             cand = e["error"].get("candidate")
             if cand is not None and not e.get("applied", True):
                 line += f" (candidate: {cand['translation_norm_cm']:.2f} cm, {cand['rotation_angle_deg']:.3f} deg)"
+        if "confirmation" in e:  # calibrate --confirm OTHER: the other drive's test
+            c = e["confirmation"]
+            line += (f"\n      on {c['drive'] or 'the other drive'}: {c['status']} ({c['views']} view(s)"
+                     + (f", t {c['t']:.2f}" if "t" in c else "") + ")")
         lines.append(line)
     return "\n".join(lines)
 
