@@ -1,8 +1,8 @@
 """Does a second drive of the same rig catch what the first drive's verdict lets through (``calibrate --confirm``)?
 
-Each seed is one simulated rig (``SimulatedSource(seed, rig="random")``, as ``joint_verdict_calibration.py``)
-with two drives on two streets: frames 0..F-1 (drive A, the first street) and 50..50+F-1 (drive B, the next
-street, the same rig). Drive A is calibrated as ``calibrate`` does (``learned+joint``) from a +-10 cm / +-1 deg draw
+Each seed is one simulated rig (``SimulatedSource(seed, rig="random")``'s first street, as
+``joint_verdict_calibration.py``: drive A, frames 0..F-1) and a second drive with that rig on the seed's next
+street (frames 50..50+F-1 rendered with drive A's rig: drive B). Drive A is calibrated as ``calibrate`` does (``learned+joint``) from a +-10 cm / +-1 deg draw
 (``pert``) and from the truth (``null``: every applied correction is a false apply); then drive B confirms or
 not (:func:`robustcalib.evaluation.confirm.confirm_on_drive`). Optional ``--lidar-sweep-s``: both drives'
 scans not motion-compensated (the bias that a drive shares with itself).
@@ -35,13 +35,20 @@ def run_seed(seed: int, args, ctx, perts) -> list:
     from robustcalib.evaluation.calibrate import calibrate_camera
     from robustcalib.evaluation.confirm import confirm_on_drive
     from robustcalib.geometry.perturbation import apply_perturbation
+    from robustcalib.sim.rigs import random_rig
     from robustcalib.sim.source import SimulatedSource
 
-    src = SimulatedSource(seed=seed, n_frames=STREET + args.frames, rig="random", render_scale=0.5, dt=0.3,
-                          cache_dir=CACHE, lidar_sweep_s=args.lidar_sweep_s)
-    a, b = [src[i] for i in range(args.frames)], [src[i] for i in range(STREET, STREET + args.frames)]
+    opts = dict(render_scale=0.5, dt=0.3, cache_dir=CACHE, lidar_sweep_s=args.lidar_sweep_s)
+    src = SimulatedSource(seed=seed, n_frames=args.frames, rig="random", **opts)
+    # "random" draws a new rig per street, so drive B is rendered with drive A's rig (scene 0's, unscaled) on the
+    # seed's next street
+    rig = random_rig(np.random.default_rng([seed, 0, 0xA1]))
+    other = SimulatedSource(seed=seed, n_frames=STREET + args.frames, rig=rig, **opts)
+    a, b = [src[i] for i in range(args.frames)], [other[i] for i in range(STREET, STREET + args.frames)]
     cam = next(iter(a[0].images))
     T_gt = a[0].cameras[cam].T_cam_lidar
+    if not (np.allclose(b[0].cameras[cam].T_cam_lidar, T_gt) and np.allclose(b[0].cameras[cam].K, a[0].cameras[cam].K)):
+        raise SystemExit(f"seed {seed}: drive B's rig is not drive A's")
     rows = []
     for kind in ("pert", "null"):
         T_init = apply_perturbation(T_gt, perts[seed % 100]) if kind == "pert" else np.asarray(T_gt)
@@ -89,7 +96,7 @@ def table(rows: list, meta: dict) -> str:
            "calibrated (`learned+joint`), then confirmed on drive B (the next street, the same rig); a correction is "
            "applied only when A's verdict applied it and B confirms it.", "",
            "| runs | n | applied by A alone | applied with B's confirmation | false applies (null) or worse than the "
-           "start (pert): A alone | with B | recommended t cm / r deg: A alone | with B |", "|---" * 8 + "|"]
+           "start (pert): A alone | with B | recommended, mean error norm t cm / r deg: A alone | with B |", "|---" * 8 + "|"]
     for kind in ("pert", "null"):
         rs = [r for r in rows if r["kind"] == kind]
         if not rs:
@@ -120,7 +127,10 @@ def main(argv=None) -> int:
     out = Path(args.out)
     if args.merge:
         parts = [json.loads(Path(f).read_text()) for f in args.merge]
-        meta = {**parts[0]["meta"], "command": " + ".join(f"`{x['meta']['command']}`" for x in parts).strip("`"),
+        import re
+
+        cmds = [re.sub(r" --out \S+", "", x["meta"]["command"]) for x in parts]  # where the parts were written
+        meta = {**parts[0]["meta"], "command": " + ".join(f"`{c}`" for c in cmds).strip("`"),
                 "total_s": sum(x["meta"]["total_s"] for x in parts)}
         rows = [r for x in parts for r in x["rows"]]
     else:

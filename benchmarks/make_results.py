@@ -249,6 +249,10 @@ def measure(section: str) -> None:
              "--out", str(RESULTS)], RESULTS / "joint_verdict_parked.txt")
         run([PY, verdict, "--check", "joint_verdict_parked", "--out", str(RESULTS)],
             RESULTS / "joint_verdict_parked_check.txt")
+        # a second drive of each rig confirms (or not) the first drive's correction, instantaneous and skewed sweeps
+        for name, extra in (("confirm_drive", []), ("confirm_drive_sweep", ["--lidar-sweep-s", "0.1"])):
+            run([PY, str(REPO / "benchmarks" / "confirm_drive.py"), "--seeds", JOINT_SWEEP_SEEDS, *extra, "--name", name,
+                 "--out", str(RESULTS)], RESULTS / f"{name}.txt")
         # the tuning seeds' first half with a LiDAR that is not motion-compensated (what KITTI raw delivers), then
         # the same sweeps motion-compensated with the frames' ego poses (robustcalib.data.deskew)
         for name, extra in (("joint_verdict_sweep", []), ("joint_verdict_deskew", ["--deskew"])):
@@ -830,7 +834,7 @@ def joint_section(readme: list) -> list:
              "joint_null_kitti_raw_windows", "joint_null_other_real", "ego_motion_real", "joint_verdict_tune",
              "joint_verdict_heldout", "joint_verdict_dt01", "joint_verdict_parked_before", "joint_verdict_parked",
              "joint_verdict_sweep",
-             "joint_verdict_deskew", "joint_kitti_raw_deskewed")
+             "joint_verdict_deskew", "confirm_drive", "confirm_drive_sweep", "joint_kitti_raw_deskewed")
     present = [n for n in names if (RESULTS / f"{n}.json").is_file()]
     if not present:
         return []
@@ -888,6 +892,13 @@ def joint_section(readme: list) -> list:
         if n == "joint_verdict_deskew":
             out += ["**The same sweeps motion-compensated** (`--deskew`: `robustcalib.data.deskew` with the frames' "
                     "ego poses and times, what `lidar.sweep_s` in rig.yaml does on load).", ""]
+        if n == "confirm_drive":
+            out += ["**Confirmation on a second drive** (`calibrate --confirm OTHER`; `benchmarks/confirm_drive.py`): "
+                    "the first ten tuning seeds' drives (A) and a second drive of each rig on the seed's next street "
+                    "(B). Not used to choose anything (the test is a one-sided 1 % Student t).", ""]
+        if n == "confirm_drive_sweep":
+            out += ["**The same, both drives with a LiDAR that is not motion-compensated** (`--lidar-sweep-s 0.1`): "
+                    "a bias the two drives share.", ""]
         if n == "joint_kitti_raw_deskewed":
             out += ["**The kitti_raw drive deskewed** (`--sets kitti_raw_deskewed`: converted with `convert kitti-raw "
                     "--lidar-odometry --sweep-s 0.1`, so the loader deskews every scan with the LiDAR odometry's ego "
