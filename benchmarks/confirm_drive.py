@@ -32,6 +32,7 @@ STREET = 50  # frames per street of the simulator (SimulatedSource.frames_per_sc
 
 def run_seed(seed: int, args, ctx, perts) -> list:
     from joint_refinement import decalibrate
+    from robustcalib.data.frame import FrameList
     from robustcalib.evaluation.calibrate import calibrate_camera
     from robustcalib.evaluation.confirm import confirm_on_drive
     from robustcalib.geometry.perturbation import apply_perturbation
@@ -54,7 +55,7 @@ def run_seed(seed: int, args, ctx, perts) -> list:
         T_init = apply_perturbation(T_gt, perts[seed % 100]) if kind == "pert" else np.asarray(T_gt)
         e = calibrate_camera(decalibrate(a, cam, T_init), cam, "learned+joint", ctx)
         before = {"status": e["status"], "applied": bool(e["applied"]), "recommended": signed_error(e["T_cam_lidar"], T_gt)}
-        other = _List(decalibrate(b, cam, T_init))
+        other = FrameList(decalibrate(b, cam, T_init))
         conf = confirm_on_drive({"cameras": {cam: e}}, other, name="drive B")["cameras"][cam]
         rows.append({"seed": seed, "kind": kind, "initial": signed_error(T_init, T_gt),
                      "candidate": signed_error(e["T_cam_lidar_candidate"], T_gt), "drive_a": before,
@@ -65,17 +66,6 @@ def run_seed(seed: int, args, ctx, perts) -> list:
         print(f"seed {seed} {kind}: A {before['status']:>19} | B {r['confirmation']['status']:>13} "
               f"t {r['confirmation'].get('t', float('nan')):6.2f} | applied {r['applied']}", flush=True)
     return rows
-
-
-class _List:
-    def __init__(self, frames):
-        self.frames, self.camera_names = frames, list(frames[0].cameras)
-
-    def __len__(self):
-        return len(self.frames)
-
-    def __getitem__(self, i):
-        return self.frames[i]
 
 
 def _norms(e) -> tuple:

@@ -828,6 +828,53 @@ def monitor_section() -> list:
     return out
 
 
+#: Section 6's paragraph before each joint benchmark's table (the computed ones are in :func:`joint_section`).
+JOINT_INTROS = {
+    "ego_motion_real": (
+        "**How far the ego moves in the real drives** (`benchmarks/ego_motion.py`): the ego motion "
+        "`calibrate` follows (the frames' `ego_pose`, else KISS-ICP LiDAR odometry; radiate_fog's frames "
+        "carry neither a pose nor a time, so it is not followed there) and the independent views the joint "
+        "stage counts in it (docs/methods.md, \"Independent views\"). The kitti_raw window that was confirmed "
+        "away from the truth before views were counted (session 11) is the one where the car stands."),
+    "joint_verdict_parked_before": (
+        "**A parked ego: every frame one view** (`--dt 0`: the tuning seeds' first ten with the ego standing,"
+        " twelve scans and images of one place, only the sensor noise new; started at the truth, so every "
+        "applied correction is a false apply). First with the library before it counted independent views "
+        "(the stored run's meta: commit ca9d290 with this benchmark script), then with it. Not used to choose"
+        " anything: the view thresholds are LIO-SAM's."),
+    "joint_verdict_sweep": (
+        "**The same tuning seeds with a LiDAR that is not motion-compensated** (`--lidar-sweep-s 0.1`: a 10 "
+        "Hz revolution while the ego drives on, the camera firing at mid-sweep, as in KITTI raw). Not used to"
+        " choose anything; it tests what a sweep skew does to the verdict (session 11 took it for the cause "
+        "of the kitti_raw false apply above; the ego motion table shows that window stands still)."),
+    "joint_verdict_deskew": (
+        "**The same sweeps motion-compensated** (`--deskew`: `robustcalib.data.deskew` with the frames' ego "
+        "poses and times, what `lidar.sweep_s` in rig.yaml does on load)."),
+    "confirm_drive": (
+        "**Confirmation on a second drive** (`calibrate --confirm OTHER`; `benchmarks/confirm_drive.py`): the"
+        " first ten tuning seeds' drives (A) and a second drive of each rig on the seed's next street (B). "
+        "Not used to choose anything (the test is a one-sided 1 % Student t)."),
+    "confirm_drive_sweep": (
+        "**The same, both drives with a LiDAR that is not motion-compensated** (`--lidar-sweep-s 0.1`): a "
+        "bias the two drives share."),
+    "joint_kitti_raw_deskewed": (
+        "**The kitti_raw drive deskewed** (`--sets kitti_raw_deskewed`: converted with `convert kitti-raw "
+        "--lidar-odometry --sweep-s 0.1`, so the loader deskews every scan with the LiDAR odometry's ego "
+        "poses), the same ten draws as the kitti_raw table above. The car drives at most 2.5 m/s here (the "
+        "ego motion table), so the skew in the camera's view is a few centimetres at most."),
+    "joint_null_kitti_raw": (
+        "**Real drives started at their true extrinsic** (`--null`, one run per camera; `--windows 3`: the "
+        "drive cut into three 13-frame drives): a correct rig should be told so, so every applied correction "
+        "below is a false apply."),
+    "joint_verdict_tune": (
+        "**Simulated randomized-rig sequences** (`robustcalib.sim` with `rig=\"random\"`: a new rig and street "
+        "per seed, 12 frames 0.3 s apart; `benchmarks/joint_verdict_calibration.py`). Each seed is calibrated"
+        " from a +-10 cm / +-1 deg draw (`pert`) and from the true extrinsic (`null`: any applied correction "
+        "there is a false apply). The verdict threshold and the sigma scale were chosen on the tuning seeds "
+        "and are checked on the held-out seeds, never used to choose."),
+}
+
+
 def joint_section(readme: list) -> list:
     """Section 6 from the joint benchmarks' stored outputs; fails loudly when one of them is missing."""
     names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_null_kitti_raw",
@@ -861,13 +908,6 @@ def joint_section(readme: list) -> list:
             readme.append(f"* started at the true extrinsic ({sets}, {len(data['rows'])} run(s)): correction applied "
                           f"(a false apply) in {applied} "
                           f"(`{data['meta']['command']}`)")
-        if n == "ego_motion_real":
-            out += ["**How far the ego moves in the real drives** (`benchmarks/ego_motion.py`): the ego motion "
-                    "`calibrate` follows (the frames' `ego_pose`, else KISS-ICP LiDAR odometry; radiate_fog's frames "
-                    "carry neither a pose nor a time, so it is not followed there) and the independent views the joint "
-                    "stage counts in it (docs/methods.md, \"Independent views\"). The kitti_raw window that was "
-                    "confirmed away from the truth before views were counted (session 11) is the one where the car "
-                    "stands.", ""]
         if n == "joint_verdict_dt01":
             old = need(RESULTS / "joint_verdict_dt01_before.json", "kept from session 12")
             pairs = list(zip(data["rows"], json.loads(old.read_text())["rows"]))
@@ -877,43 +917,7 @@ def joint_section(readme: list) -> list:
                     "library before views were counted (commit ca9d290, run from a worktree with this script; "
                     f"`{rel(old)}`) gave the same verdict, candidate and recommendation on {same} of {len(pairs)} "
                     "runs.", ""]
-        if n == "joint_verdict_parked_before":
-            out += ["**A parked ego: every frame one view** (`--dt 0`: the tuning seeds' first ten with the ego "
-                    "standing, twelve scans and images of one place, only the sensor noise new; started at the "
-                    "truth, so every applied correction is a false apply). First with the library before it counted "
-                    "independent views (the stored run's meta: commit ca9d290 with this benchmark script), then with "
-                    "it. Not used to choose anything: the view thresholds are LIO-SAM's.", ""]
-        if n == "joint_verdict_sweep":
-            out += ["**The same tuning seeds with a LiDAR that is not motion-compensated** (`--lidar-sweep-s 0.1`: "
-                    "a 10 Hz revolution while the ego drives on, the camera firing at mid-sweep, as in KITTI raw). "
-                    "Not used to choose anything; it tests what a sweep skew does to the verdict (session 11 took it for "
-                    "the cause of the kitti_raw false apply above; the ego motion table shows that window stands "
-                    "still).", ""]
-        if n == "joint_verdict_deskew":
-            out += ["**The same sweeps motion-compensated** (`--deskew`: `robustcalib.data.deskew` with the frames' "
-                    "ego poses and times, what `lidar.sweep_s` in rig.yaml does on load).", ""]
-        if n == "confirm_drive":
-            out += ["**Confirmation on a second drive** (`calibrate --confirm OTHER`; `benchmarks/confirm_drive.py`): "
-                    "the first ten tuning seeds' drives (A) and a second drive of each rig on the seed's next street "
-                    "(B). Not used to choose anything (the test is a one-sided 1 % Student t).", ""]
-        if n == "confirm_drive_sweep":
-            out += ["**The same, both drives with a LiDAR that is not motion-compensated** (`--lidar-sweep-s 0.1`): "
-                    "a bias the two drives share.", ""]
-        if n == "joint_kitti_raw_deskewed":
-            out += ["**The kitti_raw drive deskewed** (`--sets kitti_raw_deskewed`: converted with `convert kitti-raw "
-                    "--lidar-odometry --sweep-s 0.1`, so the loader deskews every scan with the LiDAR odometry's ego "
-                    "poses), the same ten draws as the kitti_raw table above. The car drives at most 2.5 m/s here "
-                    "(the ego motion table), so the skew in the camera's view is a few centimetres at most.", ""]
-        if n == "joint_null_kitti_raw":
-            out += ["**Real drives started at their true extrinsic** (`--null`, one run per camera; `--windows 3`: the "
-                    "drive cut into three 13-frame drives): a correct rig should be told so, so every applied "
-                    "correction below is a false apply.", ""]
-        if n == "joint_verdict_tune":
-            out += ["**Simulated randomized-rig sequences** (`robustcalib.sim` with `rig=\"random\"`: a new rig and "
-                    "street per seed, 12 frames 0.3 s apart; `benchmarks/joint_verdict_calibration.py`). Each seed is "
-                    "calibrated from a +-10 cm / +-1 deg draw (`pert`) and from the true extrinsic (`null`: any applied "
-                    "correction there is a false apply). The verdict threshold and the sigma scale were chosen on the "
-                    "tuning seeds and are checked on the held-out seeds, never used to choose.", ""]
+        out += [JOINT_INTROS[n], ""] if n in JOINT_INTROS else []
         out += [need(RESULTS / f"{n}.md", f"run benchmarks/joint_verdict_calibration.py --{'analyse' if 'tune' in n else 'check'} {n}").read_text().strip(), ""]
         if n == "joint_kitti_raw":
             import numpy as np

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from robustcalib.data.frame import Camera, Frame
+from robustcalib.data.frame import Camera, Frame, FrameList
 from robustcalib.errors import RobustCalibError
 from robustcalib.evaluation.aggregate import aggregate_transforms
 from robustcalib.evaluation.calibrate import (MethodContext, add_ground_truth, calibrate_camera, calibrate_rig, format_summary,
@@ -43,17 +43,6 @@ class ShiftNet(torch.nn.Module):
         pose = self.pose.expand(len(T_init), 6)
         D = pose_to_matrix(pose)
         return {"pose": pose, "T_delta": D, "T_pred": D @ T_init}
-
-
-class ListSource:
-    def __init__(self, frames):
-        self.frames, self.camera_names = frames, list(frames[0].cameras)
-
-    def __len__(self):
-        return len(self.frames)
-
-    def __getitem__(self, i):
-        return self.frames[i]
 
 
 def ctx_for(net):
@@ -122,7 +111,7 @@ def test_median_ignores_an_outlier_frame():
 def test_missing_image_skips_frame_for_that_camera_only():
     cams = {"a": make_camera("a"), "b": make_camera("b")}
     frames = [make_frame(0, cams), make_frame(1, cams, images_for=["a"]), make_frame(2, cams)]
-    result = calibrate_rig(ListSource(frames), "learned", ctx_for(ShiftNet([0.0] * 6)))
+    result = calibrate_rig(FrameList(frames), "learned", ctx_for(ShiftNet([0.0] * 6)))
     assert result["cameras"]["a"]["frames_used"] == 3
     assert result["cameras"]["b"]["frames_used"] == 2 and result["cameras"]["b"]["skipped"] == {"f1": "no image"}
 
@@ -137,7 +126,7 @@ def test_failures_are_per_camera(tmp_path):
         f.cameras["bad"] = bad
         # a camera looking backwards: no LiDAR point in front of it
         f.cameras["blind"] = make_camera("blind", pose_to_matrix_np([0, 0, 0, 0, np.pi, 0]) @ T_BASE)
-    result = calibrate_rig(ListSource(frames), "learned", ctx_for(ShiftNet([0.0] * 6)))
+    result = calibrate_rig(FrameList(frames), "learned", ctx_for(ShiftNet([0.0] * 6)))
     cams_out = result["cameras"]
     assert cams_out["good"]["status"] == "not_significant"  # a zero correction: not applied, nothing failed
     assert cams_out["bad"]["status"] == "failed" and "not orthonormal" in cams_out["bad"]["error"]
@@ -371,7 +360,7 @@ def test_joint_parked_drive_is_one_view():
     cam = f.cameras["cam"]
     frames = [Frame(f.points, f.images, {"cam": Camera("cam", cam.width, cam.height, cam.K, T_init)}, f"p{i}",
                     extras={"time": 0.1 * i}) for i in range(6)]
-    e = calibrate_rig(ListSource(frames), "joint", MethodContext())["cameras"]["cam"]
+    e = calibrate_rig(FrameList(frames), "joint", MethodContext())["cameras"]["cam"]
     assert e["motion"] == "lidar odometry (KISS-ICP)" and e["status"] == "unobservable" and not e["applied"]
     assert e["frames_used"] == 1 and e["reason"].startswith("1 independent view(s) in 0.0 m of driving (5 frame(s)")
     np.testing.assert_allclose(e["T_cam_lidar"], T_init, atol=1e-9)
@@ -394,7 +383,7 @@ def test_joint_entry_in_result_yaml(tmp_path):
         f = toy.toy_frame(s, width=160, height=112, n_points=3000)
         cam = f.cameras["cam"]
         frames.append(Frame(f.points, f.images, {"cam": Camera("cam", cam.width, cam.height, cam.K, T_init)}, f.name))
-    result = calibrate_rig(ListSource(frames), "joint", MethodContext())
+    result = calibrate_rig(FrameList(frames), "joint", MethodContext())
     back = read_result(write_result(tmp_path / "r.yaml", result))["cameras"]["cam"]
     assert back["status"] == "ok" and back["applied"] and back["miscalibrated"]
     np.testing.assert_allclose(back["T_cam_lidar"], back["T_cam_lidar_candidate"])
@@ -406,5 +395,5 @@ def test_joint_entry_in_result_yaml(tmp_path):
     from robustcalib.evaluation.report import write_report
 
     # the HTML report of a joint result (no per-frame spread): the status and "-" for the spread, not a crash
-    page = write_report(tmp_path / "r.html", ListSource(frames), result, frames=1).read_text()
+    page = write_report(tmp_path / "r.html", FrameList(frames), result, frames=1).read_text()
     assert "<td>ok</td>" in page and "<td>-</td>" in page and "applied" in page

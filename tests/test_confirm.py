@@ -13,7 +13,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from toy_frames import T_GT, toy_frame  # noqa: E402
-from robustcalib.data.frame import Camera, Frame  # noqa: E402
+from robustcalib.data.frame import Camera, Frame, FrameList  # noqa: E402
 from robustcalib.errors import RobustCalibError  # noqa: E402
 from robustcalib.evaluation.calibrate import calibrate_rig, format_summary  # noqa: E402
 from robustcalib.evaluation.confirm import confirm_on_drive  # noqa: E402
@@ -21,17 +21,6 @@ from robustcalib.geometry.perturbation import apply_perturbation  # noqa: E402
 from robustcalib.methods.base import MethodContext  # noqa: E402
 
 T_INIT = apply_perturbation(T_GT, [0.03, -0.02, 0.02, 0.006, -0.005, 0.007])
-
-
-class ListSource:
-    def __init__(self, frames):
-        self.frames, self.camera_names = frames, list(frames[0].cameras)
-
-    def __len__(self):
-        return len(self.frames)
-
-    def __getitem__(self, i):
-        return self.frames[i]
 
 
 def drive(seeds, T=T_INIT, images_from=None):
@@ -42,7 +31,7 @@ def drive(seeds, T=T_INIT, images_from=None):
         cam = f.cameras["cam"]
         images = toy_frame(images_from[k], width=160, height=112, n_points=10).images if images_from else f.images
         out.append(Frame(f.points, images, {"cam": Camera("cam", cam.width, cam.height, cam.K, T)}, f"d{s}"))
-    return ListSource(out)
+    return FrameList(out)
 
 
 @pytest.fixture(scope="module")

@@ -120,6 +120,24 @@ class FrameSource(Protocol):
     def __getitem__(self, index: int) -> Frame: ...
 
 
+class FrameList:
+    """Frames already in memory as a :class:`FrameSource` (a drive cut from a longer one, frames of a benchmark).
+
+    >>> FrameList([]).camera_names
+    []
+    """
+
+    def __init__(self, frames: list):
+        self.frames = list(frames)
+        self.camera_names = list(self.frames[0].cameras) if self.frames else []
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, index: int) -> Frame:
+        return self.frames[index]
+
+
 def clean_points(points: np.ndarray, where: str, nonfinite: str = "drop") -> np.ndarray:
     """Validate an ``(N, 4)`` cloud: NaN/Inf rows are dropped (with a warning naming the count) or refused.
 
