@@ -81,6 +81,19 @@ def test_a_drive_without_the_camera_is_an_error(first):
         confirm_on_drive(_copy(first), other, name="B")
 
 
+def test_cli_confirm_wrong_drive_fails_before_calibrating(tmp_path, capsys):
+    from robustcalib.cli import main
+    from robustcalib.data.rig import write_rig_dataset
+
+    rig = write_rig_dataset(tmp_path / "a", drive(range(6)).frames)
+    other = drive(range(10, 16))
+    other = write_rig_dataset(tmp_path / "b", [dataclasses.replace(f, cameras={"front": f.cameras["cam"]},
+                                                                   images={"front": f.images["cam"]}) for f in other.frames])
+    out = tmp_path / "r.yaml"
+    assert main(["calibrate", str(rig), "--method", "joint", "--out", str(out), "--confirm", str(other)]) != 0
+    assert "has no camera cam (it has ['front'])" in capsys.readouterr().err and not out.exists()
+
+
 def test_cli_confirm_bad_path(tmp_path, capsys):
     from robustcalib.cli import main
 
@@ -90,3 +103,18 @@ def test_cli_confirm_bad_path(tmp_path, capsys):
     assert main(["calibrate", str(rig), "--method", "joint", "--out", str(tmp_path / "r.yaml"),
                  "--confirm", str(tmp_path / "nowhere")]) != 0
     assert "nowhere" in capsys.readouterr().err
+
+
+def test_cli_confirm_writes_the_confirmation(tmp_path, capsys):
+    """calibrate RIG --confirm OTHER end to end: the confirmation reaches result.yaml and the summary."""
+    from robustcalib.cli import main
+    from robustcalib.data.rig import write_rig_dataset
+    from robustcalib.evaluation.calibrate import read_result
+
+    rig = write_rig_dataset(tmp_path / "a", drive(range(6)).frames)
+    other = write_rig_dataset(tmp_path / "b", drive(range(10, 16)).frames)
+    out = tmp_path / "r.yaml"
+    assert main(["calibrate", str(rig), "--method", "joint", "--out", str(out), "--confirm", str(other)]) == 0
+    e = read_result(out)["cameras"]["cam"]
+    assert e["confirmation"]["status"] == "confirmed" and e["confirmation"]["drive"] == str(other) and e["applied"]
+    assert f"on {other}: confirmed (6 view(s)" in capsys.readouterr().out

@@ -66,7 +66,12 @@ def run(args) -> int:
     else:
         ctx = load_context(args.checkpoint, args.device)
     check = {"threshold_cm": args.threshold_cm, "threshold_deg": args.threshold_deg}
-    other = open_rig(args.confirm) if args.confirm else None  # a wrong path fails before the calibration runs
+    other = None
+    if args.confirm:  # a wrong path or a drive without these cameras fails before the calibration runs
+        from robustcalib.evaluation.confirm import check_drive
+
+        other = open_rig(args.confirm)
+        check_drive(args.cameras or source.camera_names, other, str(args.confirm))
     result = calibrate_rig(source, method, ctx, args.frames, args.cameras, check, joint_frames=args.joint_frames)
     result["rig"] = str(args.rig)
     if args.confirm:

@@ -82,6 +82,14 @@ def confirm_camera(prepared: list, T_init, T_candidate, cap: int | None = 12, le
                       f"error {test['stderr']:.2e} (a one-sided test at {level:g})"}
 
 
+def check_drive(cameras, source, name: str = "") -> None:
+    """A one-line error when the other drive ``source`` lacks one of ``cameras`` (the user named the wrong drive);
+    ``calibrate --confirm`` calls it before calibrating."""
+    missing = sorted(set(cameras) - set(source.camera_names))
+    if missing:
+        raise fail(f"--confirm {name}".strip(), f"has no camera {', '.join(missing)} (it has {sorted(source.camera_names)})")
+
+
 def confirm_on_drive(result: dict, source, cap: int | None = 12, name: str = "") -> dict:
     """Add ``confirmation`` to every calibrated camera of ``result`` (:func:`~robustcalib.evaluation.calibrate.calibrate_rig`'s)
     from the frames of ``source`` (another drive of the same rig), and keep the initial extrinsic of every camera
@@ -91,9 +99,7 @@ def confirm_on_drive(result: dict, source, cap: int | None = 12, name: str = "")
     """
     todo = {cam: e for cam, e in result["cameras"].items()
             if e.get("status") != "failed" and e.get("T_cam_lidar_candidate") is not None}
-    missing = sorted(set(todo) - set(source.camera_names))
-    if missing:
-        raise fail(f"--confirm {name}".strip(), f"has no camera {', '.join(missing)} (it has {sorted(source.camera_names)})")
+    check_drive(todo, source, name)
     prepared, motion = _prepare(source, {c: np.asarray(e["T_cam_lidar_initial"]) for c, e in todo.items()})
     for cam, e in todo.items():
         conf = confirm_camera(prepared[cam], np.asarray(e["T_cam_lidar_initial"]), np.asarray(e["T_cam_lidar_candidate"]),
