@@ -245,6 +245,9 @@ def measure(section: str) -> None:
         run([PY, verdict, "--seeds", JOINT_SWEEP_SEEDS, "--dt", "0.1", "--frames", "24", "--name", "joint_verdict_dt01",
              "--out", str(RESULTS)], RESULTS / "joint_verdict_dt01.txt")
         run([PY, verdict, "--check", "joint_verdict_dt01", "--out", str(RESULTS)], RESULTS / "joint_verdict_dt01_check.txt")
+        run([PY, verdict, "--seeds", JOINT_SWEEP_SEEDS, "--dt", "0.02", "--frames", "24", "--name", "joint_verdict_crawl",
+             "--out", str(RESULTS)], RESULTS / "joint_verdict_crawl.txt")
+        run([PY, verdict, "--check", "joint_verdict_crawl", "--out", str(RESULTS)], RESULTS / "joint_verdict_crawl_check.txt")
         run([PY, verdict, "--seeds", JOINT_SWEEP_SEEDS, "--kinds", "null", "--dt", "0", "--name", "joint_verdict_parked",
              "--out", str(RESULTS)], RESULTS / "joint_verdict_parked.txt")
         run([PY, verdict, "--check", "joint_verdict_parked", "--out", str(RESULTS)],
@@ -842,6 +845,14 @@ JOINT_INTROS = {
         "applied correction is a false apply). First with the library before it counted independent views "
         "(the stored run's meta: commit ca9d290 with this benchmark script), then with it. Not used to choose"
         " anything: the view thresholds are LIO-SAM's."),
+    "joint_verdict_crawl_before": (
+        "**A crawling ego** (`--dt 0.02 --frames 24`: 0.12-0.24 m between frames, 3-6 m in all), before and "
+        "after views were counted (the stored run's meta: commit ca9d290 with this benchmark script), started"
+        " from a draw (`pert`) and from the truth (`null`). Before, the near-copies confirmed fits they "
+        "should not have: see the applied runs that are worse than their start, and the applied `null` runs. "
+        "After, the whole drive is under 6 views, so nothing is applied, true corrections included: the "
+        "rule's cost. Not used to choose anything; tuning the view distance on such seeds is left to a later "
+        "session."),
     "joint_verdict_sweep": (
         "**The same tuning seeds with a LiDAR that is not motion-compensated** (`--lidar-sweep-s 0.1`: a 10 "
         "Hz revolution while the ego drives on, the camera firing at mid-sweep, as in KITTI raw). Not used to"
@@ -880,6 +891,7 @@ def joint_section(readme: list) -> list:
     names = ("speed_joint_cost", "joint_kitti_raw", "joint_other_real", "joint_null_kitti_raw",
              "joint_null_kitti_raw_windows", "joint_null_other_real", "ego_motion_real", "joint_verdict_tune",
              "joint_verdict_heldout", "joint_verdict_dt01", "joint_verdict_parked_before", "joint_verdict_parked",
+             "joint_verdict_crawl_before", "joint_verdict_crawl",
              "joint_verdict_sweep",
              "joint_verdict_deskew", "confirm_drive", "confirm_drive_sweep", "joint_kitti_raw_deskewed")
     present = [n for n in names if (RESULTS / f"{n}.json").is_file()]
