@@ -70,6 +70,10 @@ def run(args):
 
     torch.set_num_threads(args.threads)
     numba.set_num_threads(args.threads)
+    if args.view_distance is not None:  # a candidate view distance (tuning): the library reads it per call
+        import robustcalib.methods.joint as joint
+
+        joint.VIEW_DISTANCE_M = float(args.view_distance)
     from joint_refinement import decalibrate
     from robustcalib.evaluation.calibrate import calibrate_camera, load_context
     from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations
@@ -119,6 +123,7 @@ def run(args):
                     "machine": platform.machine(), "threads": args.threads,
                     "total_s": time.perf_counter() - started, "frames": args.frames,
                     "lidar_sweep_s": args.lidar_sweep_s, "deskew": bool(args.deskew), "dt": args.dt,
+                    "view_distance_m": args.view_distance,
                     "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO)}
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
@@ -251,6 +256,8 @@ def main(argv=None):
     p.add_argument("--kinds", default="pert,null")
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--dt", type=float, default=0.3, help="seconds between frames (0: a parked ego, every frame one view)")
+    p.add_argument("--view-distance", type=float, help="metres between independent views (default: the library's "
+                                                       "VIEW_DISTANCE_M; for tuning it on these seeds)")
     p.add_argument("--name", default="joint_verdict_tune")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--threads", type=int, default=1)

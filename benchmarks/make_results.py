@@ -851,8 +851,7 @@ JOINT_INTROS = {
         " from a draw (`pert`) and from the truth (`null`). Before, the near-copies confirmed fits they "
         "should not have: see the applied runs that are worse than their start, and the applied `null` runs. "
         "After, the whole drive is under 6 views, so nothing is applied, true corrections included: the "
-        "rule's cost. Not used to choose anything; tuning the view distance on such seeds is left to a later "
-        "session."),
+        "rule's cost. These are tuning seeds: the view distance candidates below were run on them."),
     "joint_verdict_sweep": (
         "**The same tuning seeds with a LiDAR that is not motion-compensated** (`--lidar-sweep-s 0.1`: a 10 "
         "Hz revolution while the ego drives on, the camera firing at mid-sweep, as in KITTI raw). Not used to"
@@ -884,6 +883,27 @@ JOINT_INTROS = {
         "there is a false apply). The verdict threshold and the sigma scale were chosen on the tuning seeds "
         "and are checked on the held-out seeds, never used to choose."),
 }
+
+
+def view_distance_table() -> list:
+    """The crawl seeds under each candidate view distance (``joint_verdict_crawl_view<D>``, session 12's tuning
+    runs), beside the library's 1 m and the library before views were counted."""
+    from joint_verdict_calibration import harmful  # benchmarks/ is on sys.path when this script runs
+
+    runs = [("0 (before views were counted)", "joint_verdict_crawl_before")]
+    runs += [(p.stem.split("view")[-1], p.stem) for p in sorted(RESULTS.glob("joint_verdict_crawl_view*.json"))]
+    runs.append(("1.0 (the library's)", "joint_verdict_crawl"))
+    out = ["**View distance candidates on the crawl seeds** (the same runs with `--view-distance D`; chosen by the "
+           "rule written before them: no applied `null` run and no applied draw worse than its start, then the most "
+           "applied draws, ties to the larger distance).", "",
+           "| view distance m | applied null runs (false applies) | applied draws | applied draws worse than the start |",
+           "|---|---|---|---|"]
+    for label, name in runs:
+        rows = load(name)["rows"]
+        ok = [r for r in rows if r["status"] == "ok"]
+        out.append(f"| {label} | {sum(r['kind'] == 'null' for r in ok)} | {sum(r['kind'] == 'pert' for r in ok)} | "
+                   f"{sum(r['kind'] == 'pert' and harmful(r) for r in ok)} |")
+    return out + [""]
 
 
 def joint_section(readme: list) -> list:
@@ -930,6 +950,8 @@ def joint_section(readme: list) -> list:
                     f"`{rel(old)}`) gave the same verdict, candidate and recommendation on {same} of {len(pairs)} "
                     "runs.", ""]
         out += [JOINT_INTROS[n], ""] if n in JOINT_INTROS else []
+        if n == "joint_verdict_crawl":
+            out += view_distance_table()
         out += [need(RESULTS / f"{n}.md", f"run benchmarks/joint_verdict_calibration.py --{'analyse' if 'tune' in n else 'check'} {n}").read_text().strip(), ""]
         if n == "joint_kitti_raw":
             import numpy as np

@@ -88,7 +88,8 @@ SIGMA_SCALE = 2.57
 VERDICT_SIGMA_LIMIT = (np.inf, np.inf)
 STATUSES = ("ok", "unobservable", "no_improvement", "inconsistent_frames")
 #: A frame opens a new view when the ego has moved this far (m) or turned this much (rad) since the first frame
-#: of the current view: LIO-SAM's keyframe thresholds (1 m, 0.2 rad), taken from the field, not tuned here.
+#: of the current view: LIO-SAM's keyframe thresholds (1 m, 0.2 rad), taken from the field; on crawling simulated
+#: tuning seeds 1 m was the only one of 0.25 / 0.5 / 1 m with no false apply (docs/RESULTS.md section 6).
 VIEW_DISTANCE_M, VIEW_TURN_RAD = 1.0, 0.2
 
 
