@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from joint_refinement import write_outputs  # noqa: E402
 from joint_verdict_calibration import CACHE, REPO, seeds_of, signed_error  # noqa: E402
 
 STREET = 50  # frames per street of the simulator (SimulatedSource.frames_per_scene): drive B starts there
@@ -140,10 +141,7 @@ def main(argv=None) -> int:
         meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *(argv or sys.argv[1:])]),
                 "machine": platform.machine(), "total_s": time.perf_counter() - started,
                 "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO)}
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    (out / f"{args.name}.md").write_text(table(rows, meta))
-    print(table(rows, meta))
+    print(write_outputs(out, args.name, meta, rows, table))
     return 0
 
 

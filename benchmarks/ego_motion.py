@@ -14,7 +14,6 @@ Writes ``<out>/<name>.json`` and ``<out>/<name>.md``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -24,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from joint_refinement import REPO, sets_of, windows  # noqa: E402
+from joint_refinement import REPO, sets_of, windows, write_outputs  # noqa: E402
 
 SWEEP_S = 0.1
 
@@ -88,11 +87,7 @@ def main(argv=None) -> int:
             rows.append(motion_row(label, frames))
     meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *(argv or sys.argv[1:])]),
             "machine": platform.machine(), "total_s": time.perf_counter() - started}
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    (out / f"{args.name}.md").write_text(table(rows, meta))
-    print(table(rows, meta))
+    print(write_outputs(args.out, args.name, meta, rows, table))
     return 0
 
 

@@ -209,17 +209,23 @@ def checkpoint_name(checkpoint) -> str:
     return os.path.relpath(Path(checkpoint or DEFAULT_CHECKPOINT).resolve(), REPO)
 
 
-def write(rows: list, args, started: float) -> str:
-    out = Path(args.out)
+def write_outputs(out, name: str, meta: dict, rows: list, table) -> str:
+    """``<out>/<name>.json`` (``meta`` and ``rows``) and ``<out>/<name>.md`` (``table(rows, meta)``); returns the
+    tables (this script's, ``ego_motion.py``'s and ``confirm_drive.py``'s outputs)."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    md = table(rows, meta)
+    (out / f"{name}.md").write_text(md)
+    return md
+
+
+def write(rows: list, args, started: float) -> str:
     meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
             "machine": platform.processor() or platform.machine(), "threads": args.threads,
             "total_s": time.perf_counter() - started, "perturbations": os.path.relpath(args.perturbations, REPO),
             "checkpoint": checkpoint_name(args.checkpoint), "null": bool(args.null)}
-    (out / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    md = format_tables(rows, meta)
-    (out / f"{args.name}.md").write_text(md)
-    return md
+    return write_outputs(args.out, args.name, meta, rows, format_tables)
 
 
 def format_tables(rows: list, meta: dict) -> str:
