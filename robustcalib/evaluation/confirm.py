@@ -24,12 +24,10 @@ import numpy as np
 
 from robustcalib.data.odometry import EgoMotion
 from robustcalib.errors import RobustCalibError, fail
-from robustcalib.evaluation.calibrate import correction_of
+from robustcalib.evaluation.calibrate import JOINT_CANDIDATES, JOINT_FRAMES, correction_of
 from robustcalib.methods.joint import MIN_FRAMES, SCHEDULE, heldout_test, select_frames
 from robustcalib.methods.joint_cost import JointCost, prepare_frame
 
-#: Frames prepared per camera on the other drive (the calibration's own cap, ``JOINT_CANDIDATES``).
-MAX_PREPARED = 60
 #: One-sided level of the confirmation test (a false confirmation of a candidate no better than the initial
 #: extrinsic, on independent views, at most this often).
 CONFIRM_LEVEL = 0.01
@@ -40,7 +38,7 @@ def _prepare(source, cams: dict) -> tuple[dict, str]:
     """Every ``stride``-th frame of ``source`` prepared per camera around the initial extrinsic ``cams[c]``, with its
     ego pose (all frames go through the odometry); frames that cannot be used are skipped."""
     motion, out = EgoMotion(), {c: [] for c in cams}
-    stride = int(np.ceil(len(source) / MAX_PREPARED)) if len(source) > MAX_PREPARED else 1
+    stride = int(np.ceil(len(source) / JOINT_CANDIDATES)) if len(source) > JOINT_CANDIDATES else 1  # as calibrate
     for i in range(len(source)):
         try:
             frame = source[i]
@@ -59,7 +57,8 @@ def _prepare(source, cams: dict) -> tuple[dict, str]:
     return out, motion.source
 
 
-def confirm_camera(prepared: list, T_init, T_candidate, cap: int | None = 12, level: float = CONFIRM_LEVEL) -> dict:
+def confirm_camera(prepared: list, T_init, T_candidate, cap: int | None = JOINT_FRAMES,
+                   level: float = CONFIRM_LEVEL) -> dict:
     """The confirmation entry of one camera from its prepared frames of the other drive (in time order):
     ``status`` (:data:`CONFIRMATION_STATUSES`), ``reason``, ``views`` and the test (``improvement``, ``stderr``,
     ``t``, the threshold ``t_needed``, ``per_frame``)."""
@@ -90,7 +89,7 @@ def check_drive(cameras, source, name: str = "") -> None:
         raise fail(f"--confirm {name}".strip(), f"has no camera {', '.join(missing)} (it has {sorted(source.camera_names)})")
 
 
-def confirm_on_drive(result: dict, source, cap: int | None = 12, name: str = "") -> dict:
+def confirm_on_drive(result: dict, source, cap: int | None = JOINT_FRAMES, name: str = "") -> dict:
     """Add ``confirmation`` to every calibrated camera of ``result`` (:func:`~robustcalib.evaluation.calibrate.calibrate_rig`'s)
     from the frames of ``source`` (another drive of the same rig), and keep the initial extrinsic of every camera
     whose correction the other drive does not confirm. Returns ``result`` (changed in place).
