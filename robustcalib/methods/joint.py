@@ -59,6 +59,7 @@ import itertools
 import time
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from robustcalib.geometry.transforms import check_rigid, invert_np, matrix_to_pose_np, pose_to_matrix_np
 from robustcalib.methods.joint_cost import JointCost
@@ -360,7 +361,7 @@ def independent_views(poses) -> np.ndarray:
     view, first, out = 0, poses[0], []
     for T in poses:
         D = invert_np(first) @ T
-        turn = np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1.0, 1.0))
+        turn = Rotation.from_matrix(D[:3, :3]).magnitude()  # scipy, as metrics.calibration_errors (not arccos)
         if np.linalg.norm(D[:3, 3]) >= VIEW_DISTANCE_M or turn >= VIEW_TURN_RAD:
             view, first = view + 1, T
         out.append(view)
