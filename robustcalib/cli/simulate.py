@@ -18,6 +18,8 @@ def add_arguments(parser):
                         help="camera resolution factor, K scaled to match (e.g. 0.34 for training at ~128x416)")
     parser.add_argument("--frames-per-scene", type=int, default=50, help="frames before a new street starts")
     parser.add_argument("--no-shadows", action="store_true", help="skip shadow rays (faster)")
+    parser.add_argument("--route", choices=["straight", "turn"], default="straight",
+                        help="straight down each street (default), or a 90-degree turn at an intersection")
     parser.add_argument("--workers", type=int, default=0,
                         help="processes rendering whole streets in parallel, output identical to 1 (default 0: "
                              "one per usable core when there are at least 32 frames per worker and a street each)")
@@ -35,7 +37,7 @@ def run(args) -> int:
     if args.workers < 0:
         raise fail("--workers", f"must be >= 0 (0: one per core), got {args.workers}")
     src = SimulatedSource(args.seed, args.frames, rig=args.rig, render_scale=args.render_scale,
-                          frames_per_scene=args.frames_per_scene, shadows=not args.no_shadows)
+                          frames_per_scene=args.frames_per_scene, shadows=not args.no_shadows, route=args.route)
     workers = args.workers or auto_workers(args.frames, args.frames_per_scene)
     start = time.perf_counter()
     path = simulate_to_rig(args.out, src, workers,

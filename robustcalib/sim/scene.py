@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from robustcalib.sim.materials import INDEX
 
@@ -193,9 +194,18 @@ class Scene:
         return tuple(np.concatenate(x) for x in zip(*parts))
 
     def ego_pose(self, time: float, height: float) -> np.ndarray:
-        """``world <- LiDAR`` pose (4, 4) of the ego's LiDAR at ``time`` (drives +x in the right lane)."""
+        """``world <- LiDAR`` pose (4, 4) of the ego's LiDAR at ``time`` (drives +x in the right lane; with a
+        turn route, along :func:`turn_route`, the body pitching and rolling about the point on the ground below
+        the LiDAR)."""
         e = self.ego
         T = np.eye(4)
+        if "route" in e:
+            r = e["route"]
+            yaw, pitch, roll = (float(np.interp(time, r["t"], r[k])) for k in ("yaw", "pitch", "roll"))
+            T[:3, :3] = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+            T[:3, 3] = [np.interp(time, r["t"], r["x"]), np.interp(time, r["t"], r["y"]), 0.0]
+            T[:3, 3] += T[:3, :3] @ np.array([0.0, 0.0, height])
+            return T
         yaw = e["yaw_amp"] * np.sin(e["yaw_freq"] * time)
         c, s = np.cos(yaw), np.sin(yaw)
         T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
@@ -231,8 +241,17 @@ def _car(rng, colour):
     return mb.arrays()
 
 
-def generate_scene(seed: int, length: float = 260.0) -> Scene:
-    """Build the street of ``seed``: a straight road along x from ``-60`` to ``length`` m (see module doc)."""
+def generate_scene(seed: int, length: float = 260.0, route: str = "straight", drive_s: float = 5.0) -> Scene:
+    """Build the street of ``seed``: a straight road along x from ``-60`` to ``length`` m (see module doc).
+
+    ``route="turn"``: the same street crossed by a side street at an intersection, where the ego slows down,
+    turns left or right by 90 degrees and speeds up again (:func:`turn_route`); ``drive_s`` (s) is how long it
+    drives, so that the side street is long enough and no moving car crosses its path. The main street of a
+    seed is the same in both routes (its random draws come first and are not changed by the intersection;
+    objects inside the crossing are drawn, then left out), so a straight scene is bit-identical to before.
+    """
+    if route not in ROUTES:
+        raise ValueError(f"route must be one of {ROUTES}, got {route!r}")
     rng = np.random.default_rng([int(seed), 0x5C3E])
     mb = MeshBuilder()
     lane_w = rng.uniform(3.0, 3.7)
@@ -251,61 +270,15 @@ def generate_scene(seed: int, length: float = 260.0) -> Scene:
     mb.add([[[-big, -big, 0], [big, -big, 0], [big, big, 0]], [[-big, -big, 0], [big, big, 0], [-big, big, 0]]],
            "asphalt", asphalt_tint)
     ground_kind = str(rng.choice(["grass", "concrete"]))
-    build_line = hw + side_w
-    for sgn in (-1, 1):
-        y0, y1 = sorted((sgn * hw, sgn * (hw + 0.2)))
-        mb.box((x_lo, y0, 0), (x_hi, y1, curb_h), "curb")
-        y0, y1 = sorted((sgn * (hw + 0.2), sgn * build_line))
-        mb.box((x_lo, y0, 0), (x_hi, y1, curb_h), "sidewalk", rng.uniform(0.85, 1.15, 3))
-        y0, y1 = sorted((sgn * build_line, sgn * (build_line + 40)))
-        mb.box((x_lo, y0, -0.5), (x_hi, y1, 0.02), ground_kind, rng.uniform(0.8, 1.2, 3))
-
-        # facades
-        x = x_lo + rng.uniform(0, 10)
-        while x < x_hi:
-            w = rng.uniform(8, 30)
-            if rng.random() < 0.18:  # a gap between buildings
-                x += rng.uniform(4, 15)
-                continue
-            _building(mb, rng, x, x + w, sgn, build_line + rng.uniform(0, 2.5))
-            x += w + rng.uniform(0, 1.5)
-
-        # poles, signs, trees, along the sidewalk
-        x = x_lo + rng.uniform(0, 8)
-        while x < x_hi:
-            y_side = sgn * (hw + rng.uniform(0.6, max(0.7, side_w - 0.6)))
-            kind = rng.choice(["tree", "tree", "lamp", "sign", "none"], p=[0.3, 0.15, 0.25, 0.2, 0.1])
-            if kind == "tree":
-                _tree(mb, rng, (x, y_side))
-            elif kind == "lamp":
-                h = rng.uniform(5, 8)
-                mb.cylinder((x, y_side, curb_h), rng.uniform(0.07, 0.13), h, "metal_pole")
-                arm_y = y_side - sgn * 1.2
-                mb.box((x - 0.05, min(arm_y, y_side), curb_h + h - 0.1), (x + 0.05, max(arm_y, y_side), curb_h + h),
-                       "metal_pole")
-                mb.box((x - 0.25, arm_y - 0.15, curb_h + h - 0.25), (x + 0.25, arm_y + 0.15, curb_h + h - 0.1),
-                       "metal_pole")
-            elif kind == "sign":
-                h = rng.uniform(2.0, 3.0)
-                mb.cylinder((x, y_side, curb_h), 0.04, h, "metal_pole", sides=8)
-                face = str(rng.choice(["sign_face", "sign_red", "sign_blue"]))
-                s = rng.uniform(0.3, 0.45)
-                # plates face -x (the oncoming ego) on the right side, +x on the left
-                mb.box((x - 0.06, y_side - s, curb_h + h - 2 * s), (x - 0.03, y_side + s, curb_h + h + 0.05), face)
-                mb.box((x - 0.03, y_side - s, curb_h + h - 2 * s), (x, y_side + s, curb_h + h + 0.05), "metal_pole")
-            x += rng.uniform(6, 18)
-
-        # parked cars along the curb
-        x = x_lo + rng.uniform(0, 10)
-        while x < x_hi:
-            if rng.random() < 0.55:
-                tris, mats, tints = _car(rng, _car_colour(rng))
-                yaw = (0 if rng.random() < 0.8 else np.pi) + rng.normal(0, 0.03)
-                c, s = np.cos(yaw), np.sin(yaw)
-                R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)
-                pos = np.array([x, sgn * (hw - 1.2 - rng.uniform(0, 0.2)), 0], np.float32)
-                mb.add_arrays(tris @ R.T + pos, mats, tints)
-            x += rng.uniform(5.5, 9)
+    ego_y = None
+    crossing = None
+    if route == "turn":  # the side street's own draws: a separate stream, so the main street's stay as they are
+        rng_x = np.random.default_rng([int(seed), 0x7A2])
+        side = _side_street_params(rng_x)
+        turn = _turn_params(rng_x, ego_speed)
+        crossing = {"side": side, "turn": turn}
+    _street_sides(mb, rng, hw, side_w, curb_h, ground_kind, x_lo, x_hi, crossing=None if crossing is None else
+                  _crossing_gaps(crossing, lane_w, hw, ego_speed))
 
     # moving cars: oncoming (left lanes, heading -x) and ahead in the ego's direction
     movers = []
@@ -331,8 +304,190 @@ def generate_scene(seed: int, length: float = 260.0) -> Scene:
     }
     ego = {"x0": 0.0, "y": -lane_w / 2 + rng.uniform(-0.2, 0.2), "speed": ego_speed,
            "yaw_amp": rng.uniform(0, 0.02), "yaw_freq": rng.uniform(0.1, 0.4), "y_amp": rng.uniform(0, 0.2)}
+    if crossing is not None:
+        ego_y = ego["y"]
+        gaps = _crossing_gaps(crossing, lane_w, hw, ego_speed)
+        ego["route"] = turn_route(ego_speed, ego_y, crossing["turn"], gaps["x_c"], crossing["side"]["lane_w"],
+                                  drive_s + 1.0)
+        _side_street(mb, rng_x, crossing["side"], gaps["x_c"], side_length=ego_speed * (drive_s + 1.0) + 80.0,
+                     main_hw=hw, main_build_line=hw + side_w)
+        movers = [m for m in movers if _clear_of_route(m, ego["route"], drive_s + 1.0)]
     tris, mats, tints = mb.arrays()
     return Scene(int(seed), tris, mats, tints, movers, road, light, ego)
+
+
+#: Ego routes of :func:`generate_scene`.
+ROUTES = ("straight", "turn")
+
+
+def _street_sides(mb, rng, hw, side_w, curb_h, ground_kind, x_lo, x_hi, crossing=None, ground_top=0.02):
+    """Curbs, sidewalks, ground, facades, poles, signs, trees and parked cars along both sides of a road on x.
+
+    ``crossing`` (``{"x_c", "road", "build"}``, optional): a side street crosses at ``x = x_c``; curbs, sidewalks
+    and parked cars stop within ``road`` m of it and facades within ``build`` m. Objects there are still drawn
+    (into a discarded builder), so the random stream, and everything outside the crossing, stays the same.
+    """
+    scrap = MeshBuilder()
+
+    def target(a, b, reach):  # the builder for an object spanning x in [a, b]
+        if crossing is None or b < crossing["x_c"] - reach or a > crossing["x_c"] + reach:
+            return mb
+        return scrap
+
+    def strip(y0, y1, z0, z1, material, tint=(1, 1, 1)):
+        if crossing is None:
+            mb.box((x_lo, y0, z0), (x_hi, y1, z1), material, tint)
+            return
+        for a, b in ((x_lo, crossing["x_c"] - crossing["road"]), (crossing["x_c"] + crossing["road"], x_hi)):
+            mb.box((a, y0, z0), (b, y1, z1), material, tint)
+
+    build_line = hw + side_w
+    for sgn in (-1, 1):
+        y0, y1 = sorted((sgn * hw, sgn * (hw + 0.2)))
+        strip(y0, y1, 0, curb_h, "curb")
+        y0, y1 = sorted((sgn * (hw + 0.2), sgn * build_line))
+        strip(y0, y1, 0, curb_h, "sidewalk", rng.uniform(0.85, 1.15, 3))
+        y0, y1 = sorted((sgn * build_line, sgn * (build_line + 40)))
+        strip(y0, y1, -0.5, ground_top, ground_kind, rng.uniform(0.8, 1.2, 3))
+
+        # facades
+        x = x_lo + rng.uniform(0, 10)
+        while x < x_hi:
+            w = rng.uniform(8, 30)
+            if rng.random() < 0.18:  # a gap between buildings
+                x += rng.uniform(4, 15)
+                continue
+            _building(target(x, x + w, crossing and crossing["build"]), rng, x, x + w, sgn,
+                      build_line + rng.uniform(0, 2.5))
+            x += w + rng.uniform(0, 1.5)
+
+        # poles, signs, trees, along the sidewalk
+        x = x_lo + rng.uniform(0, 8)
+        while x < x_hi:
+            y_side = sgn * (hw + rng.uniform(0.6, max(0.7, side_w - 0.6)))
+            kind = rng.choice(["tree", "tree", "lamp", "sign", "none"], p=[0.3, 0.15, 0.25, 0.2, 0.1])
+            into = target(x - 3.0, x + 3.0, crossing and crossing["road"])
+            if kind == "tree":
+                _tree(into, rng, (x, y_side))
+            elif kind == "lamp":
+                h = rng.uniform(5, 8)
+                into.cylinder((x, y_side, curb_h), rng.uniform(0.07, 0.13), h, "metal_pole")
+                arm_y = y_side - sgn * 1.2
+                into.box((x - 0.05, min(arm_y, y_side), curb_h + h - 0.1), (x + 0.05, max(arm_y, y_side), curb_h + h),
+                         "metal_pole")
+                into.box((x - 0.25, arm_y - 0.15, curb_h + h - 0.25), (x + 0.25, arm_y + 0.15, curb_h + h - 0.1),
+                         "metal_pole")
+            elif kind == "sign":
+                h = rng.uniform(2.0, 3.0)
+                into.cylinder((x, y_side, curb_h), 0.04, h, "metal_pole", sides=8)
+                face = str(rng.choice(["sign_face", "sign_red", "sign_blue"]))
+                s = rng.uniform(0.3, 0.45)
+                # plates face -x (the oncoming ego) on the right side, +x on the left
+                into.box((x - 0.06, y_side - s, curb_h + h - 2 * s), (x - 0.03, y_side + s, curb_h + h + 0.05), face)
+                into.box((x - 0.03, y_side - s, curb_h + h - 2 * s), (x, y_side + s, curb_h + h + 0.05), "metal_pole")
+            x += rng.uniform(6, 18)
+
+        # parked cars along the curb
+        x = x_lo + rng.uniform(0, 10)
+        while x < x_hi:
+            if rng.random() < 0.55:
+                tris, mats, tints = _car(rng, _car_colour(rng))
+                yaw = (0 if rng.random() < 0.8 else np.pi) + rng.normal(0, 0.03)
+                c, s = np.cos(yaw), np.sin(yaw)
+                R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)
+                pos = np.array([x, sgn * (hw - 1.2 - rng.uniform(0, 0.2)), 0], np.float32)
+                target(x - 2.5, x + 2.5, crossing and crossing["road"] + 3.0).add_arrays(tris @ R.T + pos, mats, tints)
+            x += rng.uniform(5.5, 9)
+
+
+# ------------------------------------------------------------------------------------------------ turns
+def _side_street_params(rng) -> dict:
+    """The side street's layout (its own random stream): lane width, lanes, half width, sidewalk, curb, ground."""
+    lane_w = rng.uniform(2.8, 3.5)
+    n_lanes = int(rng.choice([1, 1, 2]))
+    hw = lane_w * n_lanes + rng.uniform(0.8, 2.5)
+    return {"lane_w": lane_w, "n_lanes": n_lanes, "hw": hw, "side_w": rng.uniform(2.0, 4.5),
+            "curb_h": rng.uniform(0.10, 0.18), "ground": str(rng.choice(["grass", "concrete"]))}
+
+
+def _turn_params(rng, ego_speed: float) -> dict:
+    """How the ego turns: direction, radius (m), turn speed (m/s), braking and acceleration (m/s^2), when the
+    arc starts (s), and the body's pitch and roll per m/s^2 of longitudinal and lateral acceleration (rad)."""
+    left = bool(rng.random() < 0.5)
+    return {"left": left, "radius": float(rng.uniform(9.0, 14.0) if left else rng.uniform(6.0, 10.0)),
+            "v_turn": float(min(ego_speed, rng.uniform(3.5, 6.0))), "brake": float(rng.uniform(1.5, 3.0)),
+            "accel": float(rng.uniform(1.0, 2.5)), "t_turn": float(rng.uniform(0.8, 2.0)),
+            "pitch_per_ms2": float(np.radians(rng.uniform(0.3, 0.6))),
+            "roll_per_ms2": float(np.radians(rng.uniform(0.3, 0.6))),
+            "bump_amp": float(np.radians(rng.uniform(0.05, 0.25))), "bump_freq": float(rng.uniform(0.8, 2.0)),
+            "bump_phase": rng.uniform(0, 2 * np.pi, 2)}
+
+
+def _speed_profile(ego_speed, turn, t):
+    """Speed (m/s) at times ``t``: braking to the turn speed so as to reach it at ``t_turn``, constant through the
+    arc, then accelerating back to ``ego_speed``."""
+    arc_s = turn["radius"] * np.pi / 2 / turn["v_turn"]
+    before = turn["v_turn"] + turn["brake"] * np.clip(turn["t_turn"] - t, 0, None)
+    after = turn["v_turn"] + turn["accel"] * np.clip(t - turn["t_turn"] - arc_s, 0, None)
+    return np.minimum(ego_speed, np.where(t < turn["t_turn"], before, after))
+
+
+def _crossing_gaps(crossing, lane_w, hw, ego_speed) -> dict:
+    """Where the side street crosses (``x_c``) and how far the main street's objects keep from it."""
+    side, turn = crossing["side"], crossing["turn"]
+    t = np.arange(0.0, turn["t_turn"], 1e-3)
+    s_turn = float(np.sum(_speed_profile(ego_speed, turn, t)) * 1e-3)  # distance driven before the arc
+    # the arc ends in the side street's right lane: x_c -+ lane_w / 2 for a right / left turn
+    x_c = s_turn + turn["radius"] + (side["lane_w"] / 2 if turn["left"] else -side["lane_w"] / 2)
+    return {"x_c": x_c, "road": side["hw"] + 0.2, "build": side["hw"] + side["side_w"] + 1.0}
+
+
+def turn_route(ego_speed, ego_y, turn, x_c, side_lane_w, duration, step=0.005) -> dict:
+    """The ego's path through a 90-degree turn, sampled every ``step`` s over ``duration`` s.
+
+    Returns ``{"t", "x", "y", "yaw", "pitch", "roll"}`` arrays (s, m, rad): straight along +x at ``y = ego_y``,
+    an arc of ``turn["radius"]`` into the side street, then straight along +-y. Pitch follows the longitudinal
+    acceleration (nose down when braking), roll the lateral one (outwards in the turn), plus small road bumps.
+    """
+    t = np.arange(0.0, duration + step, step)
+    v = _speed_profile(ego_speed, turn, t)
+    s = np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 * step)])
+    R, sgn = turn["radius"], (1.0 if turn["left"] else -1.0)
+    x_s = x_c + sgn * side_lane_w / 2 - R  # where the arc starts
+    s_arc = R * np.pi / 2
+    u = np.clip(s - x_s, 0, s_arc) / R     # angle turned so far
+    past = np.clip(s - x_s - s_arc, 0, None)
+    before = s < x_s
+    x = np.where(before, s, x_s + R * np.sin(u))
+    y = np.where(before, ego_y, ego_y + sgn * R * (1 - np.cos(u)) + sgn * past)
+    yaw = sgn * u
+    a_long = np.gradient(v, step)
+    a_lat = np.where((s >= x_s) & (s <= x_s + s_arc), sgn * v ** 2 / R, 0.0)
+    ph = turn["bump_phase"]
+    bumps = turn["bump_amp"] * np.sin(2 * np.pi * turn["bump_freq"] * t[:, None] + ph)
+    return {"t": t, "x": x, "y": y, "yaw": yaw,
+            "pitch": -turn["pitch_per_ms2"] * a_long + bumps[:, 0],
+            "roll": turn["roll_per_ms2"] * a_lat + bumps[:, 1]}
+
+
+def _side_street(mb, rng, side, x_c, side_length, main_hw, main_build_line):
+    """The side street along y through ``x = x_c``, built like the main street in its own frame (x' along it)
+    and turned by 90 degrees; it stops its curbs and objects where it crosses the main street."""
+    local = MeshBuilder()
+    crossing = {"x_c": 0.0, "road": main_hw + 0.2, "build": main_build_line + 1.0}
+    _street_sides(local, rng, side["hw"], side["side_w"], side["curb_h"], side["ground"], -side_length,
+                  side_length, crossing=crossing, ground_top=0.015)  # below the main street's ground: no z-fight
+    tris, mats, tints = local.arrays()
+    R = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], np.float32)  # x' -> +y, y' -> -x
+    mb.add_arrays(tris @ R.T + np.array([x_c, 0, 0], np.float32), mats, tints)
+
+
+def _clear_of_route(mover, route, duration, clearance=5.0) -> bool:
+    """True when the moving car keeps ``clearance`` m from the ego over the drive (left turns cross its lane)."""
+    t = np.linspace(0.0, duration, 200)
+    ex, ey = (np.interp(t, route["t"], route[k]) for k in ("x", "y"))
+    mx = mover.x0 + mover.speed * np.cos(mover.heading) * t
+    return bool(np.min(np.hypot(mx - ex, mover.y - ey)) > clearance)
 
 
 def _car_colour(rng):

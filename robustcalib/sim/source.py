@@ -27,7 +27,7 @@ from robustcalib.sim.camera import camera_rays, render_image
 from robustcalib.sim.lidar import scan
 from robustcalib.sim.raycast import LayeredCaster, RayCaster
 from robustcalib.sim.rigs import load_rig, random_rig
-from robustcalib.sim.scene import generate_scene
+from robustcalib.sim.scene import ROUTES, generate_scene
 
 
 def render_frame(scene, rig, time: float, rng: np.random.Generator, name: str = "sim", cache: dict | None = None,
@@ -86,6 +86,10 @@ class SimulatedSource:
         shadows: cast shadow rays (costs ~20 % of the render time).
         lidar_sweep_s: seconds per LiDAR revolution during which the ego moves on (0.1 for a 10 Hz Velodyne;
             0, the default: an instantaneous sweep); the points are then not motion-compensated, like KITTI raw's.
+        route: ``"straight"`` (default: down one street, gently weaving) or ``"turn"``: each street has an
+            intersection where the ego brakes, turns 90 degrees left or right and speeds up again, its body
+            pitching and rolling with the accelerations (:func:`~robustcalib.sim.scene.turn_route`): drives that
+            excite rotation about several axes, for motion-based (hand-eye) calibration.
 
     >>> src = SimulatedSource(seed=3, n_frames=2, render_scale=0.1)
     >>> len(src), src.camera_names
@@ -94,7 +98,7 @@ class SimulatedSource:
 
     def __init__(self, seed: int = 0, n_frames: int = 100, rig="kitti", render_scale: float = 1.0,
                  frames_per_scene: int = 50, dt: float = 0.1, shadows: bool = True, rig_ranges: dict | None = None,
-                 cache_dir=None, lidar_sweep_s: float = 0.0):
+                 cache_dir=None, lidar_sweep_s: float = 0.0, route: str = "straight"):
         if n_frames < 1 or frames_per_scene < 1:
             raise fail("SimulatedSource", f"n_frames and frames_per_scene must be >= 1, got {n_frames}, {frames_per_scene}")
         if not 0 < render_scale <= 4:
@@ -104,6 +108,9 @@ class SimulatedSource:
         if not 0 <= lidar_sweep_s <= 1:
             raise fail("SimulatedSource", f"lidar_sweep_s must be in [0, 1] seconds, got {lidar_sweep_s}")
         self.lidar_sweep_s = float(lidar_sweep_s)
+        if route not in ROUTES:
+            raise fail("SimulatedSource", f"route must be one of {', '.join(ROUTES)}, got {route!r}")
+        self.route = route
         self.random_rig = isinstance(rig, str) and rig == "random"
         self.rig_ranges = dict(rig_ranges or {})
         if rig_ranges and not self.random_rig:
@@ -114,7 +121,8 @@ class SimulatedSource:
         self.cache_dir = None
         if cache_dir is not None:
             key = json.dumps([self.seed, str(rig), self.rig_ranges, self.render_scale, self.frames_per_scene, self.dt,
-                              self.shadows] + ([self.lidar_sweep_s] if self.lidar_sweep_s else []), sort_keys=True)
+                              self.shadows] + ([self.lidar_sweep_s] if self.lidar_sweep_s else [])
+                             + ([self.route] if self.route != "straight" else []), sort_keys=True)
             self.cache_dir = Path(cache_dir).expanduser() / hashlib.sha1(key.encode()).hexdigest()[:16]
 
     def rig_of_scene(self, scene_index: int):
@@ -139,7 +147,8 @@ class SimulatedSource:
     def scene(self, scene_index: int):
         if scene_index not in self._scenes:
             length = self.frames_per_scene * self.dt * 16.0 + 140.0  # covers the drive at the top ego speed
-            self._scenes[scene_index] = generate_scene(int(np.random.default_rng([self.seed, scene_index]).integers(2**31)), length)
+            seed = int(np.random.default_rng([self.seed, scene_index]).integers(2**31))
+            self._scenes[scene_index] = generate_scene(seed, length, self.route, self.frames_per_scene * self.dt)
             self._caches[scene_index] = {}  # rays and BVH of this scene's rig and street
             while len(self._scenes) > 2:
                 self._scenes.popitem(last=False)
