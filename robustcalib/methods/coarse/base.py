@@ -1,0 +1,58 @@
+"""What a coarse stage returns: :class:`CoarseEstimate`.
+
+A **coarse stage** brings a rough ``T_init`` (a CAD drawing, a tape measure, a remounted sensor: tens of
+centimetres and several degrees off) into the basin of the joint refinement (:mod:`robustcalib.methods.joint`,
+bounded to :data:`~robustcalib.methods.joint.MAX_CORRECTION`). It is a plug-in that ``calibrate`` runs before the
+joint refinement, with the signature::
+
+    run(frames: Sequence[Frame], camera: str, T_init: (4, 4) ndarray, ctx: MethodContext) -> CoarseEstimate
+
+raising :class:`~robustcalib.errors.RobustCalibError` (one line) when the drive cannot serve it. Conventions as
+everywhere (docs/conventions.md): ``T_cam_lidar`` maps LiDAR to camera; a correction acts on the left,
+``T = pose_to_matrix(x) @ T_init``, ``x = (tx, ty, tz, rx, ry, rz)`` in the camera frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Axis names of a correction 6-vector, in order.
+AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
+
+
+@dataclass
+class CoarseEstimate:
+    """One coarse stage's answer for one camera.
+
+    Attributes:
+        T: (4, 4) the estimated ``T_cam_lidar``.
+        stage: which stage produced it (``"motion"``, ``"appearance"``, ``"learned"``).
+        sigma: (6,) 1-sigma of each axis of the correction ``T @ inv(T_init)`` in (cm, cm, cm, deg, deg, deg), or
+            ``None`` when the stage has no uncertainty of its own.
+        observable: (6,) bool, the axes the stage determined; an axis it could not see is kept at ``T_init``'s.
+        details: stage-specific evidence for result.yaml (plain floats, ints, strings, lists: YAML-safe).
+    """
+
+    T: np.ndarray
+    stage: str
+    sigma: np.ndarray | None = None
+    observable: np.ndarray = field(default_factory=lambda: np.ones(6, bool))
+    details: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.T = np.asarray(self.T, np.float64)
+        if self.T.shape != (4, 4):
+            raise ValueError(f"CoarseEstimate.T must be (4, 4), got {self.T.shape}")
+        self.observable = np.asarray(self.observable, bool).reshape(6)
+        if self.sigma is not None:
+            self.sigma = np.asarray(self.sigma, np.float64).reshape(6)
+
+    def to_dict(self) -> dict:
+        """A YAML-safe summary: stage, sigma and observability per axis, details (``T`` is written by the caller)."""
+        out = {"stage": self.stage, "observable": {a: bool(o) for a, o in zip(AXES, self.observable)}}
+        if self.sigma is not None:
+            out["sigma"] = {a: float(s) for a, s in zip(AXES, self.sigma)}
+        out["details"] = self.details
+        return out
