@@ -58,7 +58,8 @@ class FrameData:
 
 
 def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max_depth: float = 80.0,
-                  margin: float = -0.03, occlusion_cell: int = 4, sigmas=SIGMAS, seed: int = 0) -> FrameData:
+                  margin: float = -0.03, occlusion_cell: int = 4, sigmas=SIGMAS, seed: int = 0,
+                  equalise: bool = True) -> FrameData:
     """Prepare ``frame`` for ``camera`` around the extrinsic ``T_ref (4, 4)``; a one-line error when fewer than
     :data:`MIN_POINTS` points reach the image (the frame is then skipped by the caller).
 
@@ -66,6 +67,9 @@ def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max
     nearly the same points stay in the histogram for every candidate nearby. The histogram estimate of NID
     depends on how many points it holds, so a set that changes with the pose biases the cost towards poses
     that push points out (measured on kitti_raw: a 24-frame optimum 20 cm away at a cost below the truth's).
+
+    ``equalise`` (default): rank-equalise the grey image and the intensities (fills the histogram bins); off,
+    both are only scaled to [0, 1] (``benchmarks/joint_bias.py`` measures both).
     """
     cam = frame.camera(camera)
     image = frame.image(camera)
@@ -90,7 +94,7 @@ def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max
     grey, gradient = {}, {}
     for s in sigmas:
         g = ndimage.gaussian_filter(gray, s) if s > 0 else gray
-        grey[s] = equalize(np.round(g.ravel(), 2)).reshape(g.shape).astype(np.float32)
+        grey[s] = (equalize(np.round(g.ravel(), 2)).reshape(g.shape) if equalise else g / 255.0).astype(np.float32)
         gm = image_gradient(image, max(s, 0.5)).astype(np.float64)
         gradient[s] = (gm / max(gm.mean(), 1e-12)).astype(np.float32)
     edges = depth_edge_mask(uv[idx], depth[idx])
@@ -100,10 +104,17 @@ def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max
     features = {"texture": texture, "structure": float(edges.mean()),
                 "range_spread": float(np.subtract(*np.percentile(d_in, [90, 10]))) if len(d_in) else 0.0,
                 "points": int(inside.sum()), "grey_std": float(gray.std())}
-    return FrameData(frame.name, pts[idx, :3].astype(np.float32), equalize(pts[idx, 3]).astype(np.float32),
+    inten = equalize(pts[idx, 3]) if equalise else _unit(pts[idx, 3])
+    return FrameData(frame.name, pts[idx, :3].astype(np.float32), inten.astype(np.float32),
                      edges, grey, gradient, np.asarray(cam.K, dtype=np.float64),
                      np.asarray(cam.distortion, dtype=np.float64), (H, W), features,
                      None if frame.ego_pose is None else np.asarray(frame.ego_pose, dtype=np.float64))
+
+
+def _unit(values: np.ndarray) -> np.ndarray:
+    """``(N,)`` values scaled linearly to [0, 1] (min to max)."""
+    lo, hi = float(values.min()), float(values.max())
+    return (values - lo) / (hi - lo) if hi > lo else np.zeros_like(values, dtype=np.float64)
 
 
 class JointCost:
@@ -111,13 +122,15 @@ class JointCost:
     extrinsics over the ``F`` prepared frames (see the module docstring); ``cost(T, sigma)`` is their mean
     over frames for one ``(4, 4)`` extrinsic. ``evaluations`` counts candidate extrinsics evaluated."""
 
-    def __init__(self, frames: list, bins: int = 32, edge_weight: float = 0.005, max_depth: float = 80.0):
+    def __init__(self, frames: list, bins: int = 32, edge_weight: float = 0.005, max_depth: float = 80.0,
+                 nid_weight: float = 1.0):
         if not frames:
             raise fail("joint cost", "needs at least one prepared frame")
         sizes = {f.image_size for f in frames}
         if len(sizes) != 1:
             raise fail("joint cost", f"frames of one camera must share one image size, got {sorted(sizes)}")
         self.frames, self.bins, self.edge_weight, self.max_depth = frames, bins, float(edge_weight), max_depth
+        self.nid_weight = float(nid_weight)  # 0: the edge term alone (benchmarks/joint_bias.py)
         F_, N = len(frames), max(len(f.points) for f in frames)
         self.points = np.zeros((F_, 3, N), np.float64)   # coordinates in rows: see _accumulate
         self.n_points = np.array([len(f.points) for f in frames], np.int64)
@@ -144,7 +157,7 @@ class JointCost:
 
     def subset(self, index) -> "JointCost":
         """The same cost over the frames ``index``."""
-        return JointCost([self.frames[i] for i in index], self.bins, self.edge_weight, self.max_depth)
+        return JointCost([self.frames[i] for i in index], self.bins, self.edge_weight, self.max_depth, self.nid_weight)
 
     def __call__(self, T, sigma: float = 1.0) -> float:
         return float(self.per_frame(np.asarray(T)[None], sigma)[0].mean())
@@ -156,8 +169,7 @@ class JointCost:
             np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]), self.points, self.n_points,
             self.ia, self.wa, self.edges, self.K, self.dist, self.grey[sigma], self.gradient[sigma],
             float(self.max_depth), MIN_DEPTH, self.bins)
-        value = 1.0 - nidc
-        value = np.where(count < 10, 1.0, value)
+        value = self.nid_weight * np.where(count < 10, 1.0, 1.0 - nidc)
         if self.edge_weight:
             score = np.where(ecount > 0, esum / np.maximum(ecount, 1), 0.0)
             score = np.where(self.has_edges[None], score, 1.0)
