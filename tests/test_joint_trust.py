@@ -122,3 +122,47 @@ def test_another_scenes_images_are_refused_by_the_heldout_test(toy):
     assert not entry["applied"]
     assert J.verdict(entry["frames_used"], [True] * 6, entry["heldout"])[0] != "ok"
     np.testing.assert_array_equal(entry["T_cam_lidar"], T_init)
+
+
+# ------------------------------------------------------------------------------------- held axes
+class QuadraticFrames:
+    """A stand-in cost: frame f is the quadratic ``(x - m_f) A (x - m_f) / 2`` of the correction ``x`` (units)."""
+
+    def __init__(self, T_init, minima, A):
+        self.T_init, self.m, self.A = T_init, np.asarray(minima), A
+
+    def __len__(self):
+        return len(self.m)
+
+    def per_frame(self, T, sigma=1.0):
+        x = J.matrix_to_pose_np(np.asarray(T) @ J.invert_np(self.T_init)) / J.UNITS     # (P, 6)
+        d = x[:, None, :] - self.m[None]                                                # (P, F, 6)
+        return 0.5 * np.einsum("pfi,ij,pfj->pf", d, self.A, d)
+
+    def subset(self, index):
+        return QuadraticFrames(self.T_init, self.m[index], self.A)
+
+
+def test_an_axis_the_frames_disagree_on_is_held_and_the_others_refitted():
+    """Nine frames agree on every axis but tz (their tz minima scatter by 12 units: a sigma of several cm). With a
+    hold limit, tz stays at T_init, and tx, coupled to tz, moves to the minimum *given* tz = 0 (a refit, not the
+    6-axis answer with tz zeroed); the verdict tests that fit and result fields say what was corrected. Without a
+    limit (the default) nothing is held."""
+    rng = np.random.default_rng(4)
+    A = np.diag([2.0, 1.0, 0.5, 3.0, 2.0, 1.0])
+    A[0, 2] = A[2, 0] = 0.8
+    minima = rng.normal([3.0, -2.0, 4.0, 4.0, -3.0, 5.0], [0.3, 0.3, 12.0, 0.2, 0.3, 0.3], (9, 6))
+    cost = QuadraticFrames(T_GT, minima, A)
+    fast = dict(schedule=((1.0, 4.0, 0.25),), max_iter=30)
+    out = J.refine_joint(cost, T_GT, hold_limit=(2.0, 0.2), **fast)
+    assert out["axes_held"] == [False, False, True, False, False, False]
+    x = J.matrix_to_pose_np(out["T_candidate"] @ J.invert_np(T_GT)) / J.UNITS
+    free = np.array([0, 1, 3, 4, 5])
+    m = minima.mean(0)
+    expected = m[free] + np.linalg.solve(A[np.ix_(free, free)], A[free, 2] * m[2])   # argmin with x_tz = 0
+    assert abs(x[2]) < 1e-9
+    np.testing.assert_allclose(x[free], expected, atol=0.05)
+    assert out["status"] == "ok" and out["axes_applied"] == [True, True, False, True, True, True]
+    assert "tz held" in out["reason"] and "T_candidate_all_axes" in out
+    default = J.refine_joint(cost, T_GT, **fast)
+    assert default["axes_held"] == [False] * 6 and default["axes_applied"] == [True] * 6

@@ -41,7 +41,7 @@ from robustcalib.evaluation.metrics import calibration_errors
 from robustcalib.evaluation.model_limit import read_model_limit
 from robustcalib.geometry.transforms import EULER_CONVENTION, check_rigid, invert_np, matrix_to_euler_np
 from robustcalib.methods.base import MethodContext
-from robustcalib.methods.joint import MIN_FRAMES, VIEW_DISTANCE_M, refine_joint, select_frames
+from robustcalib.methods.joint import AXES, MIN_FRAMES, VIEW_DISTANCE_M, refine_joint, select_frames
 from robustcalib.methods.joint_cost import JointCost, prepare_frame
 from robustcalib.methods.registry import METHODS, default_method, get_pipeline
 
@@ -239,7 +239,8 @@ class CameraCalibration:
         if not idx:
             why = "no frame with texture and enough LiDAR points" if self.prepared or self.seen else "no frame"
             out.update(_not_applied(T_init, T_init, "unobservable", why))
-            out.update(frames_used=0, frames_selected=[])
+            out.update(frames_used=0, frames_selected=[], axes_applied={a: False for a in AXES},
+                       axes_held={a: False for a in AXES})
             return out
         cost = JointCost([self.prepared[i] for i in idx])
         res = refine_joint(cost, T_init, starts=[np.asarray(T_single)] if T_single is not None else [])
@@ -269,10 +270,15 @@ class CameraCalibration:
             "folds": res["folds"],
             "cost": {"initial": res["cost_initial"], "candidate": res["cost_candidate"]},
             "start": "initial" if res["start"] == 0 else "single_shot",
+            # per axis: corrected in T_cam_lidar, or kept at the initial extrinsic (held: its sigma above the hold limit)
+            "axes_applied": dict(zip(axes, res["axes_applied"])),
+            "axes_held": dict(zip(axes, res["axes_held"])),
             "frames_used": len(idx),
             "frames_selected": [self.prepared[i].name for i in idx],
             "time_s": res["time_s"],
         })
+        if "T_candidate_all_axes" in res:  # an axis was held: the 6-axis candidate before the hold, for a human
+            out["candidate_correction_all_axes"] = correction_of(res["T_candidate_all_axes"], T_init)
         return out
 
 

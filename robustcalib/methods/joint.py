@@ -88,43 +88,55 @@ SIGMA_SCALE = 2.57
 #: chosen on simulated tuning seeds. The per-axis ``observable`` flag of the result uses :data:`OBSERVABLE_LIMIT`.
 VERDICT_SIGMA_LIMIT = (np.inf, np.inf)
 STATUSES = ("ok", "unobservable", "no_improvement", "inconsistent_frames")
+AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
+#: An axis whose calibrated 1-sigma (cm, deg) exceeds this is held at ``T_init`` and the others are refitted
+#: (``inf``: no axis is held, the default). On the stored tuning runs every finite limit tried cost more accuracy
+#: than it saved (``benchmarks/joint_verdict_calibration.py --hold``, docs/results/joint_hold.md), so holding is
+#: opt-in (``refine_joint(hold_limit=...)``).
+HOLD_LIMIT = (np.inf, np.inf)
 #: A frame opens a new view when the ego has moved this far (m) or turned this much (rad) since the first frame
 #: of the current view: LIO-SAM's keyframe thresholds (1 m, 0.2 rad), taken from the field; on crawling simulated
 #: tuning seeds 1 m was the only one of 0.25 / 0.5 / 1 m with no false apply (docs/RESULTS.md section 6).
 VIEW_DISTANCE_M, VIEW_TURN_RAD = 1.0, 0.2
 
 
-def design() -> np.ndarray:
-    """The central-composite design ``(73, 6)``: centre, +-axis points, pairwise diagonals (norm 1)."""
-    rows = [np.zeros(6)]
-    eye = np.eye(6)
-    rows += [s * eye[i] for i in range(6) for s in (1, -1)]
-    for i, j in itertools.combinations(range(6), 2):
+def design(n: int = 6) -> np.ndarray:
+    """The central-composite design ``(1 + 2n + 2n(n-1), n)``: centre, +-axis points, pairwise diagonals (norm 1);
+    ``(73, 6)`` for the full pose.
+
+    >>> design(2).shape, design().shape
+    ((9, 2), (73, 6))
+    """
+    rows = [np.zeros(n)]
+    eye = np.eye(n)
+    rows += [s * eye[i] for i in range(n) for s in (1, -1)]
+    for i, j in itertools.combinations(range(n), 2):
         for si, sj in itertools.product((1, -1), repeat=2):
             rows.append((si * eye[i] + sj * eye[j]) / np.sqrt(2))
     return np.array(rows)
 
 
 DESIGN = design()
-_PAIRS = [(i, j) for i in range(6) for j in range(i, 6)]
 
 
 def fit_quadratic(Z: np.ndarray, C: np.ndarray):
-    """Least-squares quadratic ``c(z) = a + g.z + z.H.z / 2`` through ``C (M,)`` or ``(M, F)`` at ``Z (M, 6)``.
+    """Least-squares quadratic ``c(z) = a + g.z + z.H.z / 2`` through ``C (M,)`` or ``(M, F)`` at ``Z (M, n)``.
 
-    Returns ``(g (6,[F]), H (6, 6,[F]))``.
+    Returns ``(g (n,[F]), H (n, n,[F]))``.
 
     >>> Z = DESIGN * 0.5
     >>> g, H = fit_quadratic(Z, 1 + Z[:, 0] + 0.5 * (3 * Z[:, 1] ** 2) + Z[:, 0] * Z[:, 2])
     >>> (np.round(g, 6) + 0.0).tolist(), float(np.round(H[1, 1], 6)), float(np.round(H[0, 2], 6))
     ([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], 3.0, 1.0)
     """
-    A = np.concatenate([np.ones((len(Z), 1)), Z, np.stack([Z[:, i] * Z[:, j] for i, j in _PAIRS], 1)], 1)
+    n = Z.shape[1]
+    pairs = [(i, j) for i in range(n) for j in range(i, n)]
+    A = np.concatenate([np.ones((len(Z), 1)), Z, np.stack([Z[:, i] * Z[:, j] for i, j in pairs], 1)], 1)
     coef = np.linalg.lstsq(A, C, rcond=None)[0]
-    g = coef[1:7]
-    H = np.zeros((6, 6) + coef.shape[1:])
-    for k, (i, j) in enumerate(_PAIRS):
-        H[i, j] = H[j, i] = coef[7 + k] * (2.0 if i == j else 1.0)
+    g = coef[1:1 + n]
+    H = np.zeros((n, n) + coef.shape[1:])
+    for k, (i, j) in enumerate(pairs):
+        H[i, j] = H[j, i] = coef[1 + n + k] * (2.0 if i == j else 1.0)
     return g, H
 
 
@@ -143,37 +155,46 @@ def _newton_step(g: np.ndarray, H: np.ndarray, limit: float) -> np.ndarray:
 
 
 def minimise(cost: JointCost, T_init: np.ndarray, starts=(np.zeros(6),), schedule=SCHEDULE, max_iter: int = 10,
-             bound=MAX_CORRECTION) -> dict:
+             bound=MAX_CORRECTION, free=None) -> dict:
     """Minimise the mean cost over ``x`` (units) from each of ``starts`` (units, through all levels, coarse
     to fine); the lowest final cost wins. Returns ``{"x", "cost", "iterations", "start"}``.
 
     ``bound``: the correction stays within +-bound (units, per axis) of ``T_init``: a histogram cost has
     spurious minima far away (poses that change which points fall into the image). The choice between
     starts is made at the finest level: the coarse blur can prefer the wrong end of the rz valley.
+    ``free``: ``(6,)`` bool, the axes optimised (default all); a held axis stays at 0 (``T_init``'s value) and
+    the design spans the free axes only (:func:`design` of their number).
     """
     bound = np.broadcast_to(np.asarray(bound, dtype=np.float64), (6,))
+    free = np.ones(6, bool) if free is None else np.asarray(free, bool)
     calls, best = 0, None
     for k, x0 in enumerate(starts):
-        x = np.asarray(x0, dtype=np.float64).copy()
+        x = np.where(free, np.asarray(x0, dtype=np.float64), 0.0)
         for sigma, r0, r_end in schedule:
-            x, c_x, _, n = _trust_region(cost, T_init, x, sigma, r0, r_end, max_iter, bound)
+            x, c_x, _, n = _trust_region(cost, T_init, x, sigma, r0, r_end, max_iter, bound, free)
             calls += n
         if best is None or c_x < best[1]:
             best = (x, c_x, k)
     return {"x": best[0], "cost": best[1], "iterations": calls, "start": best[2]}
 
 
-def _trust_region(cost, T_init, x, sigma, r, r_end, max_iter, bound=np.inf):
-    """One level of the quadratic-model trust region -> ``(x, cost at x, last model Hessian, calls)``."""
+def _trust_region(cost, T_init, x, sigma, r, r_end, max_iter, bound=np.inf, free=None):
+    """One level of the quadratic-model trust region -> ``(x, cost at x, last model Hessian, calls)``; only the
+    ``free`` axes (default all) move."""
+    free = np.ones(6, bool) if free is None else free
+    Z = DESIGN if free.all() else design(int(free.sum()))
+    Zf = np.zeros((len(Z), 6))
+    Zf[:, free] = Z
     best, H, calls = (np.inf, x.copy()), None, 0
     for _ in range(max_iter):
-        C = cost.per_frame(_poses(T_init, x + r * DESIGN), sigma).mean(1)
+        C = cost.per_frame(_poses(T_init, x + r * Zf), sigma).mean(1)
         calls += 1
         if C[0] < best[0]:
             best = (float(C[0]), x.copy())
-        g, H = fit_quadratic(DESIGN, C - C[0])
+        g, H = fit_quadratic(Z, C - C[0])
         H = H / r ** 2
-        step = _newton_step(g / r, H, 2.0 * r)
+        step = np.zeros(6)
+        step[free] = _newton_step(g / r, H, 2.0 * r)
         x = np.clip(x + step, -bound, bound)
         if np.abs(step).max() < r:  # the model's minimum lies inside the sampled region: zoom in
             r *= 0.5
@@ -225,7 +246,7 @@ def folds(n: int, k: int = 3) -> list:
 
 
 def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter: int = 10, schedule=SCHEDULE,
-                 rz_starts=RZ_STARTS) -> dict:
+                 rz_starts=RZ_STARTS, hold_limit=None) -> dict:
     """Joint refinement of one camera over the frames of ``cost``, with uncertainty and verdict.
 
     Args:
@@ -234,6 +255,9 @@ def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter:
         starts: further ``(4, 4)`` starting extrinsics (e.g. the learned single-shot answer).
         k_folds: cross-validation folds; max_iter: trust-region iterations per level; schedule: levels
             (:data:`SCHEDULE`); rz_starts: extra starts from ``T_init`` rotated about the optical axis (units).
+        hold_limit: ``(cm, deg)``, default :data:`HOLD_LIMIT`: an axis whose calibrated 1-sigma exceeds it is held
+            at ``T_init``; the other axes are refitted with it held, folds included, and the verdict tests that
+            fit (module docstring, "Held axes").
 
     Returns:
         dict ``status`` (:data:`STATUSES`), ``reason`` (one line), ``applied`` (bool), ``T`` (recommended
@@ -241,7 +265,9 @@ def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter:
         ``cost_candidate``, ``start`` (0: from ``T_init``, with or without an rz offset; k: the k-th of ``starts``), ``uncertainty``
         (:func:`uncertainty`, with ``sigma_*`` from :func:`calibrated_sigma`, the raw ``sigma_sandwich_*``
         and ``sigma_jackknife_*`` beside them), ``heldout`` (:func:`heldout_test`), ``folds`` (each fold's correction, cm /
-        deg), ``frames``, ``evaluations`` (batched cost calls), ``time_s``.
+        deg), ``frames``, ``evaluations`` (batched cost calls), ``time_s``; ``axes_held`` (6 bool: kept at
+        ``T_init``), ``axes_applied`` (6 bool: corrected in ``T``; all false unless applied) and, when an axis is
+        held, ``T_candidate_all_axes`` (the 6-axis candidate before the hold).
     """
     t0 = time.perf_counter()
     T_init = check_rigid(T_init, "joint refinement T_init")
@@ -250,36 +276,14 @@ def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter:
     x_learned = [matrix_to_pose_np(check_rigid(T, "joint refinement start") @ invert_np(T_init)) / UNITS
                  for T in starts]
     x_starts = [np.zeros(6)] + [off * np.eye(6)[5] for off in rz_starts] + x_learned
-    run = minimise(cost, T_init, x_starts, schedule, max_iter)
-    x, calls = run["x"], run["iterations"]
-    win = 0 if run["start"] <= len(rz_starts) else 1 + run["start"] - len(rz_starts) - 1
-    T_cand = _poses(T_init, x)[0]
+    parts = folds(F_, k_folds) if F_ >= MIN_FRAMES else []
+    fit = _fit_and_test(cost, T_init, x_starts, rz_starts, parts, schedule, max_iter, np.ones(6, bool))
+    x, calls = fit["x"], fit["calls"]
     unc = uncertainty(cost, T_init, x)
     calls += 1
-    base = cost.per_frame(np.stack([T_init, T_cand]), fine)
-    out = {"T_candidate": T_cand, "cost_initial": float(base[0].mean()), "cost_candidate": float(base[1].mean()),
-           "start": win, "frames": F_}
-
-    # Cross-validation over frames. Each fold is fitted on the other folds from T_init and the rz starts only:
-    # nothing the held-back frames influenced (not the full answer, not the learned answer, whose median saw
-    # every frame) enters its fit, so the held-back score is an honest test of the procedure.
-    fold_x, d = [], np.full(F_, np.nan)
-    parts = folds(F_, k_folds) if F_ >= MIN_FRAMES else []
-    fold_starts = [np.zeros(6)] + [off * np.eye(6)[5] for off in rz_starts]
-    for held in parts:
-        train = cost.subset([i for i in range(F_) if i not in held])
-        fit = minimise(train, T_init, fold_starts, schedule, max_iter)
-        calls += fit["iterations"]
-        fold_x.append(fit["x"])
-        c = cost.subset(held).per_frame(np.stack([T_init, _poses(T_init, fit["x"])[0]]), fine)
-        d[held] = c[0] - c[1]
-    heldout = heldout_test(d, parts)
-    out["heldout"] = heldout
-    out["folds"] = [{"frames": [held[0], held[-1]], "translation_cm": (fx[:3] * UNITS[:3] * 100).tolist(),
-                     "rotation_deg": np.degrees(fx[3:] * UNITS[3:]).tolist()} for fx, held in zip(fold_x, parts)]
     unc["sigma_sandwich_cm"], unc["sigma_sandwich_deg"] = unc["sigma_cm"], unc["sigma_deg"]
-    if len(fold_x) > 1:  # delete-a-group jackknife spread of the folds' answers, in cm / deg
-        fx = np.stack(fold_x) * np.array([1, 1, 1, 0.1, 0.1, 0.1])
+    if len(fit["fold_x"]) > 1:  # delete-a-group jackknife spread of the folds' answers, in cm / deg
+        fx = np.stack(fit["fold_x"]) * np.array([1, 1, 1, 0.1, 0.1, 0.1])
         jk = np.sqrt((len(fx) - 1) / len(fx) * ((fx - fx.mean(0)) ** 2).sum(0))
     else:
         jk = np.full(6, np.inf)
@@ -289,12 +293,56 @@ def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter:
         sd = np.full(6, np.inf)
     unc["sigma_cm"], unc["sigma_deg"] = sd[:3].tolist(), sd[3:].tolist()
     unc["observable"] = observable(sd, unc["positive_definite"])
+    lim = HOLD_LIMIT if hold_limit is None else hold_limit
+    held = np.zeros(6, bool)
+    if parts and unc["positive_definite"]:  # else the verdict is unobservable anyway: nothing is held nor applied
+        held = ~np.isfinite(sd) | (sd > np.array([lim[0]] * 3 + [lim[1]] * 3))
+    out = {"frames": F_, "axes_held": held.tolist()}
+    if held.any() and not held.all():  # refit the others with the held axes at T_init, folds and verdict included
+        out["T_candidate_all_axes"] = _poses(T_init, x)[0]
+        x_held = [np.where(held, 0.0, xs) for xs in x_starts]
+        fit = _fit_and_test(cost, T_init, x_held, rz_starts if not held[5] else (), parts, schedule, max_iter, ~held)
+        calls += fit["calls"]
+    x = fit["x"]
+    win = 0 if fit["start"] <= len(rz_starts) else 1 + fit["start"] - len(rz_starts) - 1
+    T_cand = _poses(T_init, x)[0]
+    base = cost.per_frame(np.stack([T_init, T_cand]), fine)
+    out.update({"T_candidate": T_cand, "cost_initial": float(base[0].mean()), "cost_candidate": float(base[1].mean()),
+                "start": win})
+    heldout = heldout_test(fit["d"], parts)
+    out["heldout"] = heldout
+    out["folds"] = [{"frames": [h[0], h[-1]], "translation_cm": (fx[:3] * UNITS[:3] * 100).tolist(),
+                     "rotation_deg": np.degrees(fx[3:] * UNITS[3:]).tolist()} for fx, h in zip(fit["fold_x"], parts)]
     out["uncertainty"] = unc
     status, reason = verdict(F_, observable(sd, unc["positive_definite"], VERDICT_SIGMA_LIMIT), heldout)
+    if held.all() and status == "ok":
+        status, reason = "unobservable", "every axis's sigma is above the hold limit: nothing to apply"
+    elif held.any() and status == "ok":
+        reason += f" (axes {', '.join(a for a, h in zip(AXES, held) if h)} held at the initial extrinsic)"
     applied = status == "ok"
     out.update(status=status, reason=reason, applied=applied, T=T_cand if applied else T_init,
-               evaluations=calls, time_s=time.perf_counter() - t0)
+               axes_applied=[bool(applied and not h) for h in held], evaluations=calls,
+               time_s=time.perf_counter() - t0)
     return out
+
+
+def _fit_and_test(cost, T_init, x_starts, rz_starts, parts, schedule, max_iter, free) -> dict:
+    """The answer over all frames from ``x_starts`` and, per fold of ``parts``, the fit on the other folds (from
+    ``T_init`` and the rz starts only: nothing the held-back frames influenced, not the full answer nor the learned
+    start whose median saw every frame, enters it) scored on the held-back frames, ``d_f = c_f(T_init) -
+    c_f(T_fold)``; only the ``free`` axes move. Returns ``x``, ``start``, ``calls``, ``fold_x``, ``d (F,)``."""
+    F_, fine = len(cost), SCHEDULE[-1][0]
+    run = minimise(cost, T_init, x_starts, schedule, max_iter, free=free)
+    calls, fold_x, d = run["iterations"], [], np.full(F_, np.nan)
+    fold_starts = [np.zeros(6)] + [off * np.eye(6)[5] for off in rz_starts]
+    for held in parts:
+        train = cost.subset([i for i in range(F_) if i not in held])
+        fit = minimise(train, T_init, fold_starts, schedule, max_iter, free=free)
+        calls += fit["iterations"]
+        fold_x.append(fit["x"])
+        c = cost.subset(held).per_frame(np.stack([T_init, _poses(T_init, fit["x"])[0]]), fine)
+        d[held] = c[0] - c[1]
+    return {"x": run["x"], "start": run["start"], "calls": calls, "fold_x": fold_x, "d": d}
 
 
 def calibrated_sigma(sandwich, jackknife, scale: float | None = None) -> np.ndarray:
