@@ -284,3 +284,38 @@ def test_frames_that_disagree_are_inconsistent_and_keep_the_initial(toy_frames):
     assert out["status"] == "inconsistent_frames", out["reason"]
     assert min(out["heldout"]["fold_means"]) <= 0 < out["heldout"]["improvement"]
     assert not out["applied"] and np.array_equal(out["T"], T_init)
+
+
+def test_midpoint_edge_term_equals_a_reference_at_the_image_midpoints(toy_frames):
+    """``edge_mode="midpoint"``: the edge score is the mean gradient at the image midpoint of each silhouette point
+    and its background neighbour (projected by the library's ``project_lidar``, distortion included, sampled by
+    ``grid_sample``); the NID part is unchanged (catches a wrong partner, projection or midpoint)."""
+    import torch
+
+    from robustcalib.geometry.projection import project_lidar, sample_at_pixels
+
+    cam = toy_frames[0].camera("cam")
+    distorted = Camera("cam", cam.width, cam.height, cam.K, cam.T_cam_lidar, [-0.05, 0.01, 0.001, -0.002, 0.003])
+    f = dataclasses.replace(toy_frames[0], cameras={"cam": distorted})
+    p = prepare_frame(f, "cam", T_GT, max_points=None)
+    e = np.flatnonzero(p.edges)
+    assert len(e) > 3 and (p.edge_partner[e] >= 0).all() and (p.edge_partner[p.edge_partner < 0] == -1).all()
+    poses = np.stack([apply_perturbation(T_GT, np.array(PERT) * s) for s in (0.0, 0.5)])
+    point, mid = (JointCost([p], edge_weight=1.0, nid_weight=0.0, edge_mode=m) for m in ("point", "midpoint"))
+    nid = JointCost([p], edge_weight=0.0)
+    both = JointCost([p], edge_weight=1.0, edge_mode="midpoint")
+    np.testing.assert_allclose(both.per_frame(poses, 1.0) - mid.per_frame(poses, 1.0), nid.per_frame(poses, 1.0),
+                               atol=1e-9)
+    H, W = p.image_size
+    for k, T in enumerate(poses):
+        uv = [project_lidar(torch.as_tensor(q, dtype=torch.float64)[None], torch.as_tensor(T)[None],
+                            torch.as_tensor(p.K)[None], torch.as_tensor(p.distortion)[None])["uv"][0].numpy()
+              for q in (p.points[e], p.points[p.edge_partner[e]])]
+        m = 0.5 * (uv[0] + uv[1])
+        inside = (m[:, 0] >= -0.5) & (m[:, 0] < W - 0.5) & (m[:, 1] >= -0.5) & (m[:, 1] < H - 0.5)
+        g = sample_at_pixels(torch.as_tensor(p.gradient[1.0], dtype=torch.float64)[None, None],
+                             torch.as_tensor(m[inside])[None])[0, :, 0].numpy()
+        assert -mid.per_frame(T[None], 1.0)[0, 0] == pytest.approx(g.mean(), rel=1e-5)
+        assert not np.isclose(mid.per_frame(T[None], 1.0)[0, 0], point.per_frame(T[None], 1.0)[0, 0])
+    with pytest.raises(RobustCalibError, match="edge_mode"):
+        JointCost([p], edge_mode="middle")

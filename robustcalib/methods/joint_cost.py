@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from numba import njit
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from robustcalib.errors import fail
 from robustcalib.evaluation.alignment import depth_edge_mask, image_gradient
@@ -55,6 +56,7 @@ class FrameData:
     image_size: tuple         # (H, W)
     features: dict            # texture, structure, range_spread, points (frame selection)
     ego_pose: np.ndarray | None = None
+    edge_partner: np.ndarray | None = None  # (n,) int: each edge point's farther image neighbour (-1: not an edge)
 
 
 def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max_depth: float = 80.0,
@@ -98,6 +100,7 @@ def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max
         gm = image_gradient(image, max(s, 0.5)).astype(np.float64)
         gradient[s] = (gm / max(gm.mean(), 1e-12)).astype(np.float32)
     edges = depth_edge_mask(uv[idx], depth[idx])
+    partner = _edge_partners(uv[idx], depth[idx], edges)
     inside = (uv[idx, 0] >= 0) & (uv[idx, 0] < W) & (uv[idx, 1] >= 0) & (uv[idx, 1] < H)
     d_in = depth[idx][inside]
     texture = float(image_gradient(image, 1.0).mean())
@@ -108,7 +111,22 @@ def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max
     return FrameData(frame.name, pts[idx, :3].astype(np.float32), inten.astype(np.float32),
                      edges, grey, gradient, np.asarray(cam.K, dtype=np.float64),
                      np.asarray(cam.distortion, dtype=np.float64), (H, W), features,
-                     None if frame.ego_pose is None else np.asarray(frame.ego_pose, dtype=np.float64))
+                     None if frame.ego_pose is None else np.asarray(frame.ego_pose, dtype=np.float64), partner)
+
+
+def _edge_partners(uv: np.ndarray, depth: np.ndarray, edges: np.ndarray, neighbours: int = 8,
+                   max_pixels: float = 40.0) -> np.ndarray:
+    """``(M,)`` int: for each depth-edge point the farthest of its image neighbours (the background across the
+    silhouette, as :func:`~robustcalib.evaluation.alignment.depth_edge_mask` finds it); -1 for the other points."""
+    out = np.full(len(uv), -1, np.int64)
+    e = np.flatnonzero(edges)
+    if not len(e):
+        return out
+    dist, nb = cKDTree(uv).query(uv[e], k=min(neighbours + 1, len(uv)), distance_upper_bound=max_pixels)
+    nb = np.minimum(nb, len(uv) - 1)
+    d = np.where(np.isfinite(dist), depth[nb], -np.inf)
+    out[e] = nb[np.arange(len(e)), np.argmax(d, 1)]
+    return out
 
 
 def _unit(values: np.ndarray) -> np.ndarray:
@@ -123,7 +141,7 @@ class JointCost:
     over frames for one ``(4, 4)`` extrinsic. ``evaluations`` counts candidate extrinsics evaluated."""
 
     def __init__(self, frames: list, bins: int = 32, edge_weight: float = 0.005, max_depth: float = 80.0,
-                 nid_weight: float = 1.0):
+                 nid_weight: float = 1.0, edge_mode: str = "point"):
         if not frames:
             raise fail("joint cost", "needs at least one prepared frame")
         sizes = {f.image_size for f in frames}
@@ -141,6 +159,19 @@ class JointCost:
             inten[i, :len(f.points)] = f.intensity
             self.edges[i, :len(f.points)] = f.edges
         self.has_edges = self.edges.any(1)
+        if edge_mode not in ("point", "midpoint"):
+            raise fail("joint cost", f"edge_mode must be 'point' or 'midpoint', got {edge_mode!r}")
+        self.edge_mode = edge_mode
+        if edge_mode == "midpoint":  # the gradient between each silhouette point and the background beside it
+            E = max(int(f.edges.sum()) for f in frames)
+            self.fg, self.bg = np.zeros((F_, 3, E)), np.zeros((F_, 3, E))
+            self.n_edges = np.zeros(F_, np.int64)
+            for i, f in enumerate(frames):
+                e = np.flatnonzero(f.edges)
+                self.n_edges[i] = len(e)
+                self.fg[i, :, :len(e)] = f.points[e].T
+                self.bg[i, :, :len(e)] = f.points[f.edge_partner[e]].T
+            self.edges_off = np.zeros_like(self.edges)
         fa = np.clip(inten, 0, 1) * (bins - 1)   # the intensity's soft bins are fixed per point
         self.ia = np.minimum(fa.astype(np.int32), bins - 2)
         self.wa = fa - self.ia
@@ -157,7 +188,8 @@ class JointCost:
 
     def subset(self, index) -> "JointCost":
         """The same cost over the frames ``index``."""
-        return JointCost([self.frames[i] for i in index], self.bins, self.edge_weight, self.max_depth, self.nid_weight)
+        return JointCost([self.frames[i] for i in index], self.bins, self.edge_weight, self.max_depth, self.nid_weight,
+                         self.edge_mode)
 
     def __call__(self, T, sigma: float = 1.0) -> float:
         return float(self.per_frame(np.asarray(T)[None], sigma)[0].mean())
@@ -165,10 +197,14 @@ class JointCost:
     def per_frame(self, T, sigma: float = 1.0) -> np.ndarray:
         T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
         self.evaluations += len(T)
+        R, t = np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3])
+        midpoint = self.edge_mode == "midpoint"
         nidc, count, esum, ecount = _accumulate(
-            np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]), self.points, self.n_points,
-            self.ia, self.wa, self.edges, self.K, self.dist, self.grey[sigma], self.gradient[sigma],
-            float(self.max_depth), MIN_DEPTH, self.bins)
+            R, t, self.points, self.n_points, self.ia, self.wa, self.edges_off if midpoint else self.edges, self.K,
+            self.dist, self.grey[sigma], self.gradient[sigma], float(self.max_depth), MIN_DEPTH, self.bins)
+        if midpoint and self.edge_weight:
+            esum, ecount = _edge_midpoints(R, t, self.fg, self.bg, self.n_edges, self.K, self.dist,
+                                           self.gradient[sigma], float(self.max_depth), MIN_DEPTH)
         value = self.nid_weight * np.where(count < 10, 1.0, 1.0 - nidc)
         if self.edge_weight:
             score = np.where(ecount > 0, esum / np.maximum(ecount, 1), 0.0)
@@ -255,6 +291,53 @@ def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, 
             nidc[p, f] = _nid_complement_one(h, bins)
             count[p, f], esum[p, f], ecount[p, f] = c, es, ec
     return nidc, count, esum, ecount
+
+
+@njit(cache=True, fastmath=True)
+def _edge_midpoints(R, t, fg, bg, n_edges, K, dist, gradient, max_depth, min_depth):
+    """The edge term at the image midpoint of each silhouette point ``fg (F, 3, E)`` and its background neighbour
+    ``bg``: the depth discontinuity lies between their projections, where the image gradient peaks; at the
+    foreground point itself (``edge_mode="point"``) the peak lies off to one side. Returns ``esum, ecount (P, F)``."""
+    P, F_ = R.shape[0], fg.shape[0]
+    H, W = gradient.shape[1], gradient.shape[2]
+    esum = np.zeros((P, F_))
+    ecount = np.zeros((P, F_), np.int64)
+    for f in range(F_):
+        grd = gradient[f]
+        for p in range(P):
+            es, ec = 0.0, 0
+            for n in range(n_edges[f]):
+                u1, v1, ok1 = _project(R[p], t[p], fg[f, 0, n], fg[f, 1, n], fg[f, 2, n], K[f], dist[f], min_depth, max_depth)
+                u2, v2, ok2 = _project(R[p], t[p], bg[f, 0, n], bg[f, 1, n], bg[f, 2, n], K[f], dist[f], min_depth, max_depth)
+                if not (ok1 and ok2):
+                    continue
+                u, v = 0.5 * (u1 + u2), 0.5 * (v1 + v2)
+                if u < -0.5 or u >= W - 0.5 or v < -0.5 or v >= H - 0.5:
+                    continue
+                es += _bilinear(grd, u, v, H, W)
+                ec += 1
+            esum[p, f], ecount[p, f] = es, ec
+    return esum, ecount
+
+
+@njit(cache=True, inline="always")
+def _project(R, t, X, Y, Z, K, dist, min_depth, max_depth):
+    """Pixel ``(u, v, ok)`` of one LiDAR point under ``[R | t]``, pinhole + OpenCV distortion, as :func:`_accumulate`."""
+    z = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + t[2]
+    if z <= min_depth or z >= max_depth:
+        return 0.0, 0.0, False
+    x = (R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z + t[0]) / z
+    y = (R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z + t[1]) / z
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    if k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0:
+        r2 = x * x + y * y
+        if 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3)) <= 0.0:
+            return 0.0, 0.0, False
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        y = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        x = xd
+    return K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2], True
 
 
 @njit(cache=True, inline="always")
