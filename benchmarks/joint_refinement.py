@@ -112,6 +112,10 @@ def main(argv=None):
                    "each calibrated as its own drive (more runs from one recording)")
     p.add_argument("--null", action="store_true", help="start every camera at its true extrinsic, one run each: "
                    "any applied correction is a false apply")
+    p.add_argument("--hold-limit", help="CM,DEG: hold the axes whose sigma exceeds this at T_init (the library's "
+                   "HOLD_LIMIT, default none)")
+    p.add_argument("--edge-mode", choices=("point", "midpoint"), help="the joint cost's edge term (the library's "
+                   "EDGE_MODE, default point)")
     p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
     p.add_argument("--rescore", action="store_true", help="with --tables-only: re-derive each verdict, sigma and "
                    "recommendation from the stored held-back test and sigmas with the library's current VERDICT_Z and "
@@ -133,6 +137,14 @@ def main(argv=None):
 
     torch.set_num_threads(args.threads)
     numba.set_num_threads(args.threads)
+    if args.hold_limit:  # opt-in variants of the joint stage (the library reads these per call)
+        import robustcalib.methods.joint as joint
+
+        joint.HOLD_LIMIT = tuple(float(v) for v in args.hold_limit.split(","))
+    if args.edge_mode:
+        import robustcalib.methods.joint_cost as joint_cost
+
+        joint_cost.EDGE_MODE = args.edge_mode
     from robustcalib.evaluation.calibrate import calibrate_camera, load_context
     from robustcalib.evaluation.metrics import calibration_errors
     from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations
@@ -169,6 +181,8 @@ def main(argv=None):
                                    jackknife=u["sigma_jackknife_cm"] + u["sigma_jackknife_deg"],
                                    heldout=e["heldout"], T_initial=e["T_cam_lidar_initial"],
                                    T_candidate=e["T_cam_lidar_candidate"], T_gt=np.asarray(T_gt).tolist())
+                    if "axes_applied" in e:
+                        row.update(axes_applied=list(e["axes_applied"].values()), axes_held=list(e["axes_held"].values()))
                     rows.append(row)
                     print(f"{label} {cam} draw {d}: {row['status']:>19} | start "
                           + " ".join(f"{x:.2f}" for x in row["initial"]) + " | rec "
@@ -224,7 +238,10 @@ def write(rows: list, args, started: float) -> str:
     meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
             "machine": platform.processor() or platform.machine(), "threads": args.threads,
             "total_s": time.perf_counter() - started, "perturbations": os.path.relpath(args.perturbations, REPO),
-            "checkpoint": checkpoint_name(args.checkpoint), "null": bool(args.null)}
+            "checkpoint": checkpoint_name(args.checkpoint), "null": bool(args.null),
+            **({"note": "; ".join(n for n in (f"hold limit {args.hold_limit} (cm,deg)" if args.hold_limit else "",
+                                              f"edge mode {args.edge_mode}" if args.edge_mode else "") if n)}
+               if args.hold_limit or args.edge_mode else {})}
     return write_outputs(args.out, args.name, meta, rows, format_tables)
 
 
@@ -254,7 +271,10 @@ def format_tables(rows: list, meta: dict) -> str:
         status = {s: sum(r["status"] == s for r in rs) for s in dict.fromkeys(r["status"] for r in rs)}
         false = (f"; started at the truth, so every `ok` is a false apply: {status.get('ok', 0)} of {len(rs)}"
                  if meta.get("null") else "")
+        worse = (np.array([r["recommended"] for r in rs]) > np.array([r["initial"] for r in rs]) + 1e-6).sum(0)
         lines += ["", "verdicts: " + ", ".join(f"{k} {v}" for k, v in status.items()) + false
+                  + "; runs whose recommended axis ends worse than its start: "
+                  + ", ".join(f"{a} {n}" for a, n in zip(AXES, worse))
                   + f"; time per frame and camera: median {np.median([r['time_per_frame_s'] for r in rs]):.2f} s", ""]
         with_sigma = [r for r in rs if "sigma" in r and np.all(np.isfinite(r["sigma"]))]
         if with_sigma:

@@ -319,3 +319,26 @@ def test_midpoint_edge_term_equals_a_reference_at_the_image_midpoints(toy_frames
         assert not np.isclose(mid.per_frame(T[None], 1.0)[0, 0], point.per_frame(T[None], 1.0)[0, 0])
     with pytest.raises(RobustCalibError, match="edge_mode"):
         JointCost([p], edge_mode="middle")
+
+
+def test_miller_madow_nid_equals_its_formula():
+    """``estimator="miller_madow"``: each entropy of the NID gets ``(cells used - 1) / (2 N)``; the plug-in value is
+    the classical one (catches a wrong count, total or sign)."""
+    from robustcalib.methods.classical import nid
+    from robustcalib.methods.joint_cost import _nid_complement_one
+
+    rng = np.random.default_rng(0)
+    h = rng.poisson(0.7, (8, 8)).astype(float)
+    h[2] = 0.0                                                      # an empty row: not counted
+    N = h.sum()
+
+    def H(q):
+        q = q[q > 0] / N
+        return -(q * np.log(q)).sum()
+
+    hj, ha, hb = H(h.ravel()), H(h.sum(1)), H(h.sum(0))
+    assert _nid_complement_one(h, 8, False) == pytest.approx(1 - nid(h))
+    cj, ca, cb = ((np.count_nonzero(x) - 1) / (2 * N) for x in (h, h.sum(1), h.sum(0)))
+    assert _nid_complement_one(h, 8, True) == pytest.approx((ha + ca + hb + cb - hj - cj) / (hj + cj))
+    with pytest.raises(RobustCalibError, match="estimator"):
+        JointCost([prepare_frame(toy_frame(0, width=160, height=112, n_points=4000), "cam", T_GT)], estimator="kde")

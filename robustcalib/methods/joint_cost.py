@@ -39,6 +39,10 @@ SIGMAS = (4.0, 2.0, 1.0)
 MIN_POINTS = 500
 #: Points nearer than this (m) are dropped, as in :func:`~robustcalib.geometry.projection.project_lidar`.
 MIN_DEPTH = 0.1
+#: Where the edge term samples the image gradient (``JointCost(edge_mode=None)`` reads it): ``"point"``, at the
+#: silhouette points (the library's objective), or ``"midpoint"``, between each and its background neighbour
+#: (opt-in: measured in ``benchmarks/joint_bias.py``, the verdict constants were not re-derived for it).
+EDGE_MODE = "point"
 
 
 @dataclass
@@ -141,7 +145,7 @@ class JointCost:
     over frames for one ``(4, 4)`` extrinsic. ``evaluations`` counts candidate extrinsics evaluated."""
 
     def __init__(self, frames: list, bins: int = 32, edge_weight: float = 0.005, max_depth: float = 80.0,
-                 nid_weight: float = 1.0, edge_mode: str = "point"):
+                 nid_weight: float = 1.0, edge_mode: str | None = None, estimator: str = "plugin"):
         if not frames:
             raise fail("joint cost", "needs at least one prepared frame")
         sizes = {f.image_size for f in frames}
@@ -159,9 +163,13 @@ class JointCost:
             inten[i, :len(f.points)] = f.intensity
             self.edges[i, :len(f.points)] = f.edges
         self.has_edges = self.edges.any(1)
+        edge_mode = EDGE_MODE if edge_mode is None else edge_mode
         if edge_mode not in ("point", "midpoint"):
             raise fail("joint cost", f"edge_mode must be 'point' or 'midpoint', got {edge_mode!r}")
         self.edge_mode = edge_mode
+        if estimator not in ("plugin", "miller_madow"):
+            raise fail("joint cost", f"estimator must be 'plugin' or 'miller_madow', got {estimator!r}")
+        self.estimator = estimator  # the NID's entropies: plug-in (default) or Miller-Madow bias-corrected
         if edge_mode == "midpoint":  # the gradient between each silhouette point and the background beside it
             E = max(int(f.edges.sum()) for f in frames)
             self.fg, self.bg = np.zeros((F_, 3, E)), np.zeros((F_, 3, E))
@@ -189,7 +197,7 @@ class JointCost:
     def subset(self, index) -> "JointCost":
         """The same cost over the frames ``index``."""
         return JointCost([self.frames[i] for i in index], self.bins, self.edge_weight, self.max_depth, self.nid_weight,
-                         self.edge_mode)
+                         self.edge_mode, self.estimator)
 
     def __call__(self, T, sigma: float = 1.0) -> float:
         return float(self.per_frame(np.asarray(T)[None], sigma)[0].mean())
@@ -201,7 +209,8 @@ class JointCost:
         midpoint = self.edge_mode == "midpoint"
         nidc, count, esum, ecount = _accumulate(
             R, t, self.points, self.n_points, self.ia, self.wa, self.edges_off if midpoint else self.edges, self.K,
-            self.dist, self.grey[sigma], self.gradient[sigma], float(self.max_depth), MIN_DEPTH, self.bins)
+            self.dist, self.grey[sigma], self.gradient[sigma], float(self.max_depth), MIN_DEPTH, self.bins,
+            self.estimator == "miller_madow")
         if midpoint and self.edge_weight:
             esum, ecount = _edge_midpoints(R, t, self.fg, self.bg, self.n_edges, self.K, self.dist,
                                            self.gradient[sigma], float(self.max_depth), MIN_DEPTH)
@@ -214,7 +223,8 @@ class JointCost:
 
 
 @njit(cache=True, fastmath=True)
-def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, max_depth, min_depth, bins):
+def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, max_depth, min_depth, bins,
+                corrected=False):
     """The fused per-point loop: transform, project (pinhole + OpenCV distortion), bilinear grey sample
     (``grid_sample`` with zeros padding), soft joint histogram and its NID, edge-gradient sum.
 
@@ -288,7 +298,7 @@ def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, 
                 if edges[f, n]:
                     es += _bilinear(grd, u, v, H, W)
                     ec += 1
-            nidc[p, f] = _nid_complement_one(h, bins)
+            nidc[p, f] = _nid_complement_one(h, bins, corrected)
             count[p, f], esum[p, f], ecount[p, f] = c, es, ec
     return nidc, count, esum, ecount
 
@@ -341,12 +351,17 @@ def _project(R, t, X, Y, Z, K, dist, min_depth, max_depth):
 
 
 @njit(cache=True, inline="always")
-def _nid_complement_one(h, bins):
-    """``MI / H_joint`` of one ``(bins, bins)`` histogram (0 when empty), as :func:`~robustcalib.methods.classical.nid`."""
+def _nid_complement_one(h, bins, corrected=False):
+    """``MI / H_joint`` of one ``(bins, bins)`` histogram (0 when empty), as :func:`~robustcalib.methods.classical.nid`.
+
+    ``corrected``: each entropy gets the Miller-Madow term ``(cells used - 1) / (2 N)`` (``N`` the histogram's total
+    weight), the first-order bias of the plug-in estimate, so that the value depends less on how many points it holds.
+    """
     total = h.sum()
     if total <= 0.0:
         return 0.0
     hj, ha, hb = 0.0, 0.0, 0.0
+    nj, na, nb = 0, 0, 0
     for i in range(bins):
         row = 0.0
         for j in range(bins):
@@ -354,14 +369,21 @@ def _nid_complement_one(h, bins):
             row += q
             if q > 0.0:
                 hj -= q * np.log(q)
+                nj += 1
         if row > 0.0:
             ha -= row * np.log(row)
+            na += 1
     for j in range(bins):
         col = 0.0
         for i in range(bins):
             col += h[i, j] / total
         if col > 0.0:
             hb -= col * np.log(col)
+            nb += 1
+    if corrected:
+        hj += (nj - 1) / (2.0 * total)
+        ha += (na - 1) / (2.0 * total)
+        hb += (nb - 1) / (2.0 * total)
     if hj <= 0.0:
         return 0.0
     return (ha + hb - hj) / hj
