@@ -236,21 +236,30 @@ def format_tables(rows: list, meta: dict) -> str:
              "`profile`: the minimum of the cost along each axis through the truth (parabola through the lowest of a "
              f"{meta['profile_step']:g}-unit grid over +-{meta['profile_half']:g} units; 1 unit = 1 cm / 0.1 deg). "
              "`minimise`: where `methods.joint.minimise` ends when started at the truth. Mean |displacement| per "
-             "axis over the drives (cm, deg); `signed` is the mean signed displacement (a systematic bias keeps its "
-             "sign across drives).", ""]
+             "axis over the drives (cm, deg; +- its standard error over the drives); `signed` is the mean signed "
+             "displacement (a systematic bias keeps its sign across drives).", ""]
     for kind in ("minimise", "profile"):
         rs_all = [r for r in rows if kind in r]
         if not rs_all:
             continue
-        lines += [f"**{kind}** (mean |displacement| from the truth)", "",
-                  "| config | n | t mean cm | r mean deg | " + " | ".join(AXES) + " | signed " + " | signed ".join(AXES)
-                  + " | what |", "|---|---|---|---|" + "---|" * 13]
+        lines += [f"**{kind}** (mean |displacement| from the truth; `default, same drives`: the default's t / r mean "
+                  "on the drives of that row, the paired comparison)", "",
+                  "| config | n | t mean cm | r mean deg | default, same drives | " + " | ".join(AXES) + " | signed "
+                  + " | signed ".join(AXES) + " | what |", "|---|---|---|---|---|" + "---|" * 13]
+        ref = {r["seed"]: np.abs(r[kind]) for r in rs_all if r["config"] == "default"}
         for name in dict.fromkeys(r["config"] for r in rs_all):
             rs = [r for r in rs_all if r["config"] == name]
             v = np.array([r[kind] for r in rs])
             m, s = np.abs(v).mean(0), v.mean(0)
+            d = [ref[r["seed"]] for r in rs if r["seed"] in ref]
+            paired = (f"{np.mean(d, 0)[:3].mean():.2f} / {np.mean(d, 0)[3:].mean():.3f}"
+                      + ("" if len(d) == len(rs) else f" ({len(d)} of {len(rs)})")) if d else ""
             f = lambda x, i: f"{x:.2f}" if i < 3 else f"{x:.3f}"  # noqa: E731
-            lines.append(f"| {name} | {len(rs)} | {m[:3].mean():.2f} | {m[3:].mean():.3f} | "
+            per = np.abs(v)
+            se_t, se_r = ((per[:, a:b].mean(1).std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else np.nan
+                          for a, b in ((0, 3), (3, 6)))
+            lines.append(f"| {name} | {len(rs)} | {m[:3].mean():.2f} +- {se_t:.2f} | {m[3:].mean():.3f} +- {se_r:.3f} | "
+                         f"{paired} | "
                          + " | ".join(f(x, i) for i, x in enumerate(m)) + " | "
                          + " | ".join(f(x, i) for i, x in enumerate(s)) + f" | {CONFIGS.get(name, {}).get('what', '')} |")
         lines.append("")

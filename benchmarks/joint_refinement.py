@@ -116,6 +116,8 @@ def main(argv=None):
                    "HOLD_LIMIT, default none)")
     p.add_argument("--edge-mode", choices=("point", "midpoint"), help="the joint cost's edge term (the library's "
                    "EDGE_MODE, default point)")
+    p.add_argument("--estimator", choices=("plugin", "miller_madow"), help="the joint cost's NID estimate (the "
+                   "library's ESTIMATOR, default plugin)")
     p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
     p.add_argument("--rescore", action="store_true", help="with --tables-only: re-derive each verdict, sigma and "
                    "recommendation from the stored held-back test and sigmas with the library's current VERDICT_Z and "
@@ -137,14 +139,7 @@ def main(argv=None):
 
     torch.set_num_threads(args.threads)
     numba.set_num_threads(args.threads)
-    if args.hold_limit:  # opt-in variants of the joint stage (the library reads these per call)
-        import robustcalib.methods.joint as joint
-
-        joint.HOLD_LIMIT = tuple(float(v) for v in args.hold_limit.split(","))
-    if args.edge_mode:
-        import robustcalib.methods.joint_cost as joint_cost
-
-        joint_cost.EDGE_MODE = args.edge_mode
+    variants(args)
     from robustcalib.evaluation.calibrate import calibrate_camera, load_context
     from robustcalib.evaluation.metrics import calibration_errors
     from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations
@@ -190,6 +185,25 @@ def main(argv=None):
                           + " ".join(f"{x:.2f}" for x in row["candidate"]) + f" | {dt:.0f} s", flush=True)
                     md = write(rows, args, started)   # after every draw: a cut-short run keeps what it measured
     print(md)
+
+
+def variants(args) -> str:
+    """Set the opt-in variants of the joint stage that ``args`` names (``--hold-limit``, ``--edge-mode``,
+    ``--estimator``: module constants the library reads per call); returns them as one line ('' for none)."""
+    import robustcalib.methods.joint as joint
+    import robustcalib.methods.joint_cost as joint_cost
+
+    out = []
+    if getattr(args, "hold_limit", None):
+        joint.HOLD_LIMIT = tuple(float(v) for v in args.hold_limit.split(","))
+        out.append(f"hold limit {args.hold_limit} (cm,deg)")
+    if getattr(args, "edge_mode", None):
+        joint_cost.EDGE_MODE = args.edge_mode
+        out.append(f"edge mode {args.edge_mode}")
+    if getattr(args, "estimator", None):
+        joint_cost.ESTIMATOR = args.estimator
+        out.append(f"NID estimator {args.estimator}")
+    return "; ".join(out)
 
 
 def rescore(data: dict) -> dict:
@@ -239,9 +253,7 @@ def write(rows: list, args, started: float) -> str:
             "machine": platform.processor() or platform.machine(), "threads": args.threads,
             "total_s": time.perf_counter() - started, "perturbations": os.path.relpath(args.perturbations, REPO),
             "checkpoint": checkpoint_name(args.checkpoint), "null": bool(args.null),
-            **({"note": "; ".join(n for n in (f"hold limit {args.hold_limit} (cm,deg)" if args.hold_limit else "",
-                                              f"edge mode {args.edge_mode}" if args.edge_mode else "") if n)}
-               if args.hold_limit or args.edge_mode else {})}
+            **({"note": variants(args)} if variants(args) else {})}
     return write_outputs(args.out, args.name, meta, rows, format_tables)
 
 

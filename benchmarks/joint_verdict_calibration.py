@@ -74,7 +74,9 @@ def run(args):
         import robustcalib.methods.joint as joint
 
         joint.VIEW_DISTANCE_M = float(args.view_distance)
-    from joint_refinement import decalibrate
+    from joint_refinement import decalibrate, variants
+
+    note = variants(args)
     from robustcalib.evaluation.calibrate import calibrate_camera, load_context
     from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations
     from robustcalib.methods.registry import default_method
@@ -114,7 +116,8 @@ def run(args):
                            jackknife=u["sigma_jackknife_cm"] + u["sigma_jackknife_deg"],
                            positive_definite=bool(np.isfinite(u["sigma_sandwich_cm"]).all()
                                                   and all(np.isfinite(u["sigma_sandwich_deg"]))),
-                           heldout=e["heldout"])
+                           heldout=e["heldout"], axes_applied=list(e["axes_applied"].values()),
+                           axes_held=list(e["axes_held"].values()))
             rows.append(row)
             print(f"seed {seed} {kind}: {row['status']:>19} | start " + " ".join(f"{x:+.2f}" for x in row["initial"])
                   + " | cand " + " ".join(f"{x:+.2f}" for x in row["candidate"])
@@ -123,7 +126,7 @@ def run(args):
                     "machine": platform.machine(), "threads": args.threads,
                     "total_s": time.perf_counter() - started, "frames": args.frames,
                     "lidar_sweep_s": args.lidar_sweep_s, "deskew": bool(args.deskew), "dt": args.dt,
-                    "view_distance_m": args.view_distance,
+                    "view_distance_m": args.view_distance, **({"note": note} if note else {}),
                     "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO)}
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
@@ -299,6 +302,9 @@ def main(argv=None):
     p.add_argument("--deskew", action="store_true", help="with --lidar-sweep-s: motion-compensate the points with "
                    "the frames' ego poses before calibrating")
     p.add_argument("--resume", action="store_true", help="keep the runs already in <name>.json")
+    p.add_argument("--hold-limit", help="CM,DEG: opt-in held axes (joint_refinement.py's)")
+    p.add_argument("--edge-mode", choices=("point", "midpoint"), help="opt-in edge term (joint_refinement.py's)")
+    p.add_argument("--estimator", choices=("plugin", "miller_madow"), help="opt-in NID estimate")
     p.add_argument("--analyse", metavar="NAME", help="choose VERDICT_Z and SIGMA_SCALE from stored tuning runs")
     p.add_argument("--check", metavar="NAME", help="report stored runs under the library's VERDICT_Z, SIGMA_SCALE")
     p.add_argument("--target", type=float, default=0.05, help="false-apply rate allowed on the null runs")

@@ -166,3 +166,16 @@ def test_an_axis_the_frames_disagree_on_is_held_and_the_others_refitted():
     assert "tz held" in out["reason"] and "T_candidate_all_axes" in out
     default = J.refine_joint(cost, T_GT, **fast)
     assert default["axes_held"] == [False] * 6 and default["axes_applied"] == [True] * 6
+
+
+def test_a_held_rz_drops_its_extra_starts_and_stays_at_the_initial():
+    """rz held: the refit has no rz starts (they would repeat T_init) and rz stays exactly at T_init."""
+    rng = np.random.default_rng(5)
+    A = np.diag([2.0, 1.0, 0.5, 3.0, 2.0, 1.0])
+    minima = rng.normal([3.0, -2.0, 1.0, 4.0, -3.0, 5.0], [0.3, 0.3, 0.3, 0.2, 0.3, 30.0], (9, 6))
+    out = J.refine_joint(QuadraticFrames(T_GT, minima, A), T_GT, hold_limit=(2.0, 0.2),
+                         schedule=((1.0, 4.0, 0.25),), max_iter=30)
+    assert out["axes_held"] == [False] * 5 + [True] and out["start"] == 0
+    x = J.matrix_to_pose_np(out["T_candidate"] @ J.invert_np(T_GT)) / J.UNITS
+    assert abs(x[5]) < 1e-9
+    np.testing.assert_allclose(x[:5], minima.mean(0)[:5], atol=0.05)

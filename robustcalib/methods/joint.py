@@ -51,6 +51,12 @@ applied at most 5 % of the corrections found when starting at the true extrinsic
 false apply) and no correction that made a decalibrated start worse, together with ``VERDICT_SIGMA_LIMIT``
 (the pair that applies the most decalibrated candidates under those two constraints). Anything but ``ok`` keeps ``T_init`` as
 the recommendation, with the candidate beside it.
+
+**Held axes (opt-in, :data:`HOLD_LIMIT`).** An axis whose calibrated sigma exceeds the hold limit stays at
+``T_init``: the other axes are refitted with it held (the design spans the free axes only, :func:`design`), the
+folds too, and the verdict tests that fit on the held-back frames. ``axes_held`` / ``axes_applied`` say per axis
+what was kept and what was corrected. Off by default: on the stored tuning runs every finite limit tried held more
+axes that the candidate corrected than axes it made worse (``benchmarks/joint_verdict_calibration.py --hold``).
 """
 
 from __future__ import annotations
@@ -298,13 +304,17 @@ def refine_joint(cost: JointCost, T_init, starts=(), k_folds: int = 3, max_iter:
     if parts and unc["positive_definite"]:  # else the verdict is unobservable anyway: nothing is held nor applied
         held = ~np.isfinite(sd) | (sd > np.array([lim[0]] * 3 + [lim[1]] * 3))
     out = {"frames": F_, "axes_held": held.tolist()}
+    n_rz = len(rz_starts)
     if held.any() and not held.all():  # refit the others with the held axes at T_init, folds and verdict included
         out["T_candidate_all_axes"] = _poses(T_init, x)[0]
-        x_held = [np.where(held, 0.0, xs) for xs in x_starts]
-        fit = _fit_and_test(cost, T_init, x_held, rz_starts if not held[5] else (), parts, schedule, max_iter, ~held)
+        rz_held = () if held[5] else rz_starts  # rz held: its extra starts would repeat T_init
+        x_held = [np.where(held, 0.0, xs) for xs in
+                  [np.zeros(6)] + [off * np.eye(6)[5] for off in rz_held] + x_learned]
+        rz_starts, n_rz = rz_held, len(rz_held)
+        fit = _fit_and_test(cost, T_init, x_held, rz_starts, parts, schedule, max_iter, ~held)
         calls += fit["calls"]
     x = fit["x"]
-    win = 0 if fit["start"] <= len(rz_starts) else 1 + fit["start"] - len(rz_starts) - 1
+    win = 0 if fit["start"] <= n_rz else fit["start"] - n_rz
     T_cand = _poses(T_init, x)[0]
     base = cost.per_frame(np.stack([T_init, T_cand]), fine)
     out.update({"T_candidate": T_cand, "cost_initial": float(base[0].mean()), "cost_candidate": float(base[1].mean()),

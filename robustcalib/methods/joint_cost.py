@@ -43,6 +43,9 @@ MIN_DEPTH = 0.1
 #: silhouette points (the library's objective), or ``"midpoint"``, between each and its background neighbour
 #: (opt-in: measured in ``benchmarks/joint_bias.py``, the verdict constants were not re-derived for it).
 EDGE_MODE = "point"
+#: The NID's entropy estimate (``JointCost(estimator=None)`` reads it): ``"plugin"`` (the library's) or
+#: ``"miller_madow"`` (bias-corrected; opt-in, as :data:`EDGE_MODE`).
+ESTIMATOR = "plugin"
 
 
 @dataclass
@@ -145,7 +148,7 @@ class JointCost:
     over frames for one ``(4, 4)`` extrinsic. ``evaluations`` counts candidate extrinsics evaluated."""
 
     def __init__(self, frames: list, bins: int = 32, edge_weight: float = 0.005, max_depth: float = 80.0,
-                 nid_weight: float = 1.0, edge_mode: str | None = None, estimator: str = "plugin"):
+                 nid_weight: float = 1.0, edge_mode: str | None = None, estimator: str | None = None):
         if not frames:
             raise fail("joint cost", "needs at least one prepared frame")
         sizes = {f.image_size for f in frames}
@@ -167,6 +170,7 @@ class JointCost:
         if edge_mode not in ("point", "midpoint"):
             raise fail("joint cost", f"edge_mode must be 'point' or 'midpoint', got {edge_mode!r}")
         self.edge_mode = edge_mode
+        estimator = ESTIMATOR if estimator is None else estimator
         if estimator not in ("plugin", "miller_madow"):
             raise fail("joint cost", f"estimator must be 'plugin' or 'miller_madow', got {estimator!r}")
         self.estimator = estimator  # the NID's entropies: plug-in (default) or Miller-Madow bias-corrected
