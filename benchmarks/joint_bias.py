@@ -258,7 +258,8 @@ def format_tables(rows: list, meta: dict) -> str:
             per = np.abs(v)
             se_t, se_r = ((per[:, a:b].mean(1).std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else np.nan
                           for a, b in ((0, 3), (3, 6)))
-            lines.append(f"| {name} | {len(rs)} | {m[:3].mean():.2f} +- {se_t:.2f} | {m[3:].mean():.3f} +- {se_r:.3f} | "
+            pm = (lambda x, k: "" if not np.isfinite(x) else f" +- {x:.{k}f}")  # noqa: E731
+            lines.append(f"| {name} | {len(rs)} | {m[:3].mean():.2f}{pm(se_t, 2)} | {m[3:].mean():.3f}{pm(se_r, 3)} | "
                          f"{paired} | "
                          + " | ".join(f(x, i) for i, x in enumerate(m)) + " | "
                          + " | ".join(f(x, i) for i, x in enumerate(s)) + f" | {CONFIGS.get(name, {}).get('what', '')} |")
