@@ -236,7 +236,8 @@ def format_tables(rows: list, meta: dict) -> str:
              "`profile`: the minimum of the cost along each axis through the truth (parabola through the lowest of a "
              f"{meta['profile_step']:g}-unit grid over +-{meta['profile_half']:g} units; 1 unit = 1 cm / 0.1 deg). "
              "`minimise`: where `methods.joint.minimise` ends when started at the truth. Mean |displacement| per "
-             "axis over the drives (cm, deg; +- its standard error over the drives); `signed` is the mean signed "
+             "axis over the drives (cm, deg; +- its standard error over the drives; `median drive`: the median over the drives "
+             "of each drive's mean over the three axes); `signed` is the mean signed "
              "displacement (a systematic bias keeps its sign across drives).", ""]
     for kind in ("minimise", "profile"):
         rs_all = [r for r in rows if kind in r]
@@ -244,8 +245,9 @@ def format_tables(rows: list, meta: dict) -> str:
             continue
         lines += [f"**{kind}** (mean |displacement| from the truth; `default, same drives`: the default's t / r mean "
                   "on the drives of that row, the paired comparison)", "",
-                  "| config | n | t mean cm | r mean deg | default, same drives | " + " | ".join(AXES) + " | signed "
-                  + " | signed ".join(AXES) + " | what |", "|---|---|---|---|---|" + "---|" * 13]
+                  "| config | n | t mean cm | r mean deg | median drive t / r | default, same drives | "
+                  + " | ".join(AXES) + " | signed " + " | signed ".join(AXES) + " | what |",
+                  "|---|---|---|---|---|---|" + "---|" * 13]
         ref = {r["seed"]: np.abs(r[kind]) for r in rs_all if r["config"] == "default"}
         for name in dict.fromkeys(r["config"] for r in rs_all):
             rs = [r for r in rs_all if r["config"] == name]
@@ -259,8 +261,9 @@ def format_tables(rows: list, meta: dict) -> str:
             se_t, se_r = ((per[:, a:b].mean(1).std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else np.nan
                           for a, b in ((0, 3), (3, 6)))
             pm = (lambda x, k: "" if not np.isfinite(x) else f" +- {x:.{k}f}")  # noqa: E731
+            med = f"{np.median(per[:, :3].mean(1)):.2f} / {np.median(per[:, 3:].mean(1)):.3f}"
             lines.append(f"| {name} | {len(rs)} | {m[:3].mean():.2f}{pm(se_t, 2)} | {m[3:].mean():.3f}{pm(se_r, 3)} | "
-                         f"{paired} | "
+                         f"{med} | {paired} | "
                          + " | ".join(f(x, i) for i, x in enumerate(m)) + " | "
                          + " | ".join(f(x, i) for i, x in enumerate(s)) + f" | {CONFIGS.get(name, {}).get('what', '')} |")
         lines.append("")
