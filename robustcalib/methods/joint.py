@@ -56,7 +56,8 @@ the recommendation, with the candidate beside it.
 ``T_init``: the other axes are refitted with it held (the design spans the free axes only, :func:`design`), the
 folds too, and the verdict tests that fit on the held-back frames. ``axes_held`` / ``axes_applied`` say per axis
 what was kept and what was corrected. Off by default: on the stored tuning runs every finite limit tried held more
-axes that the candidate corrected than axes it made worse (``benchmarks/joint_verdict_calibration.py --hold``).
+axes that the candidate corrected than axes it made worse (``benchmarks/joint_verdict_calibration.py --hold``), and
+on kitti_raw the free axes fitted the residual of the held ones (docs/methods.md, "Held axes").
 """
 
 from __future__ import annotations
@@ -97,8 +98,9 @@ STATUSES = ("ok", "unobservable", "no_improvement", "inconsistent_frames")
 AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
 #: An axis whose calibrated 1-sigma (cm, deg) exceeds this is held at ``T_init`` and the others are refitted
 #: (``inf``: no axis is held, the default). On the stored tuning runs every finite limit tried cost more accuracy
-#: than it saved (``benchmarks/joint_verdict_calibration.py --hold``, docs/results/joint_hold.md), so holding is
-#: opt-in (``refine_joint(hold_limit=...)``).
+#: than it saved (``benchmarks/joint_verdict_calibration.py --hold``, docs/results/joint_hold.md), and on kitti_raw
+#: 4 cm / 0.4 deg made the recommendation worse (the free axes fit the residual of the held ones; docs/methods.md),
+#: so holding is opt-in (``refine_joint(hold_limit=...)``).
 HOLD_LIMIT = (np.inf, np.inf)
 #: A frame opens a new view when the ego has moved this far (m) or turned this much (rad) since the first frame
 #: of the current view: LIO-SAM's keyframe thresholds (1 m, 0.2 rad), taken from the field; on crawling simulated
