@@ -23,6 +23,7 @@ and ``--check`` reports them on other seeds (never used to choose):
     python benchmarks/joint_verdict_calibration.py --analyse joint_verdict_tune
     python benchmarks/joint_verdict_calibration.py --seeds 31337-31342 --name joint_verdict_heldout
     python benchmarks/joint_verdict_calibration.py --check joint_verdict_heldout
+    python benchmarks/joint_verdict_calibration.py --hold joint_verdict_tune   # what holding high-sigma axes would do
 
 ``--lidar-sweep-s 0.1`` renders a LiDAR that is not motion-compensated (the ego moves during the sweep, as in KITTI
 raw), and ``--deskew`` motion-compensates those frames with their ego poses (``robustcalib.data.deskew``) before
