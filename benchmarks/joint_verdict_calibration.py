@@ -224,6 +224,13 @@ def report(rows, meta, z: float, scale: float, limit, title: str) -> str:
             m = np.abs(vals).mean(0)
             lines.append(f"| {key} | {m[:3].mean():.2f} | {m[3:].mean():.3f} | "
                          + " | ".join(f"{x:.2f}" if i < 3 else f"{x:.3f}" for i, x in enumerate(m)) + " |")
+        if null:  # started at the truth: the candidate's distance from it is the objective's own error
+            m = np.abs([r["candidate"] for r in null]).mean(0)
+            lines.append(f"| null candidate (started at the truth) | {m[:3].mean():.2f} | {m[3:].mean():.3f} | "
+                         + " | ".join(f"{x:.2f}" if i < 3 else f"{x:.3f}" for i, x in enumerate(m)) + " |")
+        worse = (np.abs(rec) > np.abs([r["initial"] for r in pert]) + 1e-9).sum(0)
+        lines += ["", "pert runs whose recommended axis ends worse than its start: "
+                  + ", ".join(f"{a} {n}" for a, n in zip(AXES, worse)) + f" (of {len(pert)})"]
         lines.append("")
     rs = sigma_rows(rows)
     if rs:
@@ -237,6 +244,9 @@ def report(rows, meta, z: float, scale: float, limit, title: str) -> str:
                   + f" | {np.median(ratio):.2f} |",
                   "| inside 2 sigma (95 % if honest) | " + " | ".join(f"{x:.0%}" for x in (ratio <= 2).mean(0))
                   + f" | {(ratio <= 2).mean():.0%} |", ""]
+        small = sd < np.array([1.0] * 3 + [0.05] * 3)   # issue 27: is a small sigma honest?
+        lines += [f"Axes reported with a 1-sigma under 1 cm / 0.05 deg: {int(small.sum())} of {small.size}; of them within "
+                  f"3 sigma of the truth: {int((ratio[small] <= 3).sum())}.", ""]
     return "\n".join(lines) + "\n"
 
 
