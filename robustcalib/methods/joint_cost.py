@@ -16,6 +16,12 @@ extrinsics at once, the per-frame cost
 in ONE fused numba loop over frames x poses x points (:func:`_accumulate`: transform, projection, bilinear
 sample, soft joint histogram and its NID, edge sum): no Python loop over frames or poses, no temporaries. The objective is the classical baseline's (:mod:`robustcalib.methods.classical`,
 same histogram, NID and edge score), so the two agree to float32 precision (``tests/test_joint.py``).
+
+Opt-in variants, measured at the exact truth by ``benchmarks/joint_bias.py`` and not the default (docs/methods.md,
+"Is the objective's minimum the truth?"): ``estimator="miller_madow"`` (bias-corrected entropies: the NID no longer
+depends on the point count, but is no closer to the truth at the default margin), ``edge_mode="midpoint"`` (the edge
+term between each silhouette point and its background neighbour: farther from the truth), ``nid_weight=0`` (the
+edge term alone) and ``prepare_frame(equalise=False)``.
 """
 
 from __future__ import annotations
