@@ -112,6 +112,12 @@ def main(argv=None):
                    "each calibrated as its own drive (more runs from one recording)")
     p.add_argument("--null", action="store_true", help="start every camera at its true extrinsic, one run each: "
                    "any applied correction is a false apply")
+    p.add_argument("--hold-limit", help="CM,DEG: hold the axes whose sigma exceeds this at T_init (the library's "
+                   "HOLD_LIMIT, default none)")
+    p.add_argument("--edge-mode", choices=("point", "midpoint"), help="the joint cost's edge term (the library's "
+                   "EDGE_MODE, default point)")
+    p.add_argument("--estimator", choices=("plugin", "miller_madow"), help="the joint cost's NID estimate (the "
+                   "library's ESTIMATOR, default plugin)")
     p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
     p.add_argument("--rescore", action="store_true", help="with --tables-only: re-derive each verdict, sigma and "
                    "recommendation from the stored held-back test and sigmas with the library's current VERDICT_Z and "
@@ -133,6 +139,7 @@ def main(argv=None):
 
     torch.set_num_threads(args.threads)
     numba.set_num_threads(args.threads)
+    variants(args)
     from robustcalib.evaluation.calibrate import calibrate_camera, load_context
     from robustcalib.evaluation.metrics import calibration_errors
     from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations
@@ -169,6 +176,8 @@ def main(argv=None):
                                    jackknife=u["sigma_jackknife_cm"] + u["sigma_jackknife_deg"],
                                    heldout=e["heldout"], T_initial=e["T_cam_lidar_initial"],
                                    T_candidate=e["T_cam_lidar_candidate"], T_gt=np.asarray(T_gt).tolist())
+                    if "axes_applied" in e:
+                        row.update(axes_applied=list(e["axes_applied"].values()), axes_held=list(e["axes_held"].values()))
                     rows.append(row)
                     print(f"{label} {cam} draw {d}: {row['status']:>19} | start "
                           + " ".join(f"{x:.2f}" for x in row["initial"]) + " | rec "
@@ -176,6 +185,25 @@ def main(argv=None):
                           + " ".join(f"{x:.2f}" for x in row["candidate"]) + f" | {dt:.0f} s", flush=True)
                     md = write(rows, args, started)   # after every draw: a cut-short run keeps what it measured
     print(md)
+
+
+def variants(args) -> str:
+    """Set the opt-in variants of the joint stage that ``args`` names (``--hold-limit``, ``--edge-mode``,
+    ``--estimator``: module constants the library reads per call); returns them as one line ('' for none)."""
+    import robustcalib.methods.joint as joint
+    import robustcalib.methods.joint_cost as joint_cost
+
+    out = []
+    if getattr(args, "hold_limit", None):
+        joint.HOLD_LIMIT = tuple(float(v) for v in args.hold_limit.split(","))
+        out.append(f"hold limit {args.hold_limit} (cm,deg)")
+    if getattr(args, "edge_mode", None):
+        joint_cost.EDGE_MODE = args.edge_mode
+        out.append(f"edge mode {args.edge_mode}")
+    if getattr(args, "estimator", None):
+        joint_cost.ESTIMATOR = args.estimator
+        out.append(f"NID estimator {args.estimator}")
+    return "; ".join(out)
 
 
 def rescore(data: dict) -> dict:
@@ -224,7 +252,8 @@ def write(rows: list, args, started: float) -> str:
     meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
             "machine": platform.processor() or platform.machine(), "threads": args.threads,
             "total_s": time.perf_counter() - started, "perturbations": os.path.relpath(args.perturbations, REPO),
-            "checkpoint": checkpoint_name(args.checkpoint), "null": bool(args.null)}
+            "checkpoint": checkpoint_name(args.checkpoint), "null": bool(args.null),
+            **({"note": variants(args)} if variants(args) else {})}
     return write_outputs(args.out, args.name, meta, rows, format_tables)
 
 
@@ -254,7 +283,10 @@ def format_tables(rows: list, meta: dict) -> str:
         status = {s: sum(r["status"] == s for r in rs) for s in dict.fromkeys(r["status"] for r in rs)}
         false = (f"; started at the truth, so every `ok` is a false apply: {status.get('ok', 0)} of {len(rs)}"
                  if meta.get("null") else "")
+        worse = (np.array([r["recommended"] for r in rs]) > np.array([r["initial"] for r in rs]) + 1e-6).sum(0)
         lines += ["", "verdicts: " + ", ".join(f"{k} {v}" for k, v in status.items()) + false
+                  + "; runs whose recommended axis ends worse than its start: "
+                  + ", ".join(f"{a} {n}" for a, n in zip(AXES, worse))
                   + f"; time per frame and camera: median {np.median([r['time_per_frame_s'] for r in rs]):.2f} s", ""]
         with_sigma = [r for r in rs if "sigma" in r and np.all(np.isfinite(r["sigma"]))]
         if with_sigma:

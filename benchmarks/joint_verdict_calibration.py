@@ -23,6 +23,7 @@ and ``--check`` reports them on other seeds (never used to choose):
     python benchmarks/joint_verdict_calibration.py --analyse joint_verdict_tune
     python benchmarks/joint_verdict_calibration.py --seeds 31337-31342 --name joint_verdict_heldout
     python benchmarks/joint_verdict_calibration.py --check joint_verdict_heldout
+    python benchmarks/joint_verdict_calibration.py --hold joint_verdict_tune   # what holding high-sigma axes would do
 
 ``--lidar-sweep-s 0.1`` renders a LiDAR that is not motion-compensated (the ego moves during the sweep, as in KITTI
 raw), and ``--deskew`` motion-compensates those frames with their ego poses (``robustcalib.data.deskew``) before
@@ -74,7 +75,9 @@ def run(args):
         import robustcalib.methods.joint as joint
 
         joint.VIEW_DISTANCE_M = float(args.view_distance)
-    from joint_refinement import decalibrate
+    from joint_refinement import decalibrate, variants
+
+    note = variants(args)
     from robustcalib.evaluation.calibrate import calibrate_camera, load_context
     from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations
     from robustcalib.methods.registry import default_method
@@ -114,7 +117,8 @@ def run(args):
                            jackknife=u["sigma_jackknife_cm"] + u["sigma_jackknife_deg"],
                            positive_definite=bool(np.isfinite(u["sigma_sandwich_cm"]).all()
                                                   and all(np.isfinite(u["sigma_sandwich_deg"]))),
-                           heldout=e["heldout"])
+                           heldout=e["heldout"], axes_applied=list(e["axes_applied"].values()),
+                           axes_held=list(e["axes_held"].values()))
             rows.append(row)
             print(f"seed {seed} {kind}: {row['status']:>19} | start " + " ".join(f"{x:+.2f}" for x in row["initial"])
                   + " | cand " + " ".join(f"{x:+.2f}" for x in row["candidate"])
@@ -123,7 +127,7 @@ def run(args):
                     "machine": platform.machine(), "threads": args.threads,
                     "total_s": time.perf_counter() - started, "frames": args.frames,
                     "lidar_sweep_s": args.lidar_sweep_s, "deskew": bool(args.deskew), "dt": args.dt,
-                    "view_distance_m": args.view_distance,
+                    "view_distance_m": args.view_distance, **({"note": note} if note else {}),
                     "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO)}
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
@@ -220,6 +224,13 @@ def report(rows, meta, z: float, scale: float, limit, title: str) -> str:
             m = np.abs(vals).mean(0)
             lines.append(f"| {key} | {m[:3].mean():.2f} | {m[3:].mean():.3f} | "
                          + " | ".join(f"{x:.2f}" if i < 3 else f"{x:.3f}" for i, x in enumerate(m)) + " |")
+        if null:  # started at the truth: the candidate's distance from it is the objective's own error
+            m = np.abs([r["candidate"] for r in null]).mean(0)
+            lines.append(f"| null candidate (started at the truth) | {m[:3].mean():.2f} | {m[3:].mean():.3f} | "
+                         + " | ".join(f"{x:.2f}" if i < 3 else f"{x:.3f}" for i, x in enumerate(m)) + " |")
+        worse = (np.abs(rec) > np.abs([r["initial"] for r in pert]) + 1e-9).sum(0)
+        lines += ["", "pert runs whose recommended axis ends worse than its start: "
+                  + ", ".join(f"{a} {n}" for a, n in zip(AXES, worse)) + f" (of {len(pert)})"]
         lines.append("")
     rs = sigma_rows(rows)
     if rs:
@@ -233,6 +244,42 @@ def report(rows, meta, z: float, scale: float, limit, title: str) -> str:
                   + f" | {np.median(ratio):.2f} |",
                   "| inside 2 sigma (95 % if honest) | " + " | ".join(f"{x:.0%}" for x in (ratio <= 2).mean(0))
                   + f" | {(ratio <= 2).mean():.0%} |", ""]
+        small = sd < np.array([1.0] * 3 + [0.05] * 3)   # issue 27: is a small sigma honest?
+        lines += [f"Axes reported with a 1-sigma under 1 cm / 0.05 deg: {int(small.sum())} of {small.size}; of them within "
+                  f"3 sigma of the truth: {int((ratio[small] <= 3).sum())}.", ""]
+    return "\n".join(lines) + "\n"
+
+
+HOLD_GRID = (1.0, 1.5, 2.0, 3.0, 5.0, np.inf)   # hold limits, multiples of the library's OBSERVABLE_LIMIT
+
+
+def hold_table(rows, meta) -> str:
+    """What holding the axes whose calibrated sigma exceeds a limit would do to the stored ``pert`` runs the rule
+    applies: per limit, the applied axes that end worse / better than their start, the held axes that would have
+    got worse / better, and the recommended mean |error|. An approximation: a held axis is put back to its start
+    and the other axes keep the 6-axis candidate (the library refits them; these runs did not store that)."""
+    from robustcalib.methods.joint import OBSERVABLE_LIMIT, SIGMA_SCALE, VERDICT_SIGMA_LIMIT, VERDICT_Z, calibrated_sigma
+
+    pert = [r for r in rows if r["kind"] == "pert" and "heldout" in r
+            and decide(r, VERDICT_Z, SIGMA_SCALE, VERDICT_SIGMA_LIMIT) == "ok"]
+    lines = [f"Held axes on stored runs. Runs: `{meta['command']}` ({len(pert)} applied `pert` runs x 6 axes). "
+             "A held axis keeps its start error; the others keep the 6-axis candidate's (approximation: the library "
+             "refits them with the axis held).", "",
+             "| hold limit (cm / deg) | applied axes worse than start | applied axes better | held, would have got "
+             "worse | held, would have improved | recommended t mean cm | r mean deg |", "|---|---|---|---|---|---|---|"]
+    for mult in HOLD_GRID:
+        lim = np.array([OBSERVABLE_LIMIT[0]] * 3 + [OBSERVABLE_LIMIT[1]] * 3) * mult
+        n = np.zeros(4, int)
+        rec = []
+        for r in pert:
+            hold = calibrated_sigma(r["sandwich"], r["jackknife"]) > lim
+            ci, cc = np.abs(r["initial"]), np.abs(r["candidate"])
+            worse = cc > ci
+            n += [(~hold & worse).sum(), (~hold & ~worse).sum(), (hold & worse).sum(), (hold & ~worse).sum()]
+            rec.append(np.where(hold, ci, cc))
+        m = np.mean(rec, 0) if rec else np.zeros(6)
+        label = "none (inf)" if not np.isfinite(mult) else f"{lim[0]:g} / {lim[3]:g}"
+        lines.append(f"| {label} | " + " | ".join(map(str, n)) + f" | {m[:3].mean():.2f} | {m[3:].mean():.3f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -266,9 +313,14 @@ def main(argv=None):
     p.add_argument("--deskew", action="store_true", help="with --lidar-sweep-s: motion-compensate the points with "
                    "the frames' ego poses before calibrating")
     p.add_argument("--resume", action="store_true", help="keep the runs already in <name>.json")
+    p.add_argument("--hold-limit", help="CM,DEG: opt-in held axes (joint_refinement.py's)")
+    p.add_argument("--edge-mode", choices=("point", "midpoint"), help="opt-in edge term (joint_refinement.py's)")
+    p.add_argument("--estimator", choices=("plugin", "miller_madow"), help="opt-in NID estimate")
     p.add_argument("--analyse", metavar="NAME", help="choose VERDICT_Z and SIGMA_SCALE from stored tuning runs")
     p.add_argument("--check", metavar="NAME", help="report stored runs under the library's VERDICT_Z, SIGMA_SCALE")
     p.add_argument("--target", type=float, default=0.05, help="false-apply rate allowed on the null runs")
+    p.add_argument("--hold", metavar="NAME", help="tabulate what holding high-sigma axes at T_init would do to the "
+                   "stored runs NAME (writes <out>/<NAME>_hold.md and docs/results/joint_hold.md)")
     p.add_argument("--merge", nargs="+", metavar="JSON", help="join the runs of processes run side by side (each "
                    "with its own --out) into <out>/<name>.json")
     args = p.parse_args(argv)
@@ -276,6 +328,16 @@ def main(argv=None):
         raise SystemExit("--deskew needs --lidar-sweep-s (an instantaneous sweep has nothing to compensate)")
     if args.merge:
         merge([Path(m) for m in args.merge], Path(args.out) / f"{args.name}.json")
+        return
+    if args.hold:
+        data = json.loads((Path(args.out) / f"{args.hold}.json").read_text())
+        text = hold_table(data["rows"], data["meta"])
+        (Path(args.out) / f"{args.hold}_hold.md").write_text(text)
+        (REPO / "docs" / "results").mkdir(parents=True, exist_ok=True)
+        (REPO / "docs" / "results" / "joint_hold.md").write_text(
+            "# Holding unobservable axes: the tuning runs\n\nGenerated by `python benchmarks/joint_verdict_calibration.py "
+            f"--hold {args.hold}` (do not edit by hand).\n\n" + text)
+        print(text)
         return
     if args.analyse or args.check:
         name = args.analyse or args.check

@@ -16,6 +16,12 @@ extrinsics at once, the per-frame cost
 in ONE fused numba loop over frames x poses x points (:func:`_accumulate`: transform, projection, bilinear
 sample, soft joint histogram and its NID, edge sum): no Python loop over frames or poses, no temporaries. The objective is the classical baseline's (:mod:`robustcalib.methods.classical`,
 same histogram, NID and edge score), so the two agree to float32 precision (``tests/test_joint.py``).
+
+Opt-in variants, measured at the exact truth by ``benchmarks/joint_bias.py`` and not the default (docs/methods.md,
+"Is the objective's minimum the truth?"): ``estimator="miller_madow"`` (bias-corrected entropies: the NID no longer
+depends on the point count, but is no closer to the truth at the default margin), ``edge_mode="midpoint"`` (the edge
+term between each silhouette point and its background neighbour: farther from the truth), ``nid_weight=0`` (the
+edge term alone) and ``prepare_frame(equalise=False)``.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import numpy as np
 import torch
 from numba import njit
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from robustcalib.errors import fail
 from robustcalib.evaluation.alignment import depth_edge_mask, image_gradient
@@ -38,6 +45,13 @@ SIGMAS = (4.0, 2.0, 1.0)
 MIN_POINTS = 500
 #: Points nearer than this (m) are dropped, as in :func:`~robustcalib.geometry.projection.project_lidar`.
 MIN_DEPTH = 0.1
+#: Where the edge term samples the image gradient (``JointCost(edge_mode=None)`` reads it): ``"point"``, at the
+#: silhouette points (the library's objective), or ``"midpoint"``, between each and its background neighbour
+#: (opt-in: measured in ``benchmarks/joint_bias.py``, the verdict constants were not re-derived for it).
+EDGE_MODE = "point"
+#: The NID's entropy estimate (``JointCost(estimator=None)`` reads it): ``"plugin"`` (the library's) or
+#: ``"miller_madow"`` (bias-corrected; opt-in, as :data:`EDGE_MODE`).
+ESTIMATOR = "plugin"
 
 
 @dataclass
@@ -55,10 +69,12 @@ class FrameData:
     image_size: tuple         # (H, W)
     features: dict            # texture, structure, range_spread, points (frame selection)
     ego_pose: np.ndarray | None = None
+    edge_partner: np.ndarray | None = None  # (n,) int: each edge point's farther image neighbour (-1: not an edge)
 
 
 def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max_depth: float = 80.0,
-                  margin: float = -0.03, occlusion_cell: int = 4, sigmas=SIGMAS, seed: int = 0) -> FrameData:
+                  margin: float = -0.03, occlusion_cell: int = 4, sigmas=SIGMAS, seed: int = 0,
+                  equalise: bool = True) -> FrameData:
     """Prepare ``frame`` for ``camera`` around the extrinsic ``T_ref (4, 4)``; a one-line error when fewer than
     :data:`MIN_POINTS` points reach the image (the frame is then skipped by the caller).
 
@@ -66,6 +82,9 @@ def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max
     nearly the same points stay in the histogram for every candidate nearby. The histogram estimate of NID
     depends on how many points it holds, so a set that changes with the pose biases the cost towards poses
     that push points out (measured on kitti_raw: a 24-frame optimum 20 cm away at a cost below the truth's).
+
+    ``equalise`` (default): rank-equalise the grey image and the intensities (fills the histogram bins); off,
+    both are only scaled to [0, 1] (``benchmarks/joint_bias.py`` measures both).
     """
     cam = frame.camera(camera)
     image = frame.image(camera)
@@ -90,20 +109,43 @@ def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max
     grey, gradient = {}, {}
     for s in sigmas:
         g = ndimage.gaussian_filter(gray, s) if s > 0 else gray
-        grey[s] = equalize(np.round(g.ravel(), 2)).reshape(g.shape).astype(np.float32)
+        grey[s] = (equalize(np.round(g.ravel(), 2)).reshape(g.shape) if equalise else g / 255.0).astype(np.float32)
         gm = image_gradient(image, max(s, 0.5)).astype(np.float64)
         gradient[s] = (gm / max(gm.mean(), 1e-12)).astype(np.float32)
     edges = depth_edge_mask(uv[idx], depth[idx])
+    partner = _edge_partners(uv[idx], depth[idx], edges)
     inside = (uv[idx, 0] >= 0) & (uv[idx, 0] < W) & (uv[idx, 1] >= 0) & (uv[idx, 1] < H)
     d_in = depth[idx][inside]
     texture = float(image_gradient(image, 1.0).mean())
     features = {"texture": texture, "structure": float(edges.mean()),
                 "range_spread": float(np.subtract(*np.percentile(d_in, [90, 10]))) if len(d_in) else 0.0,
                 "points": int(inside.sum()), "grey_std": float(gray.std())}
-    return FrameData(frame.name, pts[idx, :3].astype(np.float32), equalize(pts[idx, 3]).astype(np.float32),
+    inten = equalize(pts[idx, 3]) if equalise else _unit(pts[idx, 3])
+    return FrameData(frame.name, pts[idx, :3].astype(np.float32), inten.astype(np.float32),
                      edges, grey, gradient, np.asarray(cam.K, dtype=np.float64),
                      np.asarray(cam.distortion, dtype=np.float64), (H, W), features,
-                     None if frame.ego_pose is None else np.asarray(frame.ego_pose, dtype=np.float64))
+                     None if frame.ego_pose is None else np.asarray(frame.ego_pose, dtype=np.float64), partner)
+
+
+def _edge_partners(uv: np.ndarray, depth: np.ndarray, edges: np.ndarray, neighbours: int = 8,
+                   max_pixels: float = 40.0) -> np.ndarray:
+    """``(M,)`` int: for each depth-edge point the farthest of its image neighbours (the background across the
+    silhouette, as :func:`~robustcalib.evaluation.alignment.depth_edge_mask` finds it); -1 for the other points."""
+    out = np.full(len(uv), -1, np.int64)
+    e = np.flatnonzero(edges)
+    if not len(e):
+        return out
+    dist, nb = cKDTree(uv).query(uv[e], k=min(neighbours + 1, len(uv)), distance_upper_bound=max_pixels)
+    nb = np.minimum(nb, len(uv) - 1)
+    d = np.where(np.isfinite(dist), depth[nb], -np.inf)
+    out[e] = nb[np.arange(len(e)), np.argmax(d, 1)]
+    return out
+
+
+def _unit(values: np.ndarray) -> np.ndarray:
+    """``(N,)`` values scaled linearly to [0, 1] (min to max)."""
+    lo, hi = float(values.min()), float(values.max())
+    return (values - lo) / (hi - lo) if hi > lo else np.zeros_like(values, dtype=np.float64)
 
 
 class JointCost:
@@ -111,13 +153,15 @@ class JointCost:
     extrinsics over the ``F`` prepared frames (see the module docstring); ``cost(T, sigma)`` is their mean
     over frames for one ``(4, 4)`` extrinsic. ``evaluations`` counts candidate extrinsics evaluated."""
 
-    def __init__(self, frames: list, bins: int = 32, edge_weight: float = 0.005, max_depth: float = 80.0):
+    def __init__(self, frames: list, bins: int = 32, edge_weight: float = 0.005, max_depth: float = 80.0,
+                 nid_weight: float = 1.0, edge_mode: str | None = None, estimator: str | None = None):
         if not frames:
             raise fail("joint cost", "needs at least one prepared frame")
         sizes = {f.image_size for f in frames}
         if len(sizes) != 1:
             raise fail("joint cost", f"frames of one camera must share one image size, got {sorted(sizes)}")
         self.frames, self.bins, self.edge_weight, self.max_depth = frames, bins, float(edge_weight), max_depth
+        self.nid_weight = float(nid_weight)  # 0: the edge term alone (benchmarks/joint_bias.py)
         F_, N = len(frames), max(len(f.points) for f in frames)
         self.points = np.zeros((F_, 3, N), np.float64)   # coordinates in rows: see _accumulate
         self.n_points = np.array([len(f.points) for f in frames], np.int64)
@@ -128,6 +172,24 @@ class JointCost:
             inten[i, :len(f.points)] = f.intensity
             self.edges[i, :len(f.points)] = f.edges
         self.has_edges = self.edges.any(1)
+        edge_mode = EDGE_MODE if edge_mode is None else edge_mode
+        if edge_mode not in ("point", "midpoint"):
+            raise fail("joint cost", f"edge_mode must be 'point' or 'midpoint', got {edge_mode!r}")
+        self.edge_mode = edge_mode
+        estimator = ESTIMATOR if estimator is None else estimator
+        if estimator not in ("plugin", "miller_madow"):
+            raise fail("joint cost", f"estimator must be 'plugin' or 'miller_madow', got {estimator!r}")
+        self.estimator = estimator  # the NID's entropies: plug-in (default) or Miller-Madow bias-corrected
+        if edge_mode == "midpoint":  # the gradient between each silhouette point and the background beside it
+            E = max(int(f.edges.sum()) for f in frames)
+            self.fg, self.bg = np.zeros((F_, 3, E)), np.zeros((F_, 3, E))
+            self.n_edges = np.zeros(F_, np.int64)
+            for i, f in enumerate(frames):
+                e = np.flatnonzero(f.edges)
+                self.n_edges[i] = len(e)
+                self.fg[i, :, :len(e)] = f.points[e].T
+                self.bg[i, :, :len(e)] = f.points[f.edge_partner[e]].T
+            self.edges_off = np.zeros_like(self.edges)
         fa = np.clip(inten, 0, 1) * (bins - 1)   # the intensity's soft bins are fixed per point
         self.ia = np.minimum(fa.astype(np.int32), bins - 2)
         self.wa = fa - self.ia
@@ -144,7 +206,8 @@ class JointCost:
 
     def subset(self, index) -> "JointCost":
         """The same cost over the frames ``index``."""
-        return JointCost([self.frames[i] for i in index], self.bins, self.edge_weight, self.max_depth)
+        return JointCost([self.frames[i] for i in index], self.bins, self.edge_weight, self.max_depth, self.nid_weight,
+                         self.edge_mode, self.estimator)
 
     def __call__(self, T, sigma: float = 1.0) -> float:
         return float(self.per_frame(np.asarray(T)[None], sigma)[0].mean())
@@ -152,12 +215,16 @@ class JointCost:
     def per_frame(self, T, sigma: float = 1.0) -> np.ndarray:
         T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
         self.evaluations += len(T)
+        R, t = np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3])
+        midpoint = self.edge_mode == "midpoint"
         nidc, count, esum, ecount = _accumulate(
-            np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]), self.points, self.n_points,
-            self.ia, self.wa, self.edges, self.K, self.dist, self.grey[sigma], self.gradient[sigma],
-            float(self.max_depth), MIN_DEPTH, self.bins)
-        value = 1.0 - nidc
-        value = np.where(count < 10, 1.0, value)
+            R, t, self.points, self.n_points, self.ia, self.wa, self.edges_off if midpoint else self.edges, self.K,
+            self.dist, self.grey[sigma], self.gradient[sigma], float(self.max_depth), MIN_DEPTH, self.bins,
+            self.estimator == "miller_madow")
+        if midpoint and self.edge_weight:
+            esum, ecount = _edge_midpoints(R, t, self.fg, self.bg, self.n_edges, self.K, self.dist,
+                                           self.gradient[sigma], float(self.max_depth), MIN_DEPTH)
+        value = self.nid_weight * np.where(count < 10, 1.0, 1.0 - nidc)
         if self.edge_weight:
             score = np.where(ecount > 0, esum / np.maximum(ecount, 1), 0.0)
             score = np.where(self.has_edges[None], score, 1.0)
@@ -166,7 +233,8 @@ class JointCost:
 
 
 @njit(cache=True, fastmath=True)
-def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, max_depth, min_depth, bins):
+def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, max_depth, min_depth, bins,
+                corrected=False):
     """The fused per-point loop: transform, project (pinhole + OpenCV distortion), bilinear grey sample
     (``grid_sample`` with zeros padding), soft joint histogram and its NID, edge-gradient sum.
 
@@ -240,18 +308,70 @@ def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, 
                 if edges[f, n]:
                     es += _bilinear(grd, u, v, H, W)
                     ec += 1
-            nidc[p, f] = _nid_complement_one(h, bins)
+            nidc[p, f] = _nid_complement_one(h, bins, corrected)
             count[p, f], esum[p, f], ecount[p, f] = c, es, ec
     return nidc, count, esum, ecount
 
 
+@njit(cache=True, fastmath=True)
+def _edge_midpoints(R, t, fg, bg, n_edges, K, dist, gradient, max_depth, min_depth):
+    """The edge term at the image midpoint of each silhouette point ``fg (F, 3, E)`` and its background neighbour
+    ``bg``: the depth discontinuity lies between their projections, where the image gradient peaks; at the
+    foreground point itself (``edge_mode="point"``) the peak lies off to one side. Returns ``esum, ecount (P, F)``."""
+    P, F_ = R.shape[0], fg.shape[0]
+    H, W = gradient.shape[1], gradient.shape[2]
+    esum = np.zeros((P, F_))
+    ecount = np.zeros((P, F_), np.int64)
+    for f in range(F_):
+        grd = gradient[f]
+        for p in range(P):
+            es, ec = 0.0, 0
+            for n in range(n_edges[f]):
+                u1, v1, ok1 = _project(R[p], t[p], fg[f, 0, n], fg[f, 1, n], fg[f, 2, n], K[f], dist[f], min_depth, max_depth)
+                u2, v2, ok2 = _project(R[p], t[p], bg[f, 0, n], bg[f, 1, n], bg[f, 2, n], K[f], dist[f], min_depth, max_depth)
+                if not (ok1 and ok2):
+                    continue
+                u, v = 0.5 * (u1 + u2), 0.5 * (v1 + v2)
+                if u < -0.5 or u >= W - 0.5 or v < -0.5 or v >= H - 0.5:
+                    continue
+                es += _bilinear(grd, u, v, H, W)
+                ec += 1
+            esum[p, f], ecount[p, f] = es, ec
+    return esum, ecount
+
+
 @njit(cache=True, inline="always")
-def _nid_complement_one(h, bins):
-    """``MI / H_joint`` of one ``(bins, bins)`` histogram (0 when empty), as :func:`~robustcalib.methods.classical.nid`."""
+def _project(R, t, X, Y, Z, K, dist, min_depth, max_depth):
+    """Pixel ``(u, v, ok)`` of one LiDAR point under ``[R | t]``, pinhole + OpenCV distortion, as :func:`_accumulate`."""
+    z = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + t[2]
+    if z <= min_depth or z >= max_depth:
+        return 0.0, 0.0, False
+    x = (R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z + t[0]) / z
+    y = (R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z + t[1]) / z
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    if k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0:
+        r2 = x * x + y * y
+        if 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3)) <= 0.0:
+            return 0.0, 0.0, False
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        y = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        x = xd
+    return K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2], True
+
+
+@njit(cache=True, inline="always")
+def _nid_complement_one(h, bins, corrected=False):
+    """``MI / H_joint`` of one ``(bins, bins)`` histogram (0 when empty), as :func:`~robustcalib.methods.classical.nid`.
+
+    ``corrected``: each entropy gets the Miller-Madow term ``(cells used - 1) / (2 N)`` (``N`` the histogram's total
+    weight), the first-order bias of the plug-in estimate, so that the value depends less on how many points it holds.
+    """
     total = h.sum()
     if total <= 0.0:
         return 0.0
     hj, ha, hb = 0.0, 0.0, 0.0
+    nj, na, nb = 0, 0, 0
     for i in range(bins):
         row = 0.0
         for j in range(bins):
@@ -259,14 +379,21 @@ def _nid_complement_one(h, bins):
             row += q
             if q > 0.0:
                 hj -= q * np.log(q)
+                nj += 1
         if row > 0.0:
             ha -= row * np.log(row)
+            na += 1
     for j in range(bins):
         col = 0.0
         for i in range(bins):
             col += h[i, j] / total
         if col > 0.0:
             hb -= col * np.log(col)
+            nb += 1
+    if corrected:
+        hj += (nj - 1) / (2.0 * total)
+        ha += (na - 1) / (2.0 * total)
+        hb += (nb - 1) / (2.0 * total)
     if hj <= 0.0:
         return 0.0
     return (ha + hb - hj) / hj
