@@ -1,0 +1,161 @@
+"""How far the motion coarse stage (hand-eye from the two sensors' own odometries) gets from a rough guess.
+
+For each set and each draw of a fixed perturbation file, ``robustcalib.methods.coarse.motion.run`` starts from
+``T_init = perturbation @ T_gt`` and the estimate is scored against the truth per axis, with the stage's sigma and
+whether it called the axis observable (an unobservable axis is kept at ``T_init``). Sets:
+
+- ``sim``: held-out simulated drives with a turn (``route="turn"``, randomized rigs, exact truth and ego poses),
+  seeds ``--sim-seeds`` (default 700-704: never used for tuning), one draw each from the +-50 cm / +-10 deg file;
+- ``kitti_raw``: the real 39-frame drive (nearly straight, 8 m), ego motion by LiDAR odometry (KISS-ICP), the first
+  ``--draws`` of the +-30 cm / +-3 deg file.
+
+Nothing here was tuned on these sets: the stage's constants (pair baselines, observability limit) are set in
+``motion.py`` from the joint refinement's basin and from simulated turn drives of other seeds (1-3).
+
+    .venv/bin/python benchmarks/coarse_motion.py                      # both sets (~10 min on 2 cores)
+    .venv/bin/python benchmarks/coarse_motion.py --sets sim --sim-seeds 700
+
+Writes ``<out>/coarse_motion.json`` and ``<out>/coarse_motion.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+SHARED = Path(os.environ.get("ROBUSTCALIB_SHARED_DATA", REPO.parent / "shared" / "data"))
+PERTURBATIONS = REPO / "benchmarks" / "perturbations"
+AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
+
+
+def errors(T, T_gt) -> np.ndarray:
+    """Per-axis error ``(cm, cm, cm, deg, deg, deg)`` of ``T`` against ``T_gt`` (``E = T @ inv(T_gt)``)."""
+    from robustcalib.geometry.transforms import invert_np, matrix_to_pose_np
+
+    p = matrix_to_pose_np(np.asarray(T) @ invert_np(T_gt))
+    return np.r_[p[:3] * 100.0, np.degrees(p[3:])]
+
+
+def drives(args):
+    """``[(set, label, frames, camera)]`` in the order measured."""
+    from robustcalib.data.sources import open_source
+    from robustcalib.sim.source import SimulatedSource
+
+    out = []
+    if "sim" in args.sets:
+        for seed in args.sim_seeds:
+            src = SimulatedSource(seed=seed, n_frames=args.sim_frames, rig="random", route="turn",
+                                  frames_per_scene=args.sim_frames, shadows=False)
+            out.append(("sim", f"sim seed {seed}", lambda src=src: [src[i] for i in range(len(src))],
+                        src.camera_names[0]))
+    if "kitti_raw" in args.sets:
+        path = SHARED / "kitti_raw" / "2011_09_26"
+        if path.is_dir():
+            src = open_source(f"kitti-raw:{path}")
+            out.append(("kitti_raw", "kitti_raw", lambda src=src: [src[i] for i in range(len(src))], "image_02"))
+        else:
+            print(f"kitti_raw skipped: {path} is absent")
+    return out
+
+
+def main(argv=None):
+    from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations
+    from robustcalib.methods.coarse import motion
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sets", default="sim,kitti_raw")
+    p.add_argument("--sim-seeds", type=lambda s: [int(x) for x in s.split(",")], default=[700, 701, 702, 703, 704])
+    p.add_argument("--sim-frames", type=int, default=40)
+    p.add_argument("--draws", type=int, default=10, help="kitti_raw draws of the +-30 cm / +-3 deg file")
+    p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
+    args = p.parse_args(argv)
+    args.sets = args.sets.split(",")
+    sim_draws = load_or_create_perturbations(PERTURBATIONS / "coarse_sim_t0.5_r10.csv", 20, 0.5, 10.0, seed=2612)
+    kitti_draws = load_or_create_perturbations(PERTURBATIONS / "coarse_kitti_raw_t0.3_r3.csv", 10, 0.3, 3.0,
+                                               seed=2613)
+    rows, started = [], time.time()
+    for k, (set_name, label, load, camera) in enumerate(drives(args)):
+        frames = load()
+        T_gt = frames[0].cameras[camera].T_cam_lidar
+        draws = [sim_draws[k % len(sim_draws)]] if set_name == "sim" else kitti_draws[:args.draws]
+        for d, pert in enumerate(draws):
+            T_init = apply_perturbation(T_gt, pert)
+            t0 = time.perf_counter()
+            try:
+                est = motion.run(frames, camera, T_init)
+            except Exception as exc:  # a drive the stage refuses is a result too
+                rows.append({"set": set_name, "drive": label, "draw": d, "error": str(exc)})
+                print(label, d, "refused:", exc)
+                continue
+            seconds = time.perf_counter() - t0
+            row = {"set": set_name, "drive": label, "draw": d, "frames": len(frames),
+                   "seconds_per_frame": seconds / len(frames), "start": errors(T_init, T_gt).tolist(),
+                   "result": errors(est.T, T_gt).tolist(), "sigma": [float(s) for s in est.sigma],
+                   "observable": est.observable.tolist(), "pairs": est.details["pairs"]}
+            rows.append(row)
+            print(label, d, "start", np.round(row["start"], 2), "result", np.round(row["result"], 2),
+                  "observable", est.observable.astype(int))
+    meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *(argv or sys.argv[1:])]),
+            "cpu": platform.processor() or platform.machine(), "cpu_model": _cpu_model(),
+            "blas_env": {k: v for k, v in os.environ.items() if "BLAS" in k},
+            "date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "coarse_motion.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    md = table(rows, meta)
+    (out / "coarse_motion.md").write_text(md)
+    print(md)
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def table(rows: list, meta: dict) -> str:
+    """The markdown tables: per set, mean |error| per axis at the start and after the stage, on the axes it called
+    observable (applied) and on all axes; how often each axis was observable; sigma's 2-sigma coverage."""
+    lines = [f"Motion coarse stage (`{meta['command']}`, {meta['date']}, {meta['cpu_model']}, "
+             f"BLAS env {meta['blas_env'] or 'none'}, machine shared with other jobs).", ""]
+    for set_name in dict.fromkeys(r["set"] for r in rows):
+        ok = [r for r in rows if r["set"] == set_name and "result" in r]
+        refused = sum(1 for r in rows if r["set"] == set_name and "error" in r)
+        if not ok:
+            lines += [f"**{set_name}**: every run refused ({refused})", ""]
+            continue
+        start, res = np.abs([r["start"] for r in ok]), np.abs([r["result"] for r in ok])
+        obs = np.array([r["observable"] for r in ok])
+        sig = np.array([r["sigma"] for r in ok])
+        lines += [f"**{set_name}**: {len(ok)} runs ({refused} refused), "
+                  f"{np.mean([r['seconds_per_frame'] for r in ok]):.2f} s per frame", "",
+                  "| | " + " | ".join(AXES) + " |", "|---|" + "---|" * 6,
+                  "| start, mean abs (cm / deg) | " + " | ".join(f"{v:.2f}" for v in start.mean(0)) + " |",
+                  "| after, mean abs | " + " | ".join(f"{v:.2f}" for v in res.mean(0)) + " |",
+                  "| after, max abs | " + " | ".join(f"{v:.2f}" for v in res.max(0)) + " |",
+                  "| observable (runs) | " + " | ".join(f"{int(v)}/{len(ok)}" for v in obs.sum(0)) + " |"]
+        cells = []
+        for a in range(6):
+            m = obs[:, a]
+            cells.append(f"{np.mean(res[m, a] <= 2 * sig[m, a]):.0%}" if m.any() else "-")
+        lines += ["| observable: within 2 sigma | " + " | ".join(cells) + " |",
+                  "| observable: mean abs after | " + " | ".join(
+                      f"{res[obs[:, a], a].mean():.2f}" if obs[:, a].any() else "-" for a in range(6)) + " |", ""]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()

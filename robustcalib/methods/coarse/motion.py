@@ -1,0 +1,243 @@
+"""The **motion** coarse stage: the extrinsic from the two sensors' own motions (hand-eye calibration), no guess needed.
+
+Along a drive the camera and the LiDAR are one rigid body, so their motions between two frames ``i``, ``j`` are
+the same motion seen in two frames: with ``X = T_cam_lidar``, the camera's motion ``A = inv(W_i) W_j`` (pose of
+camera ``j`` in camera ``i``) and the LiDAR's ``B = inv(P_i) P_j`` satisfy ``A X = X B`` (Tsai & Lenz's
+``AX = XB``). Per pair, in rotation and translation::
+
+    R_A R_X = R_X R_B,            R_A t_X + s * u_A = R_X t_B + t_X
+
+**The camera's motion** comes from its images alone (monocular visual odometry, OpenCV): SIFT features, Lowe's
+ratio test, the essential matrix with RANSAC on undistorted points, ``recoverPose``. That gives ``R_A`` and the
+direction ``u_A`` of the translation, not its length: each pair's scale ``s`` is one more unknown. **The LiDAR's
+motion** ``B`` is the data's ``ego_pose`` or LiDAR odometry (KISS-ICP, :class:`~robustcalib.data.odometry.EgoMotion`).
+
+**Why not ``cv2.calibrateHandEye`` alone.** It needs metric camera translations (monocular odometry has none)
+and rotation axes that are not all parallel; a car rotates almost only about the vertical, so its rotation-only
+step is degenerate about that axis. Here every pair's equations are solved together (``scipy.optimize.
+least_squares`` with a soft-L1 loss, over the 6 axes of the correction and one scale per pair). Translation
+directions then pin the rotation about the vertical (a straight stretch maps the LiDAR's forward direction onto the
+camera's), and turns pin the horizontal lever arm through ``(R_A - I) t_X``.
+
+**What a drive excites.** The per-axis 1-sigma comes from the Gauss-Newton covariance of the fit, ``(J^T J)^-1``
+scaled by the residuals' variance, its 6x6 block for the correction (the scales marginalised). On a planar drive
+the translation along the rotation axis (the camera's height above the LiDAR, about ``ty``) is not seen: its sigma
+is large, so it is reported as not observable and kept at ``T_init``, and the other axes are refitted with it held.
+A straight drive leaves the lever arm unseen and the roll about the direction of travel (about ``rz`` for a
+forward camera). An axis is observable when its sigma is under :data:`OBSERVABLE_SIGMA`, the joint refinement's
+basin (:data:`~robustcalib.methods.joint.MAX_CORRECTION`) divided by 2.
+
+Conventions: ``T_cam_lidar`` maps LiDAR to camera; the correction ``x = (tx, ty, tz, rx, ry, rz)`` acts on the
+left, in the camera frame, ``T = pose_to_matrix(x) @ T_init`` (docs/conventions.md); sigma in (cm, deg).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from robustcalib.data.odometry import EgoMotion
+from robustcalib.errors import fail
+from robustcalib.geometry.transforms import invert_np, pose_to_matrix_np
+from robustcalib.methods.coarse.base import AXES, CoarseEstimate
+
+#: Pairs of frames used: the LiDAR moved at least ``PAIR_MIN_M`` and at most ``PAIR_MAX_M`` metres between them
+#: (a shorter baseline makes the essential matrix ill-conditioned, a longer one loses the image overlap), and
+#: each frame pairs with the next ``PAIR_NEXT`` frames that qualify.
+PAIR_MIN_M, PAIR_MAX_M, PAIR_NEXT = 0.5, 4.0, 3
+#: Fewest camera motions for a solution (each gives 3 rotation and 2 direction equations).
+MIN_PAIRS = 4
+#: Fewest RANSAC inliers of the essential matrix for a camera motion to be used.
+MIN_INLIERS = 40
+#: Largest 1-sigma (cm, deg) for an axis to count as observable: half the joint refinement's basin.
+OBSERVABLE_SIGMA = np.array([7.5] * 3 + [0.75] * 3)
+#: Residual units of the fit: rotation in rad, translation in m (for one pair: ~1 mrad and ~1 cm).
+_ROT_UNIT, _T_UNIT = 1e-3, 1e-2
+
+
+def image_features(image: np.ndarray, sift=None, max_features: int = 3000):
+    """SIFT keypoints and descriptors of an ``(H, W, 3)`` uint8 RGB (or grey) image: ``(points (N, 2), desc (N, 128))``.
+
+    SIFT (OpenCV) rather than ORB: its sub-pixel keypoints gave the more accurate motions on simulated drives."""
+    import cv2
+
+    sift = sift or cv2.SIFT_create(nfeatures=max_features)
+    grey = image if image.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    kp, desc = sift.detectAndCompute(grey, None)
+    return np.float64([k.pt for k in kp]).reshape(-1, 2), desc
+
+
+def camera_motion(features_i, features_j, K: np.ndarray, distortion: np.ndarray) -> dict | None:
+    """Monocular relative motion of a camera between two images, from their :func:`image_features`.
+
+    Returns ``{"R": (3, 3), "u": (3,), "inliers": int}`` -- the pose of camera ``j`` in camera ``i``:
+    ``X_i = R @ X_j + s * u`` for a point ``X``, ``u`` a unit vector, ``s >= 0`` unknown -- or ``None`` when too few
+    features agree (:data:`MIN_INLIERS`). Matches: Lowe's ratio test (0.75); the essential matrix: MAGSAC++
+    (``cv2.USAC_MAGSAC``, 1 px) on undistorted pixels, which on simulated turn drives had a median rotation error of
+    0.13 deg against 0.53 deg for plain RANSAC and 0.47 deg for LMedS (and picked the wrong twist less often).
+    """
+    import cv2
+
+    (p1, d1), (p2, d2) = features_i, features_j
+    if d1 is None or d2 is None or len(p1) < MIN_INLIERS or len(p2) < MIN_INLIERS:
+        return None
+    matches = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
+    good = [m[0] for m in matches if len(m) == 2 and m[0].distance < 0.75 * m[1].distance]
+    if len(good) < MIN_INLIERS:
+        return None
+    dist = distortion if len(distortion) else None
+    u1 = cv2.undistortPoints(p1[[m.queryIdx for m in good]].reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
+    u2 = cv2.undistortPoints(p2[[m.trainIdx for m in good]].reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
+    E, mask = cv2.findEssentialMat(u1, u2, K, method=cv2.USAC_MAGSAC, prob=0.999, threshold=1.0)
+    if E is None or E.shape[0] < 3 or mask is None or int(mask.sum()) < MIN_INLIERS:
+        return None
+    n_in, R21, t21, _ = cv2.recoverPose(E[:3], u1, u2, K, mask=mask.copy())
+    if n_in < MIN_INLIERS:
+        return None
+    # recoverPose: X_2 = R21 X_1 + t21, so the pose of camera j (2) in camera i (1) is its inverse
+    u = -R21.T @ t21.ravel()
+    return {"R": R21.T, "u": u / np.linalg.norm(u), "inliers": int(n_in)}
+
+
+def select_pairs(poses: np.ndarray) -> list[tuple[int, int]]:
+    """Frame pairs ``(i, j)``, ``i < j``, whose LiDAR baseline is within ``[PAIR_MIN_M, PAIR_MAX_M]``; each ``i``
+    with its next :data:`PAIR_NEXT` such ``j``. ``poses (F, 4, 4)`` world <- LiDAR.
+
+    >>> P = np.stack([np.eye(4)] * 6); P[:, 0, 3] = [0, 0.3, 0.9, 1.5, 2.1, 9.0]
+    >>> select_pairs(P)
+    [(0, 2), (0, 3), (0, 4), (1, 2), (1, 3), (1, 4), (2, 3), (2, 4), (3, 4)]
+    """
+    pairs = []
+    for i in range(len(poses)):
+        found = 0
+        for j in range(i + 1, len(poses)):
+            d = float(np.linalg.norm(poses[j][:3, 3] - poses[i][:3, 3]))
+            if PAIR_MIN_M <= d <= PAIR_MAX_M:
+                pairs.append((i, j))
+                found += 1
+                if found == PAIR_NEXT:
+                    break
+    return pairs
+
+
+def solve_hand_eye(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarray], T_init: np.ndarray,
+                   hold: np.ndarray | None = None) -> dict:
+    """Solve ``A X = X B`` for ``X = pose_to_matrix(x) @ T_init`` from camera motions ``{"R", "u"}`` (direction only)
+    and LiDAR motions ``(4, 4)``, one scale per pair (each pair's best scale for the current ``x``, in closed form:
+    variable projection, so that the fit has 6 unknowns, not 6 + pairs).
+
+    ``hold (6,) bool``: axes of ``x`` kept at 0 (at ``T_init``). Returns ``{"x": (6,) correction in (m, rad),
+    "sigma": (6,) 1-sigma in (cm, deg) (``inf`` for a held axis), "T": (4, 4), "scales": (P,), "rms": {"rotation_deg",
+    "direction_deg"}}``.
+
+    >>> rng = np.random.default_rng(0)
+    >>> X = pose_to_matrix_np([0.3, -0.1, 0.2, 0.05, -0.03, 0.02]) @ np.diag([1, -1, -1, 1.0])
+    >>> B = [pose_to_matrix_np(np.r_[rng.normal(0, 2, 3), rng.normal(0, 0.3, 3)]) for _ in range(8)]
+    >>> A = [X @ b @ invert_np(X) for b in B]
+    >>> cam = [{"R": a[:3, :3], "u": a[:3, 3] / np.linalg.norm(a[:3, 3])} for a in A]
+    >>> out = solve_hand_eye(cam, B, np.diag([1, -1, -1, 1.0]))
+    >>> bool(np.allclose(out["T"], X, atol=1e-6))
+    True
+    """
+    hold = np.zeros(6, bool) if hold is None else np.asarray(hold, bool)
+    free = ~hold
+    RA = np.stack([c["R"] for c in cam_motions])
+    uA = np.stack([c["u"] for c in cam_motions])
+    RB = np.stack([b[:3, :3] for b in lidar_motions])
+    tB = np.stack([b[:3, 3] for b in lidar_motions])
+    n = len(RA)
+
+    def parts(p):
+        x = np.zeros(6)
+        x[free] = p
+        X = pose_to_matrix_np(x) @ T_init
+        RX, tX = X[:3, :3], X[:3, 3]
+        # rotation: R_A R_X against R_X R_B, as a rotation vector (rad)
+        D = np.einsum("nij,jk->nik", RA, RX) @ np.swapaxes(np.einsum("ij,njk->nik", RX, RB), 1, 2)
+        c = np.einsum("nij,j->ni", RA, tX) - tB @ RX.T - tX  # + s * u_A should vanish
+        s = np.clip(-np.einsum("ni,ni->n", c, uA), 0, None)    # each pair's best scale (variable projection)
+        return Rotation.from_matrix(D).as_rotvec(), c + s[:, None] * uA, s
+
+    def residuals(p, units):
+        r_rot, r_t, _ = parts(p)
+        return np.concatenate([r_rot.ravel() / units[0], r_t.ravel() / units[1]])
+
+    units, p = (_ROT_UNIT, _T_UNIT), np.zeros(int(free.sum()))
+    for _ in range(3):  # passes 2 and 3 weigh rotation and translation by their own robust spread (MAD)
+        sol = least_squares(residuals, p, loss="soft_l1", f_scale=3.0, x_scale="jac", args=(units,))
+        r_rot, r_t, _ = parts(sol.x)
+        units = (max(1.4826 * np.median(np.abs(r_rot)), 1e-7), max(1.4826 * np.median(np.abs(r_t)), 1e-7))
+        p = sol.x
+    sol = least_squares(residuals, p, loss="soft_l1", f_scale=3.0, x_scale="jac", args=(units,))
+    x = np.zeros(6)
+    x[free] = sol.x
+    J, r = sol.jac, sol.fun
+    var = float(np.sum(r ** 2) / max(len(r) - len(sol.x), 1))
+    JTJ = J.T @ J
+    # a direction the drive does not excite has a (near-)zero eigenvalue: the tiny ridge turns it into a huge
+    # variance instead of letting a pseudo-inverse hide it
+    cov = np.linalg.inv(JTJ + 1e-10 * np.trace(JTJ) / len(JTJ) * np.eye(len(JTJ))) * var
+    sigma = np.full(6, np.inf)
+    sigma[free] = np.sqrt(np.clip(np.diag(cov), 0, None))
+    sigma_units = sigma * np.r_[[100.0] * 3, [np.degrees(1.0)] * 3]
+    return {"x": x, "sigma": sigma_units, "T": pose_to_matrix_np(x) @ T_init, "scales": parts(sol.x)[2],
+            "rms": {"rotation_deg": float(np.degrees(units[0])), "translation_m": float(units[1])}}
+
+
+def run(frames: Sequence, camera: str, T_init: np.ndarray, ctx=None, poses: np.ndarray | None = None) -> CoarseEstimate:
+    """The motion coarse stage for ``camera`` over ``frames`` (a drive, in time order). See the module doc.
+
+    ``poses (F, 4, 4)``: the frames' world <- LiDAR poses when the caller has them already; else the frames'
+    ``ego_pose``, else LiDAR odometry. Raises a one-line :class:`~robustcalib.errors.RobustCalibError` when the
+    drive gives fewer than :data:`MIN_PAIRS` usable camera motions.
+    """
+    frames = [f for f in frames if camera in f.images]
+    where = f"camera {camera}: motion coarse stage"
+    if len(frames) < 2:
+        raise fail(where, f"needs a drive: {len(frames)} frame(s) with this camera")
+    if poses is None:
+        ego = EgoMotion()
+        poses = [ego.pose(f) for f in frames]
+        if any(p is None for p in poses):
+            raise fail(where, "the frames have neither ego poses nor times (LiDAR odometry follows a drive)")
+        source = ego.source
+    else:
+        source = "given"
+    poses = np.asarray(poses, np.float64)
+    cam = frames[0].cameras[camera]
+    import cv2
+
+    sift = cv2.SIFT_create(nfeatures=3000)
+    pairs = select_pairs(poses)
+    features = {i: image_features(frames[i].images[camera], sift) for i in sorted({k for p in pairs for k in p})}
+    cam_motions, lidar_motions, used = [], [], []
+    for i, j in pairs:
+        m = camera_motion(features[i], features[j], cam.K, cam.distortion)
+        if m is None:
+            continue
+        cam_motions.append(m)
+        lidar_motions.append(invert_np(poses[i]) @ poses[j])
+        used.append((i, j))
+    if len(cam_motions) < MIN_PAIRS:
+        raise fail(where, f"{len(cam_motions)} usable camera motions (needs {MIN_PAIRS}): the drive must move "
+                          f"{PAIR_MIN_M}-{PAIR_MAX_M} m between frames, with texture the camera can track")
+    T_init = np.asarray(T_init, np.float64)
+    sol = solve_hand_eye(cam_motions, lidar_motions, T_init)
+    observable = sol["sigma"] <= OBSERVABLE_SIGMA
+    if not observable.all() and observable.any():  # hold what the drive does not show; refit the rest
+        sol = solve_hand_eye(cam_motions, lidar_motions, T_init, hold=~observable)
+        observable &= sol["sigma"] <= OBSERVABLE_SIGMA
+        if not observable.all():  # an axis lost its footing once the others moved: hold it as well
+            sol = solve_hand_eye(cam_motions, lidar_motions, T_init, hold=~observable)
+    if not observable.any():
+        sol = {**sol, "x": np.zeros(6), "T": T_init.copy()}
+    turn = np.degrees([Rotation.from_matrix(b[:3, :3]).magnitude() for b in lidar_motions])
+    details = {"pairs": len(used), "ego_motion": str(source),
+               "inliers_median": int(np.median([m["inliers"] for m in cam_motions])),
+               "pair_turn_deg_max": float(turn.max()), "rms": sol["rms"],
+               "correction": {a: float(v * (100.0 if k < 3 else np.degrees(1.0))) for k, (a, v) in
+                              enumerate(zip(AXES, sol["x"]))}}
+    return CoarseEstimate(T=sol["T"], stage="motion", sigma=sol["sigma"], observable=observable, details=details)

@@ -1,0 +1,111 @@
+"""The motion coarse stage (hand-eye): exact on exact motions, the axes a drive does not excite are called
+unobservable and kept, a simulated turn drive brings a +-10 deg guess's rotation under half a degree, bad input."""
+
+import numpy as np
+import pytest
+
+from robustcalib.errors import RobustCalibError
+from robustcalib.geometry.transforms import invert_np, matrix_to_pose_np, pose_to_matrix_np
+from robustcalib.methods.coarse import motion
+
+# a forward camera on a LiDAR (camera z = LiDAR x, camera x = -LiDAR y, camera y = -LiDAR z)
+T_FWD = np.array([[0, -1, 0, 0.05], [0, 0, -1, -0.3], [1, 0, 0, -0.2], [0, 0, 0, 1.0]])
+
+
+def _planar_drive(n=30, turn=True, rng=None, tilt_deg=0.0):
+    """LiDAR poses of a car driving a curve (or straight), optionally pitching/rolling by ``tilt_deg``."""
+    rng = np.random.default_rng(0) if rng is None else rng
+    # straight, then (with ``turn``) a 90-degree curve over a third of the drive, then straight again: a constant
+    # curvature alone would tie the camera's yaw to its lever arm
+    rate = np.where((np.arange(n) >= n // 3) & (np.arange(n) < 2 * n // 3), np.pi / 2 / (n // 3), 0.0)
+    yaw = np.cumsum(rate if turn else np.zeros(n))
+    xy = np.cumsum(np.c_[np.cos(yaw), np.sin(yaw)] * 1.0, axis=0)
+    tilt = np.radians(tilt_deg) * rng.standard_normal((n, 2))
+    return np.stack([pose_to_matrix_np([x, y, 0, r, p, w]) for (x, y), w, (r, p) in zip(xy, yaw, tilt)])
+
+
+def _motions(poses, X, pairs, noise_deg=0.0, rng=None):
+    rng = np.random.default_rng(1) if rng is None else rng
+    cams, lidars = [], []
+    for i, j in pairs:
+        B = invert_np(poses[i]) @ poses[j]
+        A = X @ B @ invert_np(X)
+        R = pose_to_matrix_np(np.r_[0, 0, 0, np.radians(noise_deg) * rng.standard_normal(3)])[:3, :3] @ A[:3, :3]
+        u = A[:3, 3] + np.radians(noise_deg) * np.linalg.norm(A[:3, 3]) * rng.standard_normal(3)
+        cams.append({"R": R, "u": u / np.linalg.norm(u)})
+        lidars.append(B)
+    return cams, lidars
+
+
+def _err(T, T_gt):
+    p = matrix_to_pose_np(T @ invert_np(T_gt))
+    return np.r_[p[:3] * 100, np.degrees(p[3:])]
+
+
+def test_planar_turns_give_rotation_and_the_lever_arm_but_not_the_height():
+    poses = _planar_drive(turn=True)
+    T_init = pose_to_matrix_np([0.2, -0.3, 0.25, np.radians(5), np.radians(-4), np.radians(3)]) @ T_FWD
+    cams, lidars = _motions(poses, T_FWD, motion.select_pairs(poses), noise_deg=0.05)
+    sol = motion.solve_hand_eye(cams, lidars, T_init)
+    err = _err(sol["T"], T_FWD)
+    assert np.all(np.abs(err[3:]) < 0.1)                    # rotation to a tenth of a degree from 5 degrees off
+    # the camera's y axis is the LiDAR's vertical: the height (ty) is not seen on a flat drive, the rest is
+    assert sol["sigma"][1] > motion.OBSERVABLE_SIGMA[1]
+    assert np.all(sol["sigma"][[3, 4, 5]] < 0.1)
+    assert np.all(np.abs(err[[0, 2]]) < 3 * sol["sigma"][[0, 2]] + 0.5)
+
+
+def test_a_straight_drive_leaves_the_roll_about_the_travel_direction_and_the_lever_arm_unseen():
+    poses = _planar_drive(turn=False)
+    cams, lidars = _motions(poses, T_FWD, motion.select_pairs(poses), noise_deg=0.05)
+    sol = motion.solve_hand_eye(cams, lidars, T_FWD)
+    assert np.all(sol["sigma"][:3] > motion.OBSERVABLE_SIGMA[:3])  # no rotation: no lever arm
+    assert sol["sigma"][5] > motion.OBSERVABLE_SIGMA[5]            # rz: roll about the optical (= travel) axis
+    assert np.all(sol["sigma"][[3, 4]] < 0.2)                      # the travel direction pins rx and ry
+
+
+def test_held_axes_stay_at_the_start_and_the_rest_is_refitted():
+    poses = _planar_drive(turn=True)
+    T_init = pose_to_matrix_np([0.1, 0.2, -0.1, np.radians(2), 0, 0]) @ T_FWD
+    cams, lidars = _motions(poses, T_FWD, motion.select_pairs(poses))
+    hold = np.array([False, True, False, False, False, False])
+    sol = motion.solve_hand_eye(cams, lidars, T_init, hold=hold)
+    assert sol["x"][1] == 0.0 and np.isinf(sol["sigma"][1])
+    assert abs(_err(sol["T"], T_FWD)[3]) < 0.01
+
+
+@pytest.mark.slow
+def test_a_simulated_turn_drive_corrects_a_ten_degree_guess():
+    from robustcalib.sim.source import SimulatedSource
+
+    src = SimulatedSource(seed=3, n_frames=24, rig="random", render_scale=0.6, route="turn", frames_per_scene=24,
+                          shadows=False)
+    frames = [src[i] for i in range(len(src))]
+    cam = src.camera_names[0]
+    T_gt = frames[0].cameras[cam].T_cam_lidar
+    T_init = pose_to_matrix_np([0.3, -0.2, 0.25, np.radians(6), np.radians(-8), np.radians(4)]) @ T_gt
+    est = motion.run(frames, cam, T_init)
+    err = _err(est.T, T_gt)
+    assert est.stage == "motion" and est.details["pairs"] >= motion.MIN_PAIRS
+    assert est.observable[3:].all() and np.all(np.abs(err[3:]) < 0.5), err
+    # unseen axes stay where they were: the correction T @ inv(T_init) has no component along them
+    x = matrix_to_pose_np(est.T @ invert_np(T_init))
+    assert np.all(np.abs(x[~est.observable]) < 1e-9)
+    assert set(est.to_dict()) == {"stage", "observable", "sigma", "details"}
+
+
+def test_bad_input_is_a_one_line_error():
+    from robustcalib.data.frame import Camera, Frame
+
+    cam = Camera("cam", 64, 48, np.diag([50.0, 50.0, 1.0]) + np.c_[np.zeros((3, 2)), [32, 24, 0]], T_FWD)
+    img = np.zeros((48, 64, 3), np.uint8)
+    one = Frame(np.zeros((10, 4), np.float32), {"cam": img}, {"cam": cam}, name="f0")
+    with pytest.raises(RobustCalibError, match="needs a drive"):
+        motion.run([one], "cam", T_FWD)
+    two = [Frame(np.zeros((10, 4), np.float32), {"cam": img}, {"cam": cam}, name=f"f{i}") for i in range(2)]
+    with pytest.raises(RobustCalibError, match="neither ego poses nor times"):
+        motion.run(two, "cam", T_FWD)
+    posed = [Frame(np.zeros((10, 4), np.float32), {"cam": img}, {"cam": cam}, name=f"g{i}",
+                   ego_pose=pose_to_matrix_np([i * 1.0, 0, 0, 0, 0, 0])) for i in range(4)]
+    with pytest.raises(RobustCalibError, match="usable camera motions"):  # black images: nothing to track
+        motion.run(posed, "cam", T_FWD)
