@@ -82,10 +82,11 @@ def main(argv=None):
     sim_draws = load_or_create_perturbations(PERTURBATIONS / "coarse_sim_t0.5_r10.csv", 20, 0.5, 10.0, seed=2612)
     kitti_draws = load_or_create_perturbations(PERTURBATIONS / "coarse_kitti_raw_t0.3_r3.csv", 10, 0.3, 3.0,
                                                seed=2613)
-    rows, started = [], time.time()
+    rows, started, disagreement = [], time.time(), []
     for k, (set_name, label, load, camera) in enumerate(drives(args)):
         frames = load()
         T_gt = frames[0].cameras[camera].T_cam_lidar
+        disagreement += direction_disagreement(frames, camera, set_name)
         draws = [sim_draws[k % len(sim_draws)]] if set_name == "sim" else kitti_draws[:args.draws]
         for d, pert in enumerate(draws):
             T_init = apply_perturbation(T_gt, pert)
@@ -110,10 +111,51 @@ def main(argv=None):
             "date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "coarse_motion.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    md = table(rows, meta)
+    (out / "coarse_motion.json").write_text(json.dumps({"meta": meta, "rows": rows, "disagreement": disagreement},
+                                                       indent=1))
+    md = table(rows, meta) + disagreement_table(disagreement)
     (out / "coarse_motion.md").write_text(md)
     print(md)
+
+
+def direction_disagreement(frames, camera, set_name) -> list:
+    """Per pair of the stage: the yaw (deg, about the camera's y axis) between the camera's direction of travel from
+    its images and the LiDAR's, seen through the TRUE extrinsic, with the pair's baseline (m). A diagnostic of the
+    odometries, not of the fit: with perfect odometries it is 0."""
+    from robustcalib.data.odometry import EgoMotion
+    from robustcalib.geometry.transforms import invert_np
+    from robustcalib.methods.coarse import motion
+
+    cam = frames[0].cameras[camera]
+    X = cam.T_cam_lidar
+    ego = EgoMotion()
+    poses = np.stack([ego.pose(f) for f in frames])
+    pairs = motion.select_pairs(poses)
+    feats = {i: motion.image_features(frames[i].images[camera]) for i in sorted({k for p in pairs for k in p})}
+    out = []
+    for i, j in pairs:
+        m = motion.camera_motion(feats[i], feats[j], cam.K, cam.distortion)
+        if m is None:
+            continue
+        B = invert_np(poses[i]) @ poses[j]
+        a = (X @ B @ invert_np(X))[:3, 3]
+        yaw = np.degrees(np.arctan2(m["u"][0], m["u"][2]) - np.arctan2(a[0], a[2]))
+        out.append({"set": set_name, "baseline_m": float(np.linalg.norm(B[:3, 3])),
+                    "yaw_deg": float((yaw + 180) % 360 - 180)})
+    return out
+
+
+def disagreement_table(rows: list) -> str:
+    """Median yaw disagreement of the two odometries' directions of travel, by baseline."""
+    lines = ["Camera against LiDAR direction of travel, through the true extrinsic (yaw about the camera's y axis, "
+             "median deg; pairs):", "", "| set | 0.5-1 m | 1-2 m | 2-4 m |", "|---|---|---|---|"]
+    for set_name in dict.fromkeys(r["set"] for r in rows):
+        cells = []
+        for lo, hi in ((0.5, 1.0), (1.0, 2.0), (2.0, 4.01)):
+            v = [r["yaw_deg"] for r in rows if r["set"] == set_name and lo <= r["baseline_m"] < hi]
+            cells.append(f"{np.median(v):+.2f} ({len(v)})" if v else "-")
+        lines.append(f"| {set_name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _cpu_model() -> str:

@@ -109,3 +109,23 @@ def test_bad_input_is_a_one_line_error():
                    ego_pose=pose_to_matrix_np([i * 1.0, 0, 0, 0, 0, 0])) for i in range(4)]
     with pytest.raises(RobustCalibError, match="usable camera motions"):  # black images: nothing to track
         motion.run(posed, "cam", T_FWD)
+
+
+def test_a_rerun_on_part_of_the_drive_reuses_the_drive_s_motions(monkeypatch):
+    """calibrate reruns the stage without each held-back fold: the pair motions and poses come from the cache."""
+    from robustcalib.sim.source import SimulatedSource
+
+    src = SimulatedSource(seed=4, n_frames=12, rig="random", render_scale=0.3, route="turn", frames_per_scene=12,
+                          shadows=False)
+    frames = [src[i] for i in range(len(src))]
+    cam = src.camera_names[0]
+    T = frames[0].cameras[cam].T_cam_lidar
+    calls = []
+    for k, subset in enumerate((frames, frames[:4] + frames[7:])):
+        if k == 1:  # from here on, reading an image again is recorded
+            monkeypatch.setattr(motion, "image_features", lambda *a, **kw: calls.append(1))
+        try:
+            motion.run(subset, cam, T)
+        except RobustCalibError:  # a short drive may give too few motions: the cache is what is tested here
+            pass
+    assert not calls  # the rerun read no image again

@@ -54,6 +54,9 @@ MIN_PAIRS = 4
 MIN_INLIERS = 40
 #: Largest 1-sigma (cm, deg) for an axis to count as observable: half the joint refinement's basin.
 OBSERVABLE_SIGMA = np.array([7.5] * 3 + [0.75] * 3)
+#: Prior 1-sigma of the guess, per axis of the correction (m, rad): the rough-guess range (+-50 cm, +-30 deg). It
+#: keeps a lever arm that the drive does not excite from blurring the rotation, which the drive does excite.
+PRIOR_SIGMA = np.array([0.5] * 3 + [np.radians(30.0)] * 3)
 #: Residual units of the fit: rotation in rad, translation in m (for one pair: ~1 mrad and ~1 cm).
 _ROT_UNIT, _T_UNIT = 1e-3, 1e-2
 
@@ -100,6 +103,37 @@ def camera_motion(features_i, features_j, K: np.ndarray, distortion: np.ndarray)
     # recoverPose: X_2 = R21 X_1 + t21, so the pose of camera j (2) in camera i (1) is its inverse
     u = -R21.T @ t21.ravel()
     return {"R": R21.T, "u": u / np.linalg.norm(u), "inliers": int(n_in)}
+
+
+#: Per-process cache of what :func:`run` computed for a frame (keyed by its name and a sample of its pixels): the
+#: image features, the camera motion of a pair, the drive's ego poses. ``calibrate`` reruns the coarse stage on
+#: subsets of one drive (without each held-back fold), which then costs a solve, not a second odometry.
+_CACHE = {"feat": {}, "motion": {}, "pose": {}}
+#: Entries kept per kind: a frame's features are ~1.5 MB, a motion or a pose a few hundred bytes.
+_CACHE_SIZE = {"feat": 128, "motion": 20000, "pose": 20000}
+
+
+def _frame_key(frame, camera: str) -> tuple:
+    img = frame.images[camera]
+    return (frame.name, camera, img.shape, hash(np.ascontiguousarray(img[::29, ::31]).tobytes()))
+
+
+def _remember(kind: str, items: dict) -> None:
+    cache = _CACHE[kind]
+    cache.update(items)
+    while len(cache) > _CACHE_SIZE[kind]:
+        cache.pop(next(iter(cache)))
+
+
+def _cached_motion(frames, keys, i, j, camera, cam):
+    pair = (keys[i], keys[j])
+    if pair not in _CACHE["motion"]:
+        for k in (i, j):
+            if keys[k] not in _CACHE["feat"]:
+                _remember("feat", {keys[k]: image_features(frames[k].images[camera])})
+        _remember("motion", {pair: camera_motion(_CACHE["feat"][keys[i]], _CACHE["feat"][keys[j]], cam.K,
+                                                 cam.distortion)})
+    return _CACHE["motion"][pair]
 
 
 def select_pairs(poses: np.ndarray) -> list[tuple[int, int]]:
@@ -161,11 +195,14 @@ def solve_hand_eye(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarr
         s = np.clip(-np.einsum("ni,ni->n", c, uA), 0, None)    # each pair's best scale (variable projection)
         return Rotation.from_matrix(D).as_rotvec(), c + s[:, None] * uA, s
 
+    prior = PRIOR_SIGMA[free]
+
     def residuals(p, units):
         r_rot, r_t, _ = parts(p)
-        return np.concatenate([r_rot.ravel() / units[0], r_t.ravel() / units[1]])
+        return np.concatenate([r_rot.ravel() / units[0], r_t.ravel() / units[1], p / prior])
 
     units, p = (_ROT_UNIT, _T_UNIT), np.zeros(int(free.sum()))
+    n_data = 6 * n
     for _ in range(3):  # passes 2 and 3 weigh rotation and translation by their own robust spread (MAD)
         sol = least_squares(residuals, p, loss="soft_l1", f_scale=3.0, x_scale="jac", args=(units,))
         r_rot, r_t, _ = parts(sol.x)
@@ -174,12 +211,11 @@ def solve_hand_eye(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarr
     sol = least_squares(residuals, p, loss="soft_l1", f_scale=3.0, x_scale="jac", args=(units,))
     x = np.zeros(6)
     x[free] = sol.x
-    J, r = sol.jac, sol.fun
-    var = float(np.sum(r ** 2) / max(len(r) - len(sol.x), 1))
-    JTJ = J.T @ J
-    # a direction the drive does not excite has a (near-)zero eigenvalue: the tiny ridge turns it into a huge
-    # variance instead of letting a pseudo-inverse hide it
-    cov = np.linalg.inv(JTJ + 1e-10 * np.trace(JTJ) / len(JTJ) * np.eye(len(JTJ))) * var
+    Jd, rd = sol.jac[:n_data], sol.fun[:n_data]
+    var = float(np.sum(rd ** 2) / max(n_data - len(sol.x), 1))
+    # posterior covariance: the data's Gauss-Newton information plus the guess's prior (PRIOR_SIGMA); an axis the
+    # drive does not excite keeps about its prior sigma and so is reported as not observable
+    cov = np.linalg.inv(Jd.T @ Jd / var + np.diag(1.0 / prior ** 2))
     sigma = np.full(6, np.inf)
     sigma[free] = np.sqrt(np.clip(np.diag(cov), 0, None))
     sigma_units = sigma * np.r_[[100.0] * 3, [np.degrees(1.0)] * 3]
@@ -198,24 +234,25 @@ def run(frames: Sequence, camera: str, T_init: np.ndarray, ctx=None, poses: np.n
     where = f"camera {camera}: motion coarse stage"
     if len(frames) < 2:
         raise fail(where, f"needs a drive: {len(frames)} frame(s) with this camera")
+    keys = [_frame_key(f, camera) for f in frames]
     if poses is None:
-        ego = EgoMotion()
-        poses = [ego.pose(f) for f in frames]
-        if any(p is None for p in poses):
-            raise fail(where, "the frames have neither ego poses nor times (LiDAR odometry follows a drive)")
-        source = ego.source
+        if all(k in _CACHE["pose"] for k in keys):  # the whole drive's odometry, from an earlier call
+            poses, source = [_CACHE["pose"][k][0] for k in keys], _CACHE["pose"][keys[0]][1]
+        else:
+            ego = EgoMotion()
+            poses = [ego.pose(f) for f in frames]
+            if any(p is None for p in poses):
+                raise fail(where, "the frames have neither ego poses nor times (LiDAR odometry follows a drive)")
+            source = ego.source
+            _remember("pose", dict(zip(keys, [(p, source) for p in poses])))
     else:
         source = "given"
     poses = np.asarray(poses, np.float64)
     cam = frames[0].cameras[camera]
-    import cv2
-
-    sift = cv2.SIFT_create(nfeatures=3000)
     pairs = select_pairs(poses)
-    features = {i: image_features(frames[i].images[camera], sift) for i in sorted({k for p in pairs for k in p})}
     cam_motions, lidar_motions, used = [], [], []
     for i, j in pairs:
-        m = camera_motion(features[i], features[j], cam.K, cam.distortion)
+        m = _cached_motion(frames, keys, i, j, camera, cam)
         if m is None:
             continue
         cam_motions.append(m)
