@@ -17,6 +17,7 @@ from robustcalib.errors import RobustCalibError
 #: command -> (module, one-line help). Keep alphabetical.
 COMMANDS = {
     "calibrate": ("robustcalib.cli.calibrate", "correct the extrinsics of every camera of a rig (writes result.yaml)"),
+    "check": ("robustcalib.cli.check", "is this extrinsic still right? yes / off / cannot tell for one drive (exit 0 / 1 / 3)"),
     "convert": ("robustcalib.cli.convert", "convert KITTI / nuScenes data or a ROS bag into the rig format"),
     "demo": ("robustcalib.cli.demo", "simulate -> decalibrate -> calibrate with the shipped model -> errors + HTML report"),
     "evaluate": ("robustcalib.cli.evaluate", "measure a checkpoint on a test split with fixed perturbations (paper Table 1)"),

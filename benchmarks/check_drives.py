@@ -1,0 +1,169 @@
+"""Does ``robustcalib check`` answer right on drives known to be good and known to be bad?
+
+Each simulated seed is one drive of a new randomized rig (``SimulatedSource(seed, rig="random")``, 12 frames
+0.3 s apart at half resolution, as the verdict's tuning runs ``joint_verdict_calibration.py``), checked twice:
+
+* ``good``: the rig's true extrinsic (the right answer is ``yes``);
+* ``bad``: the truth decalibrated by exactly 5 cm and 0.5 deg, in a random direction per seed (translation
+  direction and rotation axis uniform on the sphere; the right answer is ``off``).
+
+``--kitti-raw N``: the same on the kitti_raw drive (39 frames of /work/shared/data/kitti_raw): once at its
+calibration and N times decalibrated by 5 cm / 0.5 deg. The rule's constants (``T_OFF``, the tolerance) were
+chosen on the tuning seeds 500-519; the default seeds here (41000-41009) were never used to choose anything.
+
+Each run is exactly ``robustcalib check``'s: :func:`~robustcalib.evaluation.calibrate.calibrate_camera` with
+``learned+joint`` and :func:`~robustcalib.evaluation.check.judge`. Time-boxed (``--max-minutes``: no new run
+starts after it); writes ``<out>/<name>.json`` after every run and ``<out>/<name>.md`` at the end.
+
+    nice -n 5 python benchmarks/check_drives.py --seeds 41000-41009 --kitti-raw 3 --max-minutes 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from joint_refinement import SHARED, decalibrate  # noqa: E402
+from joint_verdict_calibration import CACHE, REPO, seeds_of, signed_error  # noqa: E402
+
+RIGHT = {"good": "yes", "bad": "off"}
+
+
+def decalibration(rng, t_m: float = 0.05, r_deg: float = 0.5) -> np.ndarray:
+    """``(4, 4)`` left perturbation ``dT`` (``T_init = dT @ T_gt``): ``t_m`` metres along a random direction and
+    ``r_deg`` about a random axis."""
+    from scipy.spatial.transform import Rotation
+
+    u, w = rng.normal(size=3), rng.normal(size=3)
+    D = np.eye(4)
+    D[:3, :3] = Rotation.from_rotvec(np.radians(r_deg) * w / np.linalg.norm(w)).as_matrix()
+    D[:3, 3] = t_m * u / np.linalg.norm(u)
+    return D
+
+
+def run_one(label, frames, cam, T_gt, kind, T_init, ctx) -> dict:
+    from robustcalib.evaluation.calibrate import calibrate_camera
+    from robustcalib.evaluation.check import judge
+
+    t0 = time.perf_counter()
+    e = calibrate_camera(decalibrate(frames, cam, T_init), cam, "learned+joint", ctx)
+    j = judge(e)
+    row = {"set": label, "kind": kind, "answer": j["answer"], "right": j["answer"] == RIGHT[kind],
+           "status": e["status"], "views": j["views"], "t": j["t"], "move": j["move"], "sigma": j["sigma"],
+           "sentence": j["sentence"], "initial": signed_error(T_init, T_gt),
+           "candidate": signed_error(e["T_cam_lidar_candidate"], T_gt), "time_s": time.perf_counter() - t0,
+           "frames": len(frames)}
+    print(f"{label} {kind}: {row['answer']:>11} ({'right' if row['right'] else 'WRONG'}) t {row['t']:.2f} "
+          f"views {row['views']} move {j['move']['translation_cm']:.1f} cm / {j['move']['rotation_deg']:.2f} deg "
+          f"[{row['time_s']:.0f} s]", flush=True)
+    return row
+
+
+def table(rows: list, meta: dict) -> str:
+    out = [f"Command: `{meta['command']}` ({meta['total_s']:.0f} s, {meta['threads']} thread(s); the machine was "
+           f"shared). Each run is `robustcalib check`'s rule (`robustcalib.evaluation.check`, T_OFF {meta['t_off']:g}, "
+           f"tolerance {meta['tolerance_cm']:g} cm / {meta['tolerance_deg']:g} deg, chosen on tuning seeds 500-519); "
+           "good = the true extrinsic (right answer: yes), bad = the truth decalibrated by 5 cm / 0.5 deg in a random "
+           "direction (right answer: off).", "",
+           "| data | kind | runs | right | yes | off | cannot tell |", "|---|---|---|---|---|---|---|"]
+    groups = {}
+    for r in rows:
+        groups.setdefault(("kitti_raw" if r["set"].startswith("kitti_raw") else "simulated (held-out seeds)", r["kind"]),
+                          []).append(r)
+    for (data, kind), rs in groups.items():
+        n = {a: sum(r["answer"] == a for r in rs) for a in ("yes", "off", "cannot_tell")}
+        out.append(f"| {data} | {kind} | {len(rs)} | {sum(r['right'] for r in rs)} | {n['yes']} | {n['off']} | "
+                   f"{n['cannot_tell']} |")
+    out += ["", "| drive | kind | answer | joint status | views | t | best fit moves cm / deg | s |",
+            "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['set']} | {r['kind']} | {r['answer']} | {r['status']} | {r['views']} | {r['t']:.2f} | "
+                   f"{r['move']['translation_cm']:.1f} / {r['move']['rotation_deg']:.2f} | {r['time_s']:.0f} |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seeds", default="41000-41009", help="simulated drives (held-out; not 500-519)")
+    p.add_argument("--frames", type=int, default=12)
+    p.add_argument("--kitti-raw", type=int, default=0, help="also kitti_raw: at the truth and N decalibrations")
+    p.add_argument("--max-minutes", type=float, default=60.0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
+    p.add_argument("--name", default="check_drives")
+    p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
+    args = p.parse_args(argv)
+    path, md = Path(args.out) / f"{args.name}.json", Path(args.out) / f"{args.name}.md"
+    if args.tables_only:
+        data = json.loads(path.read_text())
+        md.write_text(table(data["rows"], data["meta"]))
+        return 0
+    import numba
+    import torch
+
+    from robustcalib.evaluation import check
+    from robustcalib.evaluation.calibrate import load_context
+
+    torch.set_num_threads(args.threads)
+    numba.set_num_threads(args.threads)
+    ctx, started, rows = load_context(None), time.perf_counter(), []
+    meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *(argv if argv is not None else sys.argv[1:])]),
+            "machine": platform.machine(), "threads": args.threads, "t_off": check.T_OFF,
+            "tolerance_cm": check.TOLERANCE_CM, "tolerance_deg": check.TOLERANCE_DEG,
+            "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO), "stopped_early": False}
+
+    def save():
+        meta["total_s"] = time.perf_counter() - started
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+
+    def time_left() -> bool:
+        if (time.perf_counter() - started) / 60 < args.max_minutes:
+            return True
+        meta["stopped_early"] = True
+        return False
+
+    jobs = []
+    if args.kitti_raw:
+        jobs.append(("kitti_raw", None))
+    jobs += [("sim", s) for s in seeds_of(args.seeds)]
+    for kind_of_set, seed in jobs:
+        if not time_left():
+            break
+        if kind_of_set == "kitti_raw":
+            from robustcalib.data.sources import open_source
+
+            src = open_source(f"kitti-raw:{SHARED / 'kitti_raw' / '2011_09_26'}")
+            label, rng, n_bad = "kitti_raw", np.random.default_rng(2028), args.kitti_raw
+        else:
+            from robustcalib.sim.source import SimulatedSource
+
+            src = SimulatedSource(seed=seed, n_frames=args.frames, rig="random", render_scale=0.5, dt=0.3,
+                                  cache_dir=CACHE)
+            label, rng, n_bad = f"sim seed {seed}", np.random.default_rng([seed, 0xC4EC]), 1
+        frames = [src[i] for i in range(len(src))]
+        cam = next(iter(frames[0].images))
+        T_gt = np.asarray(frames[0].cameras[cam].T_cam_lidar)
+        plan = [("good", T_gt)] + [("bad", decalibration(rng) @ T_gt) for _ in range(n_bad)]
+        for k, (kind, T_init) in enumerate(plan):
+            if not time_left():
+                break
+            tag = label if n_bad == 1 or kind == "good" else f"{label} draw {k}"
+            rows.append(run_one(tag, frames, cam, T_gt, kind, T_init, ctx))
+            save()
+    save()
+    md.write_text(table(rows, meta))
+    print(md.read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
