@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 # TORCH_SPEC for another platform, e.g. `make test TORCH_SPEC="torch torchvision"`.
 TORCH_SPEC ?= torch==2.14.1 torchvision==0.29.1
 
-.PHONY: install demo test mutation bench clean
+.PHONY: install demo test browser mutation bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,8 +21,16 @@ install: $(VENV)/.installed
 demo: $(VENV)/.installed
 	$(VENV)/bin/robustcalib demo --out demo_out
 
-test: $(VENV)/.installed
+test: $(VENV)/.installed browser
 	$(PY) -m pytest
+
+# headless Chromium + chromedriver from the distribution's packages, for the report's browser test
+# (tests/test_report.py); skipped when already there. Needs root or sudo on a Debian/Ubuntu machine.
+browser:
+	@if [ ! -x /usr/bin/chromium ] || [ ! -e /usr/bin/chromedriver ]; then \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium chromium-driver; \
+	fi
 
 # mutation testing of geometry/, losses/, metrics and aggregate (time-boxed; writes benchmarks/results/mutation.*)
 mutation: $(VENV)/.installed

@@ -56,23 +56,74 @@ def run_one(label, frames, cam, T_gt, kind, T_init, ctx) -> dict:
     t0 = time.perf_counter()
     e = calibrate_camera(decalibrate(frames, cam, T_init), cam, "learned+joint", ctx)
     j = judge(e)
+    # what judge reads, so that --rescore can replay a changed rule on the stored runs
+    kept = {k: e[k] for k in ("status", "reason", "frames_used", "candidate_correction") if k in e}
+    kept["heldout"] = {k: e["heldout"][k] for k in ("t", "fold_means")} if "heldout" in e else {}
+    kept["uncertainty"] = {k: e["uncertainty"][k] for k in ("sigma_cm", "sigma_deg")} if "uncertainty" in e else {}
     row = {"set": label, "kind": kind, "answer": j["answer"], "right": j["answer"] == RIGHT[kind],
            "status": e["status"], "views": j["views"], "t": j["t"], "move": j["move"], "sigma": j["sigma"],
            "sentence": j["sentence"], "initial": signed_error(T_init, T_gt),
            "candidate": signed_error(e["T_cam_lidar_candidate"], T_gt), "time_s": time.perf_counter() - t0,
-           "frames": len(frames)}
+           "frames": len(frames), "entry": kept}
     print(f"{label} {kind}: {row['answer']:>11} ({'right' if row['right'] else 'WRONG'}) t {row['t']:.2f} "
           f"views {row['views']} move {j['move']['translation_cm']:.1f} cm / {j['move']['rotation_deg']:.2f} deg "
           f"[{row['time_s']:.0f} s]", flush=True)
     return row
 
 
+def rescore(data: dict) -> dict:
+    """Every stored run re-judged with the library's current rule (the candidates do not depend on it)."""
+    from robustcalib.evaluation import check
+
+    for r in data["rows"]:
+        j = check.judge(r["entry"])
+        r.update(answer=j["answer"], right=j["answer"] == RIGHT[r["kind"]], sentence=j["sentence"])
+    data["meta"].update(t_off=check.T_OFF, t_lean=check.T_LEAN, tolerance_cm=check.TOLERANCE_CM, tolerance_deg=check.TOLERANCE_DEG,
+                        rescored=True)
+    return data
+
+
+def replay_tuning(out: Path) -> str:
+    """The rule on the joint verdict's tuning runs (seeds 500-519: ``null`` = good, ``pert`` = bad, up to 10 cm /
+    1 deg): each run's candidate correction rebuilt from its stored errors (``D = E_cand inv(E_init)``)."""
+    from robustcalib.evaluation import check
+    from robustcalib.evaluation.calibrate import correction_of
+    from robustcalib.geometry.transforms import pose_to_matrix_np
+
+    def E(err):
+        e = np.asarray(err, float)
+        return pose_to_matrix_np(np.r_[e[:3] / 100, np.radians(e[3:])])
+
+    data = json.loads((out / "joint_verdict_tune.json").read_text())
+    rows = []
+    for r in data["rows"]:
+        entry = {"status": r["status"], "frames_used": r["frames_used"], "heldout": r["heldout"],
+                 "candidate_correction": correction_of(E(r["candidate"]), E(r["initial"])),
+                 "uncertainty": {"sigma_cm": r["sigma"][:3], "sigma_deg": r["sigma"][3:]}}
+        j = check.judge(entry)
+        kind = "good" if r["kind"] == "null" else "bad"
+        rows.append({"set": f"sim seed {r['seed']}", "kind": kind, "answer": j["answer"], "right": j["answer"] == RIGHT[kind],
+                     "status": r["status"], "views": j["views"], "t": j["t"], "move": j["move"], "time_s": r["time_s"]})
+    meta = {"command": "python benchmarks/check_drives.py --replay-tuning", "total_s": 0.0, "threads": 1,
+            "t_off": check.T_OFF, "t_lean": check.T_LEAN, "tolerance_cm": check.TOLERANCE_CM,
+            "tolerance_deg": check.TOLERANCE_DEG,
+            "bad": "a +-10 cm / +-1 deg draw", "note": ("The tuning runs (seeds 500-519, 12 frames; bad = +-10 cm / +-1 deg draws, not 5 cm / 0.5 deg) "
+                     "replayed from joint_verdict_tune.json: the rule's constants were chosen on these.")}
+    text = table(rows, meta).replace("simulated (held-out seeds)", "simulated (tuning seeds 500-519)")
+    (out / "check_drives_tuning.md").write_text(text)
+    return text
+
+
 def table(rows: list, meta: dict) -> str:
-    out = [f"Command: `{meta['command']}` ({meta['total_s']:.0f} s, {meta['threads']} thread(s); the machine was "
-           f"shared). Each run is `robustcalib check`'s rule (`robustcalib.evaluation.check`, T_OFF {meta['t_off']:g}, "
-           f"tolerance {meta['tolerance_cm']:g} cm / {meta['tolerance_deg']:g} deg, chosen on tuning seeds 500-519); "
-           "good = the true extrinsic (right answer: yes), bad = the truth decalibrated by 5 cm / 0.5 deg in a random "
-           "direction (right answer: off).", "",
+    note = f" {meta['note']}" if meta.get("note") else ""
+    timing = (f"{meta['total_s']:.0f} s, {meta['threads']} thread(s); the machine was shared" if meta["total_s"]
+              else "no new runs")
+    rule = (f"T_OFF {meta['t_off']:g}, T_LEAN {meta.get('t_lean', 'none')}, tolerance {meta['tolerance_cm']:g} cm / "
+            f"{meta['tolerance_deg']:g} deg")
+    bad = meta.get("bad", "the truth decalibrated by 5 cm / 0.5 deg in a random direction")
+    out = [f"Command: `{meta['command']}` ({timing}). Each run is `robustcalib check`'s rule "
+           f"(`robustcalib.evaluation.check`, {rule}, chosen on tuning seeds 500-519); good = the true extrinsic "
+           f"(right answer: yes), bad = {bad} (right answer: off).{note}", "",
            "| data | kind | runs | right | yes | off | cannot tell |", "|---|---|---|---|---|---|---|"]
     groups = {}
     for r in rows:
@@ -100,10 +151,20 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--name", default="check_drives")
     p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
+    p.add_argument("--rescore", action="store_true", help="with --tables-only: re-judge the stored runs with the "
+                                                          "library's current rule")
+    p.add_argument("--replay-tuning", action="store_true", help="replay the rule on the verdict's tuning runs "
+                   "(seeds 500-519, joint_verdict_tune.json) -> <out>/check_drives_tuning.md")
     args = p.parse_args(argv)
     path, md = Path(args.out) / f"{args.name}.json", Path(args.out) / f"{args.name}.md"
+    if args.replay_tuning:
+        print(replay_tuning(Path(args.out)))
+        return 0
     if args.tables_only:
         data = json.loads(path.read_text())
+        if args.rescore:
+            data = rescore(data)
+            path.write_text(json.dumps(data, indent=1))
         md.write_text(table(data["rows"], data["meta"]))
         return 0
     import numba
@@ -116,7 +177,7 @@ def main(argv=None) -> int:
     numba.set_num_threads(args.threads)
     ctx, started, rows = load_context(None), time.perf_counter(), []
     meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *(argv if argv is not None else sys.argv[1:])]),
-            "machine": platform.machine(), "threads": args.threads, "t_off": check.T_OFF,
+            "machine": platform.machine(), "threads": args.threads, "t_off": check.T_OFF, "t_lean": check.T_LEAN,
             "tolerance_cm": check.TOLERANCE_CM, "tolerance_deg": check.TOLERANCE_DEG,
             "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO), "stopped_early": False}
 

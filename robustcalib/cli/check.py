@@ -28,6 +28,9 @@ def add_arguments(p):
     p.add_argument("--result", help="judge this result.yaml of `robustcalib calibrate` on the drive instead of running it")
     p.add_argument("--out", help="also write the full result (with a 'still_right' block per camera) to this result.yaml")
     p.add_argument("--checkpoint", help="model for the single-shot start (default: the built-in model)")
+    p.add_argument("--method", choices=("learned+joint", "joint"), default="learned+joint",
+                   help="sequence pipeline (default learned+joint, as calibrate; joint: no model, starts at the "
+                        "current extrinsic only)")
     p.add_argument("--frames", type=int, help="use the first N frames (default: all)")
     p.add_argument("--cameras", nargs="+", help="check only these cameras (default: all)")
     p.add_argument("--joint-frames", type=int, default=12, help="at most N independent views (default 12)")
@@ -45,7 +48,7 @@ def run(args) -> int:
     from robustcalib.cli.calibrate import open_rig
     from robustcalib.data.rosbag import is_bag
     from robustcalib.errors import fail
-    from robustcalib.evaluation.calibrate import calibrate_rig, load_context, read_result, write_result
+    from robustcalib.evaluation.calibrate import MethodContext, calibrate_rig, load_context, read_result, write_result
     from robustcalib.evaluation.check import EXIT_CODES, format_check, judge_result
 
     if args.result:
@@ -64,8 +67,9 @@ def run(args) -> int:
 
             rig = bag_as_rig(args, rig, args.frames)
         source = open_rig(rig)
-        ctx = load_context(args.checkpoint, args.device)
-        result = calibrate_rig(source, "learned+joint", ctx, args.frames, args.cameras, joint_frames=args.joint_frames)
+        ctx = (MethodContext(device=args.device) if args.method == "joint" and not args.checkpoint
+               else load_context(args.checkpoint, args.device))
+        result = calibrate_rig(source, args.method, ctx, args.frames, args.cameras, joint_frames=args.joint_frames)
         result["rig"] = str(args.rig)
         if all(e.get("status") == "failed" for e in result["cameras"].values()):
             errors = "; ".join(f"{c}: {e.get('error')}" for c, e in result["cameras"].items())

@@ -6,23 +6,27 @@ extrinsic, its per-axis 1-sigma, the number of independent views, and the held-b
 fitted on the other views from the current extrinsic, scored on the views it never saw: ``t`` of the per-view
 improvements, :func:`robustcalib.methods.joint.heldout_test`). :func:`judge` turns them into
 
-* ``off`` -- the held-back views prefer a correction beyond their noise (``t > T_OFF``), every fold agrees, and the
-  correction exceeds the calibrate check's floor (2 cm or 0.2 deg): recalibrate (``robustcalib calibrate``);
-* ``yes`` -- enough views, a well-posed fit (positive-definite cost curvature), no held-back evidence for a
-  correction (``t <= T_OFF``, or a confirmed one below the floor), and the best fit stays within the tolerance
-  (:data:`TOLERANCE_CM`, :data:`TOLERANCE_DEG`) of the current extrinsic;
-* ``cannot_tell`` -- otherwise: too few views, a flat or saddle-shaped cost, folds that disagree, or a best fit that
-  would move the extrinsic beyond the tolerance without the held-back views confirming it. The answer says what
-  would settle it (a longer drive with more views, a second drive: ``calibrate --confirm``).
+* ``off`` -- every fold's held-back views improve with its correction, the best fit moves the extrinsic beyond the
+  calibrate check's floor (2 cm or 0.2 deg), and either the held-back ``t`` exceeds :data:`T_OFF` or it exceeds
+  :data:`T_LEAN` while the best fit lies beyond the tolerance: recalibrate (``robustcalib calibrate``);
+* ``yes`` -- enough views, a well-posed fit (finite 1-sigma on every axis), no such evidence, and the best fit within
+  the tolerance: rotation angle at most :data:`TOLERANCE_DEG`, translation at most :data:`TOLERANCE_CM` or twice the
+  fit's translation 1-sigma (a drive that hardly constrains the translation moves it far by chance; the sentence
+  then says how loosely it is constrained);
+* ``cannot_tell`` -- otherwise: too few views, a flat or saddle-shaped cost, folds that disagree on a strong ``t``,
+  or a best fit beyond the tolerance that the held-back views do not back. The answer says what would settle it (a
+  longer drive with more views, a second drive: ``calibrate --confirm``).
 
-Why ``T_OFF`` is not the verdict's ``VERDICT_Z`` (4): that threshold also had to keep every *applied* correction
-from being worse than the start; ``check`` applies nothing, it only asks whether the current extrinsic is the best
-the data allow. ``T_OFF`` and the tolerance were chosen on the simulated tuning seeds 500-519
-(``benchmarks/results/joint_verdict_tune.json``, the verdict's own tuning runs, read again): started at the truth,
-every held-back ``t`` was at most 2.89 and every best fit moved the rotation by at most 0.34 deg and the
-translation by at most 4.9 cm except on two drives whose translation sigma exceeded 10 cm (they answer
-``cannot_tell``); decalibrated by up to 10 cm / 1 deg, every ``t`` was at least 6.89 but one (folds disagreeing).
-They are checked on held-out seeds and on kitti_raw by ``benchmarks/check_drives.py``.
+Why not the verdict's ``VERDICT_Z`` (4) alone: that threshold also had to keep every *applied* correction from being
+worse than the start; ``check`` applies nothing, it asks whether the current extrinsic is the best the data allow.
+The constants were chosen on the simulated tuning seeds 500-519 (the verdict's own tuning runs,
+``benchmarks/results/joint_verdict_tune.json``, replayed by ``benchmarks/check_drives.py --replay-tuning``): started
+at the truth, every held-back ``t`` was at most 2.89 (the only one above ``T_LEAN`` had a best fit of 0.19 deg),
+every best fit moved the rotation by at most 0.34 deg, and the translation beyond 6 cm only where its 1-sigma
+exceeded 6 cm; decalibrated by up to 10 cm / 1 deg, every ``t`` but one (folds disagreeing) was at least 6.89. A
+first rule (``off`` only above ``T_OFF``, a fixed 6 cm translation tolerance) was dropped after its first held-out
+runs (``benchmarks/results/check_drives_rule1.md``); the rule is checked on other seeds and on kitti_raw by
+``benchmarks/check_drives.py``.
 
 Exit codes of ``robustcalib check`` (:data:`EXIT_CODES`): 0 yes, 1 off, 2 bad input (the CLI's convention for
 every command), 3 cannot tell. Over several cameras the worst answer wins (off > cannot tell > yes).
@@ -34,6 +38,9 @@ import numpy as np
 
 #: Held-back ``t`` above which the views' preference for a correction counts as evidence that the rig is off.
 T_OFF = 3.0
+#: Held-back ``t`` above which views whose folds all agree *lean* towards a correction: with a best fit beyond the
+#: tolerance, that is evidence enough that the rig is off.
+T_LEAN = 1.0
 #: A best fit moving the extrinsic by more than this (translation norm cm, rotation angle deg) without confirmation
 #: is not evidence that the rig is right: ``cannot_tell``.
 TOLERANCE_CM, TOLERANCE_DEG = 6.0, 0.4
@@ -112,24 +119,32 @@ def judge(entry: dict, tolerance_cm: float = TOLERANCE_CM, tolerance_deg: float 
                             f"(no finite 1-sigma); {moves}"}
     agree = all(m > 0 for m in fold_means)
     beyond_floor = move_t > FLOOR_CM or move_r > FLOOR_DEG
-    if t > t_off and agree and beyond_floor:
+    # large: beyond the tolerance; for the translation also beyond twice the fit's own 1-sigma (a drive that hardly
+    # constrains the translation moves it far by chance: tuning seeds 508 and 515)
+    sigma_t = float(np.linalg.norm(sigma[:3]))
+    large = move_t > max(tolerance_cm, 2.0 * sigma_t) or move_r > tolerance_deg
+    if agree and beyond_floor and (t > t_off or (t > T_LEAN and large)):
+        why = (f"all prefer a correction (t {t:.1f} > {t_off:g})" if t > t_off else
+               f"all lean towards a correction (t {t:.1f} > {T_LEAN:g}) beyond the tolerance")
         return {**out, "answer": "off",
-                "sentence": f"off: {views} independent views, held back in {len(fold_means)} folds, all prefer a "
-                            f"correction (t {t:.1f} > {t_off:g}); {moves}: recalibrate (`robustcalib calibrate`)"}
+                "sentence": f"off: {views} independent views, held back in {len(fold_means)} folds, {why}; {moves}: "
+                            "recalibrate (`robustcalib calibrate`)"}
     if t > t_off and not agree:
         bad = next(k for k, m in enumerate(fold_means) if not m > 0)
         return {**out, "answer": "cannot_tell", "settle": more,
                 "sentence": f"cannot tell: the held-back views prefer a correction (t {t:.1f}) but those of fold "
                             f"{bad + 1} of {len(fold_means)} do not; {moves}"}
-    if move_t > tolerance_cm or move_r > tolerance_deg:
+    if large:
         return {**out, "answer": "cannot_tell", "settle": more,
                 "sentence": f"cannot tell: {moves}, beyond the tolerance {tolerance_cm:g} cm / {tolerance_deg:g} deg, "
-                            f"and the {views} held-back views do not confirm it (t {t:.1f}, needs {t_off:g})"}
+                            f"and the {views} held-back views do not confirm it (t {t:.1f}"
+                            + ("" if agree else ", folds disagree") + ")"}
     small = " (a correction is confirmed, but it is below 2 cm / 0.2 deg)" if t > t_off else ""
+    weak = "; translation constrained only to +-{:.1f} cm (2-sigma)".format(2 * sigma_t) if 2 * sigma_t > tolerance_cm else ""
     return {**out, "answer": "yes",
             "sentence": f"yes: over {views} independent views the held-back frames do not prefer a correction "
-                        f"(t {t:.1f} <= {t_off:g}){small}; {moves}, within the tolerance {tolerance_cm:g} cm / "
-                        f"{tolerance_deg:g} deg"}
+                        f"(t {t:.1f}){small}; {moves}, within the tolerance {tolerance_cm:g} cm / "
+                        f"{tolerance_deg:g} deg{weak}"}
 
 
 def _view_m() -> float:

@@ -156,8 +156,8 @@ def svg_path(positions, used=(), shown=(), width: int = 420, height: int = 300) 
     """The drive seen from above: ``positions (F, 2)`` (x, y in metres, world frame) as a grey line with a dot per
     frame; frames in ``used`` (indices) green, frames in ``shown`` circled. Equal scale on both axes.
 
-    >>> svg_path([[0, 0], [1, 0], [2, 1]], used=[0, 2], shown=[2]).count("<circle")
-    5
+    >>> svg_path([[0, 0], [1, 0], [2, 1]], used=[0, 2], shown=[2]).count("<circle")   # a dot per frame, a ring per shown frame
+    4
     """
     P = np.asarray(positions, float).reshape(-1, 2)
     lo, hi = P.min(0), P.max(0)
