@@ -394,6 +394,6 @@ def test_joint_entry_in_result_yaml(tmp_path):
     assert "applied" in format_summary(result) and "1-sigma" in format_summary(result)
     from robustcalib.evaluation.report import write_report
 
-    # the HTML report of a joint result (no per-frame spread): the status and "-" for the spread, not a crash
+    # the HTML report of a joint result (no per-frame spread): the status and the sigmas, not a crash
     page = write_report(tmp_path / "r.html", FrameList(frames), result, frames=1).read_text()
-    assert "<td>ok</td>" in page and "<td>-</td>" in page and "applied" in page
+    assert "<td>ok</td>" in page and "Corrected: over 6 independent views" in page

@@ -51,3 +51,18 @@ def test_missing_checkpoint_stops_the_measurement(make_results, tmp_path, monkey
     monkeypatch.setattr(make_results, "RUNS", tmp_path / "runs")
     with pytest.raises(SystemExit, match="full/last.pt: missing; run benchmarks/train_default.py first"):
         make_results.measure("ablation")
+
+
+def test_results_page_is_short_and_links_every_appendix(make_results):
+    """docs/RESULTS.md is the headline table and one line per section; each section's full text is its appendix."""
+    lines = ["# Measured results", "", "intro", "## 1. First (a note)", "", "| table |", "One. Two.", "### sub", "x",
+             "## Second", "", "```", "code.", "```", "Only sentence here"]
+    pre, sections = make_results.split_sections(lines)
+    assert pre == ["# Measured results", "", "intro"] and [t for t, _ in sections] == ["1. First (a note)", "Second"]
+    assert "### sub" in sections[0][1] and make_results.slug(sections[0][0]) == "first"
+    assert make_results.first_sentence(sections[0][1]) == "One." and make_results.first_sentence(sections[1][1]) == \
+        "Only sentence here"
+    main, _, appendices = make_results.assemble(None)         # from the stored outputs in benchmarks/results/
+    assert len(main.splitlines()) <= 300 and main.count("| learned+joint (drive) |") >= 1
+    for name in appendices:
+        assert f"(results/{name})" in main

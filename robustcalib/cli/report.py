@@ -1,8 +1,11 @@
 """``robustcalib report (--result result.yaml | --checkpoint CKPT) RIG --out report.html``.
 
 With ``--result`` the report shows an earlier ``calibrate`` run; with ``--checkpoint`` (or neither: the
-built-in model) the rig is calibrated first. ``--ground-truth RIG`` adds the true-extrinsic overlays and
-errors. The same is available from Python as :func:`robustcalib.evaluation.report.write_report`.
+built-in model) the rig is calibrated first, with the pipeline ``calibrate`` picks (``--method`` to choose).
+``--ground-truth RIG`` adds the true extrinsic to flip to, and the errors. One HTML file, no server: per camera
+the verdict in a sentence, the per-axis correction with its 1-sigma, crops at native resolution that flip
+between the extrinsics, the edge view and the drive's path (:mod:`robustcalib.evaluation.report`). The same is
+available from Python as :func:`robustcalib.evaluation.report.write_report`.
 """
 
 from __future__ import annotations
@@ -18,8 +21,9 @@ def add_arguments(p):
     g.add_argument("--checkpoint", help="calibrate the rig with this checkpoint first (default: built-in model)")
     p.add_argument("--out", default="report.html", help="HTML file to write (default report.html)")
     p.add_argument("--ground-truth", help="a rig whose T_cam_lidar are the true extrinsics")
-    p.add_argument("--method", choices=METHODS, default="learned")
-    p.add_argument("--frames", type=int, default=3, help="frames with overlays (default 3)")
+    p.add_argument("--method", choices=METHODS, default=None,
+                   help="pipeline with --checkpoint (default: what calibrate picks: learned+joint for a sequence)")
+    p.add_argument("--frames", type=int, default=2, help="frames with crops per camera (default 2)")
     p.add_argument("--calibrate-frames", type=int, help="frames used to calibrate with --checkpoint (default all)")
     p.add_argument("--intensity-threshold", type=float,
                    help="binary intensity threshold on [0, 1] (default: the checkpoint's, else 30/255 as in the paper)")
@@ -39,7 +43,7 @@ def run(args) -> int:
     else:
         ctx = (MethodContext(device=args.device) if args.method == "classical" and not args.checkpoint
                else load_context(args.checkpoint, args.device))
-        result = calibrate_rig(source, args.method, ctx, args.calibrate_frames)
+        result = calibrate_rig(source, args.method, ctx, args.calibrate_frames)  # None: calibrate's default
         result["rig"] = str(args.rig)
         if threshold is None and ctx.cfg:
             threshold = ctx.data("intensity_threshold")
