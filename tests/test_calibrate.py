@@ -86,7 +86,7 @@ def test_a_correction_within_the_check_limit_is_not_applied(method):
             result = add_ground_truth({"method": method, "frames_total": 2, "cameras": {"cam": entry}},
                                       {"cam": proposed})
             summary = format_summary(result)
-            assert "looks fine" in summary and "initial kept" in summary
+            assert "cannot tell: within the check's limit" in summary and "initial kept" in summary
             assert "(candidate: 0.00 cm, 0.000 deg)" in summary  # the truth was the candidate here
         else:  # 2 frames: the joint verdict is unobservable, but it was handed the single shot's median
             assert entry["status"] == "unobservable"
@@ -255,7 +255,8 @@ def test_cli_evaluate_and_report(sim_rig, small_ckpt, tmp_path, capsys):
     assert "| corrected (ours) |" in capsys.readouterr().out
     assert main(["report", str(decal), "--checkpoint", str(small_ckpt), "--ground-truth", str(truth),
                  "--out", str(tmp_path / "r.html"), "--frames", "1", "--calibrate-frames", "1"]) == 0
-    assert (tmp_path / "r.html").read_text().count("data:image/jpeg;base64,") == 3
+    page = (tmp_path / "r.html").read_text()
+    assert page.count("data:image/jpeg;base64,") == 1 and 'class="flip"' in page     # a thumbnail and its crops
 
 
 def test_cli_checkpoint_for_other_channel_count(sim_rig, small_ckpt, tmp_path, capsys):
@@ -276,11 +277,13 @@ def test_demo_end_to_end_on_the_simulator(small_ckpt, tmp_path, capsys):
     from robustcalib.cli import main
 
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--checkpoint", str(small_ckpt), "--frames", "2"]) == 0
+    assert main(["demo", "--out", str(out), "--checkpoint", str(small_ckpt), "--frames", "2", "--render-scale",
+                 "0.2"]) == 0
     text = capsys.readouterr().out
-    assert "decalibrating cam_front" in text and "calibrating" in text
-    result = read_result(out / "result.yaml")["cameras"]["cam_front"]
-    assert result["frames_used"] == 2 and "error" in result
+    assert "decalibrating cam" in text and "learned+joint" in text and "start -> result" in text
+    assert "    tz: " in text and "1-sigma" in text and "verdict: unobservable" in text   # 2 frames: too few views
+    result = read_result(out / "result.yaml")["cameras"]["cam"]
+    assert result["method"] == "learned+joint" and "error" in result and result["applied"] is False
     # the decalibration drawn by the demo is within +-10 cm / +-1 deg per axis
     initial = result["error"]["initial"]
     assert max(abs(x) for x in initial["translation_cm"]) <= 10.0 + 1e-6 and initial["translation_norm_cm"] > 0

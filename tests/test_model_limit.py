@@ -52,7 +52,7 @@ def test_a_bias_within_the_model_limit_is_not_flagged():
     entry = biased_entry({"translation_cm": 4.0, "rotation_deg": 0.6})
     assert not entry["miscalibrated"]
     assert entry["check"]["limit"] == {"translation_cm": 4.0, "rotation_deg": 0.6}
-    assert "looks fine (limit 4.00 cm / 0.600 deg)" in format_summary({"method": "learned", "frames_total": 4,
+    assert "cannot tell: within the check's limit of 4.00 cm / 0.600 deg" in format_summary({"method": "learned", "frames_total": 4,
                                                                        "cameras": {"cam": entry}})
     # the limit is per quantity: a rotation beyond it is still flagged
     assert biased_entry({"translation_cm": 4.0, "rotation_deg": 0.4})["miscalibrated"]

@@ -421,10 +421,12 @@ def format_summary(result: dict) -> str:
                          + ", ".join(f"{x:.3f}" for x in u["sigma_deg"]) + "] deg")
         else:
             s_ = e["spread"]
-            flag = "LOOKS MISCALIBRATED" if e["miscalibrated"] else "looks fine"
-            lim = e.get("check", {}).get("limit")
-            if lim:  # result files of earlier versions have no check block
-                flag += f" (limit {lim['translation_cm']:.2f} cm / {lim['rotation_deg']:.3f} deg)"
+            lim = e.get("check", {}).get("limit")  # result files of earlier versions have no check block
+            size = f"{lim['translation_cm']:.2f} cm / {lim['rotation_deg']:.3f} deg" if lim else ""
+            if e["miscalibrated"]:
+                flag = "LOOKS MISCALIBRATED" + (f" (limit {size})" if lim else "")
+            else:  # not "fine": nothing tells a correction within the limit from the estimator's own error
+                flag = "cannot tell: within the check's limit" + (f" of {size}" if lim else "")
             if "applied" in e:  # earlier versions always applied the median and did not say so
                 flag += ", applied" if e["applied"] else ", initial kept (the median is the candidate)"
             line = (f"  {cam}: correction t [{t}] cm, r [{r}] deg; spread {s_['translation_cm']:.2f} cm / "
