@@ -188,6 +188,12 @@ def verdict(entry: dict) -> tuple[str, str, str]:
         why = f"Not applied ({status}: {entry.get('reason', '')})."
         if j["answer"] == "yes":
             return "kept", "ok", (f"{why} Initial extrinsic kept; `robustcalib check`: {j['sentence']}.{conf_text}")
+        if j["answer"] == "off":  # the views lean towards the candidate, short of what applying it needs
+            return "cannot tell (check: off)", "warn", (
+                f"{why} Cannot tell whether the candidate is right: it would move the extrinsic by {move} "
+                f"({j['views']} independent views, held-back t {j['t']:.1f}; applying needs > {VERDICT_Z:g}). "
+                f"`robustcalib check` answers {j['sentence']}.{conf_text} What would settle it: a second drive of the "
+                "rig (`robustcalib calibrate RIG --confirm OTHER`) or a longer drive with more views.")
         return "cannot tell", "warn", (
             f"{why} Cannot tell whether the initial extrinsic is right: the candidate would move it by {move} "
             f"({j['views']} independent views, held-back t {j['t']:.1f}; applying needs > {VERDICT_Z:g}).{conf_text} "
@@ -348,7 +354,7 @@ function blink(cam, on) {
 
 def write_report(out, source, result: dict, ground_truth: dict | None = None, frames: int = 2,
                  intensity_threshold: float | None = KITTI_INTENSITY_THRESHOLD, title: str | None = None,
-                 image_width: int = 900, crop_size=(320, 160), crops: int = 2) -> Path:
+                 image_width: int = 900, crop_size=(300, 150), crops: int = 2) -> Path:
     """Write the HTML report of ``result`` (from :func:`~robustcalib.evaluation.calibrate.calibrate_rig` or
     :func:`~robustcalib.evaluation.calibrate.read_result`) for the frames of ``source``.
 
