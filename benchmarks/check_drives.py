@@ -150,6 +150,8 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--name", default="check_drives")
+    p.add_argument("--resume", action="store_true", help="keep the runs of <out>/<name>.json and add the missing ones "
+                                                         "(a time-boxed run continued)")
     p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
     p.add_argument("--rescore", action="store_true", help="with --tables-only: re-judge the stored runs with the "
                                                           "library's current rule")
@@ -176,7 +178,14 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     numba.set_num_threads(args.threads)
     ctx, started, rows = load_context(None), time.perf_counter(), []
-    meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *(argv if argv is not None else sys.argv[1:])]),
+    command = " ".join(["python", os.path.relpath(__file__, REPO), *(argv if argv is not None else sys.argv[1:])])
+    earlier = json.loads(path.read_text()) if args.resume and path.is_file() else None
+    if earlier:
+        rows = earlier["rows"]
+        command = f"{earlier['meta']['command']}` + `{command}"
+        started -= earlier["meta"]["total_s"]
+    done = {(r["set"], r["kind"]) for r in rows}
+    meta = {"command": command,
             "machine": platform.machine(), "threads": args.threads, "t_off": check.T_OFF, "t_lean": check.T_LEAN,
             "tolerance_cm": check.TOLERANCE_CM, "tolerance_deg": check.TOLERANCE_DEG,
             "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO), "stopped_early": False}
@@ -199,6 +208,10 @@ def main(argv=None) -> int:
     for kind_of_set, seed in jobs:
         if not time_left():
             break
+        label0 = "kitti_raw" if kind_of_set == "kitti_raw" else f"sim seed {seed}"
+        runs = 1 + (args.kitti_raw if seed is None else 1)
+        if earlier and sum(r["set"] == label0 or r["set"].startswith(label0 + " draw") for r in rows) == runs:
+            continue  # --resume: every run of this drive is stored
         if kind_of_set == "kitti_raw":
             from robustcalib.data.sources import open_source
 
@@ -215,9 +228,11 @@ def main(argv=None) -> int:
         T_gt = np.asarray(frames[0].cameras[cam].T_cam_lidar)
         plan = [("good", T_gt)] + [("bad", decalibration(rng) @ T_gt) for _ in range(n_bad)]
         for k, (kind, T_init) in enumerate(plan):
+            tag = label if n_bad == 1 or kind == "good" else f"{label} draw {k}"
+            if (tag, kind) in done:
+                continue
             if not time_left():
                 break
-            tag = label if n_bad == 1 or kind == "good" else f"{label} draw {k}"
             rows.append(run_one(tag, frames, cam, T_gt, kind, T_init, ctx))
             save()
     save()

@@ -53,7 +53,7 @@ def test_missing_checkpoint_stops_the_measurement(make_results, tmp_path, monkey
         make_results.measure("ablation")
 
 
-def test_results_page_is_short_and_links_every_appendix(make_results):
+def test_results_page_is_short_and_links_every_appendix(make_results, monkeypatch):
     """docs/RESULTS.md is the headline table and one line per section; each section's full text is its appendix."""
     lines = ["# Measured results", "", "intro", "## 1. First (a note)", "", "| table |", "One. Two.", "### sub", "x",
              "## Second", "", "```", "code.", "```", "Only sentence here"]
@@ -62,6 +62,7 @@ def test_results_page_is_short_and_links_every_appendix(make_results):
     assert "### sub" in sections[0][1] and make_results.slug(sections[0][0]) == "first"
     assert make_results.first_sentence(sections[0][1]) == "One." and make_results.first_sentence(sections[1][1]) == \
         "Only sentence here"
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))      # as when the script runs
     main, _, appendices = make_results.assemble(None)         # from the stored outputs in benchmarks/results/
     assert len(main.splitlines()) <= 300 and main.count("| learned+joint (drive) |") >= 1
     for name in appendices:
