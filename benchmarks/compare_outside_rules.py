@@ -4,7 +4,7 @@
 
 Pure consistency on 4 toy frames with fixed decalibrations (the same data, seeds and steps for each rule);
 prints the validation errors on those 4 samples before and after. About a minute per rule on a CPU.
-The figures quoted in docs/training.md, robustcalib/losses/consistency.py and the overfitting test's docstring
+The figures quoted in docs/results/training-history.md, robustcalib/losses/consistency.py and the overfitting test's docstring
 come from this script's stored output, ``benchmarks/results/outside_rules.txt`` (``--out``).
 """
 

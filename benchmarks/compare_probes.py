@@ -6,7 +6,7 @@
 Per set, the corrected error with the true image relative to the start, ``score = (t / t_start + r / r_start) / 2``
 (below 1: the model helped; both terms weigh the same since the decalibration range fixes both starts). The mean
 over the real sets that none of the checkpoints was trained on (``--exclude`` the others, e.g. ``kitti_raw`` for a
-model fine-tuned on it) is the number the publication rule in docs/training.md compares; the simulated held-out
+model fine-tuned on it) is the number the publication rule in docs/results/training-history.md compares; the simulated held-out
 set is shown beside it.
 """
 

@@ -1266,7 +1266,7 @@ def reach_section() -> list:
             + "; the "
             "paper's recipe is 240k steps of ResNet-50 at 256×512 with a batch of 16-32 (`configs/kitti_paper.yaml`). "
             f"On the held-out streets it learned (error below 0.8x the initial) {', '.join(learned) or 'nothing'}; "
-            f"not {', '.join(not_learned) or '-'}. `docs/training.md` (\"Cross-modal training\" and its session "
+            f"not {', '.join(not_learned) or '-'}. `docs/results/training-history.md` (\"Cross-modal training\" and its session "
             "subsections) measures what was tried for translation: input size, LiDAR points, steps, loss weight, "
             "the cost volume without its heads. The paper-scale runs, on GPUs:", "",
             "```",

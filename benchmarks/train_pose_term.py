@@ -4,7 +4,7 @@
 
 Trains the config twice (``loss.pose=0`` then ``loss.pose=1``) with identical data, seeds and iterations,
 and prints the validation table (initial vs. each run's last validation) and each run's validation history.
-The numbers in docs/training.md come from this script.
+The numbers in docs/results/training-history.md come from this script.
 """
 
 from __future__ import annotations
