@@ -29,7 +29,8 @@ test: $(VENV)/.installed browser
 browser:
 	@if [ ! -x /usr/bin/chromium ] || [ ! -e /usr/bin/chromedriver ]; then \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
-	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium chromium-driver; \
+	  ( $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium chromium-driver ) \
+	    || echo "warning: chromium could not be installed; the report's browser test skips (fails where CI is set)"; \
 	fi
 
 # mutation testing of geometry/, losses/, metrics and aggregate (time-boxed; writes benchmarks/results/mutation.*)

@@ -19,7 +19,7 @@ COMMANDS = {
     "calibrate": ("robustcalib.cli.calibrate", "correct the extrinsics of every camera of a rig (writes result.yaml)"),
     "check": ("robustcalib.cli.check", "is this extrinsic still right? yes / off / cannot tell for one drive (exit 0 / 1 / 3)"),
     "convert": ("robustcalib.cli.convert", "convert KITTI / nuScenes data or a ROS bag into the rig format"),
-    "demo": ("robustcalib.cli.demo", "simulate -> decalibrate -> calibrate with the shipped model -> errors + HTML report"),
+    "demo": ("robustcalib.cli.demo", "a simulated drive -> decalibrate -> the default sequence pipeline -> errors + HTML report"),
     "evaluate": ("robustcalib.cli.evaluate", "measure a checkpoint on a test split with fixed perturbations (paper Table 1)"),
     "export": ("robustcalib.cli.export", "export PoseNet of a checkpoint to ONNX"),
     "overlay": ("robustcalib.cli.overlay", "draw a frame's LiDAR points on its image with a given extrinsic"),
