@@ -1,0 +1,245 @@
+"""Does ``robustcalib check`` answer right on drives known to be good and known to be bad?
+
+Each simulated seed is one drive of a new randomized rig (``SimulatedSource(seed, rig="random")``, 12 frames
+0.3 s apart at half resolution, as the verdict's tuning runs ``joint_verdict_calibration.py``), checked twice:
+
+* ``good``: the rig's true extrinsic (the right answer is ``yes``);
+* ``bad``: the truth decalibrated by exactly 5 cm and 0.5 deg, in a random direction per seed (translation
+  direction and rotation axis uniform on the sphere; the right answer is ``off``).
+
+``--kitti-raw N``: the same on the kitti_raw drive (39 frames of /work/shared/data/kitti_raw): once at its
+calibration and N times decalibrated by 5 cm / 0.5 deg. The rule's constants (``T_OFF``, the tolerance) were
+chosen on the tuning seeds 500-519; the default seeds here (41000-41009) were never used to choose anything.
+
+Each run is exactly ``robustcalib check``'s: :func:`~robustcalib.evaluation.calibrate.calibrate_camera` with
+``learned+joint`` and :func:`~robustcalib.evaluation.check.judge`. Time-boxed (``--max-minutes``: no new run
+starts after it); writes ``<out>/<name>.json`` after every run and ``<out>/<name>.md`` at the end.
+
+    nice -n 5 python benchmarks/check_drives.py --seeds 41000-41009 --kitti-raw 3 --max-minutes 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from joint_refinement import SHARED, decalibrate  # noqa: E402
+from joint_verdict_calibration import CACHE, REPO, seeds_of, signed_error  # noqa: E402
+
+RIGHT = {"good": "yes", "bad": "off"}
+
+
+def decalibration(rng, t_m: float = 0.05, r_deg: float = 0.5) -> np.ndarray:
+    """``(4, 4)`` left perturbation ``dT`` (``T_init = dT @ T_gt``): ``t_m`` metres along a random direction and
+    ``r_deg`` about a random axis."""
+    from scipy.spatial.transform import Rotation
+
+    u, w = rng.normal(size=3), rng.normal(size=3)
+    D = np.eye(4)
+    D[:3, :3] = Rotation.from_rotvec(np.radians(r_deg) * w / np.linalg.norm(w)).as_matrix()
+    D[:3, 3] = t_m * u / np.linalg.norm(u)
+    return D
+
+
+def run_one(label, frames, cam, T_gt, kind, T_init, ctx) -> dict:
+    from robustcalib.evaluation.calibrate import calibrate_camera
+    from robustcalib.evaluation.check import judge
+
+    t0 = time.perf_counter()
+    e = calibrate_camera(decalibrate(frames, cam, T_init), cam, "learned+joint", ctx)
+    j = judge(e)
+    # what judge reads, so that --rescore can replay a changed rule on the stored runs
+    kept = {k: e[k] for k in ("status", "reason", "frames_used", "candidate_correction") if k in e}
+    kept["heldout"] = {k: e["heldout"][k] for k in ("t", "fold_means")} if "heldout" in e else {}
+    kept["uncertainty"] = {k: e["uncertainty"][k] for k in ("sigma_cm", "sigma_deg")} if "uncertainty" in e else {}
+    row = {"set": label, "kind": kind, "answer": j["answer"], "right": j["answer"] == RIGHT[kind],
+           "status": e["status"], "views": j["views"], "t": j["t"], "move": j["move"], "sigma": j["sigma"],
+           "sentence": j["sentence"], "initial": signed_error(T_init, T_gt),
+           "candidate": signed_error(e["T_cam_lidar_candidate"], T_gt), "time_s": time.perf_counter() - t0,
+           "frames": len(frames), "entry": kept}
+    print(f"{label} {kind}: {row['answer']:>11} ({'right' if row['right'] else 'WRONG'}) t {row['t']:.2f} "
+          f"views {row['views']} move {j['move']['translation_cm']:.1f} cm / {j['move']['rotation_deg']:.2f} deg "
+          f"[{row['time_s']:.0f} s]", flush=True)
+    return row
+
+
+def rescore(data: dict) -> dict:
+    """Every stored run re-judged with the library's current rule (the candidates do not depend on it)."""
+    from robustcalib.evaluation import check
+
+    for r in data["rows"]:
+        j = check.judge(r["entry"])
+        r.update(answer=j["answer"], right=j["answer"] == RIGHT[r["kind"]], sentence=j["sentence"])
+    data["meta"].update(t_off=check.T_OFF, t_lean=check.T_LEAN, tolerance_cm=check.TOLERANCE_CM, tolerance_deg=check.TOLERANCE_DEG,
+                        rescored=True)
+    return data
+
+
+def replay_tuning(out: Path) -> str:
+    """The rule on the joint verdict's tuning runs (seeds 500-519: ``null`` = good, ``pert`` = bad, up to 10 cm /
+    1 deg): each run's candidate correction rebuilt from its stored errors (``D = E_cand inv(E_init)``)."""
+    from robustcalib.evaluation import check
+    from robustcalib.evaluation.calibrate import correction_of
+    from robustcalib.geometry.transforms import pose_to_matrix_np
+
+    def E(err):
+        e = np.asarray(err, float)
+        return pose_to_matrix_np(np.r_[e[:3] / 100, np.radians(e[3:])])
+
+    data = json.loads((out / "joint_verdict_tune.json").read_text())
+    rows = []
+    for r in data["rows"]:
+        entry = {"status": r["status"], "frames_used": r["frames_used"], "heldout": r["heldout"],
+                 "candidate_correction": correction_of(E(r["candidate"]), E(r["initial"])),
+                 "uncertainty": {"sigma_cm": r["sigma"][:3], "sigma_deg": r["sigma"][3:]}}
+        j = check.judge(entry)
+        kind = "good" if r["kind"] == "null" else "bad"
+        rows.append({"set": f"sim seed {r['seed']}", "kind": kind, "answer": j["answer"], "right": j["answer"] == RIGHT[kind],
+                     "status": r["status"], "views": j["views"], "t": j["t"], "move": j["move"], "time_s": r["time_s"]})
+    meta = {"command": "python benchmarks/check_drives.py --replay-tuning", "total_s": 0.0, "threads": 1,
+            "t_off": check.T_OFF, "t_lean": check.T_LEAN, "tolerance_cm": check.TOLERANCE_CM,
+            "tolerance_deg": check.TOLERANCE_DEG,
+            "bad": "a +-10 cm / +-1 deg draw", "note": ("The tuning runs (seeds 500-519, 12 frames; bad = +-10 cm / +-1 deg draws, not 5 cm / 0.5 deg) "
+                     "replayed from joint_verdict_tune.json: the rule's constants were chosen on these.")}
+    text = table(rows, meta).replace("simulated (held-out seeds)", "simulated (tuning seeds 500-519)")
+    (out / "check_drives_tuning.md").write_text(text)
+    return text
+
+
+def table(rows: list, meta: dict) -> str:
+    note = f" {meta['note']}" if meta.get("note") else ""
+    timing = (f"{meta['total_s']:.0f} s, {meta['threads']} thread(s); the machine was shared" if meta["total_s"]
+              else "no new runs")
+    rule = (f"T_OFF {meta['t_off']:g}, T_LEAN {meta.get('t_lean', 'none')}, tolerance {meta['tolerance_cm']:g} cm / "
+            f"{meta['tolerance_deg']:g} deg")
+    bad = meta.get("bad", "the truth decalibrated by 5 cm / 0.5 deg in a random direction")
+    out = [f"Command: `{meta['command']}` ({timing}). Each run is `robustcalib check`'s rule "
+           f"(`robustcalib.evaluation.check`, {rule}, chosen on tuning seeds 500-519); good = the true extrinsic "
+           f"(right answer: yes), bad = {bad} (right answer: off).{note}", "",
+           "| data | kind | runs | right | yes | off | cannot tell |", "|---|---|---|---|---|---|---|"]
+    groups = {}
+    for r in rows:
+        groups.setdefault(("kitti_raw" if r["set"].startswith("kitti_raw") else "simulated (held-out seeds)", r["kind"]),
+                          []).append(r)
+    for (data, kind), rs in groups.items():
+        n = {a: sum(r["answer"] == a for r in rs) for a in ("yes", "off", "cannot_tell")}
+        out.append(f"| {data} | {kind} | {len(rs)} | {sum(r['right'] for r in rs)} | {n['yes']} | {n['off']} | "
+                   f"{n['cannot_tell']} |")
+    out += ["", "| drive | kind | answer | joint status | views | t | best fit moves cm / deg | s |",
+            "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['set']} | {r['kind']} | {r['answer']} | {r['status']} | {r['views']} | {r['t']:.2f} | "
+                   f"{r['move']['translation_cm']:.1f} / {r['move']['rotation_deg']:.2f} | {r['time_s']:.0f} |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seeds", default="41000-41009", help="simulated drives (held-out; not 500-519)")
+    p.add_argument("--frames", type=int, default=12)
+    p.add_argument("--kitti-raw", type=int, default=0, help="also kitti_raw: at the truth and N decalibrations")
+    p.add_argument("--max-minutes", type=float, default=60.0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
+    p.add_argument("--name", default="check_drives")
+    p.add_argument("--resume", action="store_true", help="keep the runs of <out>/<name>.json and add the missing ones "
+                                                         "(a time-boxed run continued)")
+    p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
+    p.add_argument("--rescore", action="store_true", help="with --tables-only: re-judge the stored runs with the "
+                                                          "library's current rule")
+    p.add_argument("--replay-tuning", action="store_true", help="replay the rule on the verdict's tuning runs "
+                   "(seeds 500-519, joint_verdict_tune.json) -> <out>/check_drives_tuning.md")
+    args = p.parse_args(argv)
+    path, md = Path(args.out) / f"{args.name}.json", Path(args.out) / f"{args.name}.md"
+    if args.replay_tuning:
+        print(replay_tuning(Path(args.out)))
+        return 0
+    if args.tables_only:
+        data = json.loads(path.read_text())
+        if args.rescore:
+            data = rescore(data)
+            path.write_text(json.dumps(data, indent=1))
+        md.write_text(table(data["rows"], data["meta"]))
+        return 0
+    import numba
+    import torch
+
+    from robustcalib.evaluation import check
+    from robustcalib.evaluation.calibrate import load_context
+
+    torch.set_num_threads(args.threads)
+    numba.set_num_threads(args.threads)
+    ctx, started, rows = load_context(None), time.perf_counter(), []
+    command = " ".join(["python", os.path.relpath(__file__, REPO), *(argv if argv is not None else sys.argv[1:])])
+    earlier = json.loads(path.read_text()) if args.resume and path.is_file() else None
+    if earlier:
+        rows = earlier["rows"]
+        command = f"{earlier['meta']['command']}` + `{command}"
+        started -= earlier["meta"]["total_s"]
+    done = {(r["set"], r["kind"]) for r in rows}
+    meta = {"command": command,
+            "machine": platform.machine(), "threads": args.threads, "t_off": check.T_OFF, "t_lean": check.T_LEAN,
+            "tolerance_cm": check.TOLERANCE_CM, "tolerance_deg": check.TOLERANCE_DEG,
+            "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO), "stopped_early": False}
+
+    def save():
+        meta["total_s"] = time.perf_counter() - started
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+
+    def time_left() -> bool:
+        if (time.perf_counter() - started) / 60 < args.max_minutes:
+            return True
+        meta["stopped_early"] = True
+        return False
+
+    jobs = []
+    if args.kitti_raw:
+        jobs.append(("kitti_raw", None))
+    jobs += [("sim", s) for s in seeds_of(args.seeds)]
+    for kind_of_set, seed in jobs:
+        if not time_left():
+            break
+        label0 = "kitti_raw" if kind_of_set == "kitti_raw" else f"sim seed {seed}"
+        runs = 1 + (args.kitti_raw if seed is None else 1)
+        if earlier and sum(r["set"] == label0 or r["set"].startswith(label0 + " draw") for r in rows) == runs:
+            continue  # --resume: every run of this drive is stored
+        if kind_of_set == "kitti_raw":
+            from robustcalib.data.sources import open_source
+
+            src = open_source(f"kitti-raw:{SHARED / 'kitti_raw' / '2011_09_26'}")
+            label, rng, n_bad = "kitti_raw", np.random.default_rng(2028), args.kitti_raw
+        else:
+            from robustcalib.sim.source import SimulatedSource
+
+            src = SimulatedSource(seed=seed, n_frames=args.frames, rig="random", render_scale=0.5, dt=0.3,
+                                  cache_dir=CACHE)
+            label, rng, n_bad = f"sim seed {seed}", np.random.default_rng([seed, 0xC4EC]), 1
+        frames = [src[i] for i in range(len(src))]
+        cam = next(iter(frames[0].images))
+        T_gt = np.asarray(frames[0].cameras[cam].T_cam_lidar)
+        plan = [("good", T_gt)] + [("bad", decalibration(rng) @ T_gt) for _ in range(n_bad)]
+        for k, (kind, T_init) in enumerate(plan):
+            tag = label if n_bad == 1 or kind == "good" else f"{label} draw {k}"
+            if (tag, kind) in done:
+                continue
+            if not time_left():
+                break
+            rows.append(run_one(tag, frames, cam, T_gt, kind, T_init, ctx))
+            save()
+    save()
+    md.write_text(table(rows, meta))
+    print(md.read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
