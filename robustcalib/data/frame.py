@@ -13,6 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from robustcalib.errors import fail
+from robustcalib.geometry.camera_models import model_code
 from robustcalib.geometry.transforms import check_rigid
 
 
@@ -24,9 +25,19 @@ class Camera:
         name: camera name (``"cam_front"``, ``"CAM_FRONT_LEFT"``, ``"image_02"``, ...).
         width, height: image size in pixels the calibration is for.
         K: ``(3, 3)`` float64 intrinsics.
-        distortion: ``(D,)`` float64 OpenCV coefficients ``(k1, k2, p1, p2[, k3])``; ``D = 0`` for none.
+        distortion: ``(D,)`` float64 lens distortion of the model: ``"pinhole"`` OpenCV ``(k1, k2, p1, p2[, k3])``,
+            ``D = 0`` for none; ``"fisheye"`` OpenCV fisheye ``(k1, k2, k3, k4)``; ``"mei"`` radtan
+            ``(k1, k2, p1, p2)`` (or none).
         T_cam_lidar: ``(4, 4)`` float64 LiDAR -> camera extrinsic (the ground truth for datasets, the
             current -- possibly wrong -- one for a user's rig).
+        model: ``"pinhole"`` (default), ``"fisheye"`` or ``"mei"`` (:mod:`robustcalib.geometry.camera_models`).
+        xi: the Mei model's mirror parameter (0 for the other models).
+
+    >>> cam = Camera("c", 100, 50, [[50.0, 0, 49.5], [0, 50.0, 24.5], [0, 0, 1]], np.eye(4), model="fisheye",
+    ...              distortion=[0.0, 0.0, 0.0, 0.0])
+    >>> uv, ok = cam.project(np.array([[1.0, 0.0, 1.0], [0.0, 0.0, -1.0]]))
+    >>> round(float(uv[0, 0]), 3), ok.tolist()     # 49.5 + 50 * pi / 4
+    (88.77, [True, False])
     """
 
     name: str
@@ -35,6 +46,8 @@ class Camera:
     K: np.ndarray
     T_cam_lidar: np.ndarray
     distortion: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    model: str = "pinhole"
+    xi: float = 0.0
 
     def __post_init__(self):
         where = f"camera {self.name}"
@@ -42,10 +55,19 @@ class Camera:
         if self.K.shape != (3, 3) or not np.all(np.isfinite(self.K)) or self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
             raise fail(where, f"K must be a finite 3x3 matrix with positive focal lengths, got {self.K.tolist()}")
         self.distortion = np.asarray(self.distortion if self.distortion is not None else [], dtype=np.float64).ravel()
-        if self.distortion.size not in (0, 4, 5) or not np.all(np.isfinite(self.distortion)):
-            raise fail(where, f"distortion must be [] or OpenCV (k1, k2, p1, p2[, k3]), got {self.distortion.tolist()}")
-        if not np.any(self.distortion):
+        model_code(self.model, where)
+        sizes = {"pinhole": (0, 4, 5), "fisheye": (0, 4), "mei": (0, 4)}[self.model]
+        if self.distortion.size not in sizes or not np.all(np.isfinite(self.distortion)):
+            want = {"pinhole": "[] or OpenCV (k1, k2, p1, p2[, k3])", "fisheye": "OpenCV fisheye (k1, k2, k3, k4)",
+                    "mei": "[] or radtan (k1, k2, p1, p2)"}[self.model]
+            raise fail(where, f"distortion of a {self.model} camera must be {want}, got {self.distortion.tolist()}")
+        if not np.any(self.distortion) and self.model != "fisheye":
             self.distortion = np.zeros(0)
+        if self.model == "fisheye" and self.distortion.size == 0:
+            self.distortion = np.zeros(4)
+        self.xi = float(self.xi)
+        if not np.isfinite(self.xi) or self.xi < 0 or (self.model != "mei" and self.xi != 0):
+            raise fail(where, f"xi must be a finite number >= 0, and only for a mei camera, got {self.xi}")
         self.T_cam_lidar = check_rigid(self.T_cam_lidar, f"{where} T_cam_lidar")
         self.width, self.height = int(self.width), int(self.height)
         if self.width <= 0 or self.height <= 0:
@@ -55,6 +77,43 @@ class Camera:
     def image_size(self) -> tuple[int, int]:
         """``(H, W)``."""
         return (self.height, self.width)
+
+    @property
+    def params(self) -> np.ndarray:
+        """The model's parameter vector, what the projection functions take as ``distortion``: the pinhole's
+        OpenCV coefficients (maybe empty), the fisheye's ``(k1..k4)``, Mei's ``(xi, k1, k2, p1, p2)``."""
+        if self.model == "mei":
+            return np.concatenate([[self.xi], self.distortion, np.zeros(4 - self.distortion.size)])
+        return self.distortion
+
+    @property
+    def model_code(self) -> int:
+        """The model's int code (0 pinhole, 1 fisheye, 2 mei)."""
+        return model_code(self.model)
+
+    def projection_args(self, dtype=None) -> dict:
+        """``distortion`` (``(1, D)`` tensor or None) and ``model`` keywords for the torch projection functions
+        (:func:`robustcalib.geometry.projection.project_lidar` etc.) of this camera (batch of one)."""
+        import torch
+
+        p = self.params
+        dist = torch.as_tensor(p, dtype=dtype or torch.float64)[None] if p.size else None
+        return {"distortion": dist, "model": None if self.model == "pinhole" else self.model}
+
+    def project(self, points_cam: np.ndarray):
+        """Camera-frame points ``(N, 3)`` (m) -> ``(uv (N, 2) float64 pixels, valid (N,) bool)`` with this camera's
+        model (valid: in front, ``z > 1e-3``, and inside the model's monotonic range; not the image bounds).
+        The torch twin: :func:`robustcalib.geometry.projection.project_points` with :meth:`projection_args`."""
+        import torch
+
+        from robustcalib.geometry.projection import project_points
+
+        pts = np.asarray(points_cam, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise fail(f"camera {self.name}", f"points_cam must be N x 3, got shape {pts.shape}")
+        uv, _, valid = project_points(torch.from_numpy(pts)[None], torch.from_numpy(self.K)[None],
+                                      **self.projection_args())
+        return uv[0].numpy(), valid[0].numpy()
 
 
 @dataclass

@@ -9,6 +9,8 @@
         height: 375
         K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]
         distortion: [k1, k2, p1, p2, k3]    # OpenCV; omit or [] for none
+        model: pinhole                      # optional: pinhole (default), fisheye (distortion k1..k4) or mei
+                                            # (xi: 1.2, distortion radtan k1 k2 p1 p2)
         T_cam_lidar: [[...], [...], [...], [0, 0, 0, 1]]   # LiDAR -> camera, 4x4
     frames:
       - lidar: frames/000000.bin            # .bin (float32 x point_size), .npy (N x 4), .pcd
@@ -64,10 +66,30 @@ def _matrix(value, shape, where):
     return arr
 
 
+CAMERA_KEYS = ("width", "height", "K", "T_cam_lidar", "distortion", "model", "xi")
+LIDAR_KEYS = ("intensity_scale", "point_size", "sweep_s", "fields")
+
+
+def _unknown_keys(where: str, spec: dict, known) -> None:
+    """One-line error naming the first key of ``spec`` that is not in ``known`` (a typo must not be ignored)."""
+    unknown = [str(k) for k in spec if k not in known]
+    if unknown:
+        raise fail(f"{where}.{unknown[0]}", f"unknown key (known: {', '.join(known)})")
+
+
 def _parse_camera(rig: Path, name: str, spec) -> Camera:
     key = f"{rig}: cameras.{name}"
     if not isinstance(spec, dict):
         raise fail(key, "must be a mapping with width, height, K, T_cam_lidar")
+    _unknown_keys(key, spec, CAMERA_KEYS)
+    model = spec.get("model", "pinhole")
+    if model not in ("pinhole", "fisheye", "mei"):
+        raise fail(f"{key}.model", f"must be pinhole, fisheye or mei, got {model!r}")
+    xi = spec.get("xi", 0.0)
+    if (model == "mei") != ("xi" in spec):
+        raise fail(f"{key}.xi", "a mei camera needs xi (and only a mei camera has one)")
+    if not isinstance(xi, (int, float)) or isinstance(xi, bool) or not np.isfinite(xi) or xi < 0:
+        raise fail(f"{key}.xi", f"must be a number >= 0, got {xi!r}")
     for k in ("width", "height", "K", "T_cam_lidar"):
         if k not in spec:
             raise fail(key, f"missing key '{k}'")
@@ -80,11 +102,14 @@ def _parse_camera(rig: Path, name: str, spec) -> Camera:
         dist = np.asarray(dist, dtype=np.float64).ravel()
     except (TypeError, ValueError):
         raise fail(f"{key}.distortion", "must be a list of numbers") from None
-    if dist.size not in (0, 4, 5):
-        raise fail(f"{key}.distortion", f"must be [] or OpenCV [k1, k2, p1, p2(, k3)], got {dist.size} values")
+    sizes, want = {"pinhole": ((0, 4, 5), "[] or OpenCV [k1, k2, p1, p2(, k3)]"),
+                   "fisheye": ((0, 4), "OpenCV fisheye [k1, k2, k3, k4]"),
+                   "mei": ((0, 4), "[] or radtan [k1, k2, p1, p2]")}[model]
+    if dist.size not in sizes:
+        raise fail(f"{key}.distortion", f"must be {want} for a {model} camera, got {dist.size} values")
     T = check_rigid(_matrix(spec["T_cam_lidar"], (4, 4), f"{key}.T_cam_lidar"), f"{key}.T_cam_lidar")
     try:
-        return Camera(name, spec["width"], spec["height"], K, T, dist)
+        return Camera(name, spec["width"], spec["height"], K, T, dist, model=model, xi=float(xi))
     except ValueError as exc:
         raise fail(key, str(exc)) from None
 
@@ -103,6 +128,7 @@ def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True):
     lidar = doc.get("lidar") or {}
     if not isinstance(lidar, dict):
         raise fail(f"{path}: lidar", "must be a mapping, e.g. {intensity_scale: 1.0}")
+    _unknown_keys(f"{path}: lidar", lidar, LIDAR_KEYS)
     scale = lidar.get("intensity_scale", 1.0)
     if not isinstance(scale, (int, float)) or isinstance(scale, bool) or not np.isfinite(scale) or scale <= 0:
         raise fail(f"{path}: lidar.intensity_scale", f"must be a positive number, got {scale!r}")
@@ -162,8 +188,13 @@ def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True):
 
 def camera_to_yaml(cam: Camera) -> dict:
     """A :class:`Camera` as the ``cameras.<name>`` mapping of rig.yaml."""
-    return {"width": int(cam.width), "height": int(cam.height), "K": np.asarray(cam.K).tolist(),
-            "distortion": np.asarray(cam.distortion).tolist(), "T_cam_lidar": np.asarray(cam.T_cam_lidar).tolist()}
+    out = {"width": int(cam.width), "height": int(cam.height), "K": np.asarray(cam.K).tolist()}
+    if cam.model != "pinhole":
+        out["model"] = cam.model
+    if cam.model == "mei":
+        out["xi"] = float(cam.xi)
+    out.update({"distortion": np.asarray(cam.distortion).tolist(), "T_cam_lidar": np.asarray(cam.T_cam_lidar).tolist()})
+    return out
 
 
 def write_rig(out_dir, cameras: dict, frames: list, intensity_scale: float = 1.0, extra: dict | None = None,
@@ -192,6 +223,7 @@ def write_rig(out_dir, cameras: dict, frames: list, intensity_scale: float = 1.0
 
 def _same_camera(a: Camera, b: Camera) -> bool:
     return (a.image_size == b.image_size and np.allclose(a.K, b.K) and np.allclose(a.T_cam_lidar, b.T_cam_lidar)
+            and a.model == b.model and a.xi == b.xi
             and a.distortion.shape == b.distortion.shape and np.allclose(a.distortion, b.distortion))
 
 

@@ -1,4 +1,5 @@
-"""The one projection: LiDAR points -> pixels (pinhole + optional OpenCV distortion), z-buffered splatting,
+"""The one projection: LiDAR points -> pixels (the camera's model, :mod:`robustcalib.geometry.camera_models`:
+pinhole + OpenCV distortion, OpenCV fisheye, Mei unified), z-buffered splatting,
 and the 7-channel pseudo-image (paper Sec. 3.2). Used by data preparation, the losses, evaluation, the
 classical baseline and every visualisation.
 
@@ -9,7 +10,10 @@ Conventions:
   ``-0.5 <= u < W - 0.5`` and ``-0.5 <= v < H - 0.5``. ``grid_sample(..., align_corners=True)`` uses the
   same convention (see :func:`pixels_to_grid`).
 * ``K`` is ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``; ``distortion`` is OpenCV's ``(k1, k2, p1, p2[, k3])``
-  applied to the normalised coordinates ``(x/z, y/z)``, exactly as ``cv2.projectPoints``.
+  applied to the normalised coordinates ``(x/z, y/z)``, exactly as ``cv2.projectPoints``, for the default
+  ``model=None`` (pinhole); with ``model="fisheye"`` / ``"mei"`` (or a ``(B,)`` tensor of model codes) it is that
+  model's parameter vector (:mod:`~robustcalib.geometry.camera_models`). Every function that projects takes
+  ``model``; a :class:`~robustcalib.data.frame.Camera` gives both (``camera.params``, ``camera.model``).
 * Camera frame: x right, y down, z forward (depth = z, metres).
 * Resizing an image from ``(H, W)`` to ``(H', W')`` scales ``K`` per axis about pixel centres:
   ``fx' = fx * W'/W``, ``cx' = (cx + 0.5) * W'/W - 0.5`` (and likewise for y) -- see :func:`resize_intrinsics`.
@@ -25,6 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from robustcalib.errors import fail
+from robustcalib.geometry.camera_models import is_pinhole, model_code, normalized
 from robustcalib.geometry.shapes import expect_shapes
 from robustcalib.geometry.transforms import transform_points
 
@@ -35,8 +40,15 @@ RGB_STD = (0.229, 0.224, 0.225)
 PSEUDO_IMAGE_CHANNELS = ("r", "g", "b", "x", "y", "z", "intensity")
 
 
-def _check_distortion(where: str, distortion) -> None:
-    """``distortion`` is ``None`` or ``(B, D)`` with ``D`` in {0, 4, 5} (shapes themselves: :func:`expect_shapes`)."""
+def _check_distortion(where: str, distortion, model=None) -> None:
+    """``distortion`` is ``None`` or ``(B, D)`` with ``D`` in {0, 4, 5} (shapes themselves: :func:`expect_shapes`);
+    for a fisheye / Mei ``model`` it holds that model's 4 / 5 parameters (5 when ``model`` is a code tensor)."""
+    if not is_pinhole(model):
+        need = 5 if torch.is_tensor(model) else {1: 4, 2: 5}[model_code(model, where)]
+        if distortion is None or distortion.shape[-1] < need:
+            raise fail(where, f"camera model {model if isinstance(model, str) else 'codes'} needs {need} "
+                              f"parameters, got {None if distortion is None else tuple(distortion.shape)}")
+        return
     if distortion is not None and distortion.shape[-1] not in (0, 4, 5):
         raise fail(where, f"distortion must hold 0, 4 or 5 OpenCV coefficients (k1 k2 p1 p2 [k3]), got shape "
                           f"{tuple(distortion.shape)}")
@@ -74,17 +86,22 @@ def _distort_xy(x: torch.Tensor, y: torch.Tensor, d: torch.Tensor):
 
 
 def _project_xyz(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, K: torch.Tensor, distortion: torch.Tensor | None,
-                 min_depth: float | None):
+                 min_depth: float | None, model=None):
     """:func:`project_points` on columns: camera-frame ``x, y, z`` of one shape, ``K (..., 3, 3)`` and
     ``distortion (..., D)`` broadcasting against them once indexed. Returns ``(u, v, valid)``; elementwise.
-    ``min_depth=None``: every point is known to be in front (then ``valid`` is None without distortion)."""
+    ``min_depth=None``: every point is known to be in front (then ``valid`` is None without distortion).
+    ``model``: None / a name / a code, or an int tensor of codes broadcasting like ``distortion[..., 0]``."""
     if min_depth is None:
         valid = None
     else:
         valid = z > min_depth
         z = torch.where(valid, z, torch.ones_like(z))
-    x, y = x / z, y / z
-    if distortion is not None and distortion.shape[-1] > 0:
+    if not is_pinhole(model):
+        x, y, ok = normalized(x, y, z, distortion, model)
+        valid = ok if valid is None else valid & ok
+    else:
+        x, y = x / z, y / z
+    if is_pinhole(model) and distortion is not None and distortion.shape[-1] > 0:
         x, y, monotonic = _distort_xy(x, y, distortion.to(x.dtype))
         valid = monotonic if valid is None else valid & monotonic
     u = K[..., 0, 0] * x + K[..., 0, 1] * y + K[..., 0, 2]
@@ -93,14 +110,15 @@ def _project_xyz(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, K: torch.Ten
 
 
 def project_points(points_cam: torch.Tensor, K: torch.Tensor, distortion: torch.Tensor | None = None,
-                   min_depth: float = 1e-3):
+                   min_depth: float = 1e-3, model=None):
     """Project camera-frame points to pixels (differentiable).
 
     Args:
         points_cam: ``(B, N, 3)`` points in the camera frame (metres).
         K: ``(B, 3, 3)`` intrinsics.
-        distortion: ``(B, D)`` OpenCV coefficients or ``None``.
+        distortion: ``(B, D)`` OpenCV coefficients or ``None`` (the model's parameters for another ``model``).
         min_depth: points with ``z <= min_depth`` are marked invalid (their ``uv`` is finite but meaningless).
+        model: ``None`` (pinhole), ``"pinhole"``, ``"fisheye"``, ``"mei"`` or ``(B,)`` int64 model codes.
 
     Returns:
         ``uv (B, N, 2)`` pixel coordinates, ``depth (B, N)`` (= z) and ``valid (B, N)`` bool
@@ -112,17 +130,19 @@ def project_points(points_cam: torch.Tensor, K: torch.Tensor, distortion: torch.
     ([60.0, 30.0], [10.0, -1.0], [True, False])
     """
     expect_shapes("project_points", points_cam=(points_cam, "B,N,3"), K=(K, "B,3,3"), distortion=(distortion, "B,D"))
-    _check_distortion("project_points", distortion)
+    _check_distortion("project_points", distortion, model)
     z = points_cam[..., 2]
     K = K.to(points_cam.dtype)[:, None]
     u, v, valid = _project_xyz(points_cam[..., 0], points_cam[..., 1], z, K,
-                               None if distortion is None else distortion[:, None], min_depth)
+                               None if distortion is None else distortion[:, None], min_depth,
+                               model[:, None] if torch.is_tensor(model) else model)
     return torch.stack([u, v], dim=-1), z, valid
 
 
 def project_lidar(points_lidar: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Tensor,
                   distortion: torch.Tensor | None = None, image_size: tuple[int, int] | None = None,
-                  max_depth: float = 80.0, min_depth: float = 0.1, point_mask: torch.Tensor | None = None):
+                  max_depth: float = 80.0, min_depth: float = 0.1, point_mask: torch.Tensor | None = None,
+                  model=None):
     """LiDAR points -> camera frame -> pixels, with the standard filters (differentiable in ``T_cam_lidar``).
 
     Args:
@@ -132,15 +152,16 @@ def project_lidar(points_lidar: torch.Tensor, T_cam_lidar: torch.Tensor, K: torc
         image_size: ``(H, W)``; when given, points outside the image are marked invalid.
         max_depth, min_depth: depth range kept (metres; the paper's / LCCNet's 80 m default).
         point_mask: ``(B, N)`` bool, False for padding points.
+        model: the camera model (see :func:`project_points`).
 
     Returns:
         dict with ``"points_cam" (B, N, 3)``, ``"uv" (B, N, 2)``, ``"depth" (B, N)``, ``"valid" (B, N)`` bool.
     """
     expect_shapes("project_lidar", points_lidar=(points_lidar, "B,N,>=3"), T_cam_lidar=(T_cam_lidar, "B,4,4"),
                   K=(K, "B,3,3"), distortion=(distortion, "B,D"), point_mask=(point_mask, "B,N"))
-    _check_distortion("project_lidar", distortion)
+    _check_distortion("project_lidar", distortion, model)
     points_cam = transform_points(T_cam_lidar.to(points_lidar.dtype), points_lidar[..., :3])
-    uv, depth, valid = project_points(points_cam, K, distortion, min_depth=min_depth)
+    uv, depth, valid = project_points(points_cam, K, distortion, min_depth=min_depth, model=model)
     valid = valid & (depth < max_depth)
     if image_size is not None:
         valid = valid & inside_image(uv, image_size)
@@ -301,7 +322,7 @@ def normalize_rgb(rgb: torch.Tensor, out: torch.Tensor | None = None) -> torch.T
 
 def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Tensor,
                        distortion: torch.Tensor | None = None, point_mask: torch.Tensor | None = None,
-                       max_depth: float = 80.0, min_depth: float = 0.1) -> torch.Tensor:
+                       max_depth: float = 80.0, min_depth: float = 0.1, model=None) -> torch.Tensor:
     """The paper's N = 7 channel pseudo-image: normalised RGB + camera-frame x, y, z + intensity.
 
     Points are projected with ``T_cam_lidar`` (the *initial*, possibly wrong, extrinsic at run time) at the
@@ -317,6 +338,7 @@ def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: tor
         points: ``(B, N, 4)`` LiDAR-frame ``x, y, z`` (m) and intensity in [0, 1].
         T_cam_lidar: ``(B, 4, 4)``; K: ``(B, 3, 3)``; distortion: ``(B, D)`` or ``None``.
         point_mask: ``(B, N)`` bool, False for padding.
+        model: the camera model (see :func:`project_points`).
 
     Returns:
         ``(B, 7, H, W)`` with channels :data:`PSEUDO_IMAGE_CHANNELS` (x, y, z in metres, intensity in [0, 1]).
@@ -329,7 +351,7 @@ def build_pseudo_image(rgb: torch.Tensor, points: torch.Tensor, T_cam_lidar: tor
     if not zeroed:
         normalize_rgb(rgb, out=out[:, :3])
     lidar_channels(points, T_cam_lidar, K, distortion, point_mask, max_depth, min_depth, out=out[:, 3:],
-                   zeroed=zeroed)
+                   zeroed=zeroed, model=model)
     return out
 
 
@@ -351,7 +373,7 @@ def _fill_cpu(rgb: torch.Tensor, out: torch.Tensor) -> bool:
 def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Tensor,
                    distortion: torch.Tensor | None = None, point_mask: torch.Tensor | None = None,
                    max_depth: float = 80.0, min_depth: float = 0.1, image_size: tuple[int, int] | None = None,
-                   out: torch.Tensor | None = None, zeroed: bool = False) -> torch.Tensor:
+                   out: torch.Tensor | None = None, zeroed: bool = False, model=None) -> torch.Tensor:
     """The four LiDAR channels of :func:`build_pseudo_image` (camera-frame x, y, z, intensity), ``(B, 4, H, W)``,
     written into ``out`` when given (its ``(H, W)``; else ``image_size`` is needed; ``zeroed=True``: the caller
     has already zeroed ``out``). The RGB channels do not
@@ -368,7 +390,8 @@ def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Ten
     On the CPU without autograd everything after the rotation is one numba pass instead (:func:`_splat_cpu`:
     the same operations in the same order, the z-buffer kept in ``out``'s own z channel; timed by
     ``benchmarks/bench_projection.py``); ``tests/test_zbuffer_kernel.py`` checks the two agree bit
-    for bit, including points next to pixel borders and at the depth limits.
+    for bit, including points next to pixel borders and at the depth limits. A fisheye or Mei ``model`` takes
+    the torch path.
     """
     B, N = points.shape[:2]
     if out is None:
@@ -382,7 +405,11 @@ def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Ten
         return out
     T = T_cam_lidar.to(points.dtype)
     rotated = points[..., :3] @ T[..., :3, :3].transpose(-1, -2)  # transform_points before its "+ t"
-    if _splat_cpu(rotated, points, T, K, distortion, point_mask, max_depth, min_depth, out):
+    if is_pinhole(model):
+        model = None
+    elif distortion is None or not torch.is_tensor(model):
+        _check_distortion("lidar_channels", distortion, model)
+    if model is None and _splat_cpu(rotated, points, T, K, distortion, point_mask, max_depth, min_depth, out):
         return out
     t = T[:, :3, 3]
     z = rotated[..., 2] + t[:, 2:3]
@@ -392,13 +419,15 @@ def lidar_channels(points: torch.Tensor, T_cam_lidar: torch.Tensor, K: torch.Ten
     z = z.reshape(-1).index_select(0, idx)
     if B == 1:  # K, t and the distortion broadcast: nothing to gather
         b_idx, Kp, dp = None, K[0], None if distortion is None else distortion[0]
+        mp = model[0] if torch.is_tensor(model) else model
         x, y = x + t[0, 0], y + t[0, 1]  # = transform_points(...)[..., i]: the same additions, the same bits
     else:  # each point with its item's K, t and distortion
         b_idx = idx // N
         Kp = K.index_select(0, b_idx)
         dp = None if distortion is None else distortion.index_select(0, b_idx)
+        mp = model.index_select(0, b_idx) if torch.is_tensor(model) else model
         x, y = x + t[:, 0].index_select(0, b_idx), y + t[:, 1].index_select(0, b_idx)
-    u, v, ok = _project_xyz(x, y, z, Kp.to(points.dtype), dp, None)  # in front: selected above
+    u, v, ok = _project_xyz(x, y, z, Kp.to(points.dtype), dp, None, mp)  # in front: selected above
     sel = _select(ok, (u, -0.5, W - 0.5, True), (v, -0.5, H - 0.5, True))
     values = torch.stack([x, y, z, u, v])  # (5, M): one gather per selection instead of one per column
     if sel.numel() < idx.numel():  # (often none is dropped: a scan cropped to the camera's view)
