@@ -58,9 +58,9 @@ def draw_overlay(image: np.ndarray, points: np.ndarray, camera, T_cam_lidar=None
         raise fail("overlay", f"color_by must be 'depth' or 'intensity', got '{color_by}'")
     H, W = image.shape[:2]
     T = camera.T_cam_lidar if T_cam_lidar is None else np.asarray(T_cam_lidar, dtype=np.float64)
-    dist = torch.as_tensor(camera.distortion)[None] if len(camera.distortion) else None
     proj = project_lidar(torch.as_tensor(np.asarray(points)[None, :, :3], dtype=torch.float64),
-                         torch.as_tensor(T)[None], torch.as_tensor(camera.K)[None], dist, (H, W), max_depth=max_depth)
+                         torch.as_tensor(T)[None], torch.as_tensor(camera.K)[None], image_size=(H, W),
+                         max_depth=max_depth, **camera.projection_args())
     valid = proj["valid"][0].numpy()
     if not valid.any():
         raise fail(f"camera {camera.name}", f"no point in front of the camera inside its {W}x{H} image")

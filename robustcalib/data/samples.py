@@ -8,7 +8,8 @@ key                shape / dtype      meaning
 ``rgb``            (3, H, W) float32  image resized to the network size, in [0, 1]
 ``points``         (M, 4) float32     LiDAR-frame x, y, z (m), intensity [0, 1]; pre-filtered, see below
 ``K``              (3, 3) float32     intrinsics scaled to (H, W) (:func:`~robustcalib.geometry.projection.resize_intrinsics`)
-``distortion``     (5,) float32       OpenCV k1, k2, p1, p2, k3 (zeros = none)
+``distortion``     (5,) float32       OpenCV k1, k2, p1, p2, k3 (zeros = none); another camera model's parameters
+``model``          () int64           only for a fisheye / Mei camera: its model code (``Camera.model_code``)
 ``T_gt``           (4, 4) float32     ground-truth (or, at inference, unknown -> equal to T_init) extrinsic
 ``T_init``         (4, 4) float32     ``pose_to_matrix(perturbation) @ T_gt``
 ``perturbation``   (6,) float32       the decalibration applied
@@ -77,13 +78,16 @@ def prepare_view(frame: Frame, camera_name: str, image_size: tuple[int, int], T_
     rgb = resize_image(rgb[None], (H, W))[0].clamp_(0.0, 1.0)
     K = resize_intrinsics(torch.from_numpy(cam.K), cam.image_size, (H, W)).float()
     dist = torch.zeros(5, dtype=torch.float32)
-    dist[: cam.distortion.size] = torch.from_numpy(cam.distortion).float()
+    dist[: cam.params.size] = torch.from_numpy(cam.params).float()
     points = np.ascontiguousarray(frame.points, dtype=np.float32)
     if superset is not None:
-        points = points[_reachable(points, T_gt, K.double().numpy(), bool(dist.abs().sum() > 0), image_size,
-                                   *superset)]
-    return {"rgb": rgb, "points": torch.from_numpy(points), "K": K, "distortion": dist, "T_gt": T_gt,
-            "frame": frame.name, "camera": camera_name}
+        points = points[_reachable(points, T_gt, K.double().numpy(),
+                                   bool(dist.abs().sum() > 0) or cam.model != "pinhole", image_size, *superset)]
+    out = {"rgb": rgb, "points": torch.from_numpy(points), "K": K, "distortion": dist, "T_gt": T_gt,
+           "frame": frame.name, "camera": camera_name}
+    if cam.model != "pinhole":
+        out["model"] = torch.tensor(cam.model_code)
+    return out
 
 
 def _reachable(points: np.ndarray, T_gt: np.ndarray, K: np.ndarray, distorted: bool, image_size, t_max: float,
@@ -125,8 +129,9 @@ def sample_from_prepared(view: dict, perturbation, max_points: int | None = None
     T_gt = view["T_gt"]
     T_init = apply_perturbation(T_gt, perturbation)
     points, K, dist = view["points"], view["K"], view["distortion"]
+    model = view.get("model")
     proj = project_lidar(points[None], torch.from_numpy(T_init).float()[None], K[None], dist[None],
-                         image_size=None, max_depth=max_depth + 1.0)
+                         image_size=None, max_depth=max_depth + 1.0, model=None if model is None else model[None])
     uv = proj["uv"][0]
     mu, mv = margin * W, margin * H
     keep = proj["valid"][0] & (uv[:, 0] >= -mu) & (uv[:, 0] < W + mu) & (uv[:, 1] >= -mv) & (uv[:, 1] < H + mv)
@@ -137,6 +142,7 @@ def sample_from_prepared(view: dict, perturbation, max_points: int | None = None
         gen = np.random.default_rng(rng)
         idx = idx[torch.from_numpy(np.sort(gen.choice(len(idx), max_points, replace=False)))]
     return {
+        **({} if model is None else {"model": model}),
         "rgb": view["rgb"],
         "points": points[idx],
         "K": K,
@@ -161,6 +167,8 @@ def collate_samples(samples: list) -> dict:
         pts[i, : len(s["points"])] = s["points"]
         mask[i, : len(s["points"])] = True
     batch["points"], batch["point_mask"] = pts, mask
+    if any("model" in s for s in samples):  # a fisheye / Mei camera: (B,) model codes (0 = pinhole)
+        batch["model"] = torch.stack([s.get("model", torch.tensor(0)) for s in samples])
     if any("image_matches" in s for s in samples):  # data.mismatch: False where the image is another pair's
         batch["image_matches"] = torch.stack([s.get("image_matches", torch.tensor(True)) for s in samples])
     batch["frame"] = [s["frame"] for s in samples]

@@ -42,7 +42,8 @@ from robustcalib.losses.consistency import build_criterion
 from robustcalib.models import build_model
 from robustcalib.models.inference import batch_pseudo_image
 
-TENSOR_KEYS = ("rgb", "points", "point_mask", "K", "distortion", "T_gt", "T_init", "perturbation", "image_matches")
+TENSOR_KEYS = ("rgb", "points", "point_mask", "K", "distortion", "T_gt", "T_init", "perturbation", "image_matches",
+               "model")
 NETS = ("posenet", "intensitynet", "depthnet")
 
 

@@ -73,9 +73,8 @@ def edge_alignment_score(image: np.ndarray, points: np.ndarray, camera, T_cam_li
     H, W = image.shape[:2]
     pts = torch.as_tensor(np.asarray(points)[:, :3], dtype=torch.float64)[None]
     K = torch.as_tensor(camera.K, dtype=torch.float64)[None]
-    dist = torch.as_tensor(camera.distortion, dtype=torch.float64)[None] if len(camera.distortion) else None
     T = torch.as_tensor(np.asarray(T_cam_lidar), dtype=torch.float64)[None]
-    proj = project_lidar(pts, T, K, dist, (H, W), max_depth=max_depth)
+    proj = project_lidar(pts, T, K, image_size=(H, W), max_depth=max_depth, **camera.projection_args())
     valid = proj["valid"][0].numpy()
     if not valid.any():
         return 0.0

@@ -96,7 +96,7 @@ def lidar_features(sample: dict, regions=(2, 3), max_depth: float = 80.0, seed: 
 
     H, W = sample["rgb"].shape[-2:]
     pts, T, K, dist = sample["points"][None], sample["T_init"][None], sample["K"][None], sample["distortion"][None]
-    proj = project_lidar(pts, T, K, dist, (H, W), max_depth)
+    proj = project_lidar(pts, T, K, dist, (H, W), max_depth, model=sample["model"][None] if "model" in sample else None)
     cam = proj["points_cam"][0][proj["valid"][0]].double().numpy()
     pseudo = build_pseudo_image(torch.zeros(1, 3, H, W), pts, T, K, dist, max_depth=max_depth)[0, 3:].double()
     occupied = pseudo[2] > 0

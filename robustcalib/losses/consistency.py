@@ -158,7 +158,7 @@ class ConsistencyCriterion(nn.Module):
         if ref is not None:
             size = tuple(ref.shape[-2:])
             points = _full(batch["points"])
-            common = dict(K=batch["K"], distortion=batch.get("distortion"), image_size=size,
+            common = dict(K=batch["K"], distortion=batch.get("distortion"), model=batch.get("model"), image_size=size,
                           max_depth=self.max_depth, min_depth=self.min_depth, point_mask=batch.get("point_mask"))
             gt = project_lidar(points, batch["T_gt"], **common)
             # "drop": points T_pred moves out of the image leave the T_pred mean; otherwise they stay and read

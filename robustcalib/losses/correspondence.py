@@ -30,7 +30,7 @@ def displacement_labels(batch: dict, T_init: torch.Tensor, grid: tuple, stride: 
     """
     h, w = grid
     size = (h * stride, w * stride)
-    common = dict(K=batch["K"], distortion=batch.get("distortion"), max_depth=max_depth,
+    common = dict(K=batch["K"], distortion=batch.get("distortion"), model=batch.get("model"), max_depth=max_depth,
                   point_mask=batch.get("point_mask"))
     with torch.no_grad():
         init = project_lidar(batch["points"], T_init, image_size=size, **common)

@@ -121,11 +121,11 @@ class _FrameTerm:
         self.frame, self.camera, self.size = frame, cam, cam.image_size
         pts = np.asarray(frame.points, dtype=np.float64)
         self.K = torch.as_tensor(cam.K)[None]
-        self.dist = torch.as_tensor(cam.distortion)[None] if cam.distortion.size else None
+        self.lens = cam.projection_args()  # distortion and model keywords of the camera
         # Keep only points that can reach the image near T_init (the window grown by `margin`), then cap.
         H, W = self.size
-        proj = project_lidar(torch.as_tensor(pts)[None], torch.as_tensor(T_init)[None], self.K, self.dist,
-                             None, max_depth=max_depth)
+        proj = project_lidar(torch.as_tensor(pts)[None], torch.as_tensor(T_init)[None], self.K, image_size=None,
+                             max_depth=max_depth, **self.lens)
         uv, ok = proj["uv"][0].numpy(), proj["valid"][0].numpy()
         ok &= (uv[:, 0] > -margin * W) & (uv[:, 0] < (1 + margin) * W) & (uv[:, 1] > -margin * H) & (uv[:, 1] < (1 + margin) * H)
         if occlusion_cell:
@@ -161,7 +161,8 @@ class _FrameTerm:
         if not bool(self.edges.any()):
             return 1.0
         pts = self.points[:, self.edges]
-        proj = project_lidar(pts, torch.as_tensor(T)[None], self.K, self.dist, self.size, max_depth=self.max_depth)
+        proj = project_lidar(pts, torch.as_tensor(T)[None], self.K, image_size=self.size, max_depth=self.max_depth,
+                            **self.lens)
         valid = proj["valid"][0]
         if int(valid.sum()) == 0:
             return 0.0
@@ -169,8 +170,8 @@ class _FrameTerm:
 
     def histogram(self, T: np.ndarray, sigma: float, bins: int):
         """Joint histogram of (intensity, grey) at the points projected with ``T``, and the points used."""
-        proj = project_lidar(self.points, torch.as_tensor(T)[None], self.K, self.dist, self.size,
-                             max_depth=self.max_depth)
+        proj = project_lidar(self.points, torch.as_tensor(T)[None], self.K, image_size=self.size,
+                             max_depth=self.max_depth, **self.lens)
         valid = proj["valid"][0]
         if int(valid.sum()) < 10:
             return None, 0

@@ -51,10 +51,11 @@ class FrameData:
     grey: dict                # sigma -> (H, W) float32 equalised grey image
     gradient: dict            # sigma -> (H, W) float32 gradient / its mean
     K: np.ndarray             # (3, 3)
-    distortion: np.ndarray    # (D,)
+    distortion: np.ndarray    # (D,) the camera model's parameters (Camera.params)
     image_size: tuple         # (H, W)
     features: dict            # texture, structure, range_spread, points (frame selection)
     ego_pose: np.ndarray | None = None
+    model: int = 0            # camera model code (robustcalib.geometry.camera_models: 0 pinhole, 1 fisheye, 2 mei)
 
 
 def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max_depth: float = 80.0,
@@ -71,10 +72,9 @@ def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max
     image = frame.image(camera)
     pts = np.asarray(frame.points, dtype=np.float64)
     K = torch.as_tensor(cam.K)[None]
-    dist = torch.as_tensor(cam.distortion)[None] if cam.distortion.size else None
     H, W = cam.image_size
     proj = project_lidar(torch.as_tensor(pts)[None], torch.as_tensor(np.asarray(T_ref, dtype=np.float64))[None],
-                         K, dist, None, max_depth=max_depth)
+                         K, image_size=None, max_depth=max_depth, **cam.projection_args())
     uv, ok, depth = proj["uv"][0].numpy(), proj["valid"][0].numpy(), proj["depth"][0].numpy()
     ok &= (uv[:, 0] > -margin * W) & (uv[:, 0] < (1 + margin) * W) & (uv[:, 1] > -margin * H) & (uv[:, 1] < (1 + margin) * H)
     if occlusion_cell:
@@ -102,8 +102,8 @@ def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max
                 "points": int(inside.sum()), "grey_std": float(gray.std())}
     return FrameData(frame.name, pts[idx, :3].astype(np.float32), equalize(pts[idx, 3]).astype(np.float32),
                      edges, grey, gradient, np.asarray(cam.K, dtype=np.float64),
-                     np.asarray(cam.distortion, dtype=np.float64), (H, W), features,
-                     None if frame.ego_pose is None else np.asarray(frame.ego_pose, dtype=np.float64))
+                     np.asarray(cam.params, dtype=np.float64), (H, W), features,
+                     None if frame.ego_pose is None else np.asarray(frame.ego_pose, dtype=np.float64), cam.model_code)
 
 
 class JointCost:
@@ -132,9 +132,10 @@ class JointCost:
         self.ia = np.minimum(fa.astype(np.int32), bins - 2)
         self.wa = fa - self.ia
         self.K = np.stack([f.K for f in frames]).astype(np.float64)
-        self.dist = np.zeros((F_, 5))
+        self.dist = np.zeros((F_, 6))   # the model's parameters, then its code (column 5)
         for i, f in enumerate(frames):
             self.dist[i, :len(f.distortion)] = f.distortion
+            self.dist[i, 5] = f.model
         self.grey = {s: np.ascontiguousarray(np.stack([f.grey[s] for f in frames])) for s in frames[0].grey}
         self.gradient = {s: np.ascontiguousarray(np.stack([f.gradient[s] for f in frames])) for s in frames[0].gradient}
         self.evaluations = 0
@@ -190,7 +191,8 @@ def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, 
     for f in range(F_):
         fx, s_, cx, fy, cy = K[f, 0, 0], K[f, 0, 1], K[f, 0, 2], K[f, 1, 1], K[f, 1, 2]
         k1, k2, p1, p2, k3 = dist[f, 0], dist[f, 1], dist[f, 2], dist[f, 3], dist[f, 4]
-        distorted = k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0
+        model = int(dist[f, 5])   # fisheye (k1..k4 = k1 k2 p1 p2) or Mei (xi k1 k2 p1 p2 = k1 k2 p1 p2 k3)
+        distorted = k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0 or model != 0
         img, grd = grey[f], gradient[f]
         px, py, pz = points[f, 0], points[f, 1], points[f, 2]
         for p in range(P):
@@ -213,7 +215,13 @@ def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, 
                 iz = 1.0 / z
                 x = (m00 * X + m01 * Y + m02 * Z + m03) * iz
                 y = (m10 * X + m11 * Y + m12 * Z + m13) * iz
-                if distorted:
+                if model != 0:
+                    ok, x, y = _lens(x, y, model, k1, k2, p1, p2, k3)
+                    if not ok:
+                        continue
+                    u = fx * x + s_ * y + cx
+                    v = fy * y + cy
+                elif distorted:
                     r2 = x * x + y * y
                     if 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3)) <= 0.0:
                         continue
@@ -243,6 +251,28 @@ def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, 
             nidc[p, f] = _nid_complement_one(h, bins)
             count[p, f], esum[p, f], ecount[p, f] = c, es, ec
     return nidc, count, esum, ecount
+
+
+@njit(cache=True, inline="always")
+def _lens(x, y, model, d0, d1, d2, d3, d4):
+    """Fisheye (1) or Mei (2) distortion of normalised ``(x/z, y/z)`` (z > 0), the numba twin of
+    :func:`robustcalib.geometry.camera_models.normalized` (``tests/test_camera_models.py`` compares them through
+    the cost). Returns ``(ok, xd, yd)``."""
+    if model == 1:
+        r = np.sqrt(x * x + y * y)
+        th = np.arctan(r)
+        t2 = th * th
+        if 1.0 + t2 * (3.0 * d0 + t2 * (5.0 * d1 + t2 * (7.0 * d2 + t2 * 9.0 * d3))) <= 0.0:
+            return False, x, y
+        scale = 1.0 if r < 1e-8 else th * (1.0 + t2 * (d0 + t2 * (d1 + t2 * (d2 + t2 * d3)))) / r
+        return True, x * scale, y * scale
+    s = 1.0 + d0 * np.sqrt(x * x + y * y + 1.0)   # (z + xi |p|) / z
+    x, y = x / s, y / s
+    r2 = x * x + y * y
+    if 1.0 + r2 * (3.0 * d1 + r2 * 5.0 * d2) <= 0.0:
+        return False, x, y
+    radial = 1.0 + r2 * (d1 + r2 * d2)
+    return True, x * radial + 2.0 * d3 * x * y + d4 * (r2 + 2.0 * x * x), y * radial + d3 * (r2 + 2.0 * y * y) + 2.0 * d4 * x * y
 
 
 @njit(cache=True, inline="always")

@@ -88,8 +88,9 @@ def consistency_cost(maps: dict, sample: dict, T: torch.Tensor, weights: dict, t
     ref = maps.get("intensity_logits", maps.get("depth"))
     size = tuple(ref.shape[-2:])
     points = sample["points"][None].to(T.dtype)
+    model = sample.get("model")
     proj = project_lidar(points, T[None], sample["K"][None].to(T.dtype), sample["distortion"][None].to(T.dtype),
-                         size, max_depth=max_depth)
+                         size, max_depth=max_depth, model=None if model is None else model[None])
     valid = proj["valid"][0]
     n = int(valid.sum())
     if n == 0:
@@ -142,7 +143,7 @@ def refine_with_consistency(nets, frames: list, camera: str, T_start, cfg: dict,
                              data.get("max_points"), max_depth=max_depth, rng=seed, T_gt=T_start)
         if len(sample["points"]):
             items.append((dense_predictions(nets, sample, device, max_depth), {k: sample[k].to(device) for k in
-                                                                    ("points", "K", "distortion")}))
+                                                                    ("points", "K", "distortion", "model") if k in sample}))
     if not items:
         raise fail(camera, "no LiDAR point projects into the image in any frame: nothing to refine")
 

@@ -28,7 +28,8 @@ def batch_pseudo_image(batch: dict, T: torch.Tensor, max_depth: float = 80.0) ->
     """The 7-channel network input of a :func:`~robustcalib.data.samples.collate_samples` batch projected
     with ``T (B, 4, 4)``, with the batch's padding mask and the depth range: one call for every user."""
     return build_pseudo_image(batch["rgb"], batch["points"], T.to(batch["points"].dtype), batch["K"],
-                              batch["distortion"], batch.get("point_mask"), max_depth=max_depth)
+                              batch["distortion"], batch.get("point_mask"), max_depth=max_depth,
+                              model=batch.get("model"))
 
 
 @torch.no_grad()

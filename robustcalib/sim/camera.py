@@ -1,10 +1,13 @@
-"""The simulated camera: pinhole (+ optional OpenCV distortion) rays, shading with sun, sky and shadows, and
-sensor noise.
+"""The simulated camera: rays of the camera's model (pinhole + optional OpenCV distortion, OpenCV fisheye, Mei
+unified), shading with sun, sky and shadows, and sensor noise.
 
 Ray directions are the exact inverse of :func:`robustcalib.geometry.projection.project_points`: pixel
 ``(u, v)`` (pixel-centre convention, top-left pixel centre at ``(0, 0)``) is un-distorted by Newton's method on the
-project's one distortion model (:func:`~robustcalib.geometry.projection.distort_normalized`) until it
-reprojects to within ~1e-9 px, so the ground-truth projection of a LiDAR point lands on the pixel that saw it.
+project's one lens model (:func:`~robustcalib.geometry.projection.distort_normalized`, or
+:func:`~robustcalib.geometry.camera_models.normalized` for a fisheye / Mei camera, started from the model's closed
+form without distortion) until it reprojects to within ~1e-9 px, so the ground-truth projection of a LiDAR point
+lands on the pixel that saw it. Pixels looking 90 degrees or more off the axis see nothing (the projection keeps
+points with ``z > 0`` only).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import torch
 from scipy import ndimage
 
 from robustcalib.data.frame import Camera
+from robustcalib.geometry.camera_models import normalized
 from robustcalib.geometry.projection import distort_normalized
 from robustcalib.sim.materials import surface_at
 from robustcalib.sim.raycast import RayCaster
@@ -32,32 +36,60 @@ def camera_rays(camera: Camera, iterations: int = 20) -> np.ndarray:
     x_d = (u.ravel() - K[0, 2] - K[0, 1] * y_d) / K[0, 0]
     target = torch.from_numpy(np.stack([x_d, y_d], 1))[None]
     xy = target.clone()
-    if camera.distortion.size:
+    if camera.distortion.size or camera.model != "pinhole":
         threads = torch.get_num_threads()
         torch.set_num_threads(1)  # many tiny element-wise ops: extra threads only contend on a shared CPU
         try:
-            xy = _undistort(xy, target, torch.from_numpy(camera.distortion)[None], iterations)
+            if camera.model == "pinhole":
+                dist = torch.from_numpy(camera.distortion)[None]
+                forward = lambda p: distort_normalized(p, dist)  # noqa: E731
+            else:
+                params = torch.from_numpy(camera.params)
+                xy = _lift(target, camera.model, camera.xi)
+
+                def forward(p):
+                    xd, yd, ok = normalized(p[..., 0], p[..., 1], torch.ones_like(p[..., 0]), params, camera.model)
+                    return torch.stack([xd, yd], -1), ok
+            xy = _undistort(xy, target, forward, iterations, relative=camera.model != "pinhole")
         finally:
             torch.set_num_threads(threads)
     xy = xy[0].numpy()
     return np.column_stack([xy, np.ones(len(xy))])
 
 
-def _undistort(xy, target, dist, iterations):
-    """Newton on ``distort(xy) = target`` ``(1, N, 2)``; NaN where no solution within the monotonic range."""
+def _lift(target, model: str, xi: float):
+    """Start of Newton for a fisheye / Mei camera: ``(x/z, y/z)`` of the model without distortion (closed form),
+    NaN where that model sees nothing (90 degrees or more off the axis)."""
+    r = target.norm(dim=-1, keepdim=True)
+    if model == "fisheye":  # theta = r_d
+        scale = torch.where(r < 1e-12, torch.ones_like(r), torch.tan(r.clamp(max=1.5707)) / r.clamp(min=1e-12))
+        return torch.where(r < 1.5707, target * scale, torch.full_like(target, float("nan")))
+    r2 = r * r  # Mei: the unit-sphere point whose shifted projection is target
+    disc = 1 + (1 - xi * xi) * r2
+    f = (xi + torch.sqrt(disc.clamp(min=0))) / (1 + r2)
+    z = f - xi
+    ok = (disc >= 0) & (z > 1e-9)
+    return torch.where(ok, target * f / torch.where(ok, z, torch.ones_like(z)), torch.full_like(target, float("nan")))
+
+
+def _undistort(xy, target, forward, iterations, relative: bool = False):
+    """Newton on ``forward(xy)[0] = target`` ``(1, N, 2)`` (``forward`` -> ``(distorted (1, N, 2), monotonic
+    (1, N))``); NaN where no solution within the monotonic range."""
     h = 1e-6
-    for _ in range(iterations):  # Newton on distort(xy) = target, Jacobian by central differences
-        f = distort_normalized(xy, dist)[0] - target
-        if f.abs().max() < 1e-11:  # ~1e-8 px
+    for _ in range(iterations):  # Newton on forward(xy) = target, Jacobian by central differences
+        f = forward(xy)[0] - target
+        if (torch.nan_to_num(f.abs(), nan=0.0) if relative else f.abs()).max() < 1e-11:  # ~1e-8 px
             break
-        ex, ey = torch.tensor([h, 0.0], dtype=xy.dtype), torch.tensor([0.0, h], dtype=xy.dtype)
-        jx = (distort_normalized(xy + ex, dist)[0] - distort_normalized(xy - ex, dist)[0]) / (2 * h)
-        jy = (distort_normalized(xy + ey, dist)[0] - distort_normalized(xy - ey, dist)[0]) / (2 * h)
+        # relative steps for fisheye / Mei: rays far off the axis reach x/z ~ 100
+        hx = h * torch.clamp(xy.abs(), min=1.0) if relative else torch.full_like(xy, h)
+        ex, ey = hx * torch.tensor([1.0, 0.0], dtype=xy.dtype), hx * torch.tensor([0.0, 1.0], dtype=xy.dtype)
+        jx = (forward(xy + ex)[0] - forward(xy - ex)[0]) / (2 * hx[..., :1])
+        jy = (forward(xy + ey)[0] - forward(xy - ey)[0]) / (2 * hx[..., 1:])
         a, b, c, d = jx[..., 0], jy[..., 0], jx[..., 1], jy[..., 1]
         det = a * d - b * c
         step = torch.stack([(d * f[..., 0] - b * f[..., 1]) / det, (a * f[..., 1] - c * f[..., 0]) / det], -1)
         xy = xy - step
-    back, monotonic = distort_normalized(xy, dist)
+    back, monotonic = forward(xy)
     bad = ~monotonic[0] | ((back - target).abs().amax(-1)[0] > 1e-9) | ~torch.isfinite(xy[0]).all(-1)
     xy[0, bad] = float("nan")  # beyond the distortion model's range: this pixel sees nothing
     return xy

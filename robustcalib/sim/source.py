@@ -188,7 +188,8 @@ def _write_frame(path: Path, frame: Frame) -> None:
               "scene_seed": np.array(frame.extras["scene_seed"]), "cameras": np.array(list(frame.cameras))}
     for n, c in frame.cameras.items():
         arrays.update({f"image/{n}": frame.images[n], f"K/{n}": c.K, f"T/{n}": c.T_cam_lidar,
-                       f"dist/{n}": c.distortion, f"size/{n}": np.array([c.width, c.height])})
+                       f"dist/{n}": c.distortion, f"size/{n}": np.array([c.width, c.height]),
+                       f"model/{n}": np.array(c.model), f"xi/{n}": np.array(c.xi)})
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
     np.savez(tmp, **arrays)
@@ -199,7 +200,9 @@ def _read_frame(path: Path) -> Frame:
     """The inverse of :func:`_write_frame` (the ray-cast depth maps are not kept)."""
     try:
         z = np.load(path, allow_pickle=False)
-        cams = {str(n): Camera(str(n), *z[f"size/{n}"].tolist(), z[f"K/{n}"], z[f"T/{n}"], z[f"dist/{n}"])
+        cams = {str(n): Camera(str(n), *z[f"size/{n}"].tolist(), z[f"K/{n}"], z[f"T/{n}"], z[f"dist/{n}"],
+                               **({"model": str(z[f"model/{n}"]), "xi": float(z[f"xi/{n}"])} if f"model/{n}" in z
+                                  else {}))
                 for n in z["cameras"]}
         return Frame(z["points"], {n: z[f"image/{n}"] for n in cams}, cams, name=str(z["name"]),
                      ego_pose=z["ego_pose"], extras={"ring": z["ring"], "time": float(z["time"]),
