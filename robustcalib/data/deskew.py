@@ -12,6 +12,10 @@ takes ``sweep_s`` seconds; the reference time is when it faces forward (azimuth 
 camera fires. The motion over a sweep is taken as one constant body twist (first order in the sweep time:
 over 0.1 s at 15 m/s and 30 deg/s the neglected term is under a millimetre).
 
+Points with their own time (``Frame.extras["point_time"]``, s relative to the frame's time: a ``t`` column or a
+driver's time field, :func:`robustcalib.data.io.read_points_times`) are deskewed with those times, whatever the
+mounting or the driver's stamping; the azimuth model above is only the fallback for points without times.
+
 >>> import numpy as np
 >>> pts = np.array([[-10.0, 0.0, 0.0, 0.5], [10.0, 0.0, 0.0, 0.5]], np.float32)  # behind, ahead
 >>> point_times(pts, 0.1).round(3).tolist()   # fired first (-0.05 s) and at the reference time
@@ -48,11 +52,20 @@ def body_twist(T_ref: np.ndarray, T_a: np.ndarray, T_b: np.ndarray, dt: float) -
     return (rot(Db) - rot(Da)) / dt, (Db[:3, 3] - Da[:3, 3]) / dt
 
 
-def deskew_points(points: np.ndarray, omega: np.ndarray, v: np.ndarray, sweep_s: float) -> np.ndarray:
+def deskew_points(points: np.ndarray, omega: np.ndarray, v: np.ndarray, sweep_s: float | None = None,
+                  times: np.ndarray | None = None) -> np.ndarray:
     """``points`` ``(N, C)`` (x, y, z first, sensor frame at each point's own firing time) moved into the sensor
-    frame of the reference time: ``p_ref = R(tau omega) p + tau v`` with ``tau`` from :func:`point_times`.
+    frame of the reference time: ``p_ref = R(tau omega) p + tau v`` with ``tau`` the per-point ``times`` (s
+    relative to the reference time) when given, else from the azimuth (:func:`point_times` with ``sweep_s``).
     Extra columns (intensity, ...) are kept; the dtype too."""
-    tau = point_times(points, sweep_s)
+    if times is not None:
+        tau = np.asarray(times, dtype=np.float64)
+        if tau.shape != (len(points),):
+            raise fail("deskew", f"need one time per point ({len(points)}), got shape {tau.shape}")
+    elif sweep_s is None:
+        raise fail("deskew", "needs per-point times or sweep_s")
+    else:
+        tau = point_times(points, sweep_s)
     turn = Rotation.from_rotvec(tau[:, None] * np.asarray(omega, np.float64)[None])
     xyz = turn.apply(points[:, :3].astype(np.float64))
     out = points.copy()
@@ -66,7 +79,9 @@ class DeskewSource:
 
     Args:
         source: frames with ``ego_pose`` and a time (``extras["time"]`` seconds, else ``index * frame_dt``).
-        sweep_s: seconds per LiDAR revolution (0.1 for a 10 Hz Velodyne).
+        sweep_s: seconds per LiDAR revolution (0.1 for a 10 Hz Velodyne), for frames without per-point times
+            (``extras["point_time"]``, which are used when present); None: only frames with per-point times are
+            deskewed, the others are left as they are.
         frame_dt: seconds between consecutive frames when the frames carry no time.
         poses_times: optional ``[(ego_pose (4, 4), time s)]`` per frame, when the source knows them without
             loading a frame (``rig.yaml``); else a neighbour's pose is read from the neighbour frame.
@@ -76,15 +91,17 @@ class DeskewSource:
     A frame without ``ego_pose``, or a sequence of one frame, cannot be compensated: a one-line error.
     """
 
-    def __init__(self, source, sweep_s: float, frame_dt: float | None = None, poses_times: list | None = None):
-        if not 0 < sweep_s <= 1:
+    def __init__(self, source, sweep_s: float | None, frame_dt: float | None = None, poses_times: list | None = None):
+        if sweep_s is not None and not 0 < sweep_s <= 1:
             raise fail("deskew", f"sweep_s must be in (0, 1] seconds, got {sweep_s}")
         if len(source) < 2:
             raise fail("deskew", "needs at least two frames (the ego motion comes from consecutive ego poses)")
-        self.source, self.sweep_s, self.frame_dt, self.poses_times = source, float(sweep_s), frame_dt, poses_times
+        self.sweep_s = None if sweep_s is None else float(sweep_s)
+        self.source, self.frame_dt, self.poses_times = source, frame_dt, poses_times
         self.camera_names = source.camera_names
         #: what was done to the points, for result.yaml (``calibrate_rig`` copies it)
-        self.deskew = {"sweep_s": self.sweep_s, "method": "robustcalib.data.deskew (ego poses, central difference)"}
+        self.deskew = {"sweep_s": self.sweep_s, "method": "robustcalib.data.deskew (ego poses, central difference; "
+                                                          "per-point times where the points have them)"}
 
     def __getattr__(self, name):  # cameras, extra, frame_cameras, ...: the wrapped source's
         if name == "source":
@@ -114,7 +131,12 @@ class DeskewSource:
         index %= len(self)
         frame, T, t = self._pose_time(index)
         frame = self.source[index] if frame is None else frame  # read once
+        times = frame.extras.get("point_time")
+        if times is None and self.sweep_s is None:
+            return frame
         a, b = max(index - 1, 0), min(index + 1, len(self) - 1)
         (_, Ta, ta), (_, Tb, tb) = [(frame, T, t) if i == index else self._pose_time(i) for i in (a, b)]
         omega, v = body_twist(T, Ta, Tb, tb - ta)
-        return dataclasses.replace(frame, points=deskew_points(frame.points, omega, v, self.sweep_s))
+        extras = {k: val for k, val in frame.extras.items() if k != "point_time"}  # deskewed: no longer per point
+        return dataclasses.replace(frame, points=deskew_points(frame.points, omega, v, self.sweep_s, times),
+                                   extras=extras)

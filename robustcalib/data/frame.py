@@ -127,7 +127,9 @@ class Frame:
         cameras: camera name -> :class:`Camera`.
         name: a human-readable id used in error messages and reports (usually the LiDAR file's path).
         ego_pose: optional ``(4, 4)`` world <- LiDAR pose (simulator sequences, nuScenes).
-        extras: optional source-specific data (e.g. the simulator's ring index per point).
+        extras: optional source-specific data (e.g. the simulator's ring index per point; ``"time"`` the frame's
+            time in s; ``"point_time"`` (N,) float64 each point's time in s relative to it, when the LiDAR file has
+            one, until the points are deskewed).
     """
 
     points: np.ndarray
@@ -144,6 +146,9 @@ class Frame:
             raise fail(self.name, f"points must be N x 4 (x, y, z, intensity), got shape {pts.shape}")
         if len(pts) == 0:
             raise fail(self.name, "empty point cloud")
+        times = self.extras.get("point_time")
+        if times is not None and np.shape(times) != (len(pts),):
+            raise fail(self.name, f"point_time must hold one time per point ({len(pts)}), got shape {np.shape(times)}")
         for cam_name, img in self.images.items():
             if cam_name not in self.cameras:
                 raise fail(self.name, f"image for unknown camera '{cam_name}' (known: {sorted(self.cameras)})")

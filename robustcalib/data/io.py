@@ -8,6 +8,11 @@ LiDAR formats (chosen by extension):
 * ``.pcd``: PCD v0.7 ``ascii``, ``binary`` or ``binary_compressed`` (:func:`read_pcd_fields`: padding
   fields ``_`` with any COUNT including 0, COUNT > 1, packed ``rgb``, organised clouds); needs fields
   ``x y z`` and ``intensity`` (or ``reflectivity`` / ``i``).
+* ``.las`` / ``.laz``: LAS 1.0-1.4, LAZ through laspy's lazrs backend; scaled ``x y z`` and ``intensity``.
+
+Per-point time (:func:`read_points_times`): the ``t`` column of ``.bin`` / ``.npy`` points (named by ``fields``,
+seconds relative to the frame's time), or a PCD field of
+:data:`~robustcalib.data.pointcloud2.TIME_FIELDS` read with its driver's unit convention.
 
 Every reader returns ``(N, 4)`` float32 ``x, y, z, intensity * intensity_scale``. NaN/Inf policy: points with a
 non-finite value are **dropped with a warning that gives the count** (real drivers emit NaN for missing returns);
@@ -23,7 +28,9 @@ import numpy as np
 from robustcalib.data.frame import clean_points
 from robustcalib.errors import fail
 
-LIDAR_SUFFIXES = (".bin", ".npy", ".pcd")
+LIDAR_SUFFIXES = (".bin", ".npy", ".pcd", ".las", ".laz")
+#: default column names of ``.bin`` / ``.npy`` points (rig.yaml ``lidar.fields``)
+DEFAULT_FIELDS = ("x", "y", "z", "intensity")
 
 
 def _require_file(path: Path, what: str) -> Path:
@@ -191,13 +198,13 @@ def read_pcd_fields(path) -> dict:
     return out
 
 
-def read_pcd(path) -> np.ndarray:
+def read_pcd(path, fields: dict | None = None) -> np.ndarray:
     """PCD (see :func:`read_pcd_fields`) with fields ``x y z`` and ``intensity`` (or ``reflectivity`` / ``i``)
-    -> ``(N, 4)`` float32 (NaN rows kept; :func:`read_points` drops them)."""
+    -> ``(N, 4)`` float32 (NaN rows kept; :func:`read_points` drops them). ``fields``: already read."""
     from robustcalib.data.pointcloud2 import INTENSITY_FIELDS
 
     path = Path(path)
-    fields = read_pcd_fields(path)
+    fields = read_pcd_fields(path) if fields is None else fields
     inten = next((f for f in INTENSITY_FIELDS if f in fields), None)
     missing = [f for f in ("x", "y", "z") if f not in fields] + ([] if inten else ["intensity"])
     if missing:
@@ -208,23 +215,58 @@ def read_pcd(path) -> np.ndarray:
     return np.stack(cols, axis=1).astype(np.float32)
 
 
-def read_points(path, point_size: int = 4, intensity_scale: float = 1.0, nonfinite: str = "drop") -> np.ndarray:
-    """Read a scan by extension and return clean ``(N, 4)`` float32 with intensity scaled into [0, 1].
+def read_las(path) -> np.ndarray:
+    """``.las`` / ``.laz`` (laspy; LAZ through its lazrs backend) -> ``(N, 4)`` float64 scaled ``x, y, z`` and raw
+    ``intensity`` (uint16 in the file: ``intensity_scale`` 1/65535 or the sensor's range maps it to [0, 1])."""
+    path = _require_file(Path(path), "LiDAR file")
+    try:
+        import laspy
+    except ImportError:
+        raise fail(path, "reading LAS/LAZ needs laspy with lazrs: pip install 'laspy[lazrs]'") from None
+    try:
+        las = laspy.read(path)
+        return np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z),
+                         np.asarray(las.intensity, dtype=np.float64)], axis=1)
+    except Exception as exc:  # laspy / lazrs raise their own and plain errors for corrupt files
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise fail(path, f"not a readable LAS/LAZ file ({msg})"[:300]) from None
 
-    Args:
-        path: ``.bin`` / ``.npy`` / ``.pcd`` file (``.pcd.bin`` counts as ``.bin``).
-        point_size: float32 values per point in ``.bin`` files (KITTI 4, nuScenes 5).
-        intensity_scale: raw intensity x scale -> [0, 1] (KITTI 1, nuScenes 1/255).
-        nonfinite: ``"drop"`` (default: drop NaN/Inf points with a warning and count) or ``"error"``.
+
+def _columns(arr: np.ndarray, fields, path: Path):
+    """``(N, C)`` numeric columns named by ``fields`` -> ``((N, 4) x y z intensity, t column or None)``."""
+    fields = list(fields or DEFAULT_FIELDS)
+    if arr.shape[1] < len(fields):
+        raise fail(path, f"{arr.shape[1]} values per point, but lidar.fields names {len(fields)}: {fields}")
+    pts = arr[:, [fields.index(f) for f in DEFAULT_FIELDS]]
+    return pts, (arr[:, fields.index("t")].astype(np.float64) if "t" in fields else None)
+
+
+def read_points_times(path, point_size: int = 4, intensity_scale: float = 1.0, nonfinite: str = "drop",
+                      fields=None, stamp_s: float | None = None):
+    """:func:`read_points` and the per-point time: ``(points (N, 4) float32, times (N,) float64 s relative to the
+    frame's time, or None)``.
+
+    ``fields`` names the columns of ``.bin`` / ``.npy`` points (default :data:`DEFAULT_FIELDS`; ``t`` is the time
+    in seconds relative to the frame's time). PCD files give the first time field of
+    :data:`~robustcalib.data.pointcloud2.TIME_FIELDS` in its driver's convention (``stamp_s``, the frame's time,
+    makes Hesai's absolute times relative). Points whose time is not finite are dropped with the others.
     """
     path = Path(path)
     suffix = path.suffix.lower()
+    times = None
     if suffix == ".bin":
-        pts = read_bin(path, point_size)
+        pts, times = _columns(read_bin(path, point_size), fields, path)
     elif suffix == ".npy":
-        pts = read_npy(path)
+        pts, times = _columns(read_npy(path), fields, path)
     elif suffix == ".pcd":
-        pts = read_pcd(path)
+        from robustcalib.data.pointcloud2 import TIME_FIELDS, relative_times
+
+        cols = read_pcd_fields(path)
+        name = next((n for n in TIME_FIELDS if n in cols and cols[n].ndim == 1), None)
+        pts = read_pcd(path, cols)
+        times = None if name is None else relative_times(name, cols[name], stamp_s, str(path))
+    elif suffix in (".las", ".laz"):
+        pts = read_las(path)
     else:
         raise fail(path, f"unknown LiDAR file type '{suffix}' (supported: {', '.join(LIDAR_SUFFIXES)})")
     pts = np.ascontiguousarray(pts[:, :4], dtype=np.float32)
@@ -232,7 +274,28 @@ def read_points(path, point_size: int = 4, intensity_scale: float = 1.0, nonfini
         raise fail(path, "empty point cloud")
     if intensity_scale != 1.0:
         pts[:, 3] *= np.float32(intensity_scale)
-    return clean_points(pts, str(path), nonfinite=nonfinite)
+    if times is not None:
+        finite = np.isfinite(pts).all(axis=1) & np.isfinite(times)
+        if not finite.all():
+            if nonfinite == "error":
+                raise fail(path, f"{int((~finite).sum())} points contain NaN or Inf")
+            import warnings
+
+            warnings.warn(f"{path}: dropped {int((~finite).sum())} points containing NaN or Inf", stacklevel=2)
+            pts, times = pts[finite], times[finite]
+    return clean_points(pts, str(path), nonfinite=nonfinite), times
+
+
+def read_points(path, point_size: int = 4, intensity_scale: float = 1.0, nonfinite: str = "drop") -> np.ndarray:
+    """Read a scan by extension and return clean ``(N, 4)`` float32 with intensity scaled into [0, 1].
+
+    Args:
+        path: ``.bin`` / ``.npy`` / ``.pcd`` / ``.las`` / ``.laz`` file (``.pcd.bin`` counts as ``.bin``).
+        point_size: float32 values per point in ``.bin`` files (KITTI 4, nuScenes 5).
+        intensity_scale: raw intensity x scale -> [0, 1] (KITTI 1, nuScenes 1/255).
+        nonfinite: ``"drop"`` (default: drop NaN/Inf points with a warning and count) or ``"error"``.
+    """
+    return read_points_times(path, point_size, intensity_scale, nonfinite)[0]
 
 
 def write_bin(path, points: np.ndarray) -> Path:
@@ -291,12 +354,13 @@ class FileFrameSource:
     """
 
     def __init__(self, records: list, camera_names, point_size: int = 4, intensity_scale: float = 1.0,
-                 nonfinite: str = "drop", where: str = "dataset"):
+                 nonfinite: str = "drop", where: str = "dataset", fields=None):
         if not records:
             raise fail(where, "no frames found")
         self.records = records
         self.camera_names = list(camera_names)
         self.point_size, self.intensity_scale, self.nonfinite = point_size, intensity_scale, nonfinite
+        self.fields = None if fields is None else list(fields)
         self.where = where
 
     def __len__(self) -> int:
@@ -313,7 +377,11 @@ class FileFrameSource:
         if not -len(self) <= index < len(self):
             raise IndexError(f"{self.where}: frame index {index} out of range (0..{len(self) - 1})")
         rec = self.records[index]
-        points = read_points(rec["lidar"], self.point_size, self.intensity_scale, self.nonfinite)
+        extras = dict(rec.get("extras", {}))
+        points, times = read_points_times(rec["lidar"], self.point_size, self.intensity_scale, self.nonfinite,
+                                          self.fields, extras.get("time"))
+        if times is not None:
+            extras["point_time"] = times
         images = {}
         for cam, path in rec["images"].items():
             img = read_image(path)
@@ -323,4 +391,4 @@ class FileFrameSource:
                                  f"is for {calib.width}x{calib.height}")
             images[cam] = img
         return Frame(points=points, images=images, cameras=dict(rec["cameras"]), name=rec.get("name", str(rec["lidar"])),
-                     ego_pose=rec.get("ego_pose"), extras=dict(rec.get("extras", {}))).check()
+                     ego_pose=rec.get("ego_pose"), extras=extras).check()

@@ -31,6 +31,31 @@ from robustcalib.errors import fail
 #: sensor_msgs/PointField datatype -> numpy type code
 POINTFIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 INTENSITY_FIELDS = ("intensity", "reflectivity", "i")
+#: per-point time fields, first found wins -> (seconds per unit, absolute?): Ouster ``t`` (ns from the cloud's
+#: stamp), Velodyne ``time`` (s from the stamp), Hesai ``timestamp`` (absolute s), Livox ``offset_time`` (ns from
+#: the stamp). docs/data.md states them for users.
+TIME_FIELDS = {"t": (1e-9, False), "time": (1.0, False), "timestamp": (1.0, True), "offset_time": (1e-9, False)}
+#: a per-point time farther than this from its cloud's stamp means a field read with the wrong convention
+MAX_POINT_TIME_S = 1.0
+
+
+def relative_times(name: str, values: np.ndarray, stamp_s: float | None, where: str) -> np.ndarray:
+    """Values of time field ``name`` (:data:`TIME_FIELDS`) -> ``(N,)`` float64 seconds relative to the cloud's stamp
+    ``stamp_s`` (needed only for an absolute field); a one-line error when they are not plausible (beyond
+    :data:`MAX_POINT_TIME_S`: another driver's convention)."""
+    unit, absolute = TIME_FIELDS[name]
+    t = np.asarray(values, dtype=np.float64) * unit
+    if absolute:
+        if stamp_s is None:
+            raise fail(where, f"point field '{name}' holds absolute times (Hesai convention, s): the frame needs a "
+                              "time (its cloud's stamp) to make them relative")
+        t = t - float(stamp_s)
+    finite = t[np.isfinite(t)]
+    if finite.size and np.abs(finite).max() > MAX_POINT_TIME_S:
+        raise fail(where, f"point field '{name}' read as {'absolute s' if absolute else 'ns' if unit < 1 else 's'} "
+                          f"from the cloud's stamp gives times up to {np.abs(finite).max():.3g} s away; a driver with "
+                          "another convention? (docs/data.md, per-point time)")
+    return t
 
 
 def _get(msg, *names):
@@ -40,11 +65,13 @@ def _get(msg, *names):
     raise AttributeError(names[0])
 
 
-def pointcloud2_to_points(msg, where: str) -> tuple[np.ndarray, str]:
+def pointcloud2_to_points(msg, where: str, with_time: bool = False, stamp_s: float | None = None):
     """``sensor_msgs/PointCloud2`` -> ``((N, 4) float32 x, y, z, raw intensity, intensity field's numpy type)``.
 
     Only the x, y, z and intensity fields are read, through a structured dtype with their offsets and
-    ``itemsize = point_step``, so padding and any other fields (ring, time, ...) are skipped.
+    ``itemsize = point_step``, so padding and any other fields (ring, ...) are skipped. ``with_time``: also the
+    per-point time, a third item ``(N,) float64`` seconds relative to the stamp ``stamp_s`` (s) from the first
+    of :data:`TIME_FIELDS` present (:func:`relative_times`), or None when the cloud has none.
     """
     fields = {f.name: f for f in msg.fields}
     missing = [n for n in ("x", "y", "z") if n not in fields]
@@ -54,7 +81,8 @@ def pointcloud2_to_points(msg, where: str) -> tuple[np.ndarray, str]:
         raise fail(where, f"PointCloud2 fields {sorted(fields)} lack {need}")
     order = ">" if msg.is_bigendian else "<"
     names, formats, offsets = [], [], []
-    for out, name in zip(("x", "y", "z", "i"), ("x", "y", "z", inten)):
+    tfield = next((n for n in TIME_FIELDS if n in fields), None) if with_time else None
+    for out, name in zip(("x", "y", "z", "i", "t"), ("x", "y", "z", inten) + ((tfield,) if tfield else ())):
         f = fields[name]
         if f.datatype not in POINTFIELD_TYPES:
             raise fail(where, f"PointCloud2 field '{name}' has unknown datatype {f.datatype}")
@@ -72,12 +100,17 @@ def pointcloud2_to_points(msg, where: str) -> tuple[np.ndarray, str]:
                           f"of {w} points x {step} bytes (truncated message?)")
     rows = data[:h * row_step].reshape(h, row_step)[:, :w * step]
     arr = np.ascontiguousarray(rows).view(dtype).reshape(-1)
-    pts = np.stack([arr[n].astype(np.float64) for n in names], axis=1).astype(np.float32)
+    pts = np.stack([arr[n].astype(np.float64) for n in names[:4]], axis=1).astype(np.float32)
     keep = np.isfinite(pts).all(axis=1) & np.any(pts[:, :3] != 0, axis=1)
+    times = relative_times(tfield, arr["t"], stamp_s, where) if tfield else None
+    if times is not None:
+        keep &= np.isfinite(times)
+        times = times[keep]
     pts = pts[keep]
     if len(pts) == 0:
         raise fail(where, f"PointCloud2 with {h * w} points has no finite point")
-    return pts, np.dtype(POINTFIELD_TYPES[fields[inten].datatype]).str[1:]
+    type_code = np.dtype(POINTFIELD_TYPES[fields[inten].datatype]).str[1:]
+    return (pts, type_code, times) if with_time else (pts, type_code)
 
 
 def intensity_scale_for(type_code: str, max_value: float) -> float:

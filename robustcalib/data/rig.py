@@ -19,7 +19,10 @@
         time: 12.30                         # optional: seconds (the camera's time)
         name: "..."                         # optional: id used in reports
 
-Optional keys: ``lidar.point_size`` (float32 values per point in ``.bin``; 4), ``lidar.sweep_s`` (seconds per
+Optional keys: ``lidar.fields`` (names of the ``.bin`` / ``.npy`` columns, default ``[x, y, z, intensity]``; a
+column ``t`` is each point's time in seconds relative to the frame's ``time``, and the frames are then deskewed
+with those times), ``lidar.point_size`` (float32 values per point in ``.bin``; 4, or ``len(fields)``),
+``lidar.sweep_s`` (seconds per
 revolution of a spinning LiDAR whose points are *not* motion-compensated: the frames are then deskewed with
 their ``ego_pose`` and ``time``, :class:`robustcalib.data.deskew.DeskewSource`, and every frame needs both), per
 frame ``ego_pose``, ``time`` and ``name``; any other top-level key (e.g. ``source``) is kept as metadata in
@@ -47,8 +50,10 @@ RIG_FILE = "rig.yaml"
 class RigSource(FileFrameSource):
     """Frames of a ``rig.yaml`` (see the module docstring). ``extra`` holds unknown top-level keys."""
 
-    def __init__(self, path: Path, records, cameras: dict, point_size, intensity_scale, extra, nonfinite):
-        super().__init__(records, list(cameras), point_size, intensity_scale, nonfinite, where=str(path))
+    def __init__(self, path: Path, records, cameras: dict, point_size, intensity_scale, extra, nonfinite,
+                 fields=None):
+        super().__init__(records, list(cameras), point_size, intensity_scale, nonfinite, where=str(path),
+                         fields=fields)
         self.path, self.extra, self._cameras = path, extra, cameras
 
     @property
@@ -132,9 +137,17 @@ def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True):
     scale = lidar.get("intensity_scale", 1.0)
     if not isinstance(scale, (int, float)) or isinstance(scale, bool) or not np.isfinite(scale) or scale <= 0:
         raise fail(f"{path}: lidar.intensity_scale", f"must be a positive number, got {scale!r}")
-    point_size = lidar.get("point_size", 4)
+    fields = lidar.get("fields")
+    if fields is not None:
+        if (not isinstance(fields, list) or not all(isinstance(f, str) for f in fields)
+                or len(set(fields)) != len(fields) or not {"x", "y", "z", "intensity"} <= set(fields)):
+            raise fail(f"{path}: lidar.fields", f"must list distinct column names including x, y, z, intensity "
+                                                f"(and t for per-point time), got {fields!r}"[:300])
+    point_size = lidar.get("point_size", len(fields) if fields else 4)
     if not isinstance(point_size, int) or point_size < 4:
         raise fail(f"{path}: lidar.point_size", f"must be an integer >= 4, got {point_size!r}")
+    if fields and len(fields) > point_size:
+        raise fail(f"{path}: lidar.fields", f"names {len(fields)} columns but lidar.point_size is {point_size}")
     sweep_s = lidar.get("sweep_s")
     if sweep_s is not None and (not isinstance(sweep_s, (int, float)) or isinstance(sweep_s, bool)
                                 or not 0 < sweep_s <= 1):
@@ -175,15 +188,39 @@ def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True):
                     raise fail(key, f"file not found: {f}")
         records.append(rec)
     extra = {k: v for k, v in doc.items() if k not in ("lidar", "cameras", "frames")}
-    source = RigSource(path, records, cameras, point_size, float(scale), extra, nonfinite)
-    if sweep_s is None:
+    source = RigSource(path, records, cameras, point_size, float(scale), extra, nonfinite, fields)
+    explicit = sweep_s is not None or bool(fields and "t" in fields)
+    if not explicit and not _has_point_times(records, fields):
         return source
+    times = [r["extras"]["time"] if "extras" in r else None for r in records]
+    usable = (all("ego_pose" in r for r in records) and None not in times and len(records) >= 2
+              and all(b > a for a, b in zip(times, times[1:])))
+    if not usable:
+        if not explicit:
+            return source  # a PCD with a time field but no poses: nothing to compensate with
+        what = "lidar.sweep_s" if sweep_s is not None else "lidar.fields (t)"
+        raise fail(f"{path}: frames", f"{what} asks for motion compensation: it needs at least two frames, each "
+                                      "with ego_pose and time, with increasing time")
     from robustcalib.data.deskew import DeskewSource
 
-    times = [r["extras"]["time"] for r in records]
-    if len(records) < 2 or any(b <= a for a, b in zip(times, times[1:])):
-        raise fail(f"{path}: frames", "lidar.sweep_s needs at least two frames with increasing time")
-    return DeskewSource(source, float(sweep_s), poses_times=[(r["ego_pose"], r["extras"]["time"]) for r in records])
+    return DeskewSource(source, None if sweep_s is None else float(sweep_s),
+                        poses_times=[(r["ego_pose"], r["extras"]["time"]) for r in records])
+
+
+def _has_point_times(records: list, fields) -> bool:
+    """Whether the frames' points carry their own times: a ``t`` column in ``lidar.fields``, or a time field in the
+    first frame's PCD file (its header only)."""
+    if fields and "t" in fields:
+        return True
+    first = records[0]["lidar"] if records else None
+    if first is None or first.suffix.lower() != ".pcd" or not first.is_file():
+        return False
+    from robustcalib.data.pointcloud2 import TIME_FIELDS
+
+    with open(first, "rb") as f:
+        head = f.read(4096).decode("ascii", "replace")
+    line = next((ln for ln in head.splitlines() if ln.upper().startswith("FIELDS")), "")
+    return any(n in TIME_FIELDS for n in line.split()[1:])
 
 
 def camera_to_yaml(cam: Camera) -> dict:

@@ -404,7 +404,8 @@ def format_summary(result: dict) -> str:
     """A short human summary, one line per camera (two for a joint verdict)."""
     deskew = result.get("deskew")
     lines = [f"method {result['method']}, {result['frames_total']} frame(s)"
-             + (f", points motion-compensated (sweep {deskew['sweep_s']:g} s)" if deskew else "")]
+             + (", points motion-compensated (" + (f"sweep {deskew['sweep_s']:g} s" if deskew.get("sweep_s")
+                                                   else "per-point times") + ")" if deskew else "")]
     for cam, e in result["cameras"].items():
         if e.get("status") == FAILED:
             lines.append(f"  {cam}: FAILED - {e['error']}")

@@ -1,0 +1,114 @@
+"""Fisheye and Mei cameras against a pinhole on the same simulated streets: the default ``calibrate`` pipeline
+(single shot + joint refinement + held-back verdict) from +-10 cm / +-1 deg.
+
+Rigs (``robustcalib.sim.rigs``): ``kitti`` (the KITTI pinhole), ``kitti_fisheye`` (960 x 600 OpenCV fisheye) and
+``kitti_mei`` (960 x 600 Mei, xi = 0.9), all at KITTI's extrinsic with its HDL-64-like LiDAR, each seed the same
+street and drive for the three. Seeds 10_002.. are the simulator's held-out range (no constant was tuned on
+them here). The done-when of issue 29: the fisheye and Mei errors within 1.5x the pinhole's.
+
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/camera_models.py --seeds 10002,10003 --draws 2
+
+Writes ``benchmarks/results/camera_models.{json,md}`` (after every run, so a cut-short run keeps what it measured).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+RIGS = ("kitti", "kitti_fisheye", "kitti_mei")
+
+
+def table(rows: list, meta: dict) -> str:
+    """Mean |error| per rig (translation cm, rotation deg: mean over the three axes), before and after, and the
+    ratio of each rig's recommended error to the pinhole's on the same runs."""
+    lines = [f"Command: `{meta['command']}` ({meta['frames']} frames, render scale {meta['render_scale']}, "
+             f"{meta['threads']} thread(s), total {meta['total_s']:.0f} s on a shared {meta['machine']}). "
+             "Errors: mean |error| over the axes and runs; ratio: this rig's recommended error / the pinhole's.", "",
+             "| rig | model | n | start t cm | start r deg | recommended t cm | recommended r deg | ratio t | ratio r "
+             "| applied |", "|---|---|---|---|---|---|---|---|---|---|"]
+    mean = lambda rs, k, sl: float(np.mean([np.mean(r[k][sl]) for r in rs])) if rs else float("nan")  # noqa: E731
+    base = [r for r in rows if r["rig"] == "kitti"]
+    for rig in RIGS:
+        rs = [r for r in rows if r["rig"] == rig]
+        if not rs:
+            continue
+        t, rr = mean(rs, "recommended", slice(0, 3)), mean(rs, "recommended", slice(3, 6))
+        bt, br = mean(base, "recommended", slice(0, 3)), mean(base, "recommended", slice(3, 6))
+        lines.append(f"| {rig} | {rs[0]['model']} | {len(rs)} | {mean(rs, 'initial', slice(0, 3)):.2f} | "
+                     f"{mean(rs, 'initial', slice(3, 6)):.3f} | {t:.2f} | {rr:.3f} | {t / bt:.2f} | {rr / br:.2f} | "
+                     f"{sum(r['status'] == 'ok' for r in rs)} of {len(rs)} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", default="10002,10003")
+    p.add_argument("--draws", type=int, default=2, help="decalibration draws per seed (the same for every rig)")
+    p.add_argument("--frames", type=int, default=12)
+    p.add_argument("--render-scale", type=float, default=0.5)
+    p.add_argument("--rigs", default=",".join(RIGS))
+    p.add_argument("--perturbations", default=str(REPO / "benchmarks" / "perturbations" / "joint_t0.1_r1.csv"))
+    p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
+    p.add_argument("--name", default="camera_models")
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    import numba
+    import torch
+
+    torch.set_num_threads(args.threads)
+    numba.set_num_threads(args.threads)
+    from robustcalib.evaluation.calibrate import calibrate_camera, load_context
+    from robustcalib.evaluation.metrics import calibration_errors
+    from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations
+    from robustcalib.methods.registry import default_method
+    from robustcalib.sim.source import SimulatedSource
+
+    perts = load_or_create_perturbations(args.perturbations, max(args.draws, 10), 0.10, 1.0, seed=2026)
+    ctx = load_context(None)
+    rows, started = [], time.perf_counter()
+    meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *sys.argv[1:]]),
+            "machine": platform.processor() or platform.machine(), "threads": args.threads,
+            "frames": args.frames, "render_scale": args.render_scale}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for seed in [int(s) for s in args.seeds.split(",")]:
+        for rig in args.rigs.split(","):
+            src = SimulatedSource(seed=seed, n_frames=args.frames, rig=rig, render_scale=args.render_scale)
+            frames = [src[i] for i in range(len(src))]
+            cam = "cam_front"
+            T_gt = frames[0].cameras[cam].T_cam_lidar
+            for d in range(args.draws):
+                k = (seed * 7 + d) % len(perts)   # the same draw for every rig of this seed
+                T_init = apply_perturbation(T_gt, perts[k])
+                decal = [dataclasses.replace(f, cameras={**f.cameras, cam: dataclasses.replace(f.cameras[cam],
+                                                                                                T_cam_lidar=T_init)})
+                         for f in frames]
+                t0 = time.perf_counter()
+                e = calibrate_camera(decal, cam, default_method(len(frames)), ctx)
+                row = {"seed": seed, "rig": rig, "model": frames[0].cameras[cam].model, "draw": int(k),
+                       "status": e["status"], "time_s": time.perf_counter() - t0}
+                for key, name in (("initial", "T_cam_lidar_initial"), ("recommended", "T_cam_lidar")):
+                    err = calibration_errors(np.asarray(e[name]), T_gt)
+                    row[key] = np.r_[np.abs(err["t_cm"][0]), np.abs(err["r_deg"][0])].tolist()
+                rows.append(row)
+                print(f"seed {seed} {rig} draw {k}: {row['status']} start "
+                      + " ".join(f"{x:.2f}" for x in row["initial"]) + " | rec "
+                      + " ".join(f"{x:.2f}" for x in row["recommended"]) + f" | {row['time_s']:.0f} s", flush=True)
+                meta["total_s"] = time.perf_counter() - started
+                (out / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+                (out / f"{args.name}.md").write_text(table(rows, meta))
+    print(table(rows, meta))
+
+
+if __name__ == "__main__":
+    main()
