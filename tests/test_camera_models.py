@@ -103,3 +103,36 @@ def test_bad_camera_parameters():
         Camera("x", 10, 10, np.eye(3), np.eye(4), [0.1, 0.0, 0.0, 0.0, 0.0], model="fisheye")
     with pytest.raises(RobustCalibError, match="xi"):
         Camera("x", 10, 10, np.eye(3), np.eye(4), xi=0.5)
+
+
+@pytest.mark.parametrize("model", ["fisheye", "mei"])
+def test_joint_cost_kernel_uses_the_model(model):
+    """The fused joint-cost kernel's lens (its numba twin) equals the classical per-frame cost, which projects
+    through robustcalib.geometry: same points, same histogram, same edge term, for several poses."""
+    import dataclasses
+    import sys
+    from pathlib import Path
+
+    from robustcalib.geometry.perturbation import apply_perturbation
+    from robustcalib.methods.classical import NIDCost
+    from robustcalib.methods.joint_cost import JointCost, prepare_frame
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from toy_frames import T_GT, toy_frame
+
+    f = toy_frame(0, width=160, height=112, n_points=4000)
+    c = f.camera("cam")
+    lens = (dict(distortion=[0.03, -0.01, 0.004, -0.001], model="fisheye") if model == "fisheye" else
+            dict(distortion=[-0.08, 0.02, 0.001, -0.002], model="mei", xi=0.7))
+    K = c.K.copy()
+    K[:2, :2] *= 0.8 if model == "fisheye" else 1.5
+    f = dataclasses.replace(f, cameras={"cam": dataclasses.replace(c, K=K, **lens)})
+    pert = [0.03, -0.02, 0.025, np.radians(0.35), -np.radians(0.3), np.radians(0.4)]
+    poses = np.stack([apply_perturbation(T_GT, np.array(pert) * s) for s in (0.0, 1.0, -0.6)])
+    ref = NIDCost([f], "cam", T_GT, max_points=None, edge_weight=0.005)
+    cost = JointCost([prepare_frame(f, "cam", T_GT, max_points=None, margin=0.2)], edge_weight=0.005)
+    for sigma in (2.0, 1.0):
+        np.testing.assert_allclose(cost.per_frame(poses, sigma)[:, 0], [ref(T, sigma) for T in poses], atol=1e-6)
+    pin = JointCost([prepare_frame(dataclasses.replace(f, cameras={"cam": c}), "cam", T_GT, max_points=None,
+                                   margin=0.2)], edge_weight=0.005)
+    assert np.abs(pin.per_frame(poses, 1.0) - cost.per_frame(poses, 1.0)).max() > 1e-3
