@@ -8,6 +8,10 @@ them here). The done-when of issue 29: the fisheye and Mei errors within 1.5x th
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/camera_models.py --seeds 10002,10003 --draws 2
 
+Also, per seed and rig, where the joint cost (``methods/joint_cost.py``, NID + edges over the drive's frames,
+prepared at the true extrinsic) has its minimum along each axis of a grid through the truth (+-4 cm, +-0.6 deg,
+9 steps): a minimum away from 0 is a bias of the cost itself, which no optimiser or verdict can undo.
+
 Writes ``benchmarks/results/camera_models.{json,md}`` (after every run, so a cut-short run keeps what it measured).
 """
 
@@ -47,7 +51,29 @@ def table(rows: list, meta: dict) -> str:
         lines.append(f"| {rig} | {rs[0]['model']} | {len(rs)} | {mean(rs, 'initial', slice(0, 3)):.2f} | "
                      f"{mean(rs, 'initial', slice(3, 6)):.3f} | {t:.2f} | {rr:.3f} | {t / bt:.2f} | {rr / br:.2f} | "
                      f"{sum(r['status'] == 'ok' for r in rs)} of {len(rs)} |")
+    prof = meta.get("cost_minimum", {})
+    if prof:
+        lines += ["", "Joint cost at the truth: position of its minimum along each axis (grid steps of 1 cm / 0.15 deg "
+                  "through the true extrinsic; 0 = unbiased), per seed.", "",
+                  "| seed | rig | tx | ty | tz | rx | ry | rz |", "|---|---|---|---|---|---|---|---|"]
+        for key, steps in prof.items():
+            seed, rig = key.split("/")
+            lines.append(f"| {seed} | {rig} | " + " | ".join(f"{v:+d}" for v in steps) + " |")
     return "\n".join(lines) + "\n"
+
+
+def cost_minimum(frames, cam: str, T_gt) -> list:
+    """Grid offset (steps of 1 cm / 0.15 deg) of the joint cost's minimum along each axis through ``T_gt``."""
+    from robustcalib.geometry.perturbation import apply_perturbation
+    from robustcalib.methods.joint_cost import JointCost, prepare_frame
+
+    cost = JointCost([prepare_frame(f, cam, T_gt, seed=i) for i, f in enumerate(frames)])
+    out = []
+    for ax in range(6):
+        steps = np.arange(-4, 5) * (0.01 if ax < 3 else np.radians(0.15))
+        c = cost.per_frame(np.stack([apply_perturbation(T_gt, np.eye(6)[ax] * s) for s in steps]), 1.0).mean(1)
+        out.append(int(np.argmin(c)) - 4)
+    return out
 
 
 def main(argv=None):
@@ -61,6 +87,7 @@ def main(argv=None):
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--name", default="camera_models")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--cache", default="~/.cache/robustcalib/sim_camera_models", help="rendered frames cache")
     args = p.parse_args(argv)
     import numba
     import torch
@@ -83,10 +110,12 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     for seed in [int(s) for s in args.seeds.split(",")]:
         for rig in args.rigs.split(","):
-            src = SimulatedSource(seed=seed, n_frames=args.frames, rig=rig, render_scale=args.render_scale)
+            src = SimulatedSource(seed=seed, n_frames=args.frames, rig=rig, render_scale=args.render_scale,
+                                  cache_dir=args.cache or None)
             frames = [src[i] for i in range(len(src))]
             cam = "cam_front"
             T_gt = frames[0].cameras[cam].T_cam_lidar
+            meta.setdefault("cost_minimum", {})[f"{seed}/{rig}"] = cost_minimum(frames, cam, T_gt)
             for d in range(args.draws):
                 k = (seed * 7 + d) % len(perts)   # the same draw for every rig of this seed
                 T_init = apply_perturbation(T_gt, perts[k])

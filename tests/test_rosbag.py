@@ -371,21 +371,24 @@ def info(model="plumb_bob", d=(0.1, -0.05, 0.001, 0.002, 0.01), w=640, h=480, K=
 
 
 def test_camera_info_models():
-    w, h, K, d = pc2.camera_info_to_intrinsics(info(), "b: /info")
+    w, h, K, d, model = pc2.camera_info_to_intrinsics(info(), "b: /info")
+    assert model == "pinhole"
     assert (w, h) == (640, 480) and K[1, 1] == 505 and d.tolist() == [0.1, -0.05, 0.001, 0.002, 0.01]
-    _, _, _, d8 = pc2.camera_info_to_intrinsics(info("rational_polynomial", (0.1, -0.05, 0.001, 0.002, 0.01, 0, 0, 0)), "x")
+    _, _, _, d8, _ = pc2.camera_info_to_intrinsics(info("rational_polynomial", (0.1, -0.05, 0.001, 0.002, 0.01, 0, 0, 0)), "x")
     assert d8.tolist() == [0.1, -0.05, 0.001, 0.002, 0.01]
     # a mild rational denominator is refitted as plumb_bob: the radial factor matches within the pixel bound
     ks = (0.1, -0.05, 0.001, 0.002, 0.01, 0.02, 0.001, 0.0)
-    _, _, K, dfit = pc2.camera_info_to_intrinsics(info("rational_polynomial", ks), "x")
+    _, _, K, dfit, _ = pc2.camera_info_to_intrinsics(info("rational_polynomial", ks), "x")
     r2 = np.linspace(0, 0.8, 50)
     rat = (1 + ks[0] * r2 + ks[1] * r2 ** 2 + ks[4] * r2 ** 3) / (1 + ks[5] * r2 + ks[6] * r2 ** 2)
     poly = 1 + dfit[0] * r2 + dfit[1] * r2 ** 2 + dfit[4] * r2 ** 3
     assert np.max(np.abs(rat - poly) * np.sqrt(r2)) * 505 < 0.5 and dfit[2:4].tolist() == [0.001, 0.002]
     with pytest.raises(RobustCalibError, match="not representable"):
         pc2.camera_info_to_intrinsics(info("rational_polynomial", (0.1, 0, 0, 0, 0, 2.0, 0, 0)), "x")
-    with pytest.raises(RobustCalibError, match=r"b: /info: distortion model 'equidistant' \(fisheye\) is not supported"):
-        pc2.camera_info_to_intrinsics(info("equidistant", (0.1, 0.01, 0, 0)), "b: /info")
+    *_, dfish, fish = pc2.camera_info_to_intrinsics(info("equidistant", (0.1, 0.01, 0.002, -0.001)), "b: /info")
+    assert fish == "fisheye" and dfish.tolist() == [0.1, 0.01, 0.002, -0.001]
+    with pytest.raises(RobustCalibError, match=r"b: /info: equidistant distortion must be k1 k2 k3 k4"):
+        pc2.camera_info_to_intrinsics(info("equidistant", (0.1, 0.01, 0, 0, 0.5)), "b: /info")
     with pytest.raises(RobustCalibError, match="uncalibrated.*--intrinsics"):
         pc2.camera_info_to_intrinsics(info(K=[0] * 9), "b: /info")
 
@@ -477,9 +480,42 @@ def test_missing_camera_info_with_intrinsics_file(tmp_path):
     np.testing.assert_allclose(src[0].points[:, 3], frames[0].points[:, 3] * np.float32(0.5), rtol=1e-6)
 
 
-def test_bad_equidistant(tmp_path, capsys):
-    bad_case(tmp_path, capsys, "mcap", "distortion model 'equidistant' (fisheye) is not supported", "/cam/camera_info",
-             msgs_kw={"model": "equidistant"})
+def test_equidistant_converts_as_fisheye_and_calibrates(tmp_path, capsys):
+    """An ``equidistant`` CameraInfo is read as the OpenCV fisheye model; the rig calibrates; a Kalibr camchain
+    (pinhole-equi, omni-radtan) supplies the intrinsics instead."""
+    import dataclasses
+
+    frames = tiny_frames()
+    fish = dataclasses.replace(frames[0].cameras["cam"], distortion=np.array([0.05, -0.01, 0.002, 0.0]),
+                               model="fisheye")
+    frames = [NS(points=f.points, images=f.images, cameras={"cam": fish}) for f in frames]
+    msgs, img_topic = rig_messages("mcap", frames, "cam", model="equidistant")
+    bag = write_bag(tmp_path / "b2", "mcap", msgs)
+    rig = convert_rosbag(bag, tmp_path / "out", "/velodyne_points", [f"cam={img_topic}"], progress=False, log=None)
+    cam = read_rig(rig).cameras["cam"]
+    assert cam.model == "fisheye" and cam.distortion.tolist() == [0.05, -0.01, 0.002, 0.0]
+    out = tmp_path / "result.yaml"
+    assert main(["calibrate", str(rig), "--frames", "1", "--out", str(out)]) == 0
+    assert "cam" in __import__("yaml").safe_load(out.read_text())["cameras"]
+    camchain = tmp_path / "camchain.yaml"
+    camchain.write_text(__import__("yaml").safe_dump({"cam0": {
+        "camera_model": "omni", "intrinsics": [0.8, 60.0, 61.0, 16.0, 12.0], "distortion_model": "radtan",
+        "distortion_coeffs": [-0.1, 0.02, 0.001, 0.0], "resolution": [32, 24], "rostopic": img_topic}}))
+    rig = convert_rosbag(bag, tmp_path / "out2", "/velodyne_points", [f"cam={img_topic}"], intrinsics=[camchain],
+                         progress=False, log=None)
+    cam = read_rig(rig).cameras["cam"]
+    assert (cam.model, cam.xi, cam.K[1, 1], cam.distortion.tolist()) == ("mei", 0.8, 61.0, [-0.1, 0.02, 0.001, 0.0])
+    camchain.write_text(__import__("yaml").safe_dump({"cam0": {
+        "camera_model": "pinhole", "intrinsics": [40.0, 40.0, 16.0, 12.0], "distortion_model": "equidistant",
+        "distortion_coeffs": [0.01, 0.0, 0.0, 0.0], "resolution": [32, 24], "rostopic": "/other"}}))
+    from robustcalib.data.rosbag import read_intrinsics
+
+    assert read_intrinsics([camchain], ["cam"])["cam"][4] == "fisheye"   # the only camera and the only entry
+    camchain.write_text(__import__("yaml").safe_dump({"cam0": {
+        "camera_model": "pinhole", "intrinsics": [40.0, 40.0, 16.0, 12.0], "distortion_model": "fov",
+        "distortion_coeffs": [0.9], "resolution": [32, 24]}}))
+    with pytest.raises(RobustCalibError, match="camchain.yaml: cam0: Kalibr model pinhole-fov is not supported"):
+        read_intrinsics([camchain], ["cam"])
 
 
 def test_bad_no_pairs(tmp_path, capsys):

@@ -18,8 +18,8 @@ upper-case ``K``/``D``, ROS 2's lower-case ``k``/``d``; both are accepted) and r
   -> decoded with PIL; ``compressedDepth`` is refused.
 * **CameraInfo** -> ``(width, height, K (3, 3), OpenCV distortion)``: ``plumb_bob`` (k1 k2 p1 p2 k3),
   ``rational_polynomial`` (k1 k2 p1 p2 k3 k4 k5 k6: exact when k4..k6 are zero, else the radial part is refitted
-  as k1 k2 k3 over the image and refused when the fit is off by more than 0.5 px); ``equidistant`` / fisheye
-  models are refused until fisheye cameras are supported.
+  as k1 k2 k3 over the image and refused when the fit is off by more than 0.5 px); ``equidistant`` (and its
+  aliases ``fisheye``, ``kannala_brandt``, ``kb4``): the OpenCV fisheye model, k1 k2 k3 k4.
 """
 
 from __future__ import annotations
@@ -246,8 +246,9 @@ def _fit_rational(d: np.ndarray, K: np.ndarray, width: int, height: int, where: 
     return np.array([coef[0], coef[1], p1, p2, coef[2]])
 
 
-def camera_info_to_intrinsics(msg, where: str) -> tuple[int, int, np.ndarray, np.ndarray]:
-    """``sensor_msgs/CameraInfo`` -> ``(width, height, K (3, 3) float64, distortion (0|4|5,) float64)``."""
+def camera_info_to_intrinsics(msg, where: str) -> tuple[int, int, np.ndarray, np.ndarray, str]:
+    """``sensor_msgs/CameraInfo`` -> ``(width, height, K (3, 3) float64, distortion float64, camera model)``:
+    ``"pinhole"`` with OpenCV ``(0|4|5,)`` coefficients, or ``"fisheye"`` with ``(k1, k2, k3, k4)``."""
     K = np.asarray(_get(msg, "k", "K"), dtype=np.float64).reshape(3, 3)
     d = np.asarray(_get(msg, "d", "D"), dtype=np.float64).ravel()
     model = str(msg.distortion_model).lower()
@@ -257,11 +258,12 @@ def camera_info_to_intrinsics(msg, where: str) -> tuple[int, int, np.ndarray, np
         raise fail(where, f"CameraInfo is uncalibrated (size {width}x{height}, K {K.ravel().tolist()}); {hint}")
     if int(getattr(msg, "binning_x", 0)) > 1 or int(getattr(msg, "binning_y", 0)) > 1:
         raise fail(where, "CameraInfo with binning > 1 is not supported; " + hint)
-    if model in ("equidistant", "fisheye", "kannala_brandt", "kb4"):
-        raise fail(where, f"distortion model '{msg.distortion_model}' (fisheye) is not supported yet; "
-                          "only plumb_bob and rational_polynomial")
     if not np.all(np.isfinite(d)):
         raise fail(where, f"CameraInfo distortion is not finite: {d.tolist()}")
+    if model in ("equidistant", "fisheye", "kannala_brandt", "kb4"):
+        if d.size < 4 or np.any(d[4:]):
+            raise fail(where, f"{model} distortion must be k1 k2 k3 k4, got {d.tolist()}")
+        return width, height, K, d[:4].copy(), "fisheye"
     if 0 < d.size < 4 and np.any(d):
         raise fail(where, f"distortion must have 4, 5 or 8 coefficients, got {d.tolist()}")
     if model == "rational_polynomial" and d.size >= 8 and np.any(d[5:8]):
@@ -272,5 +274,5 @@ def camera_info_to_intrinsics(msg, where: str) -> tuple[int, int, np.ndarray, np
         d = d[:5] if d.size >= 5 else (d[:4] if d.size >= 4 else np.zeros(0))
     else:
         raise fail(where, f"unknown distortion model '{msg.distortion_model}' (supported: plumb_bob, "
-                          "rational_polynomial)")
-    return width, height, K, (d if np.any(d) else np.zeros(0))
+                          "rational_polynomial, equidistant)")
+    return width, height, K, (d if np.any(d) else np.zeros(0)), "pinhole"

@@ -35,6 +35,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from robustcalib.data import pointcloud2 as pc2
+from robustcalib.data.frame import Camera
 from robustcalib.data.io import read_yaml_mapping
 from robustcalib.errors import RobustCalibError, fail
 
@@ -161,18 +162,72 @@ def read_initial(path, names) -> dict:
     return out
 
 
-def read_intrinsics(paths, names) -> dict:
-    """``--intrinsics`` files -> camera name -> ``(width, height, K, distortion)``. Each file is a rig-style
-    ``cameras: {<name>: {width, height, K, distortion}}`` mapping or a ROS ``camera_calibration`` YAML
+#: Kalibr camchain model (camera_model-distortion_model) -> this project's camera model
+KALIBR_MODELS = {("pinhole", "radtan"): "pinhole", ("pinhole", "equidistant"): "fisheye", ("omni", "radtan"): "mei"}
+
+
+def _kalibr_camera(entry: dict, where: str) -> tuple:
+    """One ``camchain.yaml`` camera (``camera_model``, ``intrinsics``, ``distortion_model``, ``distortion_coeffs``,
+    ``resolution``) -> ``(width, height, K, params, model)`` (params: :attr:`~robustcalib.data.frame.Camera.params`)."""
+    key = (str(entry.get("camera_model", "")), str(entry.get("distortion_model", "")))
+    if key not in KALIBR_MODELS:
+        raise fail(where, f"Kalibr model {key[0]}-{key[1]} is not supported (pinhole-radtan, pinhole-equi, omni-radtan)")
+    model = KALIBR_MODELS[key]
+    try:
+        intr = [float(v) for v in entry.get("intrinsics") or []]
+        d = np.asarray([float(v) for v in entry.get("distortion_coeffs") or []], np.float64)
+        width, height = (int(v) for v in entry.get("resolution") or [0, 0])
+    except (TypeError, ValueError):
+        raise fail(where, "intrinsics, distortion_coeffs and resolution must be lists of numbers") from None
+    if len(intr) != (5 if model == "mei" else 4) or d.size != 4 or width <= 0 or height <= 0:
+        raise fail(where, f"{key[0]}-{key[1]} needs intrinsics [{'xi, ' if model == 'mei' else ''}fu, fv, pu, pv], "
+                          f"4 distortion_coeffs and resolution [w, h]")
+    xi, (fu, fv, pu, pv) = (intr[0], intr[1:]) if model == "mei" else (0.0, intr)
+    K = np.array([[fu, 0.0, pu], [0.0, fv, pv], [0.0, 0.0, 1.0]])
+    return width, height, K, (np.r_[xi, d] if model == "mei" else d), model
+
+
+def camera_from_intrinsics(name: str, intr: tuple, T_cam_lidar) -> Camera:
+    """A :class:`Camera` from ``(width, height, K, params, model)`` (``--intrinsics``, CameraInfo)."""
+    w, h, K, params, model = intr
+    if model == "mei":
+        return Camera(name, w, h, K, T_cam_lidar, params[1:], model="mei", xi=float(params[0]))
+    return Camera(name, w, h, K, T_cam_lidar, params, model=model)
+
+
+def read_intrinsics(paths, names, topics: dict | None = None) -> dict:
+    """``--intrinsics`` files -> camera name -> ``(width, height, K, params, model)``. Each file is a rig-style
+    ``cameras: {<name>: {width, height, K, distortion[, model, xi]}}`` mapping, a ROS ``camera_calibration`` YAML
     (``image_width``, ``image_height``, ``camera_name``, ``camera_matrix``, ``distortion_model``,
-    ``distortion_coefficients``), which applies to the camera named ``camera_name`` (or the only camera)."""
+    ``distortion_coefficients``), which applies to the camera named ``camera_name`` (or the only camera), or a
+    Kalibr ``camchain.yaml`` (``cam0: {camera_model, intrinsics, distortion_model, distortion_coeffs,
+    resolution, rostopic}``; models pinhole-radtan, pinhole-equi, omni-radtan), whose entries apply to the camera
+    of the same name, else the one whose image topic (``topics``: name -> topic) is the entry's ``rostopic``, else
+    the only camera."""
     out = {}
     for p in paths or []:
         p = Path(p)
         doc = _load_yaml(p)
-        if isinstance(doc.get("cameras"), dict):
+        kalibr = {k: v for k, v in doc.items() if isinstance(v, dict) and "camera_model" in v}
+        if kalibr:
+            by_topic = {t: n for n, t in (topics or {}).items()}
+            for key, entry in kalibr.items():
+                name = (key if key in names else by_topic.get(entry.get("rostopic"))
+                        or (names[0] if len(names) == 1 and len(kalibr) == 1 else None))
+                if name is not None:
+                    out[name] = _kalibr_camera(entry, f"{p}: {key}")
+            if not set(out) & set(names):
+                raise fail(p, f"no camchain entry ({', '.join(kalibr)}) matches a camera {list(names)} by name or "
+                              "rostopic")
+        elif isinstance(doc.get("cameras"), dict):
             for name, spec in doc["cameras"].items():
                 if name in names and isinstance(spec, dict):
+                    if spec.get("model", "pinhole") != "pinhole":
+                        from robustcalib.data.rig import _parse_camera
+
+                        c = _parse_camera(p, name, {**spec, "T_cam_lidar": np.eye(4).tolist()})
+                        out[name] = (c.width, c.height, c.K, c.params, c.model)
+                        continue
                     msg = SimpleNamespace(width=spec.get("width", 0), height=spec.get("height", 0),
                                           K=spec.get("K", [0] * 9), D=spec.get("distortion") or [],
                                           distortion_model="plumb_bob")
@@ -476,7 +531,7 @@ def convert_rosbag(bag, dst, lidar_topic: str, cameras, initial=None, intrinsics
         raise fail(bag, f"--intensity-scale must be a positive number, got {intensity_scale}")
     if dst.exists() and (not dst.is_dir() or any(dst.iterdir())):
         raise fail(dst, "already exists and is not empty; convert writes a new folder (never overwrites)")
-    fixed_K = read_intrinsics(intrinsics, names)
+    fixed_K = read_intrinsics(intrinsics, names, {c.name: c.image_topic for c in cams})
     fixed_T = read_initial(initial, names) if initial else None
 
     reader = open_bag(bag)
@@ -485,7 +540,7 @@ def convert_rosbag(bag, dst, lidar_topic: str, cameras, initial=None, intrinsics
         idx = _index_pass(reader, bag, conns, lidar_topic, cams, fixed_K)
         extrinsic, chains = _initial_extrinsics(bag, cams, idx, fixed_T, initial)
         intr = {**idx.infos, **fixed_K}
-        cameras = {c.name: Camera(c.name, *intr[c.name][:3], extrinsic[c.name], intr[c.name][3]) for c in cams}
+        cameras = {c.name: camera_from_intrinsics(c.name, intr[c.name], extrinsic[c.name]) for c in cams}
         plan, entries, stats = _plan(bag, lidar_topic, idx, every, max_frames, max_offset_ms)
         dst.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.tmp-", dir=dst.parent))  # beside dst: rename is atomic
