@@ -108,12 +108,23 @@ def test_fields_errors_and_npy_columns(tmp_path):
     path = write_rig_dataset(tmp_path / "rig", [src[i] for i in range(2)])
     doc = yaml.safe_load(path.read_text())
     for fields, match in ((["x", "y", "z"], "lidar.fields: must list"), ("xyz", "lidar.fields: must list"),
-                          (["x", "y", "z", "intensity", "t"], "needs at least two frames, each with ego_pose")):
+                          (["x", "y", "z", "intensity", "t", "t"], "lidar.fields: must list")):
         bad = {**doc, "lidar": {"fields": fields}, "frames": [{k: v for k, v in f.items() if k != "ego_pose"}
                                                             for f in doc["frames"]]}
         path.write_text(yaml.safe_dump(bad))
         with pytest.raises(RobustCalibError, match=match):
             read_rig(path)
+    from robustcalib.data.io import read_points_times
+
+    np.save(tmp_path / "four.npy", src[0].points)
+    with pytest.raises(RobustCalibError, match=r"four\.npy: 4 values per point, but lidar\.fields names 5"):
+        read_points_times(tmp_path / "four.npy", fields=["x", "y", "z", "intensity", "t"])
+    # a t column without ego poses: the times are kept on the frame, nothing to deskew with
+    path.write_text(yaml.safe_dump({**doc, "frames": [{k: v for k, v in f.items() if k != "ego_pose"}
+                                                      for f in doc["frames"]]}))
+    _with_time_column(path, lambda p: np.full(len(p), 0.01))
+    kept = read_rig(path)
+    assert not isinstance(kept, DeskewSource) and np.all(kept[0].extras["point_time"] == np.float32(0.01))
     path.write_text(yaml.safe_dump({**doc, "lidar": {"intesity_scale": 1.0}}))
     with pytest.raises(RobustCalibError, match=r"lidar\.intesity_scale: unknown key"):
         read_rig(path)

@@ -59,8 +59,9 @@ def header(ts, stamp_ns, frame):
     return make(ts, "std_msgs/msg/Header", stamp=t, frame_id=frame)
 
 
-def cloud_msg(ts, stamp, points, intensity_dtype="<f4"):
-    """x y z float32, 4 bytes padding, intensity (float32 or uint8), 3 bytes padding: point_step 20."""
+def cloud_msg(ts, stamp, points, intensity_dtype="<f4", times_ns=None):
+    """x y z float32, 4 bytes padding (or ``times_ns`` as Ouster's uint32 field ``t``), intensity (float32 or
+    uint8), 3 bytes padding: point_step 20."""
     n = len(points)
     dt = np.dtype({"names": ["x", "y", "z", "i"], "formats": ["<f4", "<f4", "<f4", intensity_dtype],
                    "offsets": [0, 4, 8, 16], "itemsize": 20})
@@ -69,11 +70,15 @@ def cloud_msg(ts, stamp, points, intensity_dtype="<f4"):
         arr[name] = points[:, k]
     arr["i"] = points[:, 3] if intensity_dtype == "<f4" else np.rint(points[:, 3] * 255)
     code = {"<f4": 7, "u1": 2}[intensity_dtype]
-    fields = [make(ts, "sensor_msgs/msg/PointField", name=nm, offset=o, datatype=d, count=1)
-              for nm, o, d in (("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 16, code))]
+    layout = (("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 16, code))
+    raw = np.frombuffer(arr.tobytes(), np.uint8).copy()
+    if times_ns is not None:
+        layout += (("t", 12, 6),)
+        raw.reshape(n, 20)[:, 12:16] = np.asarray(times_ns, "<u4").view(np.uint8).reshape(n, 4)
+    fields = [make(ts, "sensor_msgs/msg/PointField", name=nm, offset=o, datatype=d, count=1) for nm, o, d in layout]
     return make(ts, "sensor_msgs/msg/PointCloud2", header=header(ts, stamp, LIDAR_FRAME), height=1, width=n,
                 fields=fields, is_bigendian=False, point_step=20, row_step=20 * n,
-                data=np.frombuffer(arr.tobytes(), np.uint8), is_dense=True)
+                data=raw, is_dense=True)
 
 
 def image_msg(ts, stamp, img, frame, encoding="bgr8", jpeg_bytes=None):
@@ -154,7 +159,8 @@ def source_frames():
 OFFSETS_MS = (3.0, -7.0, 45.0)  # image stamp - sweep stamp; the third is outside the default 20 ms
 
 
-def rig_messages(kind, frames, cam_name, info=True, model="plumb_bob", encoding="bgr8", jpeg=None, tf=True):
+def rig_messages(kind, frames, cam_name, info=True, model="plumb_bob", encoding="bgr8", jpeg=None, tf=True,
+                 times_ns=None):
     """Sweeps 100 ms apart, each with its image at OFFSETS_MS and a decoy image 50 ms later (a 20 Hz camera);
     bag receive times lag the header stamps (30 ms LiDAR, 10 ms camera) so that pairing by bag time would fail."""
     ts = _store(kind)
@@ -171,7 +177,8 @@ def rig_messages(kind, frames, cam_name, info=True, model="plumb_bob", encoding=
         msgs.append(("/tf_static", "tf2_msgs/msg/TFMessage", T0, tf_msg(ts, edges)))
     for i, (frame, off) in enumerate(zip(frames, OFFSETS_MS)):
         t = T0 + i * 100_000_000
-        msgs.append(("/velodyne_points", "sensor_msgs/msg/PointCloud2", t + 30_000_000, cloud_msg(ts, t, frame.points)))
+        msgs.append(("/velodyne_points", "sensor_msgs/msg/PointCloud2", t + 30_000_000, cloud_msg(ts, t, frame.points,
+                                                                                     times_ns=times_ns)))
         ti = t + int(off * 1e6)
         img = frame.images[cam_name]
         msgs.append((img_topic, itype, ti + 10_000_000,
@@ -516,6 +523,19 @@ def test_equidistant_converts_as_fisheye_and_calibrates(tmp_path, capsys):
         "distortion_coeffs": [0.9], "resolution": [32, 24]}}))
     with pytest.raises(RobustCalibError, match="camchain.yaml: cam0: Kalibr model pinhole-fov is not supported"):
         read_intrinsics([camchain], ["cam"])
+
+
+def test_point_times_become_a_t_column(tmp_path):
+    """An Ouster-style ``t`` field (uint32 ns from the sweep's stamp) is written as the rig's ``t`` column (s)."""
+    frames = tiny_frames()
+    times_ns = np.arange(len(frames[0].points)) * 1_000_000   # 0 .. 49 ms
+    msgs, img_topic = rig_messages("ros1", frames, "cam", times_ns=times_ns)
+    bag = write_bag(tmp_path / "b.bag", "ros1", msgs)
+    rig = convert_rosbag(bag, tmp_path / "out", "/velodyne_points", [f"cam={img_topic}"], progress=False, log=None)
+    assert __import__("yaml").safe_load(rig.read_text())["lidar"]["fields"] == ["x", "y", "z", "intensity", "t"]
+    frame = read_rig(rig)[0]
+    np.testing.assert_allclose(frame.extras["point_time"], times_ns * 1e-9, atol=1e-8)
+    np.testing.assert_array_equal(frame.points, frames[0].points)
 
 
 def test_bad_no_pairs(tmp_path, capsys):

@@ -56,12 +56,16 @@ def convert_source(source, dst, link: bool = False, source_name: str = "", progr
     outputs = []
     for g, (cams, members) in enumerate(groups):
         out = dst if len(groups) == 1 else dst / f"calib_{g:03d}"
-        entries = []
+        entries, timed = [], False
         for i, rec, frame in members:
             stem = f"frames/{i:06d}"
             lidar_rel = f"{stem}.bin"
-            if raw_bin and Path(rec["lidar"]).suffix == ".bin":
+            times = frame.extras.get("point_time")
+            if raw_bin and Path(rec["lidar"]).suffix == ".bin" and times is None:
                 _place(Path(rec["lidar"]), out / lidar_rel, link)
+            elif times is not None:  # per-point time kept as a t column (lidar.fields)
+                write_bin(out / lidar_rel, np.c_[frame.points, times], columns=5)
+                timed = True
             else:
                 write_bin(out / lidar_rel, frame.points)
             images = {}
@@ -75,8 +79,13 @@ def convert_source(source, dst, link: bool = False, source_name: str = "", progr
             if frame.extras.get("time") is not None:  # a drive's frame time (KITTI raw): keeps it a drive
                 entry["time"] = float(frame.extras["time"])
             entries.append(entry)
+        if timed and any(f.extras.get("point_time") is None for _, _, f in members):
+            from robustcalib.errors import fail
+
+            raise fail(source_name or "convert", "some frames have per-point times and some do not")
         outputs.append(write_rig(out, cams, entries, extra={"source": {"format": source_name,
-                                                                         "path": str(getattr(source, "where", ""))}}))
+                                                                         "path": str(getattr(source, "where", ""))}},
+                                 fields=["x", "y", "z", "intensity", "t"] if timed else None))
     return outputs
 
 

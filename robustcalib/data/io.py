@@ -298,11 +298,12 @@ def read_points(path, point_size: int = 4, intensity_scale: float = 1.0, nonfini
     return read_points_times(path, point_size, intensity_scale, nonfinite)[0]
 
 
-def write_bin(path, points: np.ndarray) -> Path:
-    """Write ``(N, 4)`` points as KITTI-style float32 ``.bin``."""
+def write_bin(path, points: np.ndarray, columns: int = 4) -> Path:
+    """Write the first ``columns`` of ``points`` as KITTI-style float32 ``.bin`` (4: x y z intensity; 5 with a
+    per-point time ``t``, rig.yaml ``lidar.fields``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.ascontiguousarray(points[:, :4], dtype="<f4").tofile(path)
+    np.ascontiguousarray(points[:, :columns], dtype="<f4").tofile(path)
     return path
 
 

@@ -21,7 +21,7 @@
 
 Optional keys: ``lidar.fields`` (names of the ``.bin`` / ``.npy`` columns, default ``[x, y, z, intensity]``; a
 column ``t`` is each point's time in seconds relative to the frame's ``time``, and the frames are then deskewed
-with those times), ``lidar.point_size`` (float32 values per point in ``.bin``; 4, or ``len(fields)``),
+with those times when every frame has ``ego_pose`` and ``time``), ``lidar.point_size`` (float32 values per point in ``.bin``; 4, or ``len(fields)``),
 ``lidar.sweep_s`` (seconds per
 revolution of a spinning LiDAR whose points are *not* motion-compensated: the frames are then deskewed with
 their ``ego_pose`` and ``time``, :class:`robustcalib.data.deskew.DeskewSource`, and every frame needs both), per
@@ -189,7 +189,7 @@ def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True):
         records.append(rec)
     extra = {k: v for k, v in doc.items() if k not in ("lidar", "cameras", "frames")}
     source = RigSource(path, records, cameras, point_size, float(scale), extra, nonfinite, fields)
-    explicit = sweep_s is not None or bool(fields and "t" in fields)
+    explicit = sweep_s is not None  # per-point times without poses: kept (Frame.extras), nothing to deskew with
     if not explicit and not _has_point_times(records, fields):
         return source
     times = [r["extras"]["time"] if "extras" in r else None for r in records]
@@ -198,9 +198,8 @@ def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True):
     if not usable:
         if not explicit:
             return source  # a PCD with a time field but no poses: nothing to compensate with
-        what = "lidar.sweep_s" if sweep_s is not None else "lidar.fields (t)"
-        raise fail(f"{path}: frames", f"{what} asks for motion compensation: it needs at least two frames, each "
-                                      "with ego_pose and time, with increasing time")
+        raise fail(f"{path}: frames", "lidar.sweep_s asks for motion compensation: it needs at least two frames, "
+                                      "each with ego_pose and time, with increasing time")
     from robustcalib.data.deskew import DeskewSource
 
     return DeskewSource(source, None if sweep_s is None else float(sweep_s),
@@ -235,14 +234,17 @@ def camera_to_yaml(cam: Camera) -> dict:
 
 
 def write_rig(out_dir, cameras: dict, frames: list, intensity_scale: float = 1.0, extra: dict | None = None,
-              point_size: int = 4) -> Path:
+              point_size: int = 4, fields=None) -> Path:
     """Write ``out_dir/rig.yaml``; ``frames`` are dicts ``{"lidar": rel_path, "images": {cam: rel_path}}``
-    (plus optional ``ego_pose``, ``name``), paths relative to ``out_dir``. Returns the rig.yaml path."""
+    (plus optional ``ego_pose``, ``name``), paths relative to ``out_dir``; ``fields``: ``lidar.fields`` (e.g. with a
+    per-point time ``t``). Returns the rig.yaml path."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     lidar = {"intensity_scale": float(intensity_scale)}
-    if point_size != 4:
+    if point_size != 4 and not (fields and len(fields) == point_size):
         lidar["point_size"] = int(point_size)
+    if fields:
+        lidar["fields"] = list(fields)
     doc = {"lidar": lidar, "cameras": {n: camera_to_yaml(c) for n, c in cameras.items()}, "frames": []}
     for fr in frames:
         out = {"lidar": str(fr["lidar"]), "images": {c: str(p) for c, p in fr.get("images", {}).items()}}

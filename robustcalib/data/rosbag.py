@@ -450,8 +450,10 @@ def _plan(bag, lidar_topic, idx: _Index, every, max_frames, max_offset_ms):
     return plan, entries, stats
 
 
-def _write_pass(reader, bag, conns, plan, entries, cameras, out: Path, progress) -> tuple[str, float]:
-    """Pass 2: decode and write the planned messages -> ``(intensity field type, largest raw intensity)``."""
+def _write_pass(reader, bag, conns, plan, entries, cameras, out: Path, progress, timed: set | None = None) -> tuple[str, float]:
+    """Pass 2: decode and write the planned messages -> ``(intensity field type, largest raw intensity)``.
+    Sweeps with per-point times (:data:`~robustcalib.data.pointcloud2.TIME_FIELDS`) are written with a ``t``
+    column (s from the sweep's stamp, which is the frame's time); their frame numbers are added to ``timed``."""
     from tqdm import tqdm
 
     from robustcalib.data.io import write_bin, write_png
@@ -469,9 +471,15 @@ def _write_pass(reader, bag, conns, plan, entries, cameras, out: Path, progress)
                 msg = reader.deserialize(raw, cn.msgtype)
             for f, name in plan[k]:
                 if name is None:
-                    pts, type_code = pc2.pointcloud2_to_points(msg, where)
+                    pts, type_code, times = pc2.pointcloud2_to_points(msg, where, with_time=True,
+                                                                      stamp_s=entries[f]["stamp_ns"] / 1e9)
                     top = max(top, float(pts[:, 3].max()))
-                    write_bin(out / entries[f]["lidar"], pts)
+                    if times is None:
+                        write_bin(out / entries[f]["lidar"], pts)
+                    else:
+                        write_bin(out / entries[f]["lidar"], np.c_[pts, times], columns=5)
+                        if timed is not None:
+                            timed.add(f)
                     continue
                 if cn.msgtype == COMPRESSED:
                     img, suffix = pc2.compressed_to_rgb(msg, where)
@@ -546,7 +554,8 @@ def convert_rosbag(bag, dst, lidar_topic: str, cameras, initial=None, intrinsics
         tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.tmp-", dir=dst.parent))  # beside dst: rename is atomic
         try:
             (tmp / "frames").mkdir()
-            type_code, top = _write_pass(reader, bag, conns, plan, entries, cameras, tmp, progress)
+            timed = set()
+            type_code, top = _write_pass(reader, bag, conns, plan, entries, cameras, tmp, progress, timed)
             scale = intensity_scale if intensity_scale is not None else pc2.intensity_scale_for(type_code, top)
             offsets = {n: [abs(e["offsets_ms"][n]) for e in entries if n in e["offsets_ms"]] for n in names}
             stats["abs_offset_ms"] = {n: {"median": float(np.median(v)) if v else None,
@@ -563,7 +572,10 @@ def convert_rosbag(bag, dst, lidar_topic: str, cameras, initial=None, intrinsics
                 "pairing": {"max_offset_ms": float(max_offset_ms), "every": int(every), "frames": len(entries),
                             **stats},
             }
-            write_rig(tmp, cameras, entries, intensity_scale=scale, extra=extra)
+            if timed and len(timed) != len(entries):
+                raise fail(f"{bag}: {lidar_topic}", f"{len(timed)} of {len(entries)} sweeps have per-point times")
+            write_rig(tmp, cameras, entries, intensity_scale=scale, extra=extra,
+                      fields=["x", "y", "z", "intensity", "t"] if timed else None)
             read_rig(tmp)  # the written rig must load
             if dst.exists():
                 dst.rmdir()  # empty (checked above)
