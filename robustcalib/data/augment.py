@@ -75,6 +75,8 @@ def rotation_grid(camera: Camera, R: np.ndarray) -> tuple[torch.Tensor, torch.Te
 
     Returns ``(uv (H, W, 2) float64 pixel coordinates in the original image, valid (H, W) bool)``.
     """
+    if camera.model != "pinhole":
+        raise fail(f"camera {camera.name}", f"the rotation augmentation handles pinhole cameras only, not {camera.model}")
     H, W = camera.height, camera.width
     K = torch.as_tensor(camera.K, dtype=torch.float64)
     dist = torch.as_tensor(camera.distortion, dtype=torch.float64)
@@ -268,11 +270,12 @@ MIRROR_LIDAR, MIRROR_CAMERA = np.diag([1.0, -1.0, 1.0, 1.0]), np.diag([-1.0, 1.0
 
 def mirrored_camera(cam: Camera) -> Camera:
     """The camera that sees the mirrored scene as the left-right flipped image (module doc): same size and
-    focal lengths, ``cx' = W - 1 - cx``, skew and ``p2`` negated, ``T' = M_c T M_l``."""
+    focal lengths, ``cx' = W - 1 - cx``, skew and ``p2`` negated (pinhole, Mei; the fisheye model is radial only),
+    ``T' = M_c T M_l``."""
     K = np.array(cam.K, dtype=np.float64)
     K[0, 1], K[0, 2] = -K[0, 1], cam.width - 1 - K[0, 2]
     dist = np.array(cam.distortion, dtype=np.float64)
-    if dist.size:
+    if dist.size and cam.model != "fisheye":
         dist[3] = -dist[3]
     return dataclasses.replace(cam, K=K, distortion=dist, T_cam_lidar=MIRROR_CAMERA @ cam.T_cam_lidar @ MIRROR_LIDAR)
 
