@@ -164,8 +164,9 @@ def test_pcd_time_fields_and_units(tmp_path):
                                tau, atol=1e-6)
     np.testing.assert_allclose(read_points_times(pcd("livox", "offset_time", "U", 4,
                                                      np.round((tau + 0.05) * 1e9)))[1], tau + 0.05, atol=1e-9)
-    with pytest.raises(RobustCalibError, match="hesai.pcd: point field 'timestamp' holds absolute times"):
-        read_points_times(tmp_path / "hesai.pcd")
+    assert read_points_times(tmp_path / "hesai.pcd")[1] is None   # absolute times, no frame time: not used
+    with pytest.raises(RobustCalibError, match=r"hesai.pcd: point field 'timestamp' read as absolute s .* 1\.7e\+09 s"):
+        read_points_times(tmp_path / "hesai.pcd", stamp_s=0.25)        # a frame time on another clock
     with pytest.raises(RobustCalibError, match="'time' read as s .* a driver with another convention"):
         read_points_times(pcd("velo_ns", "time", "F", 8, tau * 1e9))
 

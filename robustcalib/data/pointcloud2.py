@@ -39,16 +39,16 @@ TIME_FIELDS = {"t": (1e-9, False), "time": (1.0, False), "timestamp": (1.0, True
 MAX_POINT_TIME_S = 1.0
 
 
-def relative_times(name: str, values: np.ndarray, stamp_s: float | None, where: str) -> np.ndarray:
+def relative_times(name: str, values: np.ndarray, stamp_s: float | None, where: str) -> np.ndarray | None:
     """Values of time field ``name`` (:data:`TIME_FIELDS`) -> ``(N,)`` float64 seconds relative to the cloud's stamp
-    ``stamp_s`` (needed only for an absolute field); a one-line error when they are not plausible (beyond
-    :data:`MAX_POINT_TIME_S`: another driver's convention)."""
+    ``stamp_s`` (needed only for an absolute field: without it, None, as nothing relates those times to the
+    camera's); a one-line error when they are not plausible (beyond :data:`MAX_POINT_TIME_S`: another driver's
+    convention, or a frame time on another clock)."""
     unit, absolute = TIME_FIELDS[name]
     t = np.asarray(values, dtype=np.float64) * unit
     if absolute:
         if stamp_s is None:
-            raise fail(where, f"point field '{name}' holds absolute times (Hesai convention, s): the frame needs a "
-                              "time (its cloud's stamp) to make them relative")
+            return None
         t = t - float(stamp_s)
     finite = t[np.isfinite(t)]
     if finite.size and np.abs(finite).max() > MAX_POINT_TIME_S:
