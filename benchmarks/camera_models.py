@@ -1,9 +1,12 @@
 """Fisheye and Mei cameras against a pinhole on the same simulated streets: the default ``calibrate`` pipeline
 (single shot + joint refinement + held-back verdict) from +-10 cm / +-1 deg.
 
-Rigs (``robustcalib.sim.rigs``): ``kitti`` (the KITTI pinhole), ``kitti_fisheye`` (960 x 600 OpenCV fisheye) and
-``kitti_mei`` (960 x 600 Mei, xi = 0.9), all at KITTI's extrinsic with its HDL-64-like LiDAR, each seed the same
-street and drive for the three. Seeds 10_002.. are the simulator's held-out range (no constant was tuned on
+Rigs (``robustcalib.sim.rigs``): ``kitti`` (the KITTI pinhole), ``kitti_fisheye`` (1920 x 1200 OpenCV fisheye)
+and ``kitti_mei`` (1920 x 1200 Mei, xi = 0.9), all at KITTI's extrinsic with its HDL-64-like LiDAR and about
+KITTI's angular resolution at the image centre, each seed the same street and drive for the three.
+``--cost-only kitti@0.27`` adds rigs (``name@render_scale``) to the cost-minimum table only: the KITTI pinhole at
+about half its focal length, the angular resolution a 960 x 600 fisheye of the same field of view would have
+(a comparison at unequal angular resolution measures the resolution, not the model). Seeds 10_002.. are the simulator's held-out range (no constant was tuned on
 them here). The done-when of issue 29: the fisheye and Mei errors within 1.5x the pinhole's.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/camera_models.py --seeds 10002,10003 --draws 2
@@ -83,11 +86,12 @@ def main(argv=None):
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--render-scale", type=float, default=0.5)
     p.add_argument("--rigs", default=",".join(RIGS))
+    p.add_argument("--cost-only", default="kitti@0.27", help="comma list of rig@render_scale for the cost table only")
     p.add_argument("--perturbations", default=str(REPO / "benchmarks" / "perturbations" / "joint_t0.1_r1.csv"))
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--name", default="camera_models")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--cache", default="~/.cache/robustcalib/sim_camera_models", help="rendered frames cache")
+    p.add_argument("--cache", default="~/.cache/robustcalib/sim_camera_models_v2", help="rendered frames cache")
     args = p.parse_args(argv)
     import numba
     import torch
@@ -109,6 +113,13 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for seed in [int(s) for s in args.seeds.split(",")]:
+        for spec in [s for s in args.cost_only.split(",") if s]:
+            rig, scale = spec.split("@")
+            src = SimulatedSource(seed=seed, n_frames=args.frames, rig=rig, render_scale=float(scale),
+                                  cache_dir=args.cache or None)
+            frames = [src[i] for i in range(len(src))]
+            meta.setdefault("cost_minimum", {})[f"{seed}/{spec}"] = cost_minimum(
+                frames, "cam_front", frames[0].cameras["cam_front"].T_cam_lidar)
         for rig in args.rigs.split(","):
             src = SimulatedSource(seed=seed, n_frames=args.frames, rig=rig, render_scale=args.render_scale,
                                   cache_dir=args.cache or None)

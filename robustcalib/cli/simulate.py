@@ -12,7 +12,7 @@ def add_arguments(parser):
     parser.add_argument("--seed", type=int, default=0, help="scene seed (same seed, same bytes)")
     parser.add_argument("--frames", type=int, default=10, help="number of consecutive frames")
     parser.add_argument("--rig", default="kitti",
-                        help="kitti (default), nuscenes, kitti_fisheye, kitti_mei (a 960x600 fisheye / Mei front camera), random (a new rig per street: one rig folder per street, "
+                        help="kitti (default), nuscenes, kitti_fisheye, kitti_mei (a 1920x1200 fisheye / Mei front camera), random (a new rig per street: one rig folder per street, "
                              "DIR/scene_NNNN/rig.yaml), or a rig.yaml whose cameras to use")
     parser.add_argument("--render-scale", type=float, default=1.0,
                         help="camera resolution factor, K scaled to match (e.g. 0.34 for training at ~128x416)")

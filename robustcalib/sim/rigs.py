@@ -4,9 +4,10 @@
   rectified: ``T = T(K^-1 P_rect_02[:, 3]) . R_rect_00 . T_velo_to_cam``), HDL-64-like LiDAR at 1.73 m.
 * ``nuscenes``: six cameras, 1600 x 900, fx = fy = 1266, at nuScenes-like yaws (0, -55, -110, 180, 110, 55 deg)
   around a 32-beam LiDAR at 1.84 m.
-* ``kitti_fisheye`` / ``kitti_mei``: the KITTI rig with a 960 x 600 OpenCV-fisheye (f = 390 px, ~83 deg off
-  the axis in the corners) or Mei (``xi = 0.9``, radtan) front camera at the same extrinsic (for measuring the
-  calibration of wide-angle cameras on the same streets as the pinhole).
+* ``kitti_fisheye`` / ``kitti_mei``: the KITTI rig with a 1920 x 1200 OpenCV-fisheye (f = 780 px, ~83 deg off
+  the axis in the corners) or Mei (``xi = 0.9``, f = 1280 px, radtan) front camera at the same extrinsic, with
+  about KITTI's angular resolution at the image centre (780 and 1280 / 1.9 = 674 px/rad against 721): for
+  measuring the calibration of wide-angle cameras on the same streets as the pinhole.
 * any ``rig.yaml`` (the project's rig format; only its cameras are used) with the HDL-64-like LiDAR.
 """
 
@@ -96,12 +97,12 @@ def nuscenes_rig() -> Rig:
 def _kitti_wide(model: str) -> Rig:
     rig = kitti_rig()
     T = rig.cameras["cam_front"].T_cam_lidar
-    K = np.array([[390.0, 0.0, 479.5], [0.0, 390.0, 299.5], [0.0, 0.0, 1.0]])
+    K = np.array([[780.0, 0.0, 959.5], [0.0, 780.0, 599.5], [0.0, 0.0, 1.0]])
     if model == "fisheye":
-        cam = Camera("cam_front", 960, 600, K, T, [-0.012, 0.004, -0.0008, 0.0001], model="fisheye")
+        cam = Camera("cam_front", 1920, 1200, K, T, [-0.012, 0.004, -0.0008, 0.0001], model="fisheye")
     else:
-        K[0, 0] = K[1, 1] = 640.0
-        cam = Camera("cam_front", 960, 600, K, T, [-0.06, 0.012, 0.0004, -0.0003], model="mei", xi=0.9)
+        K[0, 0] = K[1, 1] = 1280.0
+        cam = Camera("cam_front", 1920, 1200, K, T, [-0.06, 0.012, 0.0004, -0.0003], model="mei", xi=0.9)
     return Rig({"cam_front": cam}, rig.lidar)
 
 
