@@ -39,6 +39,10 @@ def test_per_point_time_equals_azimuth_deskew_on_simulated_sweeps(tmp_path):
     doc["lidar"] = {"intensity_scale": 1.0, "sweep_s": SWEEP}   # the same files, the azimuth model
     (tmp_path / "rig" / "az.yaml").write_text(yaml.safe_dump(doc))
     azimuth = read_rig(tmp_path / "rig" / "az.yaml")
+    doc["lidar"] = {"intensity_scale": 1.0, "fields": ["x", "y", "z", "intensity", "t"], "deskew": False}
+    (tmp_path / "rig" / "off.yaml").write_text(yaml.safe_dump(doc))
+    off = read_rig(tmp_path / "rig" / "off.yaml")   # already compensated by the driver: left alone
+    assert not isinstance(off, DeskewSource) and np.array_equal(off[1].points, src[1].points)
     for i in range(3):
         a, b = timed[i].points, azimuth[i].points
         assert "point_time" not in timed[i].extras

@@ -21,7 +21,8 @@
 
 Optional keys: ``lidar.fields`` (names of the ``.bin`` / ``.npy`` columns, default ``[x, y, z, intensity]``; a
 column ``t`` is each point's time in seconds relative to the frame's ``time``, and the frames are then deskewed
-with those times when every frame has ``ego_pose`` and ``time``), ``lidar.point_size`` (float32 values per point in ``.bin``; 4, or ``len(fields)``),
+with those times when every frame has ``ego_pose`` and ``time``, unless ``lidar.deskew: false``: points already
+motion-compensated by the driver), ``lidar.point_size`` (float32 values per point in ``.bin``; 4, or ``len(fields)``),
 ``lidar.sweep_s`` (seconds per
 revolution of a spinning LiDAR whose points are *not* motion-compensated: the frames are then deskewed with
 their ``ego_pose`` and ``time``, :class:`robustcalib.data.deskew.DeskewSource`, and every frame needs both), per
@@ -72,7 +73,7 @@ def _matrix(value, shape, where):
 
 
 CAMERA_KEYS = ("width", "height", "K", "T_cam_lidar", "distortion", "model", "xi")
-LIDAR_KEYS = ("intensity_scale", "point_size", "sweep_s", "fields")
+LIDAR_KEYS = ("intensity_scale", "point_size", "sweep_s", "fields", "deskew")
 
 
 def _unknown_keys(where: str, spec: dict, known) -> None:
@@ -189,8 +190,12 @@ def read_rig(path_or_dir, nonfinite: str = "drop", check_files: bool = True):
         records.append(rec)
     extra = {k: v for k, v in doc.items() if k not in ("lidar", "cameras", "frames")}
     source = RigSource(path, records, cameras, point_size, float(scale), extra, nonfinite, fields)
+    deskew = lidar.get("deskew", True)
+    if not isinstance(deskew, bool) or (not deskew and sweep_s is not None):
+        raise fail(f"{path}: lidar.deskew", f"must be true or false (false: the driver already motion-compensates; "
+                                            f"then no sweep_s), got {deskew!r}")
     explicit = sweep_s is not None  # per-point times without poses: kept (Frame.extras), nothing to deskew with
-    if not explicit and not _has_point_times(records, fields):
+    if not deskew or (not explicit and not _has_point_times(records, fields)):
         return source
     times = [r["extras"]["time"] if "extras" in r else None for r in records]
     usable = (all("ego_pose" in r for r in records) and None not in times and len(records) >= 2
