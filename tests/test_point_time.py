@@ -200,6 +200,14 @@ def test_laz_frames_load_the_same_points(tmp_path):
         assert a[i].points.shape == b[i].points.shape
         np.testing.assert_allclose(b[i].points[:, :3], a[i].points[:, :3], atol=1e-4)
         np.testing.assert_allclose(b[i].points[:, 3], a[i].points[:, 3], atol=1e-4)
+    geo = laspy.LasData(laspy.LasHeader(point_format=1, version="1.2"))
+    geo.header.scales, geo.header.offsets = [0.01] * 3, [500000.0, 4e6, 0.0]
+    geo.x, geo.y, geo.z = np.array([500010.0]), np.array([4000020.0]), np.array([3.0])
+    geo.write(tmp_path / "utm.las")
+    from robustcalib.data.io import read_points
+
+    with pytest.raises(RobustCalibError, match=r"utm\.las: points up to 4000020 m from the origin"):
+        read_points(tmp_path / "utm.las")
     bad = tmp_path / "rig" / "frames" / "000000.laz"
     bad.write_bytes(bad.read_bytes()[:400])
     with pytest.raises(RobustCalibError, match=r"000000\.laz: not a readable LAS/LAZ file") as exc:

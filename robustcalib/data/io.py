@@ -225,11 +225,16 @@ def read_las(path) -> np.ndarray:
         raise fail(path, "reading LAS/LAZ needs laspy with lazrs: pip install 'laspy[lazrs]'") from None
     try:
         las = laspy.read(path)
-        return np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z),
-                         np.asarray(las.intensity, dtype=np.float64)], axis=1)
+        pts = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z),
+                        np.asarray(las.intensity, dtype=np.float64)], axis=1)
     except Exception as exc:  # laspy / lazrs raise their own and plain errors for corrupt files
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise fail(path, f"not a readable LAS/LAZ file ({msg})"[:300]) from None
+    far = float(np.abs(pts[:, :3]).max(initial=0.0))
+    if far > 10_000:
+        raise fail(path, f"points up to {far:.0f} m from the origin: a georeferenced (map) cloud? A frame's points "
+                         "must be in the LiDAR's own frame")
+    return pts
 
 
 def _columns(arr: np.ndarray, fields, path: Path):
