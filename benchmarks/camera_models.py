@@ -15,7 +15,13 @@ Also, per seed and rig, where the joint cost (``methods/joint_cost.py``, NID + e
 prepared at the true extrinsic) has its minimum along each axis of a grid through the truth (+-4 cm, +-0.6 deg,
 9 steps): a minimum away from 0 is a bias of the cost itself, which no optimiser or verdict can undo.
 
-Writes ``benchmarks/results/camera_models.{json,md}`` (after every run, so a cut-short run keeps what it measured).
+The same at half the angular resolution (the negative result that led to the rigs above: a fisheye of KITTI's
+field of view at about half KITTI's focal length against the pinhole at the same focal length)::
+
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/camera_models.py --rigs kitti@0.27,kitti_fisheye@0.25,kitti_mei@0.25 \
+        --cost-only "" --name camera_models_half_focal
+
+Writes ``benchmarks/results/<name>.{json,md}`` (after every run, so a cut-short run keeps what it measured).
 """
 
 from __future__ import annotations
@@ -37,15 +43,17 @@ RIGS = ("kitti", "kitti_fisheye", "kitti_mei")
 
 def table(rows: list, meta: dict) -> str:
     """Mean |error| per rig (translation cm, rotation deg: mean over the three axes), before and after, and the
-    ratio of each rig's recommended error to the pinhole's on the same runs."""
+    ratio of each rig's recommended error to the first rig's (the pinhole) on the same runs."""
     lines = [f"Command: `{meta['command']}` ({meta['frames']} frames, render scale {meta['render_scale']}, "
              f"{meta['threads']} thread(s), total {meta['total_s']:.0f} s on a shared {meta['machine']}). "
-             "Errors: mean |error| over the axes and runs; ratio: this rig's recommended error / the pinhole's.", "",
+             "Errors: mean |error| over the axes and runs; ratio: this rig's recommended error / the first rig's "
+             "(the pinhole).", "",
              "| rig | model | n | start t cm | start r deg | recommended t cm | recommended r deg | ratio t | ratio r "
              "| applied |", "|---|---|---|---|---|---|---|---|---|---|"]
     mean = lambda rs, k, sl: float(np.mean([np.mean(r[k][sl]) for r in rs])) if rs else float("nan")  # noqa: E731
-    base = [r for r in rows if r["rig"] == "kitti"]
-    for rig in RIGS:
+    order = list(dict.fromkeys(r["rig"] for r in rows))
+    base = [r for r in rows if r["rig"] == order[0]]
+    for rig in order:
         rs = [r for r in rows if r["rig"] == rig]
         if not rs:
             continue
@@ -85,7 +93,8 @@ def main(argv=None):
     p.add_argument("--draws", type=int, default=2, help="decalibration draws per seed (the same for every rig)")
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--render-scale", type=float, default=0.5)
-    p.add_argument("--rigs", default=",".join(RIGS))
+    p.add_argument("--rigs", default=",".join(RIGS), help="comma list of rig or rig@render_scale (the first is the "
+                   "baseline of the ratios)")
     p.add_argument("--cost-only", default="kitti@0.27", help="comma list of rig@render_scale for the cost table only")
     p.add_argument("--perturbations", default=str(REPO / "benchmarks" / "perturbations" / "joint_t0.1_r1.csv"))
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
@@ -121,8 +130,9 @@ def main(argv=None):
             meta.setdefault("cost_minimum", {})[f"{seed}/{spec}"] = cost_minimum(
                 frames, "cam_front", frames[0].cameras["cam_front"].T_cam_lidar)
         for rig in args.rigs.split(","):
-            src = SimulatedSource(seed=seed, n_frames=args.frames, rig=rig, render_scale=args.render_scale,
-                                  cache_dir=args.cache or None)
+            name, _, scale = rig.partition("@")
+            src = SimulatedSource(seed=seed, n_frames=args.frames, rig=name,
+                                  render_scale=float(scale) if scale else args.render_scale, cache_dir=args.cache or None)
             frames = [src[i] for i in range(len(src))]
             cam = "cam_front"
             T_gt = frames[0].cameras[cam].T_cam_lidar
