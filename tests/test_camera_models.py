@@ -136,3 +136,50 @@ def test_joint_cost_kernel_uses_the_model(model):
     pin = JointCost([prepare_frame(dataclasses.replace(f, cameras={"cam": c}), "cam", T_GT, max_points=None,
                                    margin=0.2)], edge_weight=0.005)
     assert np.abs(pin.per_frame(poses, 1.0) - cost.per_frame(poses, 1.0)).max() > 1e-3
+
+
+def test_rig_yaml_models_round_trip_and_unknown_keys(tmp_path):
+    """model / xi survive write_rig -> read_rig; an unknown camera key, a mei camera without xi and a pinhole with
+    one are one-line errors naming the key (issue: a `model: mei` with `xi` was silently read as a pinhole)."""
+    import yaml
+
+    from robustcalib.data.rig import read_rig, write_rig
+
+    cams = {"f": Camera("f", 64, 40, [[30.0, 0, 31.5], [0, 30.0, 19.5], [0, 0, 1]], np.eye(4), [0.01, 0, 0, 0],
+                        model="fisheye"),
+            "m": Camera("m", 64, 40, [[50.0, 0, 31.5], [0, 50.0, 19.5], [0, 0, 1]], np.eye(4), [-0.1, 0.02, 0, 0],
+                        model="mei", xi=1.1),
+            "p": Camera("p", 64, 40, [[50.0, 0, 31.5], [0, 50.0, 19.5], [0, 0, 1]], np.eye(4))}
+    (tmp_path / "a.npy").write_bytes(b"")
+    path = write_rig(tmp_path, cams, [{"lidar": "a.npy", "images": {}}])
+    got = read_rig(path, check_files=False).cameras
+    for n, c in cams.items():
+        assert (got[n].model, got[n].xi, got[n].distortion.tolist()) == (c.model, c.xi, c.distortion.tolist())
+    doc = yaml.safe_load(path.read_text())
+    for name, change, match in (("m", {"modle": "mei"}, r"cameras\.m\.modle: unknown key"),
+                                ("m", {"xi": None}, r"cameras\.m\.xi: a mei camera needs xi"),
+                                ("p", {"xi": 0.5}, r"cameras\.p\.xi: a mei camera needs xi \(and only"),
+                                ("p", {"model": "omni"}, r"cameras\.p\.model: must be pinhole, fisheye or mei"),
+                                ("f", {"distortion": [0.1, 0.0, 0.0, 0.0, 0.0]}, r"cameras\.f\.distortion: must be "
+                                                                                r"OpenCV fisheye")):
+        spec = {k: v for k, v in {**doc["cameras"][name], **change}.items() if v is not None}
+        path.write_text(yaml.safe_dump({**doc, "cameras": {**doc["cameras"], name: spec}}))
+        with pytest.raises(RobustCalibError, match=match) as exc:
+            read_rig(path, check_files=False)
+        assert "\n" not in str(exc.value) and "rig.yaml" in str(exc.value)
+
+
+def test_cli_refuses_an_unknown_camera_key(tmp_path, capsys):
+    import yaml
+
+    from robustcalib.cli import main
+    from robustcalib.data.rig import write_rig
+
+    cam = Camera("c", 64, 40, [[50.0, 0, 31.5], [0, 50.0, 19.5], [0, 0, 1]], np.eye(4))
+    path = write_rig(tmp_path, {"c": cam}, [{"lidar": "a.npy", "images": {}}])
+    doc = yaml.safe_load(path.read_text())
+    doc["cameras"]["c"]["mirror_xi"] = 1.0
+    path.write_text(yaml.safe_dump(doc))
+    assert main(["calibrate", str(path), "--out", str(tmp_path / "r.yaml")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cameras.c.mirror_xi: unknown key" in err[0]
