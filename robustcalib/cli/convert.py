@@ -23,7 +23,8 @@ def add_bag_arguments(p):
                                                          "or NAME: 4x4) instead of /tf_static")
     init.add_argument("--tf", action="store_true", help="initial T_cam_lidar from the /tf_static chain (default)")
     g.add_argument("--intrinsics", action="append", metavar="FILE.yaml",
-                   help="intrinsics instead of CameraInfo: rig-style 'cameras:' or a ROS camera_calibration YAML")
+                   help="intrinsics instead of CameraInfo: rig-style 'cameras:', a ROS camera_calibration YAML or a "
+                        "Kalibr camchain.yaml (pinhole-radtan, pinhole-equi, omni-radtan)")
     g.add_argument("--max-offset-ms", type=float, default=20.0, help="largest sweep-image stamp offset (default 20)")
     g.add_argument("--every", type=int, default=1, help="use every N-th LiDAR sweep (default 1)")
     g.add_argument("--max-frames", type=int, help="stop after N paired frames")
