@@ -168,7 +168,8 @@ class JointCost:
 
 @njit(cache=True, fastmath=True)
 def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, max_depth, min_depth, bins):
-    """The fused per-point loop: transform, project (pinhole + OpenCV distortion), bilinear grey sample
+    """The fused per-point loop: transform, project (pinhole + OpenCV distortion, fisheye or Mei: :func:`_lens`),
+    bilinear grey sample
     (``grid_sample`` with zeros padding), soft joint histogram and its NID, edge-gradient sum.
 
     ``points (F, 3, N)`` float64 (coordinates in separate rows: three streaming reads per point).
@@ -272,7 +273,8 @@ def _lens(x, y, model, d0, d1, d2, d3, d4):
     if 1.0 + r2 * (3.0 * d1 + r2 * 5.0 * d2) <= 0.0:
         return False, x, y
     radial = 1.0 + r2 * (d1 + r2 * d2)
-    return True, x * radial + 2.0 * d3 * x * y + d4 * (r2 + 2.0 * x * x), y * radial + d3 * (r2 + 2.0 * y * y) + 2.0 * d4 * x * y
+    xd = x * radial + 2.0 * d3 * x * y + d4 * (r2 + 2.0 * x * x)
+    return True, xd, y * radial + d3 * (r2 + 2.0 * y * y) + 2.0 * d4 * x * y
 
 
 @njit(cache=True, inline="always")
