@@ -44,7 +44,8 @@ RIGS = ("kitti", "kitti_fisheye", "kitti_mei")
 def table(rows: list, meta: dict) -> str:
     """Mean |error| per rig (translation cm, rotation deg: mean over the three axes), before and after, and the
     ratio of each rig's recommended error to the first rig's (the pinhole) on the same runs."""
-    lines = [f"Command: `{meta['command']}` ({meta['frames']} frames, render scale {meta['render_scale']}, "
+    lines = [f"Command: `{meta['command']}` ({meta['frames']} frames, render scale {meta['render_scale']} where the "
+             "rig has no @scale, "
              f"{meta['threads']} thread(s), total {meta['total_s']:.0f} s on a shared {meta['machine']}). "
              "Errors: mean |error| over the axes and runs; ratio: this rig's recommended error / the first rig's "
              "(the pinhole).", "",
@@ -101,7 +102,12 @@ def main(argv=None):
     p.add_argument("--name", default="camera_models")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--cache", default="~/.cache/robustcalib/sim_camera_models_v2", help="rendered frames cache")
+    p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
     args = p.parse_args(argv)
+    if args.tables_only:
+        data = json.loads((Path(args.out) / f"{args.name}.json").read_text())
+        (Path(args.out) / f"{args.name}.md").write_text(table(data["rows"], data["meta"]))
+        return
     import numba
     import torch
 
