@@ -457,6 +457,7 @@ def notebook(total_s: float | None) -> tuple[list, list]:
             lines += [(RESULTS / "methods_one_rig.md").read_text().split("\n", 1)[1].strip(), ""]
     lines += joint_section(readme) + probe_section(readme) + shortcut_section() + mutation_section()
     lines += monitor_section() + check_section() + demo_section()
+    lines += joint_bias_section() + camera_models_section() + coarse_section()
     return lines, readme
 
 
@@ -671,7 +672,71 @@ def tried_table() -> list:
 
 
 #: The headline table's row makers, in order; each returns ``[row, ...]`` (empty when its stored output is absent).
-HEADLINE = (headline_single_shot, headline_joint, headline_check, headline_demo)
+def headline_joint_bias() -> list:
+    """The joint cost minimised from the exact truth (benchmarks/joint_bias.py): where its minimum lies."""
+    import numpy as np
+
+    rows = []
+    for name, label in (("joint_bias_heldout", "simulated held-out drives, started at the truth"),
+                        ("joint_bias_kitti_raw", "kitti_raw, started at the dataset's extrinsic")):
+        if not (RESULTS / f"{name}.json").is_file():
+            continue
+        d = json.loads((RESULTS / f"{name}.json").read_text())
+        rs = [r for r in d["rows"] if r["config"] == "default" and r.get("minimise") is not None]
+        if not rs:
+            continue
+        m = np.abs([r["minimise"] for r in rs])
+        rows.append(headline_row("joint cost, minimised (objective check)", label, f"{len(rs)} drive{'s' if len(rs) > 1 else ''}",
+                                 f"0 / 0 -> **{m[:, :3].mean():.2f} / {m[:, 3:].mean():.3f}**", "-", "-",
+                                 f"{np.mean([r['time_minimise_s'] for r in rs]) / rs[0]['frames']:.2f} s",
+                                 f"`{name}.json`"))
+    return rows
+
+
+def headline_coarse() -> list:
+    """The motion coarse stage from a rough guess (benchmarks/coarse_motion.py)."""
+    if not (RESULTS / "coarse_motion.json").is_file():
+        return []
+    import numpy as np
+
+    d = json.loads((RESULTS / "coarse_motion.json").read_text())
+    rows = []
+    for set_name, label in (("sim", "simulated turn drives (held out), +-50 cm / +-10 deg"),
+                            ("kitti_raw", "kitti_raw, +-30 cm / +-3 deg")):
+        rs = [r for r in d["rows"] if r["set"] == set_name and "result" in r]
+        if not rs:
+            continue
+        s0, s1 = np.abs([r["start"] for r in rs]), np.abs([r["result"] for r in rs])
+        obs = np.array([r["observable"] for r in rs])
+        rows.append(headline_row("motion coarse stage (hand-eye)", label, f"{len(rs)}",
+                                 _sr(s0[:, :3].mean(), s0[:, 3:].mean(), s1[:, :3].mean(), s1[:, 3:].mean())
+                                 + f" (rotation axes applied: {obs[:, 3:].sum()} of {obs[:, 3:].size})",
+                                 "coarse only", "-", f"{np.mean([r['seconds_per_frame'] for r in rs]):.2f} s",
+                                 "`coarse_motion.json`"))
+    return rows
+
+
+def headline_camera_models() -> list:
+    """Fisheye and Mei rigs against the pinhole on the same streets (benchmarks/camera_models.py)."""
+    if not (RESULTS / "camera_models.json").is_file():
+        return []
+    import numpy as np
+
+    d = json.loads((RESULTS / "camera_models.json").read_text())
+    out = []
+    for rig in dict.fromkeys(r["rig"] for r in d["rows"]):
+        rs = [r for r in d["rows"] if r["rig"] == rig]
+        i, c = np.abs([r["initial"] for r in rs]), np.abs([r["recommended"] for r in rs])
+        out.append(headline_row("learned+joint (drive)", f"simulated, {rig} ({rs[0]['model']})", f"{len(rs)} draws",
+                                _sr(i[:, :3].mean(), i[:, 3:].mean(), c[:, :3].mean(), c[:, 3:].mean()),
+                                f"{sum(r['status'] == 'ok' for r in rs)} of {len(rs)}", "-",
+                                f"{np.mean([r['time_s'] for r in rs]) / d['meta'].get('frames', 12):.2f} s",
+                                "`camera_models.json`"))
+    return out
+
+
+HEADLINE = (headline_single_shot, headline_joint, headline_check, headline_demo, headline_joint_bias, headline_coarse,
+            headline_camera_models)
 
 
 def headline_table() -> list:
@@ -1275,6 +1340,52 @@ def reach_section() -> list:
             "```", "",
             "Its GPU time was not measured here (no GPU was lent to this task); the per-step cost on this CPU of the "
             "paper-sized PoseNet forward alone is in section 4.", ""]
+    return out
+
+
+def _stored_md(name: str) -> list:
+    return [(RESULTS / f"{name}.md").read_text().strip(), ""] if (RESULTS / f"{name}.md").is_file() else []
+
+
+def joint_bias_section() -> list:
+    """Issue 27: is the joint cost's minimum the truth? (benchmarks/joint_bias.py)"""
+    names = [n for n in ("joint_bias_tune", "joint_bias_heldout", "joint_bias_kitti_raw") if (RESULTS / f"{n}.md").is_file()]
+    if not names:
+        return []
+    intro = {"joint_bias_tune": "Tuning seeds (every variant was chosen or dropped here):",
+             "joint_bias_heldout": "Held-out seeds (reported, never tuned on):",
+             "joint_bias_kitti_raw": "kitti_raw, from the dataset's extrinsic (a reference, not an exact truth):"}
+    out = ["", "## 13. Is the joint cost's minimum the truth?", "",
+           "The joint refinement's cost (NID + edge term) minimised from the exact truth of simulated drives, and its "
+           "1-D profiles through the truth, for the library's cost and each candidate change (docs/methods.md, "
+           "\"Is the objective's minimum the truth?\"). None of the changes was adopted: each is opt-in.", ""]
+    for n in names:
+        out += [f"**{intro[n]}**", "", *_stored_md(n)]
+    return out
+
+
+def camera_models_section() -> list:
+    """Issue 29: fisheye and Mei rigs calibrated by the default pipeline (benchmarks/camera_models.py)."""
+    if not (RESULTS / "camera_models.md").is_file():
+        return []
+    return ["", "## 14. Fisheye and omnidirectional (Mei) cameras", "",
+            "The default drive pipeline on simulated fisheye and Mei rigs against a pinhole rig on the same streets, "
+            "from +-10 cm / +-1 deg (docs/data.md, camera models).", "", *_stored_md("camera_models"),
+            "**At half the focal length** (a negative result: every rig's cost is off the truth there):", "",
+            *_stored_md("camera_models_half_focal")]
+
+
+def coarse_section() -> list:
+    """Issue 26: calibrating from a rough guess: the coarse stages (benchmarks/coarse_*.py)."""
+    names = [n for n in ("coarse_motion", "coarse_basin", "coarse_rough") if (RESULTS / f"{n}.md").is_file()]
+    if not names:
+        return []
+    intro = {"coarse_motion": "The motion stage (hand-eye) alone:", "coarse_basin": "The basin of each cost:",
+             "coarse_rough": "calibrate with the coarse stage, from a rough guess:"}
+    out = ["", "## 15. Calibrating from a rough guess (coarse stages)", "",
+           "Coarse stages run before the joint refinement (docs/methods.md, \"Calibrating from a rough guess\").", ""]
+    for n in names:
+        out += [f"**{intro[n]}**", "", *_stored_md(n)]
     return out
 
 
