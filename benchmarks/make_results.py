@@ -686,7 +686,8 @@ def headline_joint_bias() -> list:
         if not rs:
             continue
         m = np.abs([r["minimise"] for r in rs])
-        rows.append(headline_row("joint cost, minimised (objective check)", label, f"{len(rs)} drive{'s' if len(rs) > 1 else ''}",
+        runs = f"{len(rs)} drive{'s' if len(rs) > 1 else ''}"
+        rows.append(headline_row("joint cost, minimised (objective check)", label, runs,
                                  f"0 / 0 -> **{m[:, :3].mean():.2f} / {m[:, 3:].mean():.3f}**", "-", "-",
                                  f"{np.mean([r['time_minimise_s'] for r in rs]) / rs[0]['frames']:.2f} s",
                                  f"`{name}.json`"))
