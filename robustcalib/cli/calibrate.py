@@ -8,7 +8,8 @@ as done), 2 when every camera failed or the input is unusable.
 
 from __future__ import annotations
 
-from robustcalib.evaluation.calibrate import CHECK_THRESHOLD_CM, CHECK_THRESHOLD_DEG
+from robustcalib.evaluation.calibrate import CHECK_THRESHOLD_CM, CHECK_THRESHOLD_DEG, COARSE_DEFAULT
+from robustcalib.methods.coarse import AUTO, STAGES
 from robustcalib.methods.registry import METHODS
 
 
@@ -19,6 +20,10 @@ def add_arguments(p):
     p.add_argument("--out", default="result.yaml", help="where to write the result (default: result.yaml)")
     p.add_argument("--method", choices=METHODS, default=None,
                    help="pipeline (default: learned for one frame, learned+joint for a sequence; docs/methods.md)")
+    p.add_argument("--coarse", default=COARSE_DEFAULT, metavar="auto|none|STAGE[,STAGE]",
+                   help="coarse stages before the joint refinement, for a guess beyond its reach (+-10 cm / +-1 deg): "
+                        f"{', '.join(STAGES)}, chained in order; auto (default): the installed ones of "
+                        f"{','.join(AUTO)}; none: the joint refinement alone (docs/methods.md)")
     p.add_argument("--joint-frames", type=int, default=12, help="joint refinement: at most N selected frames (default 12)")
     p.add_argument("--frames", type=int, help="use the first N frames (default: all)")
     p.add_argument("--cameras", nargs="+", help="calibrate only these cameras (default: all)")
@@ -72,7 +77,11 @@ def run(args) -> int:
 
         other = open_rig(args.confirm)
         check_drive(args.cameras or source.camera_names, other, str(args.confirm))
-    result = calibrate_rig(source, method, ctx, args.frames, args.cameras, check, joint_frames=args.joint_frames)
+    from robustcalib.evaluation.calibrate import coarse_stages
+
+    coarse_stages(args.coarse, method)  # a bad --coarse fails before any frame is read
+    result = calibrate_rig(source, method, ctx, args.frames, args.cameras, check, joint_frames=args.joint_frames,
+                           coarse=args.coarse)
     result["rig"] = str(args.rig)
     if args.confirm:
         from robustcalib.evaluation.confirm import confirm_on_drive

@@ -26,6 +26,7 @@ one-line ``error``; the other cameras are still calibrated.
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +61,8 @@ JOINT_FRAMES, JOINT_CANDIDATES = 12, 60
 #: Status values of a camera entry besides ``ok`` and the joint verdicts: a camera that could not be calibrated,
 #: and a per-frame correction within the miscalibration check's limit (not applied; the median kept beside).
 FAILED, NOT_SIGNIFICANT = "failed", "not_significant"
+#: ``--coarse`` without the flag (docs/methods.md "Calibrating from a rough guess").
+COARSE_DEFAULT = "auto"
 
 
 def resolve_checkpoint(checkpoint) -> Path:
@@ -140,8 +143,11 @@ class CameraCalibration:
     """
 
     def __init__(self, camera: str, method: str = "learned", ctx: MethodContext | None = None, T_init=None,
-                 joint_frames: int | None = JOINT_FRAMES, stride: int = 1, motion: EgoMotion | None = None):
+                 joint_frames: int | None = JOINT_FRAMES, stride: int = 1, motion: EgoMotion | None = None,
+                 coarse=None):
         self.camera, self.method, self.ctx = camera, method, ctx or MethodContext()
+        #: coarse stages run before the joint refinement (names, :mod:`robustcalib.evaluation.coarse`)
+        self.coarse = coarse_stages(coarse, method)
         #: the drive's ego motion, for counting independent views (shared by the cameras of a rig)
         self.motion = motion or EgoMotion()
         self.pipeline = get_pipeline(method)
@@ -150,6 +156,7 @@ class CameraCalibration:
         self.T_init = None if T_init is None else check_rigid(T_init, f"camera {camera} T_cam_lidar")
         self.estimates, self.names, self.skipped, self.seen = [], [], {}, 0
         self.prepared, self.joint_frames, self.stride = [], joint_frames, max(1, int(stride))
+        self.raw = []  # with coarse stages: the frames behind self.prepared (the coarse stages need whole frames)
 
     def add(self, frame) -> None:
         """Use one frame; a frame that cannot be used is recorded in ``skipped`` with the reason.
@@ -172,6 +179,8 @@ class CameraCalibration:
                 if (self.seen - 1) % self.stride == 0:
                     data = prepare_frame(frame, self.camera, self.T_init, seed=self.ctx.seed + self.seen)
                     self.prepared.append(dataclasses.replace(data, ego_pose=pose))
+                    if self.coarse:
+                        self.raw.append(dataclasses.replace(frame, ego_pose=pose))
         except RobustCalibError as exc:
             self.skipped[frame.name] = str(exc)
 
@@ -241,8 +250,15 @@ class CameraCalibration:
             out.update(_not_applied(T_init, T_init, "unobservable", why))
             out.update(frames_used=0, frames_selected=[])
             return out
-        cost = JointCost([self.prepared[i] for i in idx])
-        res = refine_joint(cost, T_init, starts=[np.asarray(T_single)] if T_single is not None else [])
+        starts = [np.asarray(T_single)] if T_single is not None else []
+        start_names = ["single_shot"] * len(starts)
+        res = None
+        if self.coarse:
+            start_names = ["single_shot"] * len(starts) + ["coarse"]  # _coarse may append its answer
+            res, out["coarse"] = self._coarse(idx, starts)
+        if res is None:
+            cost = JointCost([self.prepared[i] for i in idx])
+            res = refine_joint(cost, T_init, starts=starts)
         repeats = sum(r.startswith("same view as") for r in dropped.values())
         if len(idx) < MIN_FRAMES and repeats:  # say what the drive lacks: distance, not frames
             pos = np.stack([f.ego_pose[:3, 3] for f in self.prepared])
@@ -268,12 +284,76 @@ class CameraCalibration:
             "heldout": {k: res["heldout"][k] for k in ("improvement", "stderr", "t", "fold_means", "per_frame")},
             "folds": res["folds"],
             "cost": {"initial": res["cost_initial"], "candidate": res["cost_candidate"]},
-            "start": "initial" if res["start"] == 0 else "single_shot",
+            "start": ("coarse" if res.get("from_coarse") else "initial" if res["start"] == 0
+                      else start_names[res["start"] - 1]),
             "frames_used": len(idx),
-            "frames_selected": [self.prepared[i].name for i in idx],
+            "frames_selected": getattr(self, "_coarse_selected", None) or [self.prepared[i].name for i in idx],
             "time_s": res["time_s"],
         })
         return out
+
+
+    def _coarse(self, idx: list, starts: list):
+        """Run the coarse stages (:mod:`robustcalib.evaluation.coarse`) -> ``(joint result or None, coarse block)``.
+
+        Within the joint refinement's reach of ``T_init``, the coarse answer is appended to ``starts`` (the caller
+        then runs the joint refinement as without a coarse stage) and ``None`` is returned; beyond it, the joint
+        refinement runs from the coarse answer and is judged against ``T_init`` on frames the coarse stage did
+        not see (:func:`~robustcalib.evaluation.coarse.refine_from_coarse`).
+        """
+        from robustcalib.evaluation import coarse as C
+
+        T_init, t0 = self.T_init, time.perf_counter()
+        T_c, records = C.run_stages(self.coarse, self.raw, self.camera, T_init, self.ctx)
+        block = {"stages": records, "T_cam_lidar": T_c.tolist(), "correction": correction_of(T_c, T_init)}
+        if not any("skipped" not in r for r in records):
+            block.update(mode="none", reason="no coarse stage could serve the drive")
+            return None, block
+        if C.within_reach(T_c, T_init):
+            starts.append(T_c)
+            block.update(mode="start", reason="within the joint refinement's reach of T_init: one more start of "
+                                              "its all-frame fit; the verdict is the joint refinement's own")
+            return None, block
+        keep, frames = [], []
+        for i in idx:  # the joint cost prepared around the coarse answer (which points are in view)
+            try:
+                data = prepare_frame(self.raw[i], self.camera, T_c, seed=self.ctx.seed + i)
+                frames.append(dataclasses.replace(data, ego_pose=self.prepared[i].ego_pose))
+                keep.append(i)
+            except RobustCalibError:
+                continue
+        if not frames:
+            block.update(mode="none", reason="no frame reaches the image at the coarse answer")
+            return None, block
+
+        def fold_coarse(held):
+            others = C.outside_stretch(held, keep, len(self.raw))
+            return C.run_stages(self.coarse, [self.raw[i] for i in others], self.camera, T_init, self.ctx)[0]
+
+        res = C.refine_from_coarse(JointCost(frames), T_init, T_c, fold_coarse)
+        res["from_coarse"] = True
+        block.update(mode="from_coarse", reason="beyond the joint refinement's reach of T_init: it starts from the "
+                     "coarse answer; each held-back fold is scored against T_init with the coarse stages rerun "
+                     "without its stretch of the drive", fold_coarse=res["fold_coarse"],
+                     time_s=time.perf_counter() - t0)
+        self._coarse_selected = [self.prepared[i].name for i in keep]
+        return res, block
+
+
+def coarse_stages(coarse, method: str) -> tuple:
+    """The coarse stage names for ``--coarse`` with pipeline ``method``: ``auto`` runs the installed stages of
+    :data:`robustcalib.methods.coarse.AUTO` before a joint refinement (nothing for a per-frame pipeline); a
+    stage named explicitly with a pipeline that has no joint refinement is a one-line error."""
+    from robustcalib.methods.coarse import parse_stages
+
+    joint = get_pipeline(method).joint
+    if coarse == "auto":
+        return parse_stages("auto") if joint else ()
+    stages = parse_stages(coarse)
+    if stages and not joint:
+        raise fail("--coarse", f"coarse stages run before a joint refinement; method '{method}' has none "
+                               "(use --method joint or learned+joint, or --coarse none)")
+    return stages
 
 
 def _not_applied(T_init, T_candidate, status: str, reason: str) -> dict:
@@ -283,7 +363,8 @@ def _not_applied(T_init, T_candidate, status: str, reason: str) -> dict:
 
 
 def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodContext | None = None,
-                     T_init=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES) -> dict:
+                     T_init=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES,
+                     coarse=COARSE_DEFAULT) -> dict:
     """Estimate one camera's extrinsic from ``frames`` with the pipeline ``method``.
 
     Args:
@@ -291,11 +372,13 @@ def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodCo
         camera: camera name; T_init: ``(4, 4)`` current extrinsic (default: the first frame's calibration).
         method: a name of :data:`~robustcalib.methods.registry.METHODS`; ctx: model, config, device.
         check: keyword overrides of :func:`miscalibration_check`; joint_frames: selection cap of the joint stage.
+        coarse: coarse stages before the joint refinement: ``"auto"``, ``"none"``, or a comma list / sequence of
+            stage names (:func:`coarse_stages`).
 
     Returns:
         :meth:`CameraCalibration.result`; raises :class:`RobustCalibError` when the camera cannot be calibrated.
     """
-    calib = CameraCalibration(camera, method, ctx, T_init, joint_frames)
+    calib = CameraCalibration(camera, method, ctx, T_init, joint_frames, coarse=coarse)
     for frame in frames:
         calib.add(frame)
     return calib.result(check)
@@ -303,7 +386,8 @@ def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodCo
 
 # ----------------------------------------------------------------------------------- the rig
 def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None = None, frames: int | None = None,
-                  cameras=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES) -> dict:
+                  cameras=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES,
+                  coarse=COARSE_DEFAULT) -> dict:
     """Calibrate every camera of ``source`` from its first ``frames`` frames (all when ``None``), reading each
     frame once; failures are recorded per camera, never raised (frames that fail to load are listed).
     ``method=None``: :func:`~robustcalib.methods.registry.default_method` for the number of frames. Every
@@ -321,8 +405,8 @@ def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None =
     get_pipeline(method)
     stride = int(np.ceil(n / JOINT_CANDIDATES)) if n > JOINT_CANDIDATES else 1
     motion = EgoMotion()  # one odometry for all cameras: they share the LiDAR frames
-    calibs = {cam: CameraCalibration(cam, method, ctx, joint_frames=joint_frames, stride=stride, motion=motion)
-              for cam in names}
+    calibs = {cam: CameraCalibration(cam, method, ctx, joint_frames=joint_frames, stride=stride, motion=motion,
+                                     coarse=coarse) for cam in names}
     errors, failed = {}, {}
     for i in range(n):
         try:
@@ -337,6 +421,8 @@ def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None =
                 except RobustCalibError as exc:
                     errors[cam] = str(exc)
     result = {"method": method, "frames_total": n, "frames_failed_to_load": failed, "cameras": {}}
+    stages = next(iter(calibs.values())).coarse if calibs else ()
+    result["coarse"] = {"requested": coarse if isinstance(coarse, str) else ",".join(coarse), "stages": list(stages)}
     for cam, calib in calibs.items():
         try:
             if cam in errors:
