@@ -7,7 +7,8 @@ split-specific keys, which override the shared ones:
 source              split keys
 ==================  ===================================================================================
 ``simulator``       ``seed``, ``n_frames``, ``rig`` (kitti | nuscenes | random | rig.yaml), ``render_scale``,
-                    ``frames_per_scene``, ``shadows``, ``rig_ranges`` (random rig: see sim.rigs), ``cache_dir``
+                    ``frames_per_scene``, ``shadows``, ``rig_ranges`` (random rig: see sim.rigs), ``cache_dir``,
+                    ``route`` (straight | turn), ``dt`` (s between frames)
 ``rig``             ``path`` (rig.yaml or its folder, or any :func:`~robustcalib.data.sources.open_source` spec
                     such as ``kitti-raw:../shared/data/kitti_raw/2011_09_26``; default ``data.root``)
 ``kitti_odometry``  ``sequences`` (e.g. ``["01", ..., "21"]``) or ``split`` (train | test); ``root``
@@ -43,7 +44,8 @@ from robustcalib.errors import RobustCalibError, fail
 
 COMMON_KEYS = {"stride", "limit", "cache", "root", "homography_deg", "repeat", "mirror", "zoom"}
 SOURCE_KEYS = {
-    "simulator": {"seed", "n_frames", "rig", "render_scale", "frames_per_scene", "shadows", "rig_ranges", "cache_dir"},
+    "simulator": {"seed", "n_frames", "rig", "render_scale", "frames_per_scene", "shadows", "rig_ranges", "cache_dir",
+                  "route", "dt"},
     "rig": {"path"},
     "kitti_odometry": {"sequences", "split"},
     "nuscenes": {"version", "scenes", "split"},

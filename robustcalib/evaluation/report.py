@@ -178,6 +178,10 @@ def _camera_table(result: dict) -> str:
                    f"{i['rotation_angle_deg']:.3f} &rarr; {k['rotation_angle_deg']:.3f} deg")
         verdict = '<span class="bad">miscalibrated</span>' if e.get("miscalibrated") else '<span class="ok">looks fine</span>'
         verdict += ", applied" if applied else ", not applied (initial kept)"
+        coarse = e.get("coarse") or {}
+        if coarse.get("mode") not in (None, "none"):  # the coarse stage before the joint refinement, if it ran
+            used = [r.get("stage", "?") for r in coarse.get("stages", []) if "skipped" not in r]
+            verdict += f"; coarse stage {html.escape('+'.join(used) or '-')} ({html.escape(str(coarse['mode']))})"
         spread = f"{s['translation_cm']:.2f} cm / {s['rotation_deg']:.3f} deg" if s else "-"
         rows.append(f"<tr><td>{html.escape(cam)}</td><td>{html.escape(str(e.get('status', 'ok')))}</td>"
                     f"<td>{', '.join(f'{x:+.2f}' for x in c['translation_cm'])}</td>"

@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-from robustcalib.errors import fail
+from robustcalib.errors import RobustCalibError, fail
 from robustcalib.evaluation.alignment import depth_edge_mask
 from robustcalib.geometry.transforms import check_rigid, pose_to_matrix_np
 from robustcalib.methods.coarse.base import CoarseEstimate
@@ -52,18 +52,22 @@ from robustcalib.methods.joint_cost import JointCost, prepare_frame
 #: downscaled by the integer factor nearest to its width / the level's (at least 1).
 LEVELS = ((160, 8.0), (320, 6.0), (640, 4.0))
 #: The rotation grid: +- range per axis (deg) and its step (deg), camera centre held at ``T_init``'s.
-ROTATION_RANGE_DEG, ROTATION_STEP_DEG = 30.0, 3.0
+ROTATION_RANGE_DEG, ROTATION_STEP_DEG = 12.0, 3.0
+#: The cost the search runs on (``"nid"`` or ``"edges"``): NID measured the wider basin (benchmarks/coarse_basin.py).
+COST = "nid"
 #: Grid cells kept as starts of the six-axis search (at least two steps apart).
 KEEP = 4
 #: Pattern-search start steps (m, rad) and the step below which a level ends (fraction of the start).
 START_STEP = np.array([0.20] * 3 + [np.radians(2.0)] * 3)
 MIN_STEP_FRACTION = 1 / 16
-#: Translation searched at most this far (m per axis) from ``T_init``.
-MAX_TRANSLATION = 2.0
+#: Translation searched at most this far (m per axis) from ``T_init``: twice the +-50 cm protocol.
+MAX_TRANSLATION = 1.0
 #: Keep LiDAR points whose ray lies within the camera's view at ``T_init`` widened by this (deg).
 VIEW_SLACK_DEG = 35.0
 #: Frames used at most (evenly spread over the drive), and LiDAR edge points / image edge pixels per frame.
 MAX_FRAMES, MAX_EDGE_POINTS, MAX_EDGE_PIXELS = 12, 3000, 2000
+#: NIDCost: weight of the fraction of points pushed out of view (NID differences between poses are ~0.01-0.05).
+OUTSIDE_WEIGHT = 0.05
 #: Fewest LiDAR edge points inside the image for a forward term (else the frame's cost is 1).
 MIN_INSIDE = 20
 #: An axis is observable when the stage's 1-sigma is within this (cm, deg): the joint refinement's reach / 3.
@@ -226,17 +230,23 @@ def _forward(R, t, pts, K, dist, dt, tau, mask, rasterise):
 
 class NIDCost:
     """The joint refinement's NID + edge cost (:class:`~robustcalib.methods.joint_cost.JointCost`) behind the
-    :class:`EdgeCost` interface, levels = its blur levels (4, 2, 1 px), frames prepared around ``T_init`` with the
-    image window widened by ``margin`` (points a wrong guess put just outside may belong inside)."""
+    :class:`EdgeCost` interface, levels = its blur levels (4, 2, 1 px), frames prepared around ``T_init`` (the
+    points in view there), plus ``outside_weight`` x the fraction of those points a pose puts out of the image.
+
+    Without that term the search ran into poses that push half the points out of view: a histogram NID of fewer
+    points is lower (biased), and on simulated tuning seed 700's frames without the turn such a pose (1.3 m / 19 deg
+    off) scored below the truth."""
 
     levels = ((4.0, None), (2.0, None), (1.0, None))
 
-    def __init__(self, frames, camera: str, T_init, margin: float = 0.15, max_points: int = 4000, seed: int = 0):
+    def __init__(self, frames, camera: str, T_init, margin: float = 0.0, max_points: int = 4000, seed: int = 0,
+                 outside_weight: float | None = None):
+        self.outside_weight = OUTSIDE_WEIGHT if outside_weight is None else float(outside_weight)
         prepared = []
         for k, fr in enumerate(frames):
             try:
                 prepared.append(prepare_frame(fr, camera, T_init, max_points=max_points, margin=margin, seed=seed + k))
-            except Exception:  # noqa: BLE001  (a frame without image or points: skipped, as in the joint stage)
+            except RobustCalibError:  # a frame with too few points in view: skipped, as in the joint stage
                 continue
         if len(prepared) < 2:
             raise fail(f"camera {camera}", f"appearance coarse stage: {len(prepared)} usable frame(s)")
@@ -247,7 +257,45 @@ class NIDCost:
         return len(self.frames)
 
     def per_frame(self, T, level: int, two_way: bool = True) -> np.ndarray:
-        return self.cost.per_frame(T, self.levels[level][0])
+        T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
+        out = self.cost.per_frame(T, self.levels[level][0])
+        if self.outside_weight:
+            R, t = np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3])
+            for f, fr in enumerate(self.frames):
+                dist = np.zeros(5)
+                dist[:len(fr.distortion)] = fr.distortion
+                inside = _inside_fraction(R, t, fr.points.astype(np.float64), fr.K, dist, *fr.image_size)
+                out[:, f] += self.outside_weight * (1.0 - inside)
+        return out
+
+
+@njit(cache=True)
+def _inside_fraction(R, t, pts, K, dist, h, w):
+    """Per pose ``(P,)``: the fraction of ``pts (N, 3)`` that project into the ``h x w`` image (OpenCV distortion)."""
+    P, N = R.shape[0], pts.shape[0]
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    out = np.zeros(P)
+    for p in range(P):
+        c = 0
+        for n in range(N):
+            X, Y, Z = pts[n, 0], pts[n, 1], pts[n, 2]
+            z = R[p, 2, 0] * X + R[p, 2, 1] * Y + R[p, 2, 2] * Z + t[p, 2]
+            if z <= 0.1:
+                continue
+            x = (R[p, 0, 0] * X + R[p, 0, 1] * Y + R[p, 0, 2] * Z + t[p, 0]) / z
+            y = (R[p, 1, 0] * X + R[p, 1, 1] * Y + R[p, 1, 2] * Z + t[p, 1]) / z
+            r2 = x * x + y * y
+            if r2 > 4.0:
+                continue
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+            v = K[1, 1] * yd + K[1, 2]
+            if u >= -0.5 and v >= -0.5 and u < w - 0.5 and v < h - 0.5:
+                c += 1
+        out[p] = c / max(N, 1)
+    return out
 
 
 # ----------------------------------------------------------------------------------- the search
@@ -273,10 +321,13 @@ def _grid_minima(X, C, keep, min_sep):
     return out
 
 
-def pattern_search(cost: EdgeCost, T_init, x0, level: int, step, max_iter: int = 40) -> tuple[np.ndarray, float]:
-    """Batched pattern search of the two-way cost at ``level`` from ``x0 (6,)`` (m, rad) -> ``(x, mean cost)``."""
+def pattern_search(cost: EdgeCost, T_init, x0, level: int, step, max_iter: int = 40,
+                   bound=None) -> tuple[np.ndarray, float]:
+    """Batched pattern search of the cost at ``level`` from ``x0 (6,)`` (m, rad) -> ``(x, mean cost)``, each axis
+    within ``bound (6,)`` of ``T_init`` (default: :data:`MAX_TRANSLATION`, 60 deg)."""
     x, step = np.asarray(x0, float).copy(), np.asarray(step, float).copy()
-    lo, hi = np.r_[[-MAX_TRANSLATION] * 3, [-np.pi / 3] * 3], np.r_[[MAX_TRANSLATION] * 3, [np.pi / 3] * 3]
+    hi = np.r_[[MAX_TRANSLATION] * 3, [np.pi / 3] * 3] if bound is None else np.asarray(bound, float)
+    lo = -hi
     floor = step * MIN_STEP_FRACTION
     c0 = None
     for _ in range(max_iter):
@@ -300,11 +351,13 @@ def search(cost: EdgeCost, T_init, range_deg: float = ROTATION_RANGE_DEG, step_d
     C = np.concatenate([cost.per_frame(_poses(T_init, X[i:i + 2048]), 0, two_way=False).mean(1)
                         for i in range(0, len(X), 2048)])
     starts = [X[i] for i in _grid_minima(X, C, keep, np.radians(2 * step_deg))]
+    # the search stays within the grid (plus one step): NID has false minima beyond it, where points leave the view
+    bound = np.r_[[MAX_TRANSLATION] * 3, [np.radians(range_deg + step_deg)] * 3]
     best = None
     for x0 in starts:
         x, step = x0, START_STEP.copy()
         for level in range(len(cost.levels)):
-            x, c = pattern_search(cost, T_init, x, level, step)
+            x, c = pattern_search(cost, T_init, x, level, step, bound=bound)
             step = step * 0.5
         if best is None or c < best[1]:
             best = (x, c)
@@ -327,35 +380,43 @@ def sandwich_sigma(cost: EdgeCost, T_init, x, radius=np.array([0.02] * 3 + [np.r
     return np.r_[sd[:3] * 100, np.degrees(sd[3:])]
 
 
-def run(frames, camera: str, T_init, ctx=None) -> CoarseEstimate:
+def run(frames, camera: str, T_init, ctx=None, cost: str = COST, range_deg: float = ROTATION_RANGE_DEG) -> CoarseEstimate:
     """The appearance coarse stage (module docstring) over ``frames`` (at most :data:`MAX_FRAMES`, evenly spread).
 
-    Raises :class:`~robustcalib.errors.RobustCalibError` (one line) when fewer than 2 frames can be prepared.
+    ``cost``: ``"nid"`` (the joint refinement's NID + edge cost, :class:`NIDCost`; the default, measured the wider
+    basin) or ``"edges"`` (the two-way distance-transform cost, :class:`EdgeCost`). Raises
+    :class:`~robustcalib.errors.RobustCalibError` (one line) when fewer than 2 frames can be prepared.
     """
     t0 = time.perf_counter()
     T_init = check_rigid(T_init, "appearance coarse stage T_init")
+    if cost not in ("nid", "edges"):
+        raise fail("appearance coarse stage", f"cost must be 'nid' or 'edges', got {cost!r}")
     frames = list(frames)
     if len(frames) > MAX_FRAMES:
         frames = [frames[i] for i in np.linspace(0, len(frames) - 1, MAX_FRAMES).round().astype(int)]
     seed = 0 if ctx is None else ctx.seed
-    prepared, skipped = [], {}
-    for k, fr in enumerate(frames):
-        try:
-            prepared.append(prepare(fr, camera, T_init, seed=seed + k))
-        except Exception as exc:  # a frame without image or edges is skipped, as in the joint stage
-            skipped[getattr(fr, "name", str(k))] = str(exc)
-    if len(prepared) < 2:
-        raise fail(f"camera {camera}", f"appearance coarse stage: {len(prepared)} usable frame(s) of {len(frames)}")
-    cost = EdgeCost(prepared)
-    res = search(cost, T_init)
+    if cost == "nid":
+        fn = NIDCost(frames, camera, T_init, seed=seed)
+    else:
+        prepared = []
+        for k, fr in enumerate(frames):
+            try:
+                prepared.append(prepare(fr, camera, T_init, seed=seed + k))
+            except RobustCalibError:  # a frame without image or edges is skipped, as in the joint stage
+                continue
+        if len(prepared) < 2:
+            raise fail(f"camera {camera}", f"appearance coarse stage: {len(prepared)} usable frame(s) of {len(frames)}")
+        fn = EdgeCost(prepared)
+    res = search(fn, T_init, range_deg=range_deg)
     x = res["x"]
-    sigma = sandwich_sigma(cost, T_init, x)
+    sigma = sandwich_sigma(fn, T_init, x)
     lim = np.array([OBSERVABLE_LIMIT[0]] * 3 + [OBSERVABLE_LIMIT[1]] * 3)
     T = _poses(T_init, x)[0]
-    c_init = float(cost.per_frame(T_init[None], len(LEVELS) - 1).mean())
-    details = {"frames": len(prepared), "frames_skipped": len(skipped), "cost_initial": c_init,
-               "cost": float(res["cost"]), "correction_cm_deg": np.r_[x[:3] * 100, np.degrees(x[3:])].tolist(),
-               "rotation_grid": f"+-{ROTATION_RANGE_DEG:g} deg, step {ROTATION_STEP_DEG:g} deg ({res['grid_size']} cells)",
+    fine = len(fn.levels) - 1
+    details = {"cost_function": cost, "frames": len(fn), "frames_given": len(frames),
+               "cost_initial": float(fn.per_frame(T_init[None], fine).mean()), "cost": float(res["cost"]),
+               "correction_cm_deg": np.r_[x[:3] * 100, np.degrees(x[3:])].tolist(),
+               "rotation_grid": f"+-{range_deg:g} deg, step {ROTATION_STEP_DEG:g} deg ({res['grid_size']} cells)",
                "time_s": time.perf_counter() - t0}
     return CoarseEstimate(T, "appearance", sigma=sigma, observable=np.isfinite(sigma) & (sigma <= lim),
                           details=details)
