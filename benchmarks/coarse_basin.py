@@ -7,7 +7,9 @@ one axis at a time, out to +-1.5 m (tx, ty, tz) and +-20 deg (rx, ry, rz), for
   coarsest level;
 * ``forward DT``: its forward term alone (LiDAR edge points to image edges: issue 26's first failed try);
 * ``NID+edge s4`` and ``NID+edge s1``: the joint refinement's cost (:class:`~robustcalib.methods.joint_cost.JointCost`)
-  at its coarsest (4 px blur) and finest (1 px) level, the frames prepared at the truth (its most favourable case).
+  at its coarsest (4 px blur) and finest (1 px) level, the frames prepared at the truth (its most favourable case);
+* ``stage NID+outside s4``: the appearance stage's cost (:class:`~robustcalib.methods.coarse.appearance.NIDCost`:
+  the same NID at 4 px, points in view at the truth, plus the penalty on points pushed out of view).
 
 Per axis it reports the **basin**: how far from the truth the profile keeps rising (the first offset where it
 falls again by more than 2 % of its range, the smaller of the two sides), and the nearest **false minimum**
@@ -15,6 +17,7 @@ falls again by more than 2 % of its range, the smaller of the two sides), and th
 range; nothing here is tuned on held-out seeds).
 
     python benchmarks/coarse_basin.py --seeds 500,501,502 --frames 12
+    python benchmarks/coarse_basin.py --set kitti_raw --frames 12 --name coarse_basin_kitti_raw
 
 Writes ``benchmarks/results/coarse_basin.{json,md,png}``.
 """
@@ -66,7 +69,7 @@ def basin(values: np.ndarray, tol: float = 0.02) -> tuple[int, int]:
     (steps to the nearest other offset whose value is at most the centre's; len if none))``.
 
     >>> basin(np.array([3.0, 2, 1, 0, 1, 2, 1.5]))
-    (2, 3)
+    (2, 4)
     """
     v, c = np.asarray(values, float), len(values) // 2
     tol = tol * max(np.ptp(v), 1e-12)
@@ -80,7 +83,7 @@ def basin(values: np.ndarray, tol: float = 0.02) -> tuple[int, int]:
             top, k = max(top, nxt), k + 1
         sides.append(k)
     lower = [abs(i - c) for i in range(len(v)) if i != c and v[i] <= v[c]]
-    return min(sides), min(lower) if lower else len(v)
+    return min(sides), min(lower) if lower else c + 1
 
 
 def main(argv=None):
@@ -109,10 +112,12 @@ def main(argv=None):
         T_gt = np.asarray(frames[0].cameras[cam].T_cam_lidar)
         edge = A.EdgeCost([A.prepare(f, cam, T_gt, seed=k) for k, f in enumerate(frames)])
         nid = JointCost([prepare_frame(f, cam, T_gt, seed=k) for k, f in enumerate(frames)])
+        stage = A.NIDCost(frames, cam, T_gt)  # the appearance stage's cost: NID + points pushed out of view
         costs = {"two-way DT": lambda T: edge.per_frame(T, 0).mean(1),
                  "forward DT": lambda T: edge.per_frame(T, 0, two_way=False).mean(1),
                  "NID+edge s4": lambda T: nid.per_frame(T, 4.0).mean(1),
-                 "NID+edge s1": lambda T: nid.per_frame(T, 1.0).mean(1)}
+                 "NID+edge s1": lambda T: nid.per_frame(T, 1.0).mean(1),
+                 "stage NID+outside s4": lambda T: stage.per_frame(T, 0).mean(1)}
         for name, fn in costs.items():
             prof = np.stack([fn(pose_to_matrix_np(offsets(a, args.t_max, args.r_max, n)) @ T_gt) for a in range(6)])
             profiles.setdefault(name, []).append(prof)

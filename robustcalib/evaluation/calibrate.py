@@ -37,6 +37,7 @@ from robustcalib.data.io import read_yaml_mapping
 from robustcalib.data.odometry import EgoMotion
 from robustcalib.engine.checkpoint import load_posenet
 from robustcalib.errors import RobustCalibError, fail
+from robustcalib.evaluation import coarse as C
 from robustcalib.evaluation.aggregate import aggregate_transforms
 from robustcalib.evaluation.metrics import calibration_errors
 from robustcalib.evaluation.model_limit import read_model_limit
@@ -44,6 +45,7 @@ from robustcalib.geometry.transforms import EULER_CONVENTION, check_rigid, inver
 from robustcalib.methods.base import MethodContext
 from robustcalib.methods.joint import MIN_FRAMES, VIEW_DISTANCE_M, refine_joint, select_frames
 from robustcalib.methods.joint_cost import JointCost, prepare_frame
+from robustcalib.methods.coarse import parse_stages
 from robustcalib.methods.registry import METHODS, default_method, get_pipeline
 
 __all__ = ["MethodContext", "METHODS", "calibrate_camera", "calibrate_rig", "load_context", "write_result",
@@ -61,7 +63,9 @@ JOINT_FRAMES, JOINT_CANDIDATES = 12, 60
 #: Status values of a camera entry besides ``ok`` and the joint verdicts: a camera that could not be calibrated,
 #: and a per-frame correction within the miscalibration check's limit (not applied; the median kept beside).
 FAILED, NOT_SIGNIFICANT = "failed", "not_significant"
-#: ``--coarse`` without the flag (docs/methods.md "Calibrating from a rough guess").
+#: ``robustcalib calibrate`` without ``--coarse`` (docs/methods.md "Calibrating from a rough guess"). The Python
+#: functions here default to ``coarse=None`` (off), so that callers and benchmarks of the joint refinement alone keep
+#: their behaviour; pass ``coarse="auto"`` for the command's.
 COARSE_DEFAULT = "auto"
 
 
@@ -157,6 +161,7 @@ class CameraCalibration:
         self.estimates, self.names, self.skipped, self.seen = [], [], {}, 0
         self.prepared, self.joint_frames, self.stride = [], joint_frames, max(1, int(stride))
         self.raw = []  # with coarse stages: the frames behind self.prepared (the coarse stages need whole frames)
+        self._coarse_selected = None  # the frames of a joint cost prepared around the coarse answer
 
     def add(self, frame) -> None:
         """Use one frame; a frame that cannot be used is recorded in ``skipped`` with the reason.
@@ -286,12 +291,11 @@ class CameraCalibration:
             "cost": {"initial": res["cost_initial"], "candidate": res["cost_candidate"]},
             "start": ("coarse" if res.get("from_coarse") else "initial" if res["start"] == 0
                       else start_names[res["start"] - 1]),
-            "frames_used": len(idx),
-            "frames_selected": getattr(self, "_coarse_selected", None) or [self.prepared[i].name for i in idx],
+            "frames_used": res["frames"],
+            "frames_selected": self._coarse_selected or [self.prepared[i].name for i in idx],
             "time_s": res["time_s"],
         })
         return out
-
 
     def _coarse(self, idx: list, starts: list):
         """Run the coarse stages (:mod:`robustcalib.evaluation.coarse`) -> ``(joint result or None, coarse block)``.
@@ -301,8 +305,6 @@ class CameraCalibration:
         refinement runs from the coarse answer and is judged against ``T_init`` on frames the coarse stage did
         not see (:func:`~robustcalib.evaluation.coarse.refine_from_coarse`).
         """
-        from robustcalib.evaluation import coarse as C
-
         T_init, t0 = self.T_init, time.perf_counter()
         T_c, records = C.run_stages(self.coarse, self.raw, self.camera, T_init, self.ctx)
         block = {"stages": records, "T_cam_lidar": T_c.tolist(), "correction": correction_of(T_c, T_init)}
@@ -344,8 +346,6 @@ def coarse_stages(coarse, method: str) -> tuple:
     """The coarse stage names for ``--coarse`` with pipeline ``method``: ``auto`` runs the installed stages of
     :data:`robustcalib.methods.coarse.AUTO` before a joint refinement (nothing for a per-frame pipeline); a
     stage named explicitly with a pipeline that has no joint refinement is a one-line error."""
-    from robustcalib.methods.coarse import parse_stages
-
     joint = get_pipeline(method).joint
     if coarse == "auto":
         return parse_stages("auto") if joint else ()
@@ -364,7 +364,7 @@ def _not_applied(T_init, T_candidate, status: str, reason: str) -> dict:
 
 def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodContext | None = None,
                      T_init=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES,
-                     coarse=COARSE_DEFAULT) -> dict:
+                     coarse=None) -> dict:
     """Estimate one camera's extrinsic from ``frames`` with the pipeline ``method``.
 
     Args:
@@ -372,8 +372,8 @@ def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodCo
         camera: camera name; T_init: ``(4, 4)`` current extrinsic (default: the first frame's calibration).
         method: a name of :data:`~robustcalib.methods.registry.METHODS`; ctx: model, config, device.
         check: keyword overrides of :func:`miscalibration_check`; joint_frames: selection cap of the joint stage.
-        coarse: coarse stages before the joint refinement: ``"auto"``, ``"none"``, or a comma list / sequence of
-            stage names (:func:`coarse_stages`).
+        coarse: coarse stages before the joint refinement: ``"auto"``, ``"none"`` / ``None`` (default), or a comma
+            list / sequence of stage names (:func:`coarse_stages`).
 
     Returns:
         :meth:`CameraCalibration.result`; raises :class:`RobustCalibError` when the camera cannot be calibrated.
@@ -387,7 +387,7 @@ def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodCo
 # ----------------------------------------------------------------------------------- the rig
 def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None = None, frames: int | None = None,
                   cameras=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES,
-                  coarse=COARSE_DEFAULT) -> dict:
+                  coarse=None) -> dict:
     """Calibrate every camera of ``source`` from its first ``frames`` frames (all when ``None``), reading each
     frame once; failures are recorded per camera, never raised (frames that fail to load are listed).
     ``method=None``: :func:`~robustcalib.methods.registry.default_method` for the number of frames. Every
@@ -422,7 +422,8 @@ def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None =
                     errors[cam] = str(exc)
     result = {"method": method, "frames_total": n, "frames_failed_to_load": failed, "cameras": {}}
     stages = next(iter(calibs.values())).coarse if calibs else ()
-    result["coarse"] = {"requested": coarse if isinstance(coarse, str) else ",".join(coarse), "stages": list(stages)}
+    requested = "none" if coarse is None else coarse if isinstance(coarse, str) else ",".join(coarse)
+    result["coarse"] = {"requested": requested, "stages": list(stages)}
     for cam, calib in calibs.items():
         try:
             if cam in errors:
@@ -502,6 +503,10 @@ def format_summary(result: dict) -> str:
             u = e.get("uncertainty", {})
             word = "applied" if e["applied"] else f"NOT applied ({e['status']}: {e['reason']}), initial kept"
             line = f"  {cam}: correction t [{t}] cm, r [{r}] deg over {e['frames_used']} frame(s) -> {word}"
+            co = e.get("coarse") or {}
+            if co.get("mode") not in (None, "none"):  # which coarse stage(s) ran, and how their answer was used
+                used = "+".join(r["stage"] for r in co.get("stages", []) if "skipped" not in r)
+                line += f"\n      coarse stage {used}: {co['mode']}"
             if u:
                 line += ("\n      1-sigma t [" + ", ".join(f"{x:.2f}" for x in u["sigma_cm"]) + "] cm, r ["
                          + ", ".join(f"{x:.3f}" for x in u["sigma_deg"]) + "] deg")

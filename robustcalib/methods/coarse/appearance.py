@@ -1,35 +1,41 @@
-"""The appearance coarse stage: LiDAR depth discontinuities aligned to image edges through distance transforms.
+"""The appearance coarse stage: a wide search over the extrinsic for the image and the LiDAR to agree, over many frames.
 
-Levinson & Thrun (RSS 2013) style, over many frames, with a wide basin (``benchmarks/coarse_basin.py`` measures
-it against the joint refinement's NID cost, docs/methods.md "Calibrating from a rough guess"):
+Two costs are built and measured (``benchmarks/coarse_basin.py``: each cost's profile along every axis through the
+truth, out to +-1.5 m / +-20 deg, on simulated turn drives and kitti_raw; docs/methods.md "Calibrating from a rough
+guess"); the search runs on the one with the wider basin, :data:`COST`:
 
-* **LiDAR edges without the extrinsic.** A point is a depth-edge point when one of its neighbours *in the
-  LiDAR's own angular image* (azimuth, elevation) is farther by ``max(1 m, 0.3 * range)``
-  (:func:`~robustcalib.evaluation.alignment.depth_edge_mask` on angles): foreground silhouettes, found once per
-  frame, whatever the guess. Only points within :data:`VIEW_SLACK_DEG` of the camera's view at ``T_init`` are kept.
-* **Image edges.** Per level (image downscaled to about :data:`LEVELS`' width), OpenCV Canny edges of the blurred grey
-  image (thresholds from the gradient's percentiles, so exposure does not matter) and their distance transform
-  (``cv2.distanceTransform``), truncated at ``tau`` pixels of the level.
-* **A symmetric, two-way cost** (per frame, in [0, 1]): ``0.5 * (forward + reverse)``. ``forward``: mean truncated
-  distance of the projected LiDAR edge points to the nearest image edge (a point outside the image costs 1);
-  ``reverse``: mean truncated distance of the image edge pixels to the nearest projected LiDAR edge point (the
-  projected points rasterised, then distance-transformed). The forward term alone collapses along ``tz``: points
-  pushed back crowd into the edge-dense middle of the image (issue 26's first failed try); the reverse term
-  charges for every image edge left without a LiDAR edge near it.
+``"nid"`` (default), :class:`NIDCost`
+    The joint refinement's NID + edge cost (:class:`~robustcalib.methods.joint_cost.JointCost`) on the points in view
+    at ``T_init``, plus :data:`OUTSIDE_WEIGHT` x the fraction of them a pose pushes out of the image (without it the
+    search found poses that push half the points out: a histogram NID of fewer points is biased low).
+``"edges"``, :class:`EdgeCost` -- Levinson & Thrun (RSS 2013) style, through distance transforms
+    * **LiDAR edges without the extrinsic.** A point is a depth-edge point when one of its neighbours *in the
+      LiDAR's own angular image* (azimuth, elevation) is farther by ``max(1 m, 0.3 * range)``
+      (:func:`~robustcalib.evaluation.alignment.depth_edge_mask` on angles): foreground silhouettes, found once per
+      frame, whatever the guess; only points within :data:`VIEW_SLACK_DEG` of the camera's view at ``T_init``.
+    * **Image edges.** Per level (image downscaled to about :data:`LEVELS`' width), OpenCV Canny edges of the
+      blurred grey image (thresholds from the gradient's percentiles) and their distance transform
+      (``cv2.distanceTransform``), truncated at ``tau`` pixels of the level.
+    * **Symmetric, two-way** (per frame, in [0, 1]): ``0.5 * (forward + reverse)``. ``forward``: mean truncated
+      distance of the projected LiDAR edge points inside the image to the nearest image edge; ``reverse``: mean
+      truncated distance of the image edge pixels to the nearest projected LiDAR edge point (the projected points
+      rasterised, then distance-transformed). The forward term alone collapses along ``tz`` (issue 26's first
+      failed try); the reverse term charges for image edges left without a LiDAR edge near them. Measured: a
+      narrower basin than NID on both sets (false minima within 10 cm along ty / tz), so it is not the default.
 
 **Search** (:func:`search`), coarse to fine, rotation first: (1) a grid over the three rotation angles
-(:data:`ROTATION_RANGE_DEG`, step :data:`ROTATION_STEP_DEG`, camera centre held, forward term, coarsest level), its
-best :data:`KEEP` well-separated cells kept; (2) from each, a batched pattern search over all six axes on the
-two-way cost, level by level (each iteration tries the 73-point central-composite design of
-:data:`~robustcalib.methods.joint.DESIGN` scaled per axis, moves to the best, halves the step when the centre
-wins); the lowest finest-level cost wins. Units: metres and radians inside; corrections left-multiplied in the
-camera frame, ``T = pose_to_matrix(x) @ T_init`` (docs/conventions.md).
+(+-:data:`ROTATION_RANGE_DEG`, step :data:`ROTATION_STEP_DEG`, camera centre held at ``T_init``'s, coarsest level),
+its best :data:`KEEP` well-separated cells kept; (2) from each, a batched pattern search over all six axes, level
+by level (each iteration tries the 73-point central-composite design of :data:`~robustcalib.methods.joint.DESIGN`
+scaled per axis, moves to the best, halves the step when the centre wins), within the grid's range (plus a step)
+and +-:data:`MAX_TRANSLATION`; the lowest finest-level cost wins. Units: metres and radians inside; corrections
+left-multiplied in the camera frame, ``T = pose_to_matrix(x) @ T_init`` (docs/conventions.md). The grid's range
+is the stage's reach in rotation: a guess off by more (the issue's +-30 deg case) is for the motion stage.
 
-**Sigma.** The per-frame quadratics of the two-way cost at the answer (sandwich formula, as the joint
-refinement's :func:`~robustcalib.methods.joint.uncertainty`): the spread of the frames' gradients. An axis is
-``observable`` when its sigma is within :data:`OBSERVABLE_LIMIT` (the joint refinement's reach). Both go to
-result.yaml's ``coarse`` block; the verdict does not read them (it is re-derived on held-back frames, see
-:mod:`robustcalib.evaluation.coarse`).
+**Sigma.** The per-frame quadratics of the cost at the answer (sandwich formula, as the joint refinement's
+:func:`~robustcalib.methods.joint.uncertainty`): the spread of the frames' gradients. An axis is ``observable`` when
+its sigma is within :data:`OBSERVABLE_LIMIT`. Both go to result.yaml's ``coarse`` block; the verdict does not read
+them (it is re-derived on held-back frames, :mod:`robustcalib.evaluation.coarse`).
 """
 
 from __future__ import annotations
