@@ -157,3 +157,15 @@ def test_lidar_edges_need_no_extrinsic_and_the_edge_cost_prefers_the_truth():
     assert c[0] < c[1] and np.all((c >= 0) & (c <= 1))
     with pytest.raises(RobustCalibError, match="usable frame"):
         A.run(frames[:1], cam, T)
+
+
+def test_the_learned_coarse_config_loads_and_the_simulator_source_takes_route_and_dt():
+    from robustcalib.config import load_config
+    from robustcalib.data.build import build_source
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "coarse_sim.yaml")
+    assert cfg["data"]["max_translation"] == 1.5 and cfg["data"]["max_rotation_deg"] == 20.0
+    spec = {**cfg["data"], "val": {**cfg["data"]["val"], "n_frames": 2, "cache": False, "cache_dir": None}}
+    src = build_source(spec, "val")  # builds the source; nothing is rendered until a frame is read
+    inner = getattr(src, "source", src)
+    assert inner.route == "turn" and inner.dt == 0.5
