@@ -55,7 +55,10 @@ class Recorder:
 
 def test_parse_stages_and_the_coarse_flag(monkeypatch):
     assert parse_stages("none") == () and parse_stages(None) == () and parse_stages("appearance") == ("appearance",)
-    assert set(parse_stages("auto")) <= set(stages.AUTO) and "appearance" in parse_stages("auto")
+    assert set(parse_stages("auto")) <= set(stages.AUTO)
+    monkeypatch.setattr(stages, "AUTO", ("missing_too", "appearance"))
+    monkeypatch.setitem(stages.STAGES, "missing_too", "robustcalib.methods.coarse.no_such_module")
+    assert parse_stages("auto") == ("appearance",)  # auto: the installed ones, in order
     with pytest.raises(RobustCalibError, match="unknown coarse stage 'magic'"):
         parse_stages("appearance,magic")
     with pytest.raises(RobustCalibError, match="named twice"):

@@ -19,8 +19,11 @@ STAGES = {
     "appearance": "robustcalib.methods.coarse.appearance",  # LiDAR depth edges vs image edges, distance transforms
 }
 #: What ``--coarse auto`` runs, in this order (each from the previous one's answer), of the installed ones: motion
-#: needs no guess at all, appearance then needs only one within its rotation grid.
-AUTO = ("motion", "appearance")
+#: needs no guess at all. The appearance stage is not in it: on the real drives it moved the answer further from the
+#: truth than the start (kitti_raw from +-30 cm / +-3 deg; radiate_fog from the truth, 1.5 m / 15 deg away, the
+#: verdict keeping the start each time) at ~10x the time; it helps on the simulator only
+#: (benchmarks/results/coarse_appendix.md). Ask for it by name: ``--coarse appearance`` or ``motion,appearance``.
+AUTO = ("motion",)
 
 
 def installed(name: str) -> bool:
