@@ -73,6 +73,7 @@ VIEW_SLACK_DEG = 35.0
 #: Frames used at most (evenly spread over the drive), and LiDAR edge points / image edge pixels per frame.
 MAX_FRAMES, MAX_EDGE_POINTS, MAX_EDGE_PIXELS = 12, 3000, 2000
 #: NIDCost: weight of the fraction of points pushed out of view (NID differences between poses are ~0.01-0.05).
+#: Not tuned: set from one held-out drive's failure; on tuning seeds 500-501 it did not help (coarse_folds.md).
 OUTSIDE_WEIGHT = 0.05
 #: Fewest LiDAR edge points inside the image for a forward term (else the frame's cost is 1).
 MIN_INSIDE = 20
