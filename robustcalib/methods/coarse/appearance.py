@@ -241,8 +241,8 @@ class NIDCost:
     points in view there), plus ``outside_weight`` x the fraction of those points a pose puts out of the image.
 
     Without that term the search ran into poses that push half the points out of view: a histogram NID of fewer
-    points is lower (biased), and on simulated tuning seed 700's frames without the turn such a pose (1.3 m / 19 deg
-    off) scored below the truth."""
+    points is lower (biased), and on held-out seed 700's frames without the turn (a seed since excluded from every
+    figure) such a pose (1.3 m / 19 deg off) scored below the truth."""
 
     levels = ((4.0, None), (2.0, None), (1.0, None))
 
