@@ -26,6 +26,7 @@ one-line ``error``; the other cameras are still calibrated.
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,7 @@ from robustcalib.data.io import read_yaml_mapping
 from robustcalib.data.odometry import EgoMotion
 from robustcalib.engine.checkpoint import load_posenet
 from robustcalib.errors import RobustCalibError, fail
+from robustcalib.evaluation import coarse as C
 from robustcalib.evaluation.aggregate import aggregate_transforms
 from robustcalib.evaluation.metrics import calibration_errors
 from robustcalib.evaluation.model_limit import read_model_limit
@@ -43,6 +45,7 @@ from robustcalib.geometry.transforms import EULER_CONVENTION, check_rigid, inver
 from robustcalib.methods.base import MethodContext
 from robustcalib.methods.joint import AXES, MIN_FRAMES, VIEW_DISTANCE_M, refine_joint, select_frames
 from robustcalib.methods.joint_cost import JointCost, prepare_frame
+from robustcalib.methods.coarse import parse_stages
 from robustcalib.methods.registry import METHODS, default_method, get_pipeline
 
 __all__ = ["MethodContext", "METHODS", "calibrate_camera", "calibrate_rig", "load_context", "write_result",
@@ -60,6 +63,10 @@ JOINT_FRAMES, JOINT_CANDIDATES = 12, 60
 #: Status values of a camera entry besides ``ok`` and the joint verdicts: a camera that could not be calibrated,
 #: and a per-frame correction within the miscalibration check's limit (not applied; the median kept beside).
 FAILED, NOT_SIGNIFICANT = "failed", "not_significant"
+#: ``robustcalib calibrate`` without ``--coarse`` (docs/methods.md "Calibrating from a rough guess"). The Python
+#: functions here default to ``coarse=None`` (off), so that callers and benchmarks of the joint refinement alone keep
+#: their behaviour; pass ``coarse="auto"`` for the command's.
+COARSE_DEFAULT = "auto"
 
 
 def resolve_checkpoint(checkpoint) -> Path:
@@ -140,8 +147,11 @@ class CameraCalibration:
     """
 
     def __init__(self, camera: str, method: str = "learned", ctx: MethodContext | None = None, T_init=None,
-                 joint_frames: int | None = JOINT_FRAMES, stride: int = 1, motion: EgoMotion | None = None):
+                 joint_frames: int | None = JOINT_FRAMES, stride: int = 1, motion: EgoMotion | None = None,
+                 coarse=None):
         self.camera, self.method, self.ctx = camera, method, ctx or MethodContext()
+        #: coarse stages run before the joint refinement (names, :mod:`robustcalib.evaluation.coarse`)
+        self.coarse = coarse_stages(coarse, method)
         #: the drive's ego motion, for counting independent views (shared by the cameras of a rig)
         self.motion = motion or EgoMotion()
         self.pipeline = get_pipeline(method)
@@ -150,6 +160,8 @@ class CameraCalibration:
         self.T_init = None if T_init is None else check_rigid(T_init, f"camera {camera} T_cam_lidar")
         self.estimates, self.names, self.skipped, self.seen = [], [], {}, 0
         self.prepared, self.joint_frames, self.stride = [], joint_frames, max(1, int(stride))
+        self.raw = []  # with coarse stages: the frames behind self.prepared (the coarse stages need whole frames)
+        self._coarse_selected = None  # the frames of a joint cost prepared around the coarse answer
 
     def add(self, frame) -> None:
         """Use one frame; a frame that cannot be used is recorded in ``skipped`` with the reason.
@@ -172,6 +184,8 @@ class CameraCalibration:
                 if (self.seen - 1) % self.stride == 0:
                     data = prepare_frame(frame, self.camera, self.T_init, seed=self.ctx.seed + self.seen)
                     self.prepared.append(dataclasses.replace(data, ego_pose=pose))
+                    if self.coarse:
+                        self.raw.append(dataclasses.replace(frame, ego_pose=pose))
         except RobustCalibError as exc:
             self.skipped[frame.name] = str(exc)
 
@@ -242,8 +256,15 @@ class CameraCalibration:
             out.update(frames_used=0, frames_selected=[], axes_applied={a: False for a in AXES},
                        axes_held={a: False for a in AXES})
             return out
-        cost = JointCost([self.prepared[i] for i in idx])
-        res = refine_joint(cost, T_init, starts=[np.asarray(T_single)] if T_single is not None else [])
+        starts = [np.asarray(T_single)] if T_single is not None else []
+        start_names = ["single_shot"] * len(starts)
+        res = None
+        if self.coarse:
+            start_names = ["single_shot"] * len(starts) + ["coarse"]  # _coarse may append its answer
+            res, out["coarse"] = self._coarse(idx, starts)
+        if res is None:
+            cost = JointCost([self.prepared[i] for i in idx])
+            res = refine_joint(cost, T_init, starts=starts)
         repeats = sum(r.startswith("same view as") for r in dropped.values())
         if len(idx) < MIN_FRAMES and repeats:  # say what the drive lacks: distance, not frames
             pos = np.stack([f.ego_pose[:3, 3] for f in self.prepared])
@@ -269,17 +290,77 @@ class CameraCalibration:
             "heldout": {k: res["heldout"][k] for k in ("improvement", "stderr", "t", "fold_means", "per_frame")},
             "folds": res["folds"],
             "cost": {"initial": res["cost_initial"], "candidate": res["cost_candidate"]},
-            "start": "initial" if res["start"] == 0 else "single_shot",
-            # per axis: corrected in T_cam_lidar, or kept at the initial extrinsic (held: its sigma above the hold limit)
-            "axes_applied": dict(zip(axes, res["axes_applied"])),
-            "axes_held": dict(zip(axes, res["axes_held"])),
-            "frames_used": len(idx),
-            "frames_selected": [self.prepared[i].name for i in idx],
+            "start": ("coarse" if res.get("from_coarse") else "initial" if res["start"] == 0
+                      else start_names[res["start"] - 1]),
+            # per axis: corrected in T_cam_lidar, or kept at the initial extrinsic (held: its sigma above the hold
+            # limit); the fit from a coarse answer holds nothing
+            "axes_applied": dict(zip(axes, res.get("axes_applied", [res["status"] == "ok"] * 6))),
+            "axes_held": dict(zip(axes, res.get("axes_held", [False] * 6))),
+            "frames_used": res["frames"],
+            "frames_selected": self._coarse_selected or [self.prepared[i].name for i in idx],
             "time_s": res["time_s"],
         })
         if "T_candidate_all_axes" in res:  # an axis was held: the 6-axis candidate before the hold, for a human
             out["candidate_correction_all_axes"] = correction_of(res["T_candidate_all_axes"], T_init)
         return out
+
+    def _coarse(self, idx: list, starts: list):
+        """Run the coarse stages (:mod:`robustcalib.evaluation.coarse`) -> ``(joint result or None, coarse block)``.
+
+        Within the joint refinement's reach of ``T_init``, the coarse answer is appended to ``starts`` (the caller
+        then runs the joint refinement as without a coarse stage) and ``None`` is returned; beyond it, the joint
+        refinement runs from the coarse answer and is judged against ``T_init`` on frames the coarse stage did
+        not see (:func:`~robustcalib.evaluation.coarse.refine_from_coarse`).
+        """
+        T_init, t0 = self.T_init, time.perf_counter()
+        T_c, records = C.run_stages(self.coarse, self.raw, self.camera, T_init, self.ctx)
+        block = {"stages": records, "T_cam_lidar": T_c.tolist(), "correction": correction_of(T_c, T_init)}
+        if not any("skipped" not in r for r in records):
+            block.update(mode="none", reason="no coarse stage could serve the drive")
+            return None, block
+        if C.within_reach(T_c, T_init):
+            starts.append(T_c)
+            block.update(mode="start", reason="within the joint refinement's reach of T_init: one more start of "
+                                              "its all-frame fit; the verdict is the joint refinement's own")
+            return None, block
+        keep, frames = [], []
+        for i in idx:  # the joint cost prepared around the coarse answer (which points are in view)
+            try:
+                data = prepare_frame(self.raw[i], self.camera, T_c, seed=self.ctx.seed + i)
+                frames.append(dataclasses.replace(data, ego_pose=self.prepared[i].ego_pose))
+                keep.append(i)
+            except RobustCalibError:
+                continue
+        if not frames:
+            block.update(mode="none", reason="no frame reaches the image at the coarse answer")
+            return None, block
+
+        def fold_coarse(held):
+            others = C.outside_stretch(held, keep, len(self.raw))
+            return C.run_stages(self.coarse, [self.raw[i] for i in others], self.camera, T_init, self.ctx)[0]
+
+        res = C.refine_from_coarse(JointCost(frames), T_init, T_c, fold_coarse)
+        res["from_coarse"] = True
+        block.update(mode="from_coarse", reason="beyond the joint refinement's reach of T_init: it starts from the "
+                     "coarse answer; each held-back fold is scored against T_init with the coarse stages rerun "
+                     "without its stretch of the drive", fold_coarse=res["fold_coarse"],
+                     time_s=time.perf_counter() - t0)
+        self._coarse_selected = [self.prepared[i].name for i in keep]
+        return res, block
+
+
+def coarse_stages(coarse, method: str) -> tuple:
+    """The coarse stage names for ``--coarse`` with pipeline ``method``: ``auto`` runs the installed stages of
+    :data:`robustcalib.methods.coarse.AUTO` before a joint refinement (nothing for a per-frame pipeline); a
+    stage named explicitly with a pipeline that has no joint refinement is a one-line error."""
+    joint = get_pipeline(method).joint
+    if coarse == "auto":
+        return parse_stages("auto") if joint else ()
+    stages = parse_stages(coarse)
+    if stages and not joint:
+        raise fail("--coarse", f"coarse stages run before a joint refinement; method '{method}' has none "
+                               "(use --method joint or learned+joint, or --coarse none)")
+    return stages
 
 
 def _not_applied(T_init, T_candidate, status: str, reason: str) -> dict:
@@ -289,7 +370,8 @@ def _not_applied(T_init, T_candidate, status: str, reason: str) -> dict:
 
 
 def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodContext | None = None,
-                     T_init=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES) -> dict:
+                     T_init=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES,
+                     coarse=None) -> dict:
     """Estimate one camera's extrinsic from ``frames`` with the pipeline ``method``.
 
     Args:
@@ -297,11 +379,13 @@ def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodCo
         camera: camera name; T_init: ``(4, 4)`` current extrinsic (default: the first frame's calibration).
         method: a name of :data:`~robustcalib.methods.registry.METHODS`; ctx: model, config, device.
         check: keyword overrides of :func:`miscalibration_check`; joint_frames: selection cap of the joint stage.
+        coarse: coarse stages before the joint refinement: ``"auto"``, ``"none"`` / ``None`` (default), or a comma
+            list / sequence of stage names (:func:`coarse_stages`).
 
     Returns:
         :meth:`CameraCalibration.result`; raises :class:`RobustCalibError` when the camera cannot be calibrated.
     """
-    calib = CameraCalibration(camera, method, ctx, T_init, joint_frames)
+    calib = CameraCalibration(camera, method, ctx, T_init, joint_frames, coarse=coarse)
     for frame in frames:
         calib.add(frame)
     return calib.result(check)
@@ -309,7 +393,8 @@ def calibrate_camera(frames, camera: str, method: str = "learned", ctx: MethodCo
 
 # ----------------------------------------------------------------------------------- the rig
 def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None = None, frames: int | None = None,
-                  cameras=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES) -> dict:
+                  cameras=None, check: dict | None = None, joint_frames: int | None = JOINT_FRAMES,
+                  coarse=None) -> dict:
     """Calibrate every camera of ``source`` from its first ``frames`` frames (all when ``None``), reading each
     frame once; failures are recorded per camera, never raised (frames that fail to load are listed).
     ``method=None``: :func:`~robustcalib.methods.registry.default_method` for the number of frames. Every
@@ -327,8 +412,8 @@ def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None =
     get_pipeline(method)
     stride = int(np.ceil(n / JOINT_CANDIDATES)) if n > JOINT_CANDIDATES else 1
     motion = EgoMotion()  # one odometry for all cameras: they share the LiDAR frames
-    calibs = {cam: CameraCalibration(cam, method, ctx, joint_frames=joint_frames, stride=stride, motion=motion)
-              for cam in names}
+    calibs = {cam: CameraCalibration(cam, method, ctx, joint_frames=joint_frames, stride=stride, motion=motion,
+                                     coarse=coarse) for cam in names}
     errors, failed = {}, {}
     for i in range(n):
         try:
@@ -343,6 +428,9 @@ def calibrate_rig(source, method: str | None = None, ctx: MethodContext | None =
                 except RobustCalibError as exc:
                     errors[cam] = str(exc)
     result = {"method": method, "frames_total": n, "frames_failed_to_load": failed, "cameras": {}}
+    stages = next(iter(calibs.values())).coarse if calibs else ()
+    requested = "none" if coarse is None else coarse if isinstance(coarse, str) else ",".join(coarse)
+    result["coarse"] = {"requested": requested, "stages": list(stages)}
     for cam, calib in calibs.items():
         try:
             if cam in errors:
@@ -423,6 +511,10 @@ def format_summary(result: dict) -> str:
             u = e.get("uncertainty", {})
             word = "applied" if e["applied"] else f"NOT applied ({e['status']}: {e['reason']}), initial kept"
             line = f"  {cam}: correction t [{t}] cm, r [{r}] deg over {e['frames_used']} frame(s) -> {word}"
+            co = e.get("coarse") or {}
+            if co.get("mode") not in (None, "none"):  # which coarse stage(s) ran, and how their answer was used
+                used = "+".join(r["stage"] for r in co.get("stages", []) if "skipped" not in r)
+                line += f"\n      coarse stage {used}: {co['mode']}"
             if u:
                 line += ("\n      1-sigma t [" + ", ".join(f"{x:.2f}" for x in u["sigma_cm"]) + "] cm, r ["
                          + ", ".join(f"{x:.3f}" for x in u["sigma_deg"]) + "] deg")

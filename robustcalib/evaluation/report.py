@@ -271,8 +271,13 @@ def _camera_table(result: dict) -> str:
                    f"{i['rotation_angle_deg']:.3f} &rarr; {k['rotation_angle_deg']:.3f} deg")
         frames = f"{e.get('frames_used', '?')}" + (f" of {e['frames_prepared']}" if "frames_prepared" in e else "")
         label = "" if _applied(e) else " (candidate)"
+        status = html.escape(str(e.get("status", "ok")))
+        coarse = e.get("coarse") or {}
+        if coarse.get("mode") not in (None, "none"):  # the coarse stage before the joint refinement, if it ran
+            used = [r.get("stage", "?") for r in coarse.get("stages", []) if "skipped" not in r]
+            status += f"; coarse stage {html.escape('+'.join(used) or '-')} ({html.escape(str(coarse['mode']))})"
         rows.append(f"<tr><td>{html.escape(cam)}</td><td class='{css}'>{word}</td>"
-                    f"<td>{html.escape(str(e.get('status', 'ok')))}</td>"
+                    f"<td>{status}</td>"
                     f"<td>{', '.join(f'{x:+.2f}' for x in c['translation_cm'])}{label}</td>"
                     f"<td>{', '.join(f'{x:+.3f}' for x in c['rotation_deg'])}{label}</td>"
                     f"<td>{sig}</td><td>{frames}</td><td>{err}</td></tr>")
