@@ -25,7 +25,7 @@ from robustcalib.methods.registry import default_method, get_pipeline
 
 
 sys.path.insert(0, str(Path(__file__).parent))
-from toy_frames import T_GT, toy_frame  # noqa: E402
+from toy_frames import T_GT, QuadraticFrames, toy_frame  # noqa: E402
 PERT = [0.03, -0.02, 0.025, np.radians(0.35), -np.radians(0.3), np.radians(0.4)]
 FAST = dict(schedule=((2.0, 4.0, 1.0), (1.0, 1.0, 0.5)), max_iter=6)
 
@@ -176,24 +176,6 @@ def test_methods_never_import_calibrate_and_import_at_the_top():
         for fn in [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]:
             inner = [n for n in ast.walk(fn) if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("robustcalib")]
             assert not inner, f"{path.name}:{fn.name} imports {inner[0].module} inside a function"
-
-
-class QuadraticFrames:
-    """A stand-in cost: frame f is the quadratic ``(x - m_f) A (x - m_f) / 2`` of the correction ``x`` (units)."""
-
-    def __init__(self, T_init, minima, A):
-        self.T_init, self.m, self.A = T_init, np.asarray(minima), A
-
-    def __len__(self):
-        return len(self.m)
-
-    def per_frame(self, T, sigma=1.0):
-        x = J.matrix_to_pose_np(np.asarray(T) @ J.invert_np(self.T_init)) / J.UNITS     # (P, 6)
-        d = x[:, None, :] - self.m[None]                                                # (P, F, 6)
-        return 0.5 * np.einsum("pfi,ij,pfj->pf", d, self.A, d)
-
-    def subset(self, index):
-        return QuadraticFrames(self.T_init, self.m[index], self.A)
 
 
 def test_minimise_and_sandwich_sigma_on_known_quadratics():

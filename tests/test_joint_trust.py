@@ -24,7 +24,7 @@ from robustcalib.methods.base import MethodContext
 REPO = Path(__file__).resolve().parents[1]
 TUNE = REPO / "benchmarks" / "results" / "joint_verdict_tune.json"
 sys.path.insert(0, str(Path(__file__).parent))
-from toy_frames import T_GT, toy_frame  # noqa: E402
+from toy_frames import T_GT, QuadraticFrames, toy_frame  # noqa: E402
 
 PERT = [0.03, -0.02, 0.025, np.radians(0.35), -np.radians(0.3), np.radians(0.4)]
 
@@ -125,24 +125,6 @@ def test_another_scenes_images_are_refused_by_the_heldout_test(toy):
 
 
 # ------------------------------------------------------------------------------------- held axes
-class QuadraticFrames:
-    """A stand-in cost: frame f is the quadratic ``(x - m_f) A (x - m_f) / 2`` of the correction ``x`` (units)."""
-
-    def __init__(self, T_init, minima, A):
-        self.T_init, self.m, self.A = T_init, np.asarray(minima), A
-
-    def __len__(self):
-        return len(self.m)
-
-    def per_frame(self, T, sigma=1.0):
-        x = J.matrix_to_pose_np(np.asarray(T) @ J.invert_np(self.T_init)) / J.UNITS     # (P, 6)
-        d = x[:, None, :] - self.m[None]                                                # (P, F, 6)
-        return 0.5 * np.einsum("pfi,ij,pfj->pf", d, self.A, d)
-
-    def subset(self, index):
-        return QuadraticFrames(self.T_init, self.m[index], self.A)
-
-
 def test_an_axis_the_frames_disagree_on_is_held_and_the_others_refitted():
     """Nine frames agree on every axis but tz (their tz minima scatter by 12 units: a sigma of several cm). With a
     hold limit, tz stays at T_init, and tx, coupled to tz, moves to the minimum *given* tz = 0 (a refit, not the

@@ -13,7 +13,8 @@ import torch
 import torch.nn.functional as F
 
 from robustcalib.data.frame import Camera, Frame
-from robustcalib.geometry.transforms import invert_np, pose_to_matrix_np, transform_points_np
+from robustcalib.geometry.transforms import invert_np, matrix_to_pose_np, pose_to_matrix_np, transform_points_np
+from robustcalib.methods.joint import UNITS
 
 #: config overrides of a tiny network for these frames (engine and DDP tests)
 TINY = ["model.posenet.backbone=resnet18", "model.posenet.d_model=32", "model.posenet.nhead=4",
@@ -116,3 +117,21 @@ def toy_frame(seed: int = 0, width: int = 192, height: int = 128, n_points: int 
     cam = Camera("cam", width, height, K, T_GT)
     points = np.concatenate([pts_lidar, intensity[:, None]], 1).astype(np.float32)
     return Frame(points, {"cam": image}, {"cam": cam}, name=f"toy{seed}").check()
+
+
+class QuadraticFrames:
+    """A stand-in cost: frame f is the quadratic ``(x - m_f) A (x - m_f) / 2`` of the correction ``x`` (units)."""
+
+    def __init__(self, T_init, minima, A):
+        self.T_init, self.m, self.A = T_init, np.asarray(minima), A
+
+    def __len__(self):
+        return len(self.m)
+
+    def per_frame(self, T, sigma=1.0):
+        x = matrix_to_pose_np(np.asarray(T) @ invert_np(self.T_init)) / UNITS     # (P, 6)
+        d = x[:, None, :] - self.m[None]                                                # (P, F, 6)
+        return 0.5 * np.einsum("pfi,ij,pfj->pf", d, self.A, d)
+
+    def subset(self, index):
+        return QuadraticFrames(self.T_init, self.m[index], self.A)

@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from robustcalib.errors import fail
-from robustcalib.geometry.camera_models import is_pinhole, model_code, normalized
+from robustcalib.geometry.camera_models import _radtan, is_pinhole, model_code, normalized
 from robustcalib.geometry.shapes import expect_shapes
 from robustcalib.geometry.transforms import transform_points
 
@@ -74,15 +74,8 @@ def distort_normalized(xy: torch.Tensor, distortion: torch.Tensor | None):
 def _distort_xy(x: torch.Tensor, y: torch.Tensor, d: torch.Tensor):
     """:func:`distort_normalized` on columns: ``x, y`` of any shape, ``d (..., D)`` broadcasting against them
     once indexed (``d[..., i]``). Returns ``(xd, yd, monotonic)``; every step elementwise, so a subset of
-    points gives the same bits as the whole set."""
-    k1, k2, p1, p2 = (d[..., i] for i in range(4))
-    k3 = d[..., 4] if d.shape[-1] > 4 else torch.zeros_like(k1)
-    r2 = x * x + y * y
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    monotonic = (1 + r2 * (3 * k1 + r2 * (5 * k2 + r2 * 7 * k3))) > 0
-    return xd, yd, monotonic
+    points gives the same bits as the whole set. The formula's one home is the camera models' radtan."""
+    return _radtan(x, y, d)
 
 
 def _project_xyz(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, K: torch.Tensor, distortion: torch.Tensor | None,
