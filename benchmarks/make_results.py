@@ -694,26 +694,56 @@ def headline_joint_bias() -> list:
     return rows
 
 
+#: The coarse-stage runs of benchmarks/coarse_calibration.py in the headline: (result name, stages, data set).
+COARSE_RUNS = (
+    ("coarse_kitti_raw_t0.3_r3_motion", "auto (motion)", "kitti_raw, +-30 cm / +-3 deg"),
+    ("coarse_kitti_raw_t0.3_r3", "appearance", "kitti_raw, +-30 cm / +-3 deg"),
+    ("coarse_kitti_raw_t0.1_r1_motion", "auto (motion)", "kitti_raw, +-10 cm / +-1 deg"),
+    ("coarse_sim_turn_t0.5_r10_motion", "auto (motion)", "simulated turn drives (held out), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn_t0.5_r10", "appearance", "simulated turn drives (held out), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn_t0.5_r30_motion", "auto (motion)", "simulated turn drives (held out), +-50 cm / +-30 deg"),
+    ("coarse_sim_turn_t0.5_r30", "appearance", "simulated turn drives (held out), +-50 cm / +-30 deg"),
+    ("coarse_null_tri_dgp", "appearance", "tri_dgp, started at the truth"),
+    ("coarse_null_radiate_fog", "appearance", "radiate_fog, started at the truth"),
+)
+
+
 def headline_coarse() -> list:
-    """The motion coarse stage from a rough guess (benchmarks/coarse_motion.py)."""
-    if not (RESULTS / "coarse_motion.json").is_file():
-        return []
+    """The coarse stages: the motion stage alone (benchmarks/coarse_motion.py), then calibrate with a coarse stage
+    (benchmarks/coarse_calibration.py) from rough guesses."""
     import numpy as np
 
-    d = json.loads((RESULTS / "coarse_motion.json").read_text())
     rows = []
-    for set_name, label in (("sim", "simulated turn drives (held out), +-50 cm / +-10 deg"),
-                            ("kitti_raw", "kitti_raw, +-30 cm / +-3 deg")):
-        rs = [r for r in d["rows"] if r["set"] == set_name and "result" in r]
-        if not rs:
+    if (RESULTS / "coarse_motion.json").is_file():
+        d = json.loads((RESULTS / "coarse_motion.json").read_text())
+        for set_name, label in (("sim", "simulated turn drives (held out), +-50 cm / +-10 deg"),
+                                ("kitti_raw", "kitti_raw, +-30 cm / +-3 deg")):
+            rs = [r for r in d["rows"] if r["set"] == set_name and "result" in r]
+            if not rs:
+                continue
+            s0, s1 = np.abs([r["start"] for r in rs]), np.abs([r["result"] for r in rs])
+            obs = np.array([r["observable"] for r in rs])
+            rows.append(headline_row("motion coarse stage alone (hand-eye)", label, f"{len(rs)}",
+                                     _sr(s0[:, :3].mean(), s0[:, 3:].mean(), s1[:, :3].mean(), s1[:, 3:].mean())
+                                     + f" (rotation axes applied: {obs[:, 3:].sum()} of {obs[:, 3:].size})",
+                                     "coarse only", "-", f"{np.mean([r['seconds_per_frame'] for r in rs]):.2f} s",
+                                     "`coarse_motion.json`"))
+    for name, stages, label in COARSE_RUNS:
+        if not (RESULTS / f"{name}.json").is_file():
             continue
-        s0, s1 = np.abs([r["start"] for r in rs]), np.abs([r["result"] for r in rs])
-        obs = np.array([r["observable"] for r in rs])
-        rows.append(headline_row("motion coarse stage (hand-eye)", label, f"{len(rs)}",
-                                 _sr(s0[:, :3].mean(), s0[:, 3:].mean(), s1[:, :3].mean(), s1[:, 3:].mean())
-                                 + f" (rotation axes applied: {obs[:, 3:].sum()} of {obs[:, 3:].size})",
-                                 "coarse only", "-", f"{np.mean([r['seconds_per_frame'] for r in rs]):.2f} s",
-                                 "`coarse_motion.json`"))
+        d = json.loads((RESULTS / f"{name}.json").read_text())
+        rs = d["rows"]
+        i = np.array([r["initial"]["axes"] for r in rs])
+        c = np.array([r["recommended"]["axes"] for r in rs])
+        null = bool(d["meta"].get("null"))
+        applied = sum(bool(r["applied"]) for r in rs)
+        worse = sum(bool(r["applied"]) and (r["recommended"]["t_norm_cm"] > r["initial"]["t_norm_cm"] or
+                                            r["recommended"]["angle_deg"] > r["initial"]["angle_deg"]) for r in rs)
+        rows.append(headline_row(f"learned+joint, --coarse {stages}", label, f"{len(rs)}",
+                                 _sr(i[:, :3].mean(), i[:, 3:].mean(), c[:, :3].mean(), c[:, 3:].mean()),
+                                 "-" if null else f"{applied} of {len(rs)} ({worse} worse)",
+                                 f"{applied} of {len(rs)}" if null else "-",
+                                 f"{np.median([r['time_per_frame_s'] for r in rs]):.2f} s", f"`{name}.json`"))
     return rows
 
 
@@ -1378,13 +1408,18 @@ def camera_models_section() -> list:
 
 def coarse_section() -> list:
     """Issue 26: calibrating from a rough guess: the coarse stages (benchmarks/coarse_*.py)."""
-    names = [n for n in ("coarse_motion", "coarse_basin", "coarse_rough") if (RESULTS / f"{n}.md").is_file()]
+    names = ["coarse_motion", "coarse_basin", "coarse_basin_kitti_raw", "coarse_folds"] + [n for n, _, _ in COARSE_RUNS]
+    names = [n for n in names if (RESULTS / f"{n}.md").is_file()]
     if not names:
         return []
-    intro = {"coarse_motion": "The motion stage (hand-eye) alone:", "coarse_basin": "The basin of each cost:",
-             "coarse_rough": "calibrate with the coarse stage, from a rough guess:"}
+    intro = {"coarse_motion": "The motion stage (hand-eye) alone:",
+             "coarse_basin": "The basin of each cost along each axis through the truth (simulated tuning seeds):",
+             "coarse_basin_kitti_raw": "The same on kitti_raw:",
+             "coarse_folds": "The appearance stage's out-of-view charge on the tuning seeds:"}
+    intro.update({n: f"calibrate with --coarse {st}, {label}:" for n, st, label in COARSE_RUNS})
     out = ["", "## 15. Calibrating from a rough guess (coarse stages)", "",
-           "Coarse stages run before the joint refinement (docs/methods.md, \"Calibrating from a rough guess\").", ""]
+           "Coarse stages run before the joint refinement (docs/methods.md, \"Calibrating from a rough guess\"); "
+           "`--coarse auto` (the command's default) runs the motion stage.", ""]
     for n in names:
         out += [f"**{intro[n]}**", "", *_stored_md(n)]
     return out
