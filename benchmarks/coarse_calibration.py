@@ -61,7 +61,7 @@ def drives(args):
     if args.set == "sim_turn":
         from coarse_basin import sim_drive
 
-        return [(f"sim_turn/{s}", sim_drive(s, args.frames or 12), k) for k, s in enumerate(seeds_of(args.seeds))]
+        return [(f"sim_turn/{s}", sim_drive(s, args.frames or 12, args.dt), k) for k, s in enumerate(seeds_of(args.seeds))]
     out = []
     for label, frames in sets_of(args.set, 12):
         out.append((label, frames[: args.frames] if args.frames else frames, None))
@@ -82,6 +82,7 @@ def main(argv=None):
     p.add_argument("--perturbations", default=str(PERT / "kitti_raw_t0.3_r3.csv"))
     p.add_argument("--draws", type=int, default=10, help="draws per drive (sim_turn: one per seed)")
     p.add_argument("--seeds", default="700-709", help="sim_turn: first-last seed (held-out range 700+)")
+    p.add_argument("--dt", type=float, default=0.5, help="sim_turn: seconds between frames (0.1: a 10 Hz drive)")
     p.add_argument("--frames", type=int, help="first N frames of each drive (sim_turn: frames per drive, 12)")
     p.add_argument("--coarse", default="appearance", help="coarse stages (default appearance; auto runs only the "
                    "installed stages of robustcalib.methods.coarse.AUTO)")
