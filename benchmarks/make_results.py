@@ -707,8 +707,11 @@ COARSE_RUNS = (
      "simulated 10 Hz turn drives (held out, seeds 715-719, draws 0-4 again), +-50 cm / +-10 deg"),
     ("coarse_sim_turn_t0.5_r30_motion", "auto (motion)", "simulated turn drives (held out), +-50 cm / +-30 deg"),
     ("coarse_sim_turn_t0.5_r30", "appearance", "simulated turn drives (held out), +-50 cm / +-30 deg"),
+    ("coarse_sim_turn10hz_t0.5_r30_motion", "auto (motion)",
+     "simulated 10 Hz turn drives (held out), +-50 cm / +-30 deg"),
     ("coarse_null_tri_dgp", "appearance", "tri_dgp, started at the truth"),
     ("coarse_null_radiate_fog", "appearance", "radiate_fog, started at the truth"),
+    ("coarse_null_radiate_fog_motion", "auto (motion)", "radiate_fog, started at the truth"),
 )
 
 
