@@ -79,8 +79,9 @@ def camera_motion(features_i, features_j, K: np.ndarray, distortion: np.ndarray)
     Returns ``{"R": (3, 3), "u": (3,), "inliers": int}`` -- the pose of camera ``j`` in camera ``i``:
     ``X_i = R @ X_j + s * u`` for a point ``X``, ``u`` a unit vector, ``s >= 0`` unknown -- or ``None`` when too few
     features agree (:data:`MIN_INLIERS`). Matches: Lowe's ratio test (0.75); the essential matrix: MAGSAC++
-    (``cv2.USAC_MAGSAC``, 1 px) on undistorted pixels, which on simulated turn drives had a median rotation error of
-    0.13 deg against 0.53 deg for plain RANSAC and 0.47 deg for LMedS (and picked the wrong twist less often).
+    (``cv2.USAC_MAGSAC``, 1 px) on undistorted pixels, chosen over plain RANSAC, LMedS and USAC_ACCURATE on one
+    simulated tuning drive (seed 1, against the exact relative poses), where RANSAC more often picked a wrong
+    decomposition (few points in front of both cameras).
     """
     import cv2
 
