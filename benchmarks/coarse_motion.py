@@ -134,7 +134,7 @@ def direction_disagreement(frames, camera, set_name) -> list:
     feats = {i: motion.image_features(frames[i].images[camera]) for i in sorted({k for p in pairs for k in p})}
     out = []
     for i, j in pairs:
-        m = motion.camera_motion(feats[i], feats[j], cam.K, cam.distortion)
+        m = motion.camera_motion(feats[i], feats[j], cam)
         if m is None:
             continue
         B = invert_np(poses[i]) @ poses[j]

@@ -129,3 +129,21 @@ def test_a_rerun_on_part_of_the_drive_reuses_the_drive_s_motions(monkeypatch):
         except RobustCalibError:  # a short drive may give too few motions: the cache is what is tested here
             pass
     assert not calls  # the rerun read no image again
+
+
+def test_pixels_are_undistorted_through_the_camera_s_own_model():
+    """The camera motions are estimated on ideal-pinhole pixels: a fisheye is undistorted as a fisheye (not as a
+    radial-tangential pinhole), and a Mei camera is refused in one line."""
+    from robustcalib.data.frame import Camera
+
+    K = np.array([[300.0, 0, 320], [0, 300.0, 240], [0, 0, 1]])
+    fish = Camera("fish", 640, 480, K, T_FWD, [0.05, -0.01, 0.002, 0.0], model="fisheye")
+    rng = np.random.default_rng(0)
+    X = np.c_[rng.uniform(-1, 1, (50, 2)), np.ones(50)] * rng.uniform(2, 20, (50, 1))
+    uv, ok = fish.project(X)
+    ideal = X[:, :2] / X[:, 2:] @ K[:2, :2].T + K[:2, 2]
+    assert ok.all()
+    assert np.abs(motion.undistort_pixels(uv, fish) - ideal).max() < 1e-3
+    mei = Camera("mei", 640, 480, K, T_FWD, [0.0, 0.0, 0.0, 0.0], model="mei", xi=0.8)
+    with pytest.raises(RobustCalibError, match="camera model 'mei' is not supported"):
+        motion.undistort_pixels(uv, mei)

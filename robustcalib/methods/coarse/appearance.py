@@ -52,7 +52,7 @@ from robustcalib.evaluation.alignment import depth_edge_mask
 from robustcalib.geometry.transforms import check_rigid, pose_to_matrix_np
 from robustcalib.methods.coarse.base import CoarseEstimate
 from robustcalib.methods.joint import DESIGN, fit_quadratic
-from robustcalib.methods.joint_cost import JointCost, prepare_frame
+from robustcalib.methods.joint_cost import JointCost, _lens, prepare_frame
 
 #: Levels ``(image width in pixels, truncation tau in pixels of the level)``, coarse to fine; an image is
 #: downscaled by the integer factor nearest to its width / the level's (at least 1).
@@ -85,15 +85,16 @@ OBSERVABLE_LIMIT = (5.0, 0.5)
 class EdgeFrame:
     """One frame prepared for the two-way edge cost (numpy).
 
-    Attributes: ``name``; ``points (n, 3)`` float64 LiDAR-frame depth-edge points; ``K (3, 3)``; ``distortion (5,)``;
-    ``image_size (H, W)``; ``levels``: level width -> ``(dt (h, w) float32 truncated distance to the nearest image edge,
-    edge_px (m, 2) int32 (u, v) image edge pixels of the level)``.
+    Attributes: ``name``; ``points (n, 3)`` float64 LiDAR-frame depth-edge points; ``K (3, 3)``; ``lens (6,)``: the
+    camera model's parameters, then its code (:func:`lens_vector`); ``image_size (H, W)``; ``levels``: level
+    width -> ``(dt (h, w) float32 truncated distance to the nearest image edge, edge_px (m, 2) int32 (u, v) image
+    edge pixels of the level)``.
     """
 
     name: str
     points: np.ndarray
     K: np.ndarray
-    distortion: np.ndarray
+    lens: np.ndarray
     image_size: tuple
     levels: dict
 
@@ -152,9 +153,7 @@ def prepare(frame, camera: str, T_init, levels=LEVELS, seed: int = 0) -> EdgeFra
     lv = {width: image_edges(grey, max(1, int(round(W / width))), tau, seed=seed) for width, tau in levels}
     if any(len(px) < 20 for _, px in lv.values()):
         raise fail(frame.name, f"camera {camera}: the image has almost no edges (flat image)")
-    dist = np.zeros(5)
-    dist[:len(cam.distortion)] = cam.distortion
-    return EdgeFrame(frame.name, np.ascontiguousarray(edge), K, dist, (H, W), lv)
+    return EdgeFrame(frame.name, np.ascontiguousarray(edge), K, lens_vector(cam.params, cam.model_code), (H, W), lv)
 
 
 class EdgeCost:
@@ -181,7 +180,7 @@ class EdgeCost:
             Kl = np.array([[fr.K[0, 0] * sx, fr.K[0, 1] * sx, (fr.K[0, 2] + 0.5) * sx - 0.5],
                            [0.0, fr.K[1, 1] * sy, (fr.K[1, 2] + 0.5) * sy - 0.5], [0.0, 0.0, 1.0]])
             mask = np.full((len(T) if two_way else 1, h, w), 255, np.uint8)
-            fwd = _forward(R, t, fr.points, Kl, fr.distortion, dt, float(tau), mask, two_way)
+            fwd = _forward(R, t, fr.points, Kl, fr.lens, dt, float(tau), mask, two_way)
             if two_way:
                 rev = np.empty(len(T))
                 for p in range(len(T)):
@@ -193,34 +192,54 @@ class EdgeCost:
         return out
 
 
+def lens_vector(params, code: int) -> np.ndarray:
+    """``(6,)`` a camera model's parameters (``Camera.params``, zero-padded to 5) and its code, for the kernels."""
+    lens = np.zeros(6)
+    lens[:len(params)] = params
+    lens[5] = code
+    return lens
+
+
+@njit(cache=True, inline="always")
+def _pixel(R, t, p, X, Y, Z, K, lens):
+    """Pixel ``(u, v, ok)`` of one LiDAR point under pose ``p`` of ``[R | t]``, through the camera's model
+    (``lens``: :func:`lens_vector`); ``ok`` is false behind the camera or beyond ~63 deg off axis (outside any
+    image here, and where a pinhole's distortion folds over)."""
+    z = R[p, 2, 0] * X + R[p, 2, 1] * Y + R[p, 2, 2] * Z + t[p, 2]
+    if z <= 0.1:
+        return 0.0, 0.0, False
+    x = (R[p, 0, 0] * X + R[p, 0, 1] * Y + R[p, 0, 2] * Z + t[p, 0]) / z
+    y = (R[p, 1, 0] * X + R[p, 1, 1] * Y + R[p, 1, 2] * Z + t[p, 1]) / z
+    model = int(lens[5])
+    if model != 0:  # fisheye or Mei: the joint cost's lens
+        ok, xd, yd = _lens(x, y, model, lens[0], lens[1], lens[2], lens[3], lens[4])
+        if not ok:
+            return 0.0, 0.0, False
+    else:
+        r2 = x * x + y * y
+        if r2 > 4.0:
+            return 0.0, 0.0, False
+        k1, k2, p1, p2, k3 = lens[0], lens[1], lens[2], lens[3], lens[4]
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2], True
+
+
 @njit(cache=True)
-def _forward(R, t, pts, K, dist, dt, tau, mask, rasterise):
+def _forward(R, t, pts, K, lens, dt, tau, mask, rasterise):
     """Mean truncated image-edge distance / tau of the points that project into the image, per pose ``(P,)``
     (1 when under :data:`MIN_INSIDE` of them do); with ``rasterise`` also marks each pose's projected points as 0
     in ``mask (P, h, w)``. Points outside are left out rather than charged: a charge would reward poses that
     bring more points into view, whatever they hit (the reverse term charges for what they leave uncovered)."""
     P, N = R.shape[0], pts.shape[0]
     h, w = dt.shape
-    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
     out = np.ones(P)
     for p in range(P):
         s, c = 0.0, 0
         for n in range(N):
-            X, Y, Z = pts[n, 0], pts[n, 1], pts[n, 2]
-            z = R[p, 2, 0] * X + R[p, 2, 1] * Y + R[p, 2, 2] * Z + t[p, 2]
-            if z <= 0.1:
-                continue
-            x = (R[p, 0, 0] * X + R[p, 0, 1] * Y + R[p, 0, 2] * Z + t[p, 0]) / z
-            y = (R[p, 1, 0] * X + R[p, 1, 1] * Y + R[p, 1, 2] * Z + t[p, 1]) / z
-            r2 = x * x + y * y
-            if r2 > 4.0:  # beyond ~63 deg off axis: outside any image here (and where distortion folds over)
-                continue
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-            yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-            u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
-            v = K[1, 1] * yd + K[1, 2]
-            if u < 0.0 or v < 0.0 or u > w - 1.0 or v > h - 1.0:
+            u, v, ok = _pixel(R, t, p, pts[n, 0], pts[n, 1], pts[n, 2], K, lens)
+            if not ok or u < 0.0 or v < 0.0 or u > w - 1.0 or v > h - 1.0:
                 continue
             x0, y0 = min(int(u), w - 2), min(int(v), h - 2)
             ax, ay = u - x0, v - y0
@@ -269,37 +288,22 @@ class NIDCost:
         if self.outside_weight:
             R, t = np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3])
             for f, fr in enumerate(self.frames):
-                dist = np.zeros(5)
-                dist[:len(fr.distortion)] = fr.distortion
-                inside = _inside_fraction(R, t, fr.points.astype(np.float64), fr.K, dist, *fr.image_size)
+                lens = lens_vector(fr.distortion, fr.model)  # FrameData.distortion holds Camera.params
+                inside = _inside_fraction(R, t, fr.points.astype(np.float64), fr.K, lens, *fr.image_size)
                 out[:, f] += self.outside_weight * (1.0 - inside)
         return out
 
 
 @njit(cache=True)
-def _inside_fraction(R, t, pts, K, dist, h, w):
-    """Per pose ``(P,)``: the fraction of ``pts (N, 3)`` that project into the ``h x w`` image (OpenCV distortion)."""
+def _inside_fraction(R, t, pts, K, lens, h, w):
+    """Per pose ``(P,)``: the fraction of ``pts (N, 3)`` that project into the ``h x w`` image (the camera's model)."""
     P, N = R.shape[0], pts.shape[0]
-    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
     out = np.zeros(P)
     for p in range(P):
         c = 0
         for n in range(N):
-            X, Y, Z = pts[n, 0], pts[n, 1], pts[n, 2]
-            z = R[p, 2, 0] * X + R[p, 2, 1] * Y + R[p, 2, 2] * Z + t[p, 2]
-            if z <= 0.1:
-                continue
-            x = (R[p, 0, 0] * X + R[p, 0, 1] * Y + R[p, 0, 2] * Z + t[p, 0]) / z
-            y = (R[p, 1, 0] * X + R[p, 1, 1] * Y + R[p, 1, 2] * Z + t[p, 1]) / z
-            r2 = x * x + y * y
-            if r2 > 4.0:
-                continue
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-            yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-            u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
-            v = K[1, 1] * yd + K[1, 2]
-            if u >= -0.5 and v >= -0.5 and u < w - 0.5 and v < h - 0.5:
+            u, v, ok = _pixel(R, t, p, pts[n, 0], pts[n, 1], pts[n, 2], K, lens)
+            if ok and u >= -0.5 and v >= -0.5 and u < w - 0.5 and v < h - 0.5:
                 c += 1
         out[p] = c / max(N, 1)
     return out

@@ -73,8 +73,25 @@ def image_features(image: np.ndarray, sift=None, max_features: int = 3000):
     return np.float64([k.pt for k in kp]).reshape(-1, 2), desc
 
 
-def camera_motion(features_i, features_j, K: np.ndarray, distortion: np.ndarray) -> dict | None:
-    """Monocular relative motion of a camera between two images, from their :func:`image_features`.
+def undistort_pixels(pixels: np.ndarray, camera) -> np.ndarray:
+    """``(N, 2)`` pixels of ``camera`` (a :class:`~robustcalib.data.frame.Camera`) -> the pixels an ideal pinhole
+    with the same ``K`` would see, through the camera's own model (OpenCV: ``undistortPoints`` for the pinhole's
+    radial-tangential distortion, ``fisheye.undistortPoints`` for the fisheye). Mei cameras are refused (one line):
+    their points beyond 90 deg have no pinhole image."""
+    import cv2
+
+    p = np.asarray(pixels, np.float64).reshape(-1, 1, 2)
+    if camera.model == "fisheye":
+        return cv2.fisheye.undistortPoints(p, camera.K, camera.params.reshape(4, 1), P=camera.K).reshape(-1, 2)
+    if camera.model != "pinhole":
+        raise fail(f"camera {camera.name}: motion coarse stage", f"camera model '{camera.model}' is not supported "
+                                                                  "(pinhole and fisheye are)")
+    dist = camera.distortion if len(camera.distortion) else None
+    return cv2.undistortPoints(p, camera.K, dist, P=camera.K).reshape(-1, 2)
+
+
+def camera_motion(features_i, features_j, camera) -> dict | None:
+    """Monocular relative motion of ``camera`` between two images, from their :func:`image_features`.
 
     Returns ``{"R": (3, 3), "u": (3,), "inliers": int}`` -- the pose of camera ``j`` in camera ``i``:
     ``X_i = R @ X_j + s * u`` for a point ``X``, ``u`` a unit vector, ``s >= 0`` unknown -- or ``None`` when too few
@@ -92,9 +109,9 @@ def camera_motion(features_i, features_j, K: np.ndarray, distortion: np.ndarray)
     good = [m[0] for m in matches if len(m) == 2 and m[0].distance < 0.75 * m[1].distance]
     if len(good) < MIN_INLIERS:
         return None
-    dist = distortion if len(distortion) else None
-    u1 = cv2.undistortPoints(p1[[m.queryIdx for m in good]].reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
-    u2 = cv2.undistortPoints(p2[[m.trainIdx for m in good]].reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
+    K = camera.K
+    u1 = undistort_pixels(p1[[m.queryIdx for m in good]], camera)
+    u2 = undistort_pixels(p2[[m.trainIdx for m in good]], camera)
     E, mask = cv2.findEssentialMat(u1, u2, K, method=cv2.USAC_MAGSAC, prob=0.999, threshold=1.0)
     if E is None or E.shape[0] < 3 or mask is None or int(mask.sum()) < MIN_INLIERS:
         return None
@@ -132,8 +149,7 @@ def _cached_motion(frames, keys, i, j, camera, cam):
         for k in (i, j):
             if keys[k] not in _CACHE["feat"]:
                 _remember("feat", {keys[k]: image_features(frames[k].images[camera])})
-        _remember("motion", {pair: camera_motion(_CACHE["feat"][keys[i]], _CACHE["feat"][keys[j]], cam.K,
-                                                 cam.distortion)})
+        _remember("motion", {pair: camera_motion(_CACHE["feat"][keys[i]], _CACHE["feat"][keys[j]], cam)})
     return _CACHE["motion"][pair]
 
 
@@ -250,6 +266,7 @@ def run(frames: Sequence, camera: str, T_init: np.ndarray, ctx=None, poses: np.n
         source = "given"
     poses = np.asarray(poses, np.float64)
     cam = frames[0].cameras[camera]
+    undistort_pixels(np.zeros((1, 2)), cam)  # an unsupported camera model fails here, before any image is read
     pairs = select_pairs(poses)
     cam_motions, lidar_motions, used = [], [], []
     for i, j in pairs:
