@@ -43,8 +43,9 @@ def sim_drive(seed: int, frames: int = 12, dt: float = 0.5):
     """A simulated drive with a turn on a randomized rig, the same for every script of issue 26 (cached)."""
     from robustcalib.sim.source import SimulatedSource
 
+    # one street and one rig for the whole drive (the source's default, 50 frames per street, below that)
     src = SimulatedSource(seed=seed, n_frames=frames, rig="random", render_scale=0.5, dt=dt, route="turn",
-                          cache_dir=CACHE)
+                          frames_per_scene=max(50, frames), cache_dir=CACHE)
     return [src[i] for i in range(len(src))]
 
 

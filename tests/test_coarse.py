@@ -97,6 +97,50 @@ def test_chain_runs_in_order_and_records_a_stage_that_cannot_serve(monkeypatch):
     yaml.safe_dump(rec)  # YAML-safe
 
 
+def test_the_chain_hands_each_stage_what_the_earlier_stages_determined(monkeypatch):
+    seen = []
+
+    def first(frames, camera, T_init, ctx, sigma=None):
+        seen.append(sigma.copy())
+        return CoarseEstimate(T_init, "first", sigma=np.r_[[9.0] * 3, [0.3] * 3],
+                              observable=np.r_[[False] * 3, [True] * 3])
+
+    def second(frames, camera, T_init, ctx, sigma=None):
+        seen.append(sigma.copy())
+        return CoarseEstimate(T_init, "second", sigma=np.ones(6))
+
+    monkeypatch.setitem(stages.STAGES, "first", first)
+    monkeypatch.setitem(stages.STAGES, "second", second)
+    monkeypatch.setitem(stages.STAGES, "plain", Recorder(T_GT))  # a stage without ``sigma`` still runs
+    C.run_stages(("first", "second", "plain"), [toy_frame(0, width=64, height=48, n_points=500)], "cam", T_GT, None)
+    assert np.isinf(seen[0]).all()                                   # nothing known before the first stage
+    assert np.isinf(seen[1][:3]).all() and np.allclose(seen[1][3:], 0.3)  # its unobservable axes stay unknown
+
+
+def test_the_appearance_search_grids_only_what_is_not_known():
+    class Flat:
+        levels = ((4.0, None),)
+
+        def __init__(self):
+            self.sizes = []
+
+        def per_frame(self, T, level, two_way=True):
+            self.sizes.append(len(T))
+            return np.zeros((len(T), 2))
+
+    cost = Flat()
+    res = A.search(cost, T_GT, sigma=np.r_[[np.inf] * 3, [0.2] * 3])   # rotation known: a translation grid
+    n = int(round(2 * A.TRANSLATION_RANGE_M / A.TRANSLATION_STEP_M)) + 1
+    assert res["grid_size"] == n ** 3 and sum(cost.sizes[:2]) == n ** 3 and res["grid"].startswith("translation")
+    # the answer stays within 3 sigma (at least KNOWN_ROTATION_DEG) of the known rotation
+    assert np.all(np.abs(np.degrees(res["x"][3:])) <= A.KNOWN_ROTATION_DEG + 1e-9)
+    cost = Flat()
+    res = A.search(cost, T_GT, sigma=np.r_[[np.inf] * 3, [0.2, 0.2, np.inf]])  # rz unknown: a grid over rz only
+    m = int(round(2 * A.ROTATION_RANGE_DEG / A.ROTATION_STEP_DEG)) + 1
+    assert res["grid_size"] == m and res["grid"].startswith("rotation")
+    assert A.search(Flat(), T_GT)["grid_size"] == m ** 3                  # nothing known: the full rotation grid
+
+
 def test_outside_stretch_never_holds_a_held_back_frame():
     selected = [0, 3, 7, 12, 15, 20]
     for held in ([0, 1], [2, 3], [4, 5]):

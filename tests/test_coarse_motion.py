@@ -74,6 +74,32 @@ def test_held_axes_stay_at_the_start_and_the_rest_is_refitted():
     assert abs(_err(sol["T"], T_FWD)[3]) < 0.01
 
 
+def test_the_rotation_is_found_in_closed_form_from_any_guess():
+    poses = _planar_drive(turn=True)
+    cams, lidars = _motions(poses, T_FWD, motion.select_pairs(poses), noise_deg=0.05)
+    R, rms = motion.align_rotation(cams, lidars)
+    # a start, not the answer: the directions of travel ignore the lever arm's share (0.4 m here, 1 m steps)
+    assert np.degrees(np.arccos(np.clip((np.trace(R @ T_FWD[:3, :3].T) - 1) / 2, -1, 1))) < 1.5
+    # a guess 60 deg off on every axis: the fit starts there and still lands on the truth's rotation
+    T_init = pose_to_matrix_np([0.2, -0.3, 0.25, *np.radians([60, -60, 60])]) @ T_FWD
+    cams_t, lidars_t = cams, lidars
+    R0, _ = motion.align_rotation(cams_t, lidars_t, T_init[:3, :3])
+    T0 = np.eye(4)
+    T0[:3, :3], T0[:3, 3] = R0, R0 @ T_init[:3, :3].T @ T_init[:3, 3]
+    x0 = matrix_to_pose_np(T0 @ invert_np(T_init))
+    sol = motion.solve_hand_eye(cams_t, lidars_t, T_init, x0=x0)
+    assert np.all(np.abs(_err(sol["T"], T_FWD)[3:]) < 0.1)
+
+
+def test_a_straight_drive_keeps_the_guess_s_roll_about_the_travel_direction():
+    poses = _planar_drive(turn=False)
+    cams, lidars = _motions(poses, T_FWD, motion.select_pairs(poses), noise_deg=0.05)
+    T_init = pose_to_matrix_np([0, 0, 0, 0, 0, np.radians(7)]) @ T_FWD   # 7 deg about the optical (travel) axis
+    R, _ = motion.align_rotation(cams, lidars, T_init[:3, :3])
+    e = matrix_to_pose_np(np.r_[np.c_[R, np.zeros(3)], [[0, 0, 0, 1]]] @ invert_np(T_FWD))
+    assert abs(np.degrees(e[5]) - 7.0) < 0.5 and np.all(np.abs(np.degrees(e[3:5])) < 0.5)
+
+
 @pytest.mark.slow
 def test_a_simulated_turn_drive_corrects_a_ten_degree_guess():
     from robustcalib.sim.source import SimulatedSource

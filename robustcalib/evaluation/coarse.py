@@ -2,7 +2,10 @@
 judged against the user's ``T_init`` on frames the coarse stage did not see.
 
 **Chain** (:func:`run_stages`). The stages (:mod:`robustcalib.methods.coarse`) run in order, each from the
-previous one's answer; a stage that raises is recorded (``skipped``) and the chain goes on from where it stood.
+previous one's answer and, when its ``run`` takes a ``sigma`` argument, with what the chain knows so far: per axis
+the 1-sigma of the last stage that determined it (``inf`` for an axis none did), so that the appearance stage
+searches only what the motion stage left open. A stage that raises is recorded (``skipped``) and the chain goes on
+from where it stood.
 
 **Reach** (:func:`within_reach`): when the chain's correction is within :data:`REACH` per axis of ``T_init`` the
 joint refinement can get there from ``T_init`` itself, so it runs as before (``mode: start``): the coarse answer
@@ -25,6 +28,7 @@ points count as in view); the folds' fits and scores share them.
 
 from __future__ import annotations
 
+import inspect
 import time
 
 import numpy as np
@@ -53,12 +57,19 @@ def run_stages(stages, frames, camera: str, T_init, ctx) -> tuple[np.ndarray, li
     ``CoarseEstimate.to_dict()`` plus ``T_cam_lidar`` and its ``correction`` (cm, deg) from ``T_init``, or
     ``{"stage", "skipped": reason}`` for a stage that could not serve the drive."""
     T, records = np.asarray(T_init, np.float64), []
+    sigma = np.full(6, np.inf)  # what the chain knows so far, per axis (cm, deg): inf until a stage determines it
     for name in stages:
+        stage = get_stage(name)
         try:
-            est = get_stage(name)(frames, camera, T, ctx)
+            if "sigma" in inspect.signature(stage).parameters:
+                est = stage(frames, camera, T, ctx, sigma=sigma.copy())
+            else:
+                est = stage(frames, camera, T, ctx)
         except RobustCalibError as exc:
             records.append({"stage": name, "skipped": str(exc)})
             continue
+        if est.sigma is not None:
+            sigma = np.where(est.observable, est.sigma, sigma)
         c = correction_vector(est.T, T_init)
         records.append({**est.to_dict(), "T_cam_lidar": est.T.tolist(),
                         "correction": {"translation_cm": (c[:3] * 100).tolist(), "rotation_deg": np.degrees(c[3:]).tolist()}})

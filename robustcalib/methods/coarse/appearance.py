@@ -63,6 +63,11 @@ ROTATION_RANGE_DEG, ROTATION_STEP_DEG = 12.0, 3.0
 COST = "nid"
 #: Grid cells kept as starts of the six-axis search (at least two steps apart).
 KEEP = 4
+#: The translation grid when an earlier stage knows the rotation: +- range per axis (m) and step (m).
+TRANSLATION_RANGE_M, TRANSLATION_STEP_M = 0.6, 0.1
+#: Smallest search half-width (deg, m) about an angle / a translation axis an earlier stage determined: the joint
+#: refinement's reach (evaluation.coarse.REACH), so that the search can still fix what the joint refinement could.
+KNOWN_ROTATION_DEG, KNOWN_TRANSLATION_M = 1.0, 0.10
 #: Pattern-search start steps (m, rad) and the step below which a level ends (fraction of the start).
 START_STEP = np.array([0.20] * 3 + [np.radians(2.0)] * 3)
 MIN_STEP_FRACTION = 1 / 16
@@ -322,10 +327,12 @@ def rotation_grid(range_deg: float = ROTATION_RANGE_DEG, step_deg: float = ROTAT
 
 
 def _grid_minima(X, C, keep, min_sep):
-    """The ``keep`` lowest of ``C`` whose rotations are at least ``min_sep`` (rad, max-norm) from each other."""
+    """The ``keep`` lowest of ``C`` at least ``min_sep`` apart from each other: a scalar (rad, the rotations'
+    max-norm) or ``(6,)`` per axis (m, rad; ``inf`` ignores an axis), max-norm of the scaled differences."""
     order, out = np.argsort(C), []
+    sep = np.r_[[np.inf] * 3, [min_sep] * 3] if np.ndim(min_sep) == 0 else np.asarray(min_sep, np.float64)
     for i in order:
-        if all(np.abs(X[i, 3:] - X[j, 3:]).max() >= min_sep for j in out):
+        if all((np.abs(X[i] - X[j]) / sep).max() >= 1.0 for j in out):
             out.append(i)
         if len(out) == keep:
             break
@@ -355,24 +362,58 @@ def pattern_search(cost: EdgeCost, T_init, x0, level: int, step, max_iter: int =
     return x, float(c0)
 
 
+def translation_grid(range_m: float = TRANSLATION_RANGE_M, step_m: float = TRANSLATION_STEP_M,
+                     free=(True, True, True)) -> np.ndarray:
+    """``(M, 6)`` corrections with zero rotation and every translation of the grid (m) along the ``free`` axes."""
+    a = np.arange(-range_m, range_m + 1e-9, step_m)
+    axes = [a if f else np.zeros(1) for f in free]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    return np.concatenate([g, np.zeros((len(g), 3))], 1)
+
+
+def _known(sigma) -> np.ndarray:
+    """``(6,)`` bool: the axes an earlier stage determined (a finite 1-sigma, cm / deg)."""
+    return np.zeros(6, bool) if sigma is None else np.isfinite(np.asarray(sigma, np.float64).reshape(6))
+
+
 def search(cost: EdgeCost, T_init, range_deg: float = ROTATION_RANGE_DEG, step_deg: float = ROTATION_STEP_DEG,
-           keep: int = KEEP) -> dict:
-    """Coarse-to-fine search (module docstring) -> ``{"x" (6,) m/rad, "cost", "starts" [(6,)], "evaluations"}``."""
-    X = rotation_grid(range_deg, step_deg)
+           keep: int = KEEP, sigma=None) -> dict:
+    """Coarse-to-fine search (module docstring) -> ``{"x" (6,) m/rad, "cost", "starts" [(6,)], "grid", "evaluations"}``.
+
+    ``sigma (6,)`` (cm, deg): the incoming extrinsic's 1-sigma per axis from an earlier stage (``inf``: not known).
+    A known rotation angle is not gridded and is searched within +-max(3 sigma, :data:`KNOWN_ROTATION_DEG`); when
+    all three are known, the grid runs over the unknown translation axes instead (+-:data:`TRANSLATION_RANGE_M`,
+    step :data:`TRANSLATION_STEP_M`, rotation held), and a known translation axis is searched within
+    +-max(3 sigma, :data:`KNOWN_TRANSLATION_M`).
+    """
+    known = _known(sigma)
+    sd = np.zeros(6) if sigma is None else np.where(known, np.asarray(sigma, np.float64).reshape(6), 0.0)
+    sd = np.r_[sd[:3] / 100.0, np.radians(sd[3:])]
+    r_bound = np.where(known[3:], np.maximum(3 * sd[3:], np.radians(KNOWN_ROTATION_DEG)), np.radians(range_deg + step_deg))
+    t_bound = np.where(known[:3], np.maximum(3 * sd[:3], KNOWN_TRANSLATION_M), MAX_TRANSLATION)
+    if known[3:].all():
+        X = translation_grid(free=~known[:3])
+        grid = f"translation +-{TRANSLATION_RANGE_M:g} m, step {TRANSLATION_STEP_M:g} m ({len(X)} cells), rotation held"
+        min_sep = np.r_[[2 * TRANSLATION_STEP_M] * 3, [np.inf] * 3]
+    else:
+        X = rotation_grid(range_deg, step_deg)
+        X = X[np.all(np.abs(X[:, 3:]) <= np.where(known[3:], 0.0, np.inf) + 1e-12, axis=1)]
+        grid = f"rotation +-{range_deg:g} deg, step {step_deg:g} deg ({len(X)} cells), camera centre held"
+        min_sep = np.r_[[np.inf] * 3, [np.radians(2 * step_deg)] * 3]
     C = np.concatenate([cost.per_frame(_poses(T_init, X[i:i + 2048]), 0, two_way=False).mean(1)
                         for i in range(0, len(X), 2048)])
-    starts = [X[i] for i in _grid_minima(X, C, keep, np.radians(2 * step_deg))]
+    starts = [X[i] for i in _grid_minima(X, C, keep, min_sep)]
     # the search stays within the grid (plus one step): NID has false minima beyond it, where points leave the view
-    bound = np.r_[[MAX_TRANSLATION] * 3, [np.radians(range_deg + step_deg)] * 3]
+    bound = np.r_[t_bound, r_bound]
     best = None
     for x0 in starts:
-        x, step = x0, START_STEP.copy()
+        x, step = x0, np.minimum(START_STEP, bound)
         for level in range(len(cost.levels)):
             x, c = pattern_search(cost, T_init, x, level, step, bound=bound)
             step = step * 0.5
         if best is None or c < best[1]:
             best = (x, c)
-    return {"x": best[0], "cost": best[1], "starts": [s.tolist() for s in starts], "grid_size": len(X)}
+    return {"x": best[0], "cost": best[1], "starts": [s.tolist() for s in starts], "grid_size": len(X), "grid": grid}
 
 
 def sandwich_sigma(cost: EdgeCost, T_init, x, radius=np.array([0.02] * 3 + [np.radians(0.2)] * 3)) -> np.ndarray:
@@ -391,11 +432,13 @@ def sandwich_sigma(cost: EdgeCost, T_init, x, radius=np.array([0.02] * 3 + [np.r
     return np.r_[sd[:3] * 100, np.degrees(sd[3:])]
 
 
-def run(frames, camera: str, T_init, ctx=None, cost: str = COST, range_deg: float = ROTATION_RANGE_DEG) -> CoarseEstimate:
+def run(frames, camera: str, T_init, ctx=None, cost: str = COST, range_deg: float = ROTATION_RANGE_DEG,
+        sigma=None) -> CoarseEstimate:
     """The appearance coarse stage (module docstring) over ``frames`` (at most :data:`MAX_FRAMES`, evenly spread).
 
     ``cost``: ``"nid"`` (the joint refinement's NID + edge cost, :class:`NIDCost`; the default, measured the wider
-    basin) or ``"edges"`` (the two-way distance-transform cost, :class:`EdgeCost`). Raises
+    basin) or ``"edges"`` (the two-way distance-transform cost, :class:`EdgeCost`). ``sigma (6,)`` (cm, deg): what an
+    earlier stage of the chain knows of ``T_init`` per axis (``inf``: nothing), :func:`search`. Raises
     :class:`~robustcalib.errors.RobustCalibError` (one line) when fewer than 2 frames can be prepared.
     """
     t0 = time.perf_counter()
@@ -418,7 +461,7 @@ def run(frames, camera: str, T_init, ctx=None, cost: str = COST, range_deg: floa
         if len(prepared) < 2:
             raise fail(f"camera {camera}", f"appearance coarse stage: {len(prepared)} usable frame(s) of {len(frames)}")
         fn = EdgeCost(prepared)
-    res = search(fn, T_init, range_deg=range_deg)
+    res = search(fn, T_init, range_deg=range_deg, sigma=sigma)
     x = res["x"]
     sigma = sandwich_sigma(fn, T_init, x)
     lim = np.array([OBSERVABLE_LIMIT[0]] * 3 + [OBSERVABLE_LIMIT[1]] * 3)
@@ -427,7 +470,7 @@ def run(frames, camera: str, T_init, ctx=None, cost: str = COST, range_deg: floa
     details = {"cost_function": cost, "frames": len(fn), "frames_given": len(frames),
                "cost_initial": float(fn.per_frame(T_init[None], fine).mean()), "cost": float(res["cost"]),
                "correction_cm_deg": np.r_[x[:3] * 100, np.degrees(x[3:])].tolist(),
-               "rotation_grid": f"+-{range_deg:g} deg, step {ROTATION_STEP_DEG:g} deg ({res['grid_size']} cells)",
+               "grid": res["grid"], "known_axes": _known(sigma).tolist(),
                "time_s": time.perf_counter() - t0}
     return CoarseEstimate(T, "appearance", sigma=sigma, observable=np.isfinite(sigma) & (sigma <= lim),
                           details=details)

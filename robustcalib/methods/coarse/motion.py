@@ -41,7 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from robustcalib.data.odometry import EgoMotion
 from robustcalib.errors import fail
-from robustcalib.geometry.transforms import invert_np, pose_to_matrix_np
+from robustcalib.geometry.transforms import invert_np, matrix_to_pose_np, pose_to_matrix_np
 from robustcalib.methods.coarse.base import AXES, CoarseEstimate
 
 #: Pairs of frames used: the LiDAR moved at least ``PAIR_MIN_M`` and at most ``PAIR_MAX_M`` metres between them
@@ -174,13 +174,61 @@ def select_pairs(poses: np.ndarray) -> list[tuple[int, int]]:
     return pairs
 
 
+#: Rotation axes of pairs that turned less than this (deg) carry no direction: weight ``(turn / AXIS_TURN_DEG)^2``,
+#: at most 1, in :func:`align_rotation` (VO's rotation is good to ~0.05 deg, so a 5 deg turn's axis to ~1 deg).
+AXIS_TURN_DEG = 5.0
+#: Weight of each of the guess's three axes in :func:`align_rotation` against 1 per pair's direction of travel.
+GUESS_WEIGHT = 1e-3
+
+
+def align_rotation(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarray],
+                   R_guess: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """The LiDAR -> camera rotation that best maps the LiDAR's motions onto the camera's, from no guess at all:
+    ``(R (3, 3), rms deg)``.
+
+    Each pair gives two vector correspondences, ``R_X`` taking the LiDAR-frame vector to the camera-frame one: the
+    direction of travel (``t_B / |t_B|`` to ``u_A``; the lever arm's share ``(R_A - I) t_X`` is small against a
+    baseline of metres) and, for a pair that turned, the rotation axis (``rotvec(R_B)`` to ``rotvec(R_A)``, weighted
+    by :data:`AXIS_TURN_DEG`). Their weighted least-squares rotation is Wahba's problem, solved in closed form by
+    ``scipy.spatial.transform.Rotation.align_vectors`` (Kabsch/SVD): no basin, whatever the start. A straight drive
+    leaves the roll about its direction of travel free (one direction only); a planar drive with a turn pins all three
+    angles. ``R_guess (3, 3)``: the guess's rotation, added as three weak correspondences (weight
+    :data:`GUESS_WEIGHT` each) so that an angle the drive leaves free stays at the guess instead of an arbitrary one.
+
+    >>> R = Rotation.from_euler("xyz", [70, -20, 100], degrees=True).as_matrix()
+    >>> B = [pose_to_matrix_np([1.0 + k, 0.2 * k, 0.0, 0.0, 0.0, 0.1 * k]) for k in range(4)]
+    >>> A = [{"R": R @ b[:3, :3] @ R.T, "u": R @ b[:3, 3] / np.linalg.norm(b[:3, 3])} for b in B]
+    >>> bool(np.allclose(align_rotation(A, B)[0], R, atol=1e-9))
+    True
+    """
+    a, b, w = [], [], []
+    for m, B in zip(cam_motions, lidar_motions):
+        tB = B[:3, 3]
+        if np.linalg.norm(tB) > 0:
+            a.append(m["u"]), b.append(tB / np.linalg.norm(tB)), w.append(1.0)
+        ra, rb = Rotation.from_matrix(m["R"]).as_rotvec(), Rotation.from_matrix(B[:3, :3]).as_rotvec()
+        turn = np.degrees(np.linalg.norm(rb))
+        if turn > 1e-3 and np.linalg.norm(ra) > 1e-9:
+            a.append(ra / np.linalg.norm(ra)), b.append(rb / np.linalg.norm(rb))
+            w.append(min(1.0, (turn / AXIS_TURN_DEG) ** 2))
+    n = len(w)
+    if R_guess is not None:
+        for k in range(3):
+            a.append(np.asarray(R_guess)[:, k]), b.append(np.eye(3)[k]), w.append(GUESS_WEIGHT)
+    a, b, w = np.array(a), np.array(b), np.array(w)
+    rot, _ = Rotation.align_vectors(a, b, weights=w)
+    res = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a[:n], rot.apply(b[:n])), -1, 1)))
+    return rot.as_matrix(), float(np.sqrt(np.average(res ** 2, weights=w[:n])))
+
+
 def solve_hand_eye(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarray], T_init: np.ndarray,
-                   hold: np.ndarray | None = None) -> dict:
+                   hold: np.ndarray | None = None, x0: np.ndarray | None = None) -> dict:
     """Solve ``A X = X B`` for ``X = pose_to_matrix(x) @ T_init`` from camera motions ``{"R", "u"}`` (direction only)
     and LiDAR motions ``(4, 4)``, one scale per pair (each pair's best scale for the current ``x``, in closed form:
     variable projection, so that the fit has 6 unknowns, not 6 + pairs).
 
-    ``hold (6,) bool``: axes of ``x`` kept at 0 (at ``T_init``). Returns ``{"x": (6,) correction in (m, rad),
+    ``hold (6,) bool``: axes of ``x`` kept at 0 (at ``T_init``); ``x0 (6,)``: the fit's start (default 0, ``T_init``;
+    :func:`run` starts at :func:`align_rotation`'s answer). Returns ``{"x": (6,) correction in (m, rad),
     "sigma": (6,) 1-sigma in (cm, deg) (``inf`` for a held axis), "T": (4, 4), "scales": (P,), "rms": {"rotation_deg",
     "direction_deg"}}``.
 
@@ -213,19 +261,25 @@ def solve_hand_eye(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarr
         return Rotation.from_matrix(D).as_rotvec(), c + s[:, None] * uA, s
 
     prior = PRIOR_SIGMA[free]
+    # bounds at 3 prior sigma: the soft-L1 loss also softens the prior's pull, so a lever arm the drive barely sees
+    # could otherwise run off to metres
+    bounds = (-3 * prior, 3 * prior)
 
     def residuals(p, units):
         r_rot, r_t, _ = parts(p)
         return np.concatenate([r_rot.ravel() / units[0], r_t.ravel() / units[1], p / prior])
 
-    units, p = (_ROT_UNIT, _T_UNIT), np.zeros(int(free.sum()))
+    units = (_ROT_UNIT, _T_UNIT)
+    p = np.zeros(int(free.sum())) if x0 is None else np.asarray(x0, np.float64)[free].copy()
     n_data = 6 * n
     for _ in range(3):  # passes 2 and 3 weigh rotation and translation by their own robust spread (MAD)
-        sol = least_squares(residuals, p, loss="soft_l1", f_scale=3.0, x_scale="jac", args=(units,))
+        sol = least_squares(residuals, np.clip(p, *bounds), loss="soft_l1", f_scale=3.0, x_scale="jac", args=(units,),
+                            bounds=bounds)
         r_rot, r_t, _ = parts(sol.x)
         units = (max(1.4826 * np.median(np.abs(r_rot)), 1e-7), max(1.4826 * np.median(np.abs(r_t)), 1e-7))
         p = sol.x
-    sol = least_squares(residuals, p, loss="soft_l1", f_scale=3.0, x_scale="jac", args=(units,))
+    sol = least_squares(residuals, np.clip(p, *bounds), loss="soft_l1", f_scale=3.0, x_scale="jac", args=(units,),
+                            bounds=bounds)
     x = np.zeros(6)
     x[free] = sol.x
     Jd, rd = sol.jac[:n_data], sol.fun[:n_data]
@@ -280,19 +334,37 @@ def run(frames: Sequence, camera: str, T_init: np.ndarray, ctx=None, poses: np.n
         raise fail(where, f"{len(cam_motions)} usable camera motions (needs {MIN_PAIRS}): the drive must move "
                           f"{PAIR_MIN_M}-{PAIR_MAX_M} m between frames, with texture the camera can track")
     T_init = np.asarray(T_init, np.float64)
-    sol = solve_hand_eye(cam_motions, lidar_motions, T_init)
+    # start at the closed-form rotation (no basin), the camera centre held at the guess's
+    R0, align_rms = align_rotation(cam_motions, lidar_motions, T_init[:3, :3])
+    T0 = np.eye(4)
+    T0[:3, :3], T0[:3, 3] = R0, R0 @ T_init[:3, :3].T @ T_init[:3, 3]
+    x0 = matrix_to_pose_np(T0 @ invert_np(T_init))
+    # rotation first, the camera centre held: the lever arm is weakly seen and, left free, drags the rotation's
+    # sigma up with it; then the translation freed, and what the drive does not show held and the rest refitted
+    held_t = np.r_[[True] * 3, [False] * 3]
+    sol = solve_hand_eye(cam_motions, lidar_motions, T_init, hold=held_t, x0=x0)
     observable = sol["sigma"] <= OBSERVABLE_SIGMA
-    if not observable.all() and observable.any():  # hold what the drive does not show; refit the rest
-        sol = solve_hand_eye(cam_motions, lidar_motions, T_init, hold=~observable)
+    if observable[3:].any() and not observable[3:].all():  # hold the rotation angles the drive does not show
+        sol = solve_hand_eye(cam_motions, lidar_motions, T_init, hold=~observable, x0=sol["x"] * observable)
         observable &= sol["sigma"] <= OBSERVABLE_SIGMA
-        if not observable.all():  # an axis lost its footing once the others moved: hold it as well
-            sol = solve_hand_eye(cam_motions, lidar_motions, T_init, hold=~observable)
+    if observable[3:].any():
+        full = solve_hand_eye(cam_motions, lidar_motions, T_init, hold=np.r_[[False] * 3, ~observable[3:]],
+                              x0=sol["x"])
+        obs_full = full["sigma"] <= OBSERVABLE_SIGMA
+        if obs_full[:3].any():
+            obs_full[3:] &= observable[3:]
+            if not obs_full.all():
+                full = solve_hand_eye(cam_motions, lidar_motions, T_init, hold=~obs_full, x0=full["x"] * obs_full)
+                obs_full &= full["sigma"] <= OBSERVABLE_SIGMA
+            if obs_full[3:].all() or obs_full[3:].sum() >= observable[3:].sum():
+                sol, observable = full, obs_full
     if not observable.any():
         sol = {**sol, "x": np.zeros(6), "T": T_init.copy()}
     turn = np.degrees([Rotation.from_matrix(b[:3, :3]).magnitude() for b in lidar_motions])
     details = {"pairs": len(used), "ego_motion": str(source),
                "inliers_median": int(np.median([m["inliers"] for m in cam_motions])),
-               "pair_turn_deg_max": float(turn.max()), "rms": sol["rms"],
+               "pair_turn_deg_max": float(turn.max()), "rms": sol["rms"], "align_rms_deg": align_rms,
+               "align_correction_deg": np.degrees(x0[3:]).tolist(),
                "correction": {a: float(v * (100.0 if k < 3 else np.degrees(1.0))) for k, (a, v) in
                               enumerate(zip(AXES, sol["x"]))}}
     return CoarseEstimate(T=sol["T"], stage="motion", sigma=sol["sigma"], observable=observable, details=details)
