@@ -15,7 +15,11 @@ Nothing here was tuned on these sets: the stage's constants (pair baselines, obs
     .venv/bin/python benchmarks/coarse_motion.py                      # both sets (~10 min on 2 cores)
     .venv/bin/python benchmarks/coarse_motion.py --sets sim --sim-seeds 700
 
-Writes ``<out>/coarse_motion.json`` and ``<out>/coarse_motion.md``.
+``--stages motion,appearance`` scores the coarse chain instead (``robustcalib.evaluation.coarse.run_stages``, each
+stage handed what the earlier ones determined); an axis counts as observable when a stage of the chain called it so,
+with that stage's sigma.
+
+Writes ``<out>/<name>.json`` and ``<out>/<name>.md`` (``--name``, default ``coarse_motion``).
 """
 
 from __future__ import annotations
@@ -69,13 +73,15 @@ def drives(args):
 
 def main(argv=None):
     from robustcalib.geometry.perturbation import apply_perturbation, load_or_create_perturbations
-    from robustcalib.methods.coarse import motion
+    from robustcalib.evaluation.coarse import run_stages
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sets", default="sim,kitti_raw")
     p.add_argument("--sim-seeds", type=lambda s: [int(x) for x in s.split(",")], default=[700, 701, 702, 703, 704])
     p.add_argument("--sim-frames", type=int, default=40)
     p.add_argument("--draws", type=int, default=10, help="kitti_raw draws of the +-30 cm / +-3 deg file")
+    p.add_argument("--stages", default="motion", help="coarse stages, comma separated (default: the motion stage)")
+    p.add_argument("--name", default="coarse_motion")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     args = p.parse_args(argv)
     args.sets = args.sets.split(",")
@@ -91,30 +97,39 @@ def main(argv=None):
         for d, pert in enumerate(draws):
             T_init = apply_perturbation(T_gt, pert)
             t0 = time.perf_counter()
-            try:
-                est = motion.run(frames, camera, T_init)
-            except Exception as exc:  # a drive the stage refuses is a result too
-                rows.append({"set": set_name, "drive": label, "draw": d, "error": str(exc)})
-                print(label, d, "refused:", exc)
+            T, records = run_stages(args.stages.split(","), frames, camera, T_init, None)
+            done = [r for r in records if "skipped" not in r]
+            if not done:  # a drive the stages refuse is a result too
+                rows.append({"set": set_name, "drive": label, "draw": d,
+                             "error": "; ".join(r["skipped"] for r in records)})
+                print(label, d, "refused:", rows[-1]["error"])
                 continue
             seconds = time.perf_counter() - t0
+            observable, sigma = np.zeros(6, bool), np.full(6, np.inf)
+            for r in done:  # per axis: the last stage that determined it
+                o = np.array([r["observable"][a] for a in AXES])
+                sigma = np.where(o, [r["sigma"][a] for a in AXES], sigma)
+                observable |= o
             row = {"set": set_name, "drive": label, "draw": d, "frames": len(frames),
                    "seconds_per_frame": seconds / len(frames), "start": errors(T_init, T_gt).tolist(),
-                   "result": errors(est.T, T_gt).tolist(), "sigma": [float(s) for s in est.sigma],
-                   "observable": est.observable.tolist(), "pairs": est.details["pairs"]}
+                   "result": errors(T, T_gt).tolist(), "sigma": sigma.tolist(), "observable": observable.tolist(),
+                   "stages": [{"stage": r["stage"], "result": errors(np.array(r["T_cam_lidar"]), T_gt).tolist()}
+                              for r in done],
+                   "pairs": next((r["details"]["pairs"] for r in done if r["stage"] == "motion"), None)}
             rows.append(row)
             print(label, d, "start", np.round(row["start"], 2), "result", np.round(row["result"], 2),
-                  "observable", est.observable.astype(int))
+                  "observable", observable.astype(int), flush=True)
     meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *(argv or sys.argv[1:])]),
             "cpu": platform.processor() or platform.machine(), "cpu_model": _cpu_model(),
             "blas_env": {k: v for k, v in os.environ.items() if "BLAS" in k},
-            "date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60}
+            "date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60, "stages": args.stages,
+            "load_average": os.getloadavg()}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "coarse_motion.json").write_text(json.dumps({"meta": meta, "rows": rows, "disagreement": disagreement},
-                                                       indent=1))
+    (out / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows, "disagreement": disagreement},
+                                                      indent=1))
     md = table(rows, meta) + disagreement_table(disagreement)
-    (out / "coarse_motion.md").write_text(md)
+    (out / f"{args.name}.md").write_text(md)
     print(md)
 
 
@@ -171,7 +186,7 @@ def _cpu_model() -> str:
 def table(rows: list, meta: dict) -> str:
     """The markdown tables: per set, mean |error| per axis at the start and after the stage, on the axes it called
     observable (applied) and on all axes; how often each axis was observable; sigma's 2-sigma coverage."""
-    lines = [f"Motion coarse stage (`{meta['command']}`, {meta['date']}, {meta['cpu_model']}, "
+    lines = [f"Coarse stages {meta.get('stages', 'motion')} alone (`{meta['command']}`, {meta['date']}, {meta['cpu_model']}, "
              f"BLAS env {meta['blas_env'] or 'none'}, machine shared with other jobs).", ""]
     for set_name in dict.fromkeys(r["set"] for r in rows):
         ok = [r for r in rows if r["set"] == set_name and "result" in r]

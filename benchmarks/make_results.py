@@ -697,21 +697,34 @@ def headline_joint_bias() -> list:
 #: The coarse-stage runs of benchmarks/coarse_calibration.py in the headline: (result name, stages, data set).
 COARSE_RUNS = (
     ("coarse_kitti_raw_t0.3_r3_motion", "auto (motion)", "kitti_raw, +-30 cm / +-3 deg"),
-    ("coarse_kitti_raw_t0.3_r3", "appearance", "kitti_raw, +-30 cm / +-3 deg"),
+    ("coarse_kitti_raw_t0.3_r3_chain", "motion,appearance", "kitti_raw, +-30 cm / +-3 deg"),
     ("coarse_kitti_raw_t0.1_r1_motion", "auto (motion)", "kitti_raw, +-10 cm / +-1 deg"),
-    ("coarse_sim_turn_t0.5_r10_motion", "auto (motion)", "simulated turn drives (held out), +-50 cm / +-10 deg"),
-    ("coarse_sim_turn_t0.5_r10", "appearance", "simulated turn drives (held out), +-50 cm / +-10 deg"),
-    ("coarse_sim_turn10hz_t0.5_r10_motion_a", "auto (motion)",
-     "simulated 10 Hz turn drives (held out, seeds 710-714), +-50 cm / +-10 deg"),
-    ("coarse_sim_turn10hz_t0.5_r10_motion_b", "auto (motion)",
-     "simulated 10 Hz turn drives (held out, seeds 715-719, draws 0-4 again), +-50 cm / +-10 deg"),
-    ("coarse_sim_turn_t0.5_r30_motion", "auto (motion)", "simulated turn drives (held out), +-50 cm / +-30 deg"),
-    ("coarse_sim_turn_t0.5_r30", "appearance", "simulated turn drives (held out), +-50 cm / +-30 deg"),
-    ("coarse_sim_turn10hz_t0.5_r30_motion", "auto (motion)",
-     "simulated 10 Hz turn drives (held out), +-50 cm / +-30 deg"),
+    ("coarse_sim_turn10hz_t0.5_r10_chain", "motion,appearance",
+     "simulated 10 Hz turn drives, 80 frames (held out, seeds 730-739), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn10hz_t0.5_r30_chain", "motion,appearance",
+     "simulated 10 Hz turn drives, 80 frames (held out, seeds 740-744), +-50 cm / +-30 deg"),
+    ("coarse_tune_sim_turn10hz_t0.5_r10_chain", "motion,appearance",
+     "TUNING seeds 500-503, simulated 10 Hz turn drives, 80 frames, +-50 cm / +-10 deg"),
     ("coarse_null_tri_dgp", "appearance", "tri_dgp, started at the truth"),
     ("coarse_null_radiate_fog", "appearance", "radiate_fog, started at the truth"),
     ("coarse_null_radiate_fog_motion", "auto (motion)", "radiate_fog, started at the truth"),
+)
+#: Earlier runs, in the appendix only (not the headline): the appearance stage alone on 2 Hz drives, and the motion
+#: stage before its closed-form rotation start (session 13's code).
+COARSE_HISTORY = (
+    ("coarse_kitti_raw_t0.3_r3", "appearance", "kitti_raw, +-30 cm / +-3 deg"),
+    ("coarse_sim_turn_t0.5_r10", "appearance", "simulated 2 Hz turn drives (held out), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn_t0.5_r30", "appearance", "simulated 2 Hz turn drives (held out), +-50 cm / +-30 deg"),
+    ("coarse_sim_turn_t0.5_r10_motion", "auto (motion, session 13)",
+     "simulated 2 Hz turn drives (held out), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn_t0.5_r30_motion", "auto (motion, session 13)",
+     "simulated 2 Hz turn drives (held out), +-50 cm / +-30 deg"),
+    ("coarse_sim_turn10hz_t0.5_r10_motion_a", "auto (motion, session 13)",
+     "simulated 10 Hz turn drives, 40 frames (held out, seeds 710-714), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn10hz_t0.5_r10_motion_b", "auto (motion, session 13)",
+     "simulated 10 Hz turn drives, 40 frames (held out, seeds 715-719, draws 0-4 again), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn10hz_t0.5_r30_motion", "auto (motion, session 13)",
+     "simulated 10 Hz turn drives, 40 frames (held out, seeds 720-722), +-50 cm / +-30 deg"),
 )
 
 
@@ -721,8 +734,11 @@ def headline_coarse() -> list:
     import numpy as np
 
     rows = []
-    if (RESULTS / "coarse_motion.json").is_file():
-        d = json.loads((RESULTS / "coarse_motion.json").read_text())
+    for fname, what in (("coarse_motion", "motion coarse stage alone (hand-eye)"),
+                        ("coarse_chain_alone", "coarse chain motion,appearance alone")):
+        if not (RESULTS / f"{fname}.json").is_file():
+            continue
+        d = json.loads((RESULTS / f"{fname}.json").read_text())
         for set_name, label in (("sim", "simulated turn drives (held out), +-50 cm / +-10 deg"),
                                 ("kitti_raw", "kitti_raw, +-30 cm / +-3 deg")):
             rs = [r for r in d["rows"] if r["set"] == set_name and "result" in r]
@@ -730,11 +746,13 @@ def headline_coarse() -> list:
                 continue
             s0, s1 = np.abs([r["start"] for r in rs]), np.abs([r["result"] for r in rs])
             obs = np.array([r["observable"] for r in rs])
-            rows.append(headline_row("motion coarse stage alone (hand-eye)", label, f"{len(rs)}",
+            reach = np.all(s1 <= [10.0] * 3 + [1.0] * 3, axis=1).sum()
+            rows.append(headline_row(what, label, f"{len(rs)}",
                                      _sr(s0[:, :3].mean(), s0[:, 3:].mean(), s1[:, :3].mean(), s1[:, 3:].mean())
-                                     + f" (rotation axes applied: {obs[:, 3:].sum()} of {obs[:, 3:].size})",
+                                     + f" (axes determined: {obs.sum()} of {obs.size}; within the joint "
+                                       f"refinement's reach: {reach} of {len(rs)})",
                                      "coarse only", "-", f"{np.mean([r['seconds_per_frame'] for r in rs]):.2f} s",
-                                     "`coarse_motion.json`"))
+                                     f"`{fname}.json`"))
     for name, stages, label in COARSE_RUNS:
         if not (RESULTS / f"{name}.json").is_file():
             continue
@@ -1415,15 +1433,18 @@ def camera_models_section() -> list:
 
 def coarse_section() -> list:
     """Issue 26: calibrating from a rough guess: the coarse stages (benchmarks/coarse_*.py)."""
-    names = ["coarse_motion", "coarse_basin", "coarse_basin_kitti_raw", "coarse_folds"] + [n for n, _, _ in COARSE_RUNS]
+    names = (["coarse_motion", "coarse_chain_alone", "coarse_basin", "coarse_basin_kitti_raw", "coarse_folds"]
+             + [n for n, _, _ in COARSE_RUNS + COARSE_HISTORY])
     names = [n for n in names if (RESULTS / f"{n}.md").is_file()]
     if not names:
         return []
     intro = {"coarse_motion": "The motion stage (hand-eye) alone:",
+             "coarse_chain_alone": "The coarse chain motion,appearance alone (no joint refinement):",
              "coarse_basin": "The basin of each cost along each axis through the truth (simulated tuning seeds):",
              "coarse_basin_kitti_raw": "The same on kitti_raw:",
              "coarse_folds": "The appearance stage's out-of-view charge on the tuning seeds:"}
     intro.update({n: f"calibrate with --coarse {st}, {label}:" for n, st, label in COARSE_RUNS})
+    intro.update({n: f"Earlier run: calibrate with --coarse {st}, {label}:" for n, st, label in COARSE_HISTORY})
     out = ["", "## 15. Calibrating from a rough guess (coarse stages)", "",
            "Coarse stages run before the joint refinement (docs/methods.md, \"Calibrating from a rough guess\"); "
            "`--coarse auto` (the command's default) runs the motion stage.", ""]

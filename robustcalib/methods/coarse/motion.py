@@ -19,6 +19,11 @@ least_squares`` with a soft-L1 loss, over the 6 axes of the correction and one s
 directions then pin the rotation about the vertical (a straight stretch maps the LiDAR's forward direction onto the
 camera's), and turns pin the horizontal lever arm through ``(R_A - I) t_X``.
 
+**No basin.** The fit starts from a closed-form rotation (:func:`align_rotation`: Wahba's problem on the pairs'
+directions of travel and turn axes, ``Rotation.align_vectors``), not from the guess, so a guess 30 deg off (or more)
+is as good a start as one 1 deg off; the rotation is fitted first with the camera centre held at the guess's (the
+lever arm is weakly seen, and left free it drags the rotation's sigma up with it), then the translation is freed.
+
 **What a drive excites.** The per-axis 1-sigma comes from the Gauss-Newton covariance of the fit, ``(J^T J)^-1``
 scaled by the residuals' variance, its 6x6 block for the correction (the scales marginalised). On a planar drive
 the translation along the rotation axis (the camera's height above the LiDAR, about ``ty``) is not seen: its sigma
