@@ -57,11 +57,15 @@ def run_one(label, frames, cam, T_gt, kind, T_init, ctx) -> dict:
     e = calibrate_camera(decalibrate(frames, cam, T_init), cam, "learned+joint", ctx)
     j = judge(e)
     # what judge reads, so that --rescore can replay a changed rule on the stored runs
-    kept = {k: e[k] for k in ("status", "reason", "frames_used", "candidate_correction") if k in e}
-    kept["heldout"] = {k: e["heldout"][k] for k in ("t", "fold_means")} if "heldout" in e else {}
-    kept["uncertainty"] = {k: e["uncertainty"][k] for k in ("sigma_cm", "sigma_deg")} if "uncertainty" in e else {}
+    kept = {k: e[k] for k in ("status", "reason", "frames_used", "candidate_correction", "folds", "cost") if k in e}
+    kept["heldout"] = ({k: e["heldout"][k] for k in ("t", "fold_means", "improvement", "stderr", "per_frame")
+                        if k in e["heldout"]} if "heldout" in e else {})
+    kept["uncertainty"] = ({k: e["uncertainty"][k] for k in ("sigma_cm", "sigma_deg", "sigma_sandwich_cm",
+                                                              "sigma_sandwich_deg", "sigma_jackknife_cm",
+                                                              "sigma_jackknife_deg", "positive_definite")
+                            if k in e["uncertainty"]} if "uncertainty" in e else {})
     row = {"set": label, "kind": kind, "answer": j["answer"], "right": j["answer"] == RIGHT[kind],
-           "status": e["status"], "views": j["views"], "t": j["t"], "move": j["move"], "sigma": j["sigma"],
+           "status": e["status"], "views": j["views"], "t": j["t"], "gain": j["gain"], "move": j["move"], "sigma": j["sigma"],
            "sentence": j["sentence"], "initial": signed_error(T_init, T_gt),
            "candidate": signed_error(e["T_cam_lidar_candidate"], T_gt), "time_s": time.perf_counter() - t0,
            "frames": len(frames), "entry": kept}
@@ -77,10 +81,29 @@ def rescore(data: dict) -> dict:
 
     for r in data["rows"]:
         j = check.judge(r["entry"])
-        r.update(answer=j["answer"], right=j["answer"] == RIGHT[r["kind"]], sentence=j["sentence"])
-    data["meta"].update(t_off=check.T_OFF, t_lean=check.T_LEAN, tolerance_cm=check.TOLERANCE_CM, tolerance_deg=check.TOLERANCE_DEG,
-                        rescored=True)
+        r.update(answer=j["answer"], right=j["answer"] == RIGHT[r["kind"]], sentence=j["sentence"], gain=j["gain"])
+    data["meta"].update(rule_of(check), rescored=True)
     return data
+
+
+def rule_of(check) -> dict:
+    """The rule's constants, for the tables."""
+    return {"gain_off": check.GAIN_OFF, "gain_yes": check.GAIN_YES, "t_min": check.T_MIN}
+
+
+def choose_gains(rows: list) -> dict:
+    """The rule's gain thresholds from tuning runs (stored entries, good and bad): ``GAIN_YES`` the largest held-back
+    gain of a good run rounded up to 1e-4, ``GAIN_OFF`` the smallest gain of a bad run above it rounded down to 1e-4
+    (between them the tuning runs cannot tell; a good run's gain above every bad one's would leave no zone)."""
+    from robustcalib.evaluation import check
+
+    gains = {k: sorted(check.judge(r["entry"])["gain"] for r in rows if r["kind"] == k) for k in ("good", "bad")}
+    g_yes = float(np.ceil(max(gains["good"]) * 1e4) / 1e4)
+    above = [g for g in gains["bad"] if g > g_yes]
+    g_off = float(np.floor(min(above) * 1e4) / 1e4) if above else float("nan")
+    return {"gain_yes": g_yes, "gain_off": max(g_off, g_yes), "good_max": max(gains["good"]),
+            "bad_below_yes": [g for g in gains["bad"] if g <= g_yes], "bad_min_above": min(above) if above else None,
+            "gains": gains}
 
 
 def replay_tuning(out: Path) -> str:
@@ -103,13 +126,13 @@ def replay_tuning(out: Path) -> str:
         j = check.judge(entry)
         kind = "good" if r["kind"] == "null" else "bad"
         rows.append({"set": f"sim seed {r['seed']}", "kind": kind, "answer": j["answer"], "right": j["answer"] == RIGHT[kind],
-                     "status": r["status"], "views": j["views"], "t": j["t"], "move": j["move"], "time_s": r["time_s"]})
+                     "status": r["status"], "views": j["views"], "t": j["t"], "gain": j["gain"], "move": j["move"],
+                     "time_s": r["time_s"]})
     meta = {"command": "python benchmarks/check_drives.py --replay-tuning", "total_s": 0.0, "threads": 1,
-            "t_off": check.T_OFF, "t_lean": check.T_LEAN, "tolerance_cm": check.TOLERANCE_CM,
-            "tolerance_deg": check.TOLERANCE_DEG,
+            **rule_of(check),
             "bad": "a +-10 cm / +-1 deg draw", "note": ("The tuning runs (seeds 500-519, 12 frames; bad = +-10 cm / +-1 deg draws, not 5 cm / 0.5 deg) "
                      "replayed from joint_verdict_tune.json: the rule's constants were chosen on these.")}
-    text = table(rows, meta).replace("simulated (held-out seeds)", "simulated (tuning seeds 500-519)")
+    text = table(rows, {**meta, "sim_label": "simulated (tuning seeds 500-519)"})
     (out / "check_drives_tuning.md").write_text(text)
     return text
 
@@ -118,8 +141,9 @@ def table(rows: list, meta: dict) -> str:
     note = f" {meta['note']}" if meta.get("note") else ""
     timing = (f"{meta['total_s']:.0f} s, {meta['threads']} thread(s); the machine was shared" if meta["total_s"]
               else "no new runs")
-    rule = (f"T_OFF {meta['t_off']:g}, T_LEAN {meta.get('t_lean', 'none')}, tolerance {meta['tolerance_cm']:g} cm / "
-            f"{meta['tolerance_deg']:g} deg")
+    rule = (f"GAIN_OFF {meta['gain_off']:.1e}, GAIN_YES {meta['gain_yes']:.1e}, T_MIN {meta['t_min']:g}" if "gain_off" in meta
+            else f"T_OFF {meta['t_off']:g}, T_LEAN {meta.get('t_lean', 'none')}, tolerance {meta['tolerance_cm']:g} cm / "
+                 f"{meta['tolerance_deg']:g} deg")
     bad = meta.get("bad", "the truth decalibrated by 5 cm / 0.5 deg in a random direction")
     out = [f"Command: `{meta['command']}` ({timing}). Each run is `robustcalib check`'s rule "
            f"(`robustcalib.evaluation.check`, {rule}, chosen on tuning seeds 500-519); good = the true extrinsic "
@@ -127,16 +151,17 @@ def table(rows: list, meta: dict) -> str:
            "| data | kind | runs | right | yes | off | cannot tell |", "|---|---|---|---|---|---|---|"]
     groups = {}
     for r in rows:
-        groups.setdefault(("kitti_raw" if r["set"].startswith("kitti_raw") else "simulated (held-out seeds)", r["kind"]),
+        groups.setdefault(("kitti_raw" if r["set"].startswith("kitti_raw") else meta.get("sim_label", "simulated (held-out seeds)"), r["kind"]),
                           []).append(r)
     for (data, kind), rs in groups.items():
         n = {a: sum(r["answer"] == a for r in rs) for a in ("yes", "off", "cannot_tell")}
         out.append(f"| {data} | {kind} | {len(rs)} | {sum(r['right'] for r in rs)} | {n['yes']} | {n['off']} | "
                    f"{n['cannot_tell']} |")
-    out += ["", "| drive | kind | answer | joint status | views | t | best fit moves cm / deg | s |",
-            "|---|---|---|---|---|---|---|---|"]
+    out += ["", "| drive | kind | answer | joint status | views | t | held-back gain (1e-4) | best fit moves cm / deg | s |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r['set']} | {r['kind']} | {r['answer']} | {r['status']} | {r['views']} | {r['t']:.2f} | "
+        gain = f"{r['gain'] * 1e4:.1f}" if r.get("gain") is not None else "-"
+        out.append(f"| {r['set']} | {r['kind']} | {r['answer']} | {r['status']} | {r['views']} | {r['t']:.2f} | {gain} | "
                    f"{r['move']['translation_cm']:.1f} / {r['move']['rotation_deg']:.2f} | {r['time_s']:.0f} |")
     return "\n".join(out) + "\n"
 
@@ -146,6 +171,7 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="41000-41009", help="simulated drives (held-out; not 500-519)")
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--kitti-raw", type=int, default=0, help="also kitti_raw: at the truth and N decalibrations")
+    p.add_argument("--kinds", default="good,bad", help="which checks per simulated drive (good, bad or both)")
     p.add_argument("--max-minutes", type=float, default=60.0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
@@ -155,12 +181,22 @@ def main(argv=None) -> int:
     p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
     p.add_argument("--rescore", action="store_true", help="with --tables-only: re-judge the stored runs with the "
                                                           "library's current rule")
+    p.add_argument("--gains", action="store_true", help="print the gain thresholds that <out>/<name>.json's runs "
+                   "choose (run it on the tuning runs: --name check_drives_tune5)")
     p.add_argument("--replay-tuning", action="store_true", help="replay the rule on the verdict's tuning runs "
                    "(seeds 500-519, joint_verdict_tune.json) -> <out>/check_drives_tuning.md")
     args = p.parse_args(argv)
     path, md = Path(args.out) / f"{args.name}.json", Path(args.out) / f"{args.name}.md"
     if args.replay_tuning:
         print(replay_tuning(Path(args.out)))
+        return 0
+    if args.gains:
+        c = choose_gains(json.loads(path.read_text())["rows"])
+        print(f"GAIN_YES {c['gain_yes']:.1e} (largest good gain {c['good_max']:.2e}); GAIN_OFF {c['gain_off']:.1e} "
+              f"(smallest bad gain above it {c['bad_min_above']}); {len(c['bad_below_yes'])} bad run(s) at or below "
+              f"GAIN_YES: {['%.2e' % g for g in c['bad_below_yes']]}")
+        print("good gains:", ["%.1e" % g for g in c["gains"]["good"]])
+        print("bad gains:", ["%.1e" % g for g in c["gains"]["bad"]])
         return 0
     if args.tables_only:
         data = json.loads(path.read_text())
@@ -186,8 +222,7 @@ def main(argv=None) -> int:
         started -= earlier["meta"]["total_s"]
     done = {(r["set"], r["kind"]) for r in rows}
     meta = {"command": command,
-            "machine": platform.machine(), "threads": args.threads, "t_off": check.T_OFF, "t_lean": check.T_LEAN,
-            "tolerance_cm": check.TOLERANCE_CM, "tolerance_deg": check.TOLERANCE_DEG,
+            "machine": platform.machine(), "threads": args.threads, **rule_of(check),
             "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO), "stopped_early": False}
 
     def save():
@@ -209,7 +244,7 @@ def main(argv=None) -> int:
         if not time_left():
             break
         label0 = "kitti_raw" if kind_of_set == "kitti_raw" else f"sim seed {seed}"
-        runs = 1 + (args.kitti_raw if seed is None else 1)
+        runs = 1 + args.kitti_raw if seed is None else len(args.kinds.split(","))
         if earlier and sum(r["set"] == label0 or r["set"].startswith(label0 + " draw") for r in rows) == runs:
             continue  # --resume: every run of this drive is stored
         if kind_of_set == "kitti_raw":
@@ -229,7 +264,7 @@ def main(argv=None) -> int:
         plan = [("good", T_gt)] + [("bad", decalibration(rng) @ T_gt) for _ in range(n_bad)]
         for k, (kind, T_init) in enumerate(plan):
             tag = label if n_bad == 1 or kind == "good" else f"{label} draw {k}"
-            if (tag, kind) in done:
+            if (tag, kind) in done or (seed is not None and kind not in args.kinds.split(",")):
                 continue
             if not time_left():
                 break

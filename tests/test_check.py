@@ -13,7 +13,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from toy_frames import T_GT, toy_frame  # noqa: E402
 from robustcalib.cli import main  # noqa: E402
 from robustcalib.data.frame import Camera, Frame  # noqa: E402
-from robustcalib.evaluation.check import EXIT_CODES, judge, judge_result  # noqa: E402
+from robustcalib.evaluation.check import EXIT_CODES, GAIN_OFF, GAIN_YES, judge, judge_result  # noqa: E402
 from robustcalib.geometry.perturbation import apply_perturbation  # noqa: E402
 
 BASE = {"status": "no_improvement", "reason": "held-back cost improvement within 4 x its standard error",
@@ -33,21 +33,33 @@ def corr(t_cm, r_deg):
     return {"translation_cm": [t_cm, 0.0, 0.0], "rotation_deg": [0.0, r_deg, 0.0]}
 
 
+def held(gain, t, others=(2e-3, -1e-4)):
+    """A held-back test whose median fold gain is ``gain`` (the other two folds above and below it)."""
+    return {"t": t, "fold_means": [others[0], gain, others[1]] if others[0] > gain > others[1] else [gain, *others]}
+
+
+OFF, YES = GAIN_OFF, GAIN_YES
+
+
 @pytest.mark.parametrize("changes, answer", [
     ({}, "yes"),                                                                           # nothing prefers a fix
-    ({"heldout": {"t": 6.0, "fold_means": [1e-3, 2e-3, 1e-3]}, "candidate_correction": corr(4.0, 0.5)}, "off"),
-    ({"heldout": {"t": 1.8, "fold_means": [1e-3, 2e-3, 1e-3]}, "candidate_correction": corr(4.0, 0.6)}, "off"),  # leans, large
-    ({"heldout": {"t": 1.8, "fold_means": [1e-3, -2e-3, 1e-3]}, "candidate_correction": corr(4.0, 0.6)},
-     "cannot_tell"),                                                                       # large, folds disagree
-    ({"heldout": {"t": 0.5, "fold_means": [1e-3, -2e-3, 1e-3]}, "candidate_correction": corr(1.0, 0.9)},
-     "cannot_tell"),                                                                       # large, unconfirmed
-    ({"heldout": {"t": 6.0, "fold_means": [1e-3, -2e-3, 1e-3]}, "candidate_correction": corr(4.0, 0.5)},
-     "cannot_tell"),                                                                       # strong t, one fold worse
-    ({"heldout": {"t": 6.0, "fold_means": [1e-3, 2e-3, 1e-3]}, "candidate_correction": corr(1.0, 0.1)}, "yes"),  # below floor
+    ({"heldout": held(1.2 * OFF, 2.0), "candidate_correction": corr(4.0, 0.5)}, "off"),   # gain above GAIN_OFF
+    ({"heldout": held(0.9 * YES, 2.5, (2e-3, 4e-4)), "candidate_correction": corr(4.0, 0.3)}, "yes"),  # below GAIN_YES
+    ({"heldout": held(0.9 * YES, 2.5, (2e-3, 4e-4)), "candidate_correction": corr(4.0, 0.5)}, "cannot_tell"),  # beyond
+    # the rotation tolerance, unbacked (simulated seed 42007 at the truth, seed 503 decalibrated)
+    ({"candidate_correction": corr(9.0, 0.1)}, "cannot_tell"),                             # 9 cm beyond 2 sigma (6.2)
+    ({"heldout": held(1.2 * OFF, 0.8), "candidate_correction": corr(4.0, 0.5)}, "cannot_tell"),  # t not above T_MIN
+    ({"heldout": held(1.2 * OFF, 1.2), "candidate_correction": corr(4.0, 0.5)}, "off"),          # t above T_MIN
+    ({"heldout": held(1.2 * OFF, 2.0), "candidate_correction": corr(1.0, 0.1)}, "yes"),          # below the floor
+    ({"heldout": held(1.2 * OFF, 2.0), "candidate_correction": corr(2.5, 0.1)}, "off"),          # above it
+    ({"heldout": {"t": 1.0, "fold_means": [5e-2, -1e-4, 1e-4]}}, "yes"),                  # one fold alone is not off
     ({"frames_used": 4, "status": "unobservable", "heldout": {"t": float("nan"), "fold_means": []}}, "cannot_tell"),
     ({"uncertainty": {"sigma_cm": [np.inf] * 3, "sigma_deg": [0.1] * 3}}, "cannot_tell"),  # a flat direction
-    ({"candidate_correction": corr(9.0, 0.1)}, "cannot_tell"),                             # 9 cm beyond 2 sigma (6.2)
+    ({"uncertainty": {"sigma_cm": [np.inf] * 3, "sigma_deg": [0.1] * 3}, "heldout": held(1.2 * OFF, 2.0),
+      "candidate_correction": corr(4.0, 0.5)}, "off"),                                     # flat, but the views gain
     ({"candidate_correction": corr(9.0, 0.1), "uncertainty": {"sigma_cm": [6.0, 6.0, 8.0]}}, "yes"),  # within 2 sigma
+    ({"heldout": held(1.2 * OFF, 2.0), "candidate_correction": corr(25.0, 0.1),
+      "uncertainty": {"sigma_cm": [6.0, 6.0, 8.0]}}, "off"),                               # loose, but the views gain
 ])
 def test_judge_rule(changes, answer):
     j = judge(entry(**changes))
@@ -55,6 +67,18 @@ def test_judge_rule(changes, answer):
     assert j["sentence"].startswith({"yes": "yes", "off": "off", "cannot_tell": "cannot tell"}[answer])
     if answer == "cannot_tell":
         assert "second drive" in j["settle"] and "cm /" in j["sentence"]  # how far, and what would settle it
+
+
+def test_judge_between_the_gains_cannot_tell():
+    """A held-back gain above a right rig's (gain_yes) but not an off rig's (gain_off) is cannot tell; on either
+    side of the zone the answer is decided."""
+    e = entry(heldout=held(2e-3, 3.0, (4e-3, 1e-4)), candidate_correction=corr(4.0, 0.3))
+    assert judge(e, gain_off=3e-3, gain_yes=1e-3)["answer"] == "cannot_tell"
+    assert "more than a right rig's" in judge(e, gain_off=3e-3, gain_yes=1e-3)["sentence"]
+    assert judge(e, gain_off=3e-3, gain_yes=2.5e-3)["answer"] == "yes"
+    assert judge(e, gain_off=1.5e-3, gain_yes=1e-3)["answer"] == "off"
+    assert "loosely" not in judge(entry())["sentence"]
+    assert "constrained only to" in judge(entry(uncertainty={"sigma_cm": [6.0, 6.0, 8.0]}))["sentence"]
 
 
 def test_judge_reads_entries_defensively():

@@ -9,17 +9,19 @@ drive is judged instead (nothing is recomputed).
 Exit status, for a cron job or CI (worst camera wins):
 
 ====  =====================================================================
-0     yes: the extrinsic is still right (within the tolerance)
-1     off: the held-back views confirm a correction; recalibrate
+0     yes: the views do not prefer a correction (the extrinsic is still right)
+1     off: the views held back from the fit gain from a correction; recalibrate
 2     bad input (a missing or malformed file; the CLI's convention)
-3     cannot tell: too few views, an ill-posed fit, or an unconfirmed large
-      candidate; the answer says what would settle it
+3     cannot tell: too few views, an ill-posed fit, a held-back gain between
+      a right rig's and an off one's, or a large best fit the views do not
+      back; the answer says what would settle it
 ====  =====================================================================
 """
 
 from __future__ import annotations
 
-from robustcalib.evaluation.check import T_OFF, TOLERANCE_CM, TOLERANCE_DEG
+from robustcalib.evaluation.check import TOLERANCE_CM, TOLERANCE_DEG
+
 
 
 def add_arguments(p):
@@ -35,7 +37,8 @@ def add_arguments(p):
     p.add_argument("--cameras", nargs="+", help="check only these cameras (default: all)")
     p.add_argument("--joint-frames", type=int, default=12, help="at most N independent views (default 12)")
     p.add_argument("--tolerance-cm", type=float, default=TOLERANCE_CM,
-                   help=f"an unconfirmed best fit moving more than this is 'cannot tell' (default {TOLERANCE_CM:g})")
+                   help=f"a best fit moving more than this (and twice its 1-sigma) that the held-back views do not back "
+                        f"is 'cannot tell', not 'yes' (default {TOLERANCE_CM:g})")
     p.add_argument("--tolerance-deg", type=float, default=TOLERANCE_DEG,
                    help=f"the same for the rotation angle (default {TOLERANCE_DEG:g})")
     p.add_argument("--device", default="cpu")
@@ -74,10 +77,10 @@ def run(args) -> int:
         if all(e.get("status") == "failed" for e in result["cameras"].values()):
             errors = "; ".join(f"{c}: {e.get('error')}" for c, e in result["cameras"].items())
             raise fail(args.rig, f"no camera could be checked ({errors})"[:400])
-    judged = judge_result(result, tolerance_cm=args.tolerance_cm, tolerance_deg=args.tolerance_deg, t_off=T_OFF)
+    judged = judge_result(result, tolerance_cm=args.tolerance_cm, tolerance_deg=args.tolerance_deg)
     if args.out:
         for cam, c in judged["cameras"].items():
-            result["cameras"][cam]["still_right"] = {k: c[k] for k in ("answer", "sentence", "views", "t", "move", "settle")}
+            result["cameras"][cam]["still_right"] = {k: c[k] for k in ("answer", "sentence", "views", "t", "gain", "move", "settle")}
         result["check_answer"] = judged["answer"]
         write_result(args.out, result)
     print(format_check(judged))

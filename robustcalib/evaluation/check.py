@@ -2,31 +2,36 @@
 
 The evidence is the sequence pipeline's (:func:`~robustcalib.evaluation.calibrate.calibrate_rig` with
 ``learned+joint``): the candidate (the extrinsic that fits all views best), how far it would move the current
-extrinsic, its per-axis 1-sigma, the number of independent views, and the held-back test (each fold's correction,
-fitted on the other views from the current extrinsic, scored on the views it never saw: ``t`` of the per-view
-improvements, :func:`robustcalib.methods.joint.heldout_test`). :func:`judge` turns them into
+extrinsic, its per-axis 1-sigma, the number of independent views, and the held-back test
+(:func:`robustcalib.methods.joint.heldout_test`): each of the three folds' corrections is fitted on the other views
+from the current extrinsic and scored on the views it never saw. The **held-back gain** is the median over the folds
+of the mean per-view cost improvement ``c_f(T_init) - c_f(T_fold)`` on those views (the joint cost's units): how
+much better views that no fit saw line up after a correction. :func:`judge` turns it into
 
-* ``off`` -- every fold's held-back views improve with its correction, the best fit moves the extrinsic beyond the
-  calibrate check's floor (2 cm or 0.2 deg), and either the held-back ``t`` exceeds :data:`T_OFF` or it exceeds
-  :data:`T_LEAN` while the best fit lies beyond the tolerance: recalibrate (``robustcalib calibrate``);
-* ``yes`` -- enough views, a well-posed fit (finite 1-sigma on every axis), no such evidence, and the best fit within
-  the tolerance: rotation angle at most :data:`TOLERANCE_DEG`, translation at most :data:`TOLERANCE_CM` or twice the
-  fit's translation 1-sigma (a drive that hardly constrains the translation moves it far by chance; the sentence
-  then says how loosely it is constrained);
-* ``cannot_tell`` -- otherwise: too few views, a flat or saddle-shaped cost, folds that disagree on a strong ``t``,
-  or a best fit beyond the tolerance that the held-back views do not back. The answer says what would settle it (a
-  longer drive with more views, a second drive: ``calibrate --confirm``).
+* ``off`` -- the held-back gain exceeds :data:`GAIN_OFF`, the mean improvement is more than :data:`T_MIN`
+  standard errors above zero (the paired ``t``) and the best fit moves the extrinsic beyond the calibrate check's
+  floor (2 cm or 0.2 deg): recalibrate (``robustcalib calibrate``). The cost of a flat direction does not matter
+  here: the views gain, whatever the fit's shape;
+* ``yes`` -- enough views, a well-posed fit (finite 1-sigma on every axis), a held-back gain at most
+  :data:`GAIN_YES` (the views do not prefer a correction) and the best fit within the tolerance: rotation angle at
+  most :data:`TOLERANCE_DEG`, translation at most :data:`TOLERANCE_CM` or twice the fit's translation 1-sigma (a
+  drive that hardly constrains the translation moves it far by chance; the sentence then says how loosely);
+* ``cannot_tell`` -- otherwise: too few views, a flat or saddle-shaped cost (a misalignment along the flat direction
+  would not show), a gain between :data:`GAIN_YES` and :data:`GAIN_OFF`, a large gain whose mean is not above its
+  noise, or a best fit beyond the tolerance that the held-back views do not back (a biased cost at the truth and a
+  decalibration the held-back fits miss look alike there). The answer says what would settle it (a longer drive with more views, a second drive:
+  ``calibrate --confirm``).
 
-Why not the verdict's ``VERDICT_Z`` (4) alone: that threshold also had to keep every *applied* correction from being
-worse than the start; ``check`` applies nothing, it asks whether the current extrinsic is the best the data allow.
-The constants were chosen on the simulated tuning seeds 500-519 (the verdict's own tuning runs,
-``benchmarks/results/joint_verdict_tune.json``, replayed by ``benchmarks/check_drives.py --replay-tuning``): started
-at the truth, every held-back ``t`` was at most 2.89 (the only one above ``T_LEAN`` had a best fit of 0.19 deg),
-every best fit moved the rotation by at most 0.34 deg, and the translation beyond 6 cm only where its 1-sigma
-exceeded 6 cm; decalibrated by up to 10 cm / 1 deg, every ``t`` but one (folds disagreeing) was at least 6.89. A
-first rule (``off`` only above ``T_OFF``, a fixed 6 cm translation tolerance) was dropped after its first held-out
-runs (``benchmarks/results/check_drives_rule1.md``); the rule is checked on other seeds and on kitti_raw by
-``benchmarks/check_drives.py``.
+Why the gain and not the held-back ``t``: ``t`` measures how *sure* the improvement is, not how *large*. On drives at
+the truth whose cost is slightly biased every fold gains a little and ``t`` reached 2.5-2.9 (simulated seeds 514 and
+42007, kitti_raw 2.0), while a rig decalibrated by 5 cm / 0.5 deg reached only 1.8-2.9 on kitti_raw (7 views) and
+simulated seed 42008, its gains large but one fold disagreeing; the gains of the two kinds did not overlap. Rules on
+``t`` (rule 1: ``off`` above 3 with every fold agreeing; rule 2: also above 1 with a best fit beyond a 6 cm / 0.4
+deg tolerance) are kept as negative results (``benchmarks/results/check_drives_rule1.md``,
+``check_drives_rule2.md``). The constants were chosen on the simulated tuning seeds 500-519 only
+(``benchmarks/check_drives.py --seeds 500-519 --name check_drives_tune5``: each seed at its truth and decalibrated
+by 5 cm / 0.5 deg; ``--gains`` prints the choice): GAIN_TUNING_NOTE. They are checked on other seeds and on
+kitti_raw by ``benchmarks/check_drives.py`` (docs/RESULTS.md, "robustcalib check").
 
 Exit codes of ``robustcalib check`` (:data:`EXIT_CODES`): 0 yes, 1 off, 2 bad input (the CLI's convention for
 every command), 3 cannot tell. Over several cameras the worst answer wins (off > cannot tell > yes).
@@ -36,16 +41,20 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Held-back ``t`` above which the views' preference for a correction counts as evidence that the rig is off.
-T_OFF = 3.0
-#: Held-back ``t`` above which views whose folds all agree *lean* towards a correction: with a best fit beyond the
-#: tolerance, that is evidence enough that the rig is off.
-T_LEAN = 1.0
-#: A best fit moving the extrinsic by more than this (translation norm cm, rotation angle deg) without confirmation
-#: is not evidence that the rig is right: ``cannot_tell``.
-TOLERANCE_CM, TOLERANCE_DEG = 6.0, 0.4
+#: Held-back gain (cost per view, the joint cost's units) above which the views prefer a correction by more than a
+#: right rig's views do: evidence that the rig is off. The gain is the median over the folds of the mean per-view
+#: improvement ``c_f(T_init) - c_f(T_fold)`` on the views each fold's fit never saw.
+GAIN_OFF = 15e-4
+#: Held-back gain at most this (and nothing else missing): the views do not prefer a correction: ``yes``.
+GAIN_YES = 15e-4
+#: The off answer also needs the mean held-back improvement this many standard errors above zero (the paired ``t``).
+T_MIN = 1.0
 #: A confirmed correction below both of these (the calibrate check's floor) leaves the rig within tolerance.
 FLOOR_CM, FLOOR_DEG = 2.0, 0.2
+#: A best fit moving the extrinsic by more than this (translation norm cm, rotation angle deg) is not answered yes:
+#: with a small held-back gain, it is cannot tell. The translation may also move up to twice the fit's own
+#: translation 1-sigma (a drive that hardly constrains the translation moves it far by chance).
+TOLERANCE_CM, TOLERANCE_DEG = 6.0, 0.4
 ANSWERS = ("yes", "off", "cannot_tell")
 EXIT_CODES = {"yes": 0, "off": 1, "cannot_tell": 3}
 _RANK = {"yes": 0, "cannot_tell": 1, "off": 2}
@@ -71,19 +80,19 @@ def _float(x, default=float("nan")) -> float:
 
 
 def judge(entry: dict, tolerance_cm: float = TOLERANCE_CM, tolerance_deg: float = TOLERANCE_DEG,
-          t_off: float = T_OFF) -> dict:
+          gain_off: float = GAIN_OFF, gain_yes: float = GAIN_YES) -> dict:
     """The answer for one camera entry of ``result.yaml`` (a joint verdict, read defensively: missing keys count as
     missing evidence). Returns ``answer`` (:data:`ANSWERS`), ``sentence`` (one line, for people), ``views``,
-    ``t``, ``move`` (``{translation_cm, rotation_deg}``: how far the candidate would move the extrinsic),
-    ``correction`` (the candidate's per-axis correction, cm / deg), ``sigma`` (per axis, cm / deg, 1-sigma) and
-    ``settle`` (what would settle a ``cannot_tell``; empty otherwise).
+    ``t``, ``gain`` (the held-back gain, cost per view), ``move`` (``{translation_cm, rotation_deg}``: how far the
+    candidate would move the extrinsic), ``correction`` (the candidate's per-axis correction, cm / deg), ``sigma``
+    (per axis, cm / deg, 1-sigma) and ``settle`` (what would settle a ``cannot_tell``; empty otherwise).
 
     >>> e = {"status": "no_improvement", "frames_used": 8, "heldout": {"t": 0.4, "fold_means": [1e-4, -1e-4, 0.0]},
     ...      "candidate_correction": {"translation_cm": [1.0, 0.5, 0.0], "rotation_deg": [0.05, 0.0, 0.02]},
     ...      "uncertainty": {"sigma_cm": [2.0, 2.0, 3.0], "sigma_deg": [0.1, 0.1, 0.1]}}
     >>> judge(e)["answer"]
     'yes'
-    >>> judge({**e, "heldout": {"t": 7.0, "fold_means": [1e-3, 2e-3, 1e-3]},
+    >>> judge({**e, "heldout": {"t": 2.0, "fold_means": [3e-3, 4e-3, -1e-4]},
     ...        "candidate_correction": {"translation_cm": [5.0, 0, 0], "rotation_deg": [0.5, 0, 0]}})["answer"]
     'off'
     >>> judge({**e, "frames_used": 3, "status": "unobservable"})["answer"]
@@ -94,57 +103,60 @@ def judge(entry: dict, tolerance_cm: float = TOLERANCE_CM, tolerance_deg: float 
     status = entry.get("status")
     if status == "failed":
         return {"answer": "cannot_tell", "sentence": f"cannot tell: the camera could not be calibrated ({entry.get('error')})",
-                "views": 0, "t": float("nan"), "move": None, "correction": None, "sigma": None,
+                "views": 0, "t": float("nan"), "gain": float("nan"), "move": None, "correction": None, "sigma": None,
                 "settle": "fix the input named in the error"}
     views = int(entry.get("frames_used") or 0)
     held = entry.get("heldout") or {}
     t = _float(held.get("t"))
     fold_means = [_float(x) for x in held.get("fold_means") or []]
+    gain = float(np.median(fold_means)) if fold_means and all(np.isfinite(fold_means)) else float("nan")
     corr = entry.get("candidate_correction") or entry.get("correction")
     move_t, move_r = move_of(corr) if corr else (float("nan"), float("nan"))
     unc = entry.get("uncertainty") or {}
     sigma = [_float(x, float("inf")) for x in list(unc.get("sigma_cm") or [np.inf] * 3) + list(unc.get("sigma_deg") or [np.inf] * 3)]
-    out = {"views": views, "t": t, "move": {"translation_cm": move_t, "rotation_deg": move_r},
+    out = {"views": views, "t": t, "gain": gain, "move": {"translation_cm": move_t, "rotation_deg": move_r},
            "correction": corr, "sigma": sigma, "settle": ""}
     moves = f"the best fit would move the extrinsic by {move_t:.1f} cm / {move_r:.2f} deg"
     more = (f"a longer drive (at least {MIN_FRAMES} views, each {_view_m():g} m apart, with structure at several "
             "depths) or a second drive of the rig (`robustcalib calibrate RIG --confirm OTHER`)")
-    if views < MIN_FRAMES or not np.isfinite(t) or not fold_means:
+    if views < MIN_FRAMES or not np.isfinite(t) or not np.isfinite(gain):
         return {**out, "answer": "cannot_tell", "settle": more,
                 "sentence": f"cannot tell: {views} independent view(s), the held-back test needs {MIN_FRAMES}"
                             + (f" ({entry['reason']})" if entry.get("reason") else "") + f"; {moves}"}
+    k, n_gain = len(fold_means), sum(m > 0 for m in fold_means)
+    gains = (f"the views held back from each fold's fit gain {gain:.1e} per view from its correction (median of {k} "
+             f"folds, {n_gain} of {k} gain; t {t:.1f})")
+    beyond_floor = move_t > FLOOR_CM or move_r > FLOOR_DEG
+    if gain > gain_off and t > T_MIN and beyond_floor:
+        return {**out, "answer": "off",
+                "sentence": f"off: {views} independent views; {gains}, above {gain_off:.1e}; {moves}: recalibrate "
+                            "(`robustcalib calibrate`)"}
+    if gain > gain_off and t > T_MIN:
+        return {**out, "answer": "yes",
+                "sentence": f"yes: {views} independent views; {gains}, but {moves}, below the floor "
+                            f"{FLOOR_CM:g} cm / {FLOOR_DEG:g} deg"}
+    if gain > gain_off:
+        return {**out, "answer": "cannot_tell", "settle": more,
+                "sentence": f"cannot tell: {gains}: above {gain_off:.1e}, but the mean gain is within {T_MIN:g} "
+                            f"standard error of zero; {moves}"}
     if not all(np.isfinite(sigma)):
         return {**out, "answer": "cannot_tell", "settle": more,
                 "sentence": f"cannot tell: the cost over {views} views is flat or saddle-shaped along some direction "
-                            f"(no finite 1-sigma); {moves}"}
-    agree = all(m > 0 for m in fold_means)
-    beyond_floor = move_t > FLOOR_CM or move_r > FLOOR_DEG
-    # large: beyond the tolerance; for the translation also beyond twice the fit's own 1-sigma (a drive that hardly
-    # constrains the translation moves it far by chance: tuning seeds 508 and 515)
-    sigma_t = float(np.linalg.norm(sigma[:3]))
-    large = move_t > max(tolerance_cm, 2.0 * sigma_t) or move_r > tolerance_deg
-    if agree and beyond_floor and (t > t_off or (t > T_LEAN and large)):
-        why = (f"all prefer a correction (t {t:.1f} > {t_off:g})" if t > t_off else
-               f"all lean towards a correction (t {t:.1f} > {T_LEAN:g}) beyond the tolerance")
-        return {**out, "answer": "off",
-                "sentence": f"off: {views} independent views, held back in {len(fold_means)} folds, {why}; {moves}: "
-                            "recalibrate (`robustcalib calibrate`)"}
-    if t > t_off and not agree:
-        bad = next(k for k, m in enumerate(fold_means) if not m > 0)
+                            f"(no finite 1-sigma), so a misalignment along it would not show; {gains}; {moves}"}
+    if gain > gain_yes:
         return {**out, "answer": "cannot_tell", "settle": more,
-                "sentence": f"cannot tell: the held-back views prefer a correction (t {t:.1f}) but those of fold "
-                            f"{bad + 1} of {len(fold_means)} do not; {moves}"}
-    if large:
+                "sentence": f"cannot tell: {gains}: more than a right rig's ({gain_yes:.1e}), not enough for off "
+                            f"({gain_off:.1e}); {moves}"}
+    sigma_t = float(np.linalg.norm(sigma[:3]))
+    if move_t > max(tolerance_cm, 2.0 * sigma_t) or move_r > tolerance_deg:
         return {**out, "answer": "cannot_tell", "settle": more,
                 "sentence": f"cannot tell: {moves}, beyond the tolerance {tolerance_cm:g} cm / {tolerance_deg:g} deg, "
-                            f"and the {views} held-back views do not confirm it (t {t:.1f}"
-                            + ("" if agree else ", folds disagree") + ")"}
-    small = " (a correction is confirmed, but it is below 2 cm / 0.2 deg)" if t > t_off else ""
-    weak = "; translation constrained only to +-{:.1f} cm (2-sigma)".format(2 * sigma_t) if 2 * sigma_t > tolerance_cm else ""
+                            f"and {gains}: at most {gain_yes:.1e}, they do not back it"}
+    loose = "; translation constrained only to +-{:.1f} cm (2-sigma)".format(2 * sigma_t) if 2 * sigma_t > tolerance_cm else ""
     return {**out, "answer": "yes",
-            "sentence": f"yes: over {views} independent views the held-back frames do not prefer a correction "
-                        f"(t {t:.1f}){small}; {moves}, within the tolerance {tolerance_cm:g} cm / "
-                        f"{tolerance_deg:g} deg{weak}"}
+            "sentence": f"yes: {views} independent views; {gains}, at most {gain_yes:.1e}: the views do not "
+                        f"prefer a correction; {moves}, within the tolerance {tolerance_cm:g} cm / "
+                        f"{tolerance_deg:g} deg{loose}"}
 
 
 def _view_m() -> float:
