@@ -91,16 +91,17 @@ def rule_of(check) -> dict:
     return {"gain_off": check.GAIN_OFF, "gain_yes": check.GAIN_YES, "t_min": check.T_MIN}
 
 
-def choose_gains(rows: list) -> dict:
+def choose_gains(rows: list, margin: float = 2.0) -> dict:
     """The rule's gain thresholds from tuning runs (stored entries, good and bad): ``GAIN_YES`` the largest held-back
-    gain of a good run rounded up to 1e-4, ``GAIN_OFF`` the smallest gain of a bad run above it rounded down to 1e-4
-    (between them the tuning runs cannot tell; a good run's gain above every bad one's would leave no zone)."""
+    gain of a good run rounded up to 1e-4; ``GAIN_OFF`` ``margin`` times that (a false alarm needs twice the gain any
+    right tuning rig showed), lowered to the smallest bad gain above ``GAIN_YES`` (rounded down to 1e-4) should that
+    be smaller. Between the two: cannot tell."""
     from robustcalib.evaluation import check
 
     gains = {k: sorted(check.judge(r["entry"])["gain"] for r in rows if r["kind"] == k) for k in ("good", "bad")}
     g_yes = float(np.ceil(max(gains["good"]) * 1e4) / 1e4)
     above = [g for g in gains["bad"] if g > g_yes]
-    g_off = float(np.floor(min(above) * 1e4) / 1e4) if above else float("nan")
+    g_off = min(margin * g_yes, float(np.floor(min(above) * 1e4) / 1e4) if above else np.inf)
     return {"gain_yes": g_yes, "gain_off": max(g_off, g_yes), "good_max": max(gains["good"]),
             "bad_below_yes": [g for g in gains["bad"] if g <= g_yes], "bad_min_above": min(above) if above else None,
             "gains": gains}
@@ -131,7 +132,8 @@ def replay_tuning(out: Path) -> str:
     meta = {"command": "python benchmarks/check_drives.py --replay-tuning", "total_s": 0.0, "threads": 1,
             **rule_of(check),
             "bad": "a +-10 cm / +-1 deg draw", "note": ("The tuning runs (seeds 500-519, 12 frames; bad = +-10 cm / +-1 deg draws, not 5 cm / 0.5 deg) "
-                     "replayed from joint_verdict_tune.json: the rule's constants were chosen on these.")}
+                     "replayed from joint_verdict_tune.json (an earlier run of the pipeline on the same seeds); the gain thresholds "
+                     "were chosen on check_drives_tune5 (the same seeds at the truth and at 5 cm / 0.5 deg).")}
     text = table(rows, {**meta, "sim_label": "simulated (tuning seeds 500-519)"})
     (out / "check_drives_tuning.md").write_text(text)
     return text

@@ -591,27 +591,34 @@ def headline_joint() -> list:
 
 
 def headline_check() -> list:
-    """robustcalib check on drives known good and bad: right answers (no correction is applied: no start -> result)."""
-    if not (RESULTS / "check_drives.json").is_file():
-        return []
+    """robustcalib check on drives known good and bad: right answers (no correction is applied: no start -> result).
+    ``check_drives.json`` holds the held-out runs, ``check_drives_seen.json`` the runs seen before the rule was chosen."""
     import numpy as np
 
-    data = json.loads((RESULTS / "check_drives.json").read_text())
     rows = []
-    for label, pick in (("simulated held-out drives", lambda r: r["set"].startswith("sim")),
-                        ("kitti_raw", lambda r: r["set"].startswith("kitti_raw"))):
-        rs = [r for r in data["rows"] if pick(r)]
-        if not rs:
+    for name, sim_label in (("check_drives", "simulated held-out drives"),
+                            ("check_drives_seen", "simulated drives seen before the rule")):
+        if not (RESULTS / f"{name}.json").is_file():
             continue
-        good = [r for r in rs if r["kind"] == "good"]
-        bad = [r for r in rs if r["kind"] == "bad"]
-        right = (f"right on {sum(r['right'] for r in good)} of {len(good)} good, {sum(r['right'] for r in bad)} of "
-                 f"{len(bad)} bad (5 cm / 0.5 deg)")
-        false_off = sum(r["answer"] == "off" for r in good)
-        tpf = np.mean([r["time_s"] / r["frames"] for r in rs])
-        rows.append(headline_row("check (yes / off / cannot tell)", label, f"{len(good)} + {len(bad)}", right,
-                                 "nothing applied", f"{false_off} of {len(good)} 'off' on good", f"{tpf:.2f} s",
-                                 "`check_drives.json`"))
+        data = json.loads((RESULTS / f"{name}.json").read_text())
+        for label, pick in ((sim_label, lambda r: r["set"].startswith("sim")),
+                            (f"kitti_raw ({'seen' if name.endswith('seen') else 'the real drive'})",
+                             lambda r: r["set"].startswith("kitti_raw"))):
+            rs = [r for r in data["rows"] if pick(r)]
+            if not rs:
+                continue
+            seeds = sorted({int(r["set"].split()[2]) for r in rs if r["set"].startswith("sim seed")})
+            if seeds:
+                label += f" (seeds {seeds[0]}-{seeds[-1]})"
+            good = [r for r in rs if r["kind"] == "good"]
+            bad = [r for r in rs if r["kind"] == "bad"]
+            right = (f"right on {sum(r['right'] for r in good)} of {len(good)} good, {sum(r['right'] for r in bad)} of "
+                     f"{len(bad)} bad (5 cm / 0.5 deg); {sum(r['answer'] == 'yes' for r in bad)} bad answered yes")
+            false_off = sum(r["answer"] == "off" for r in good)
+            tpf = np.mean([r["time_s"] / r["frames"] for r in rs])
+            rows.append(headline_row("check (yes / off / cannot tell)", label, f"{len(good)} + {len(bad)}", right,
+                                     "nothing applied", f"{false_off} of {len(good)} 'off' on good", f"{tpf:.2f} s",
+                                     f"`{name}.json`"))
     return rows
 
 
@@ -790,12 +797,18 @@ def headline_table() -> list:
 def check_section() -> list:
     """``robustcalib check`` on drives known good and bad (benchmarks/check_drives.py), its tuning replay and the
     first rule's runs."""
-    names = [n for n in ("check_drives", "check_drives_tuning", "check_drives_rule1") if (RESULTS / f"{n}.md").is_file()]
+    intro = {"check_drives": "Held-out simulated drives (never looked at before the rule was fixed) and kitti_raw, the "
+                             "library's rule:",
+             "check_drives_seen": "Drives seen before the rule was chosen (rule 2's held-out runs), re-judged by it:",
+             "check_drives_tune5": "The tuning seeds the rule's constants were chosen on (at the truth and decalibrated "
+                                   "by 5 cm / 0.5 deg):",
+             "check_drives_tuning": "The rule replayed on the joint verdict's tuning runs (the same seeds, +-10 cm / "
+                                    "+-1 deg draws):",
+             "check_drives_rule2": "Rule 2 (on the held-back t), dropped after these runs (a negative result):",
+             "check_drives_rule1": "The first rule, dropped after these held-out runs (a negative result):"}
+    names = [n for n in intro if (RESULTS / f"{n}.md").is_file()]
     if not names:
         return []
-    intro = {"check_drives": "Held-out simulated drives and kitti_raw, the library's rule:",
-             "check_drives_tuning": "The rule replayed on the tuning seeds its constants were chosen on:",
-             "check_drives_rule1": "The first rule, dropped after these held-out runs (a negative result):"}
     out = ["", "## 11. robustcalib check: is this extrinsic still right?", "",
            "`robustcalib check RIG` answers yes / off / cannot tell for one drive from the sequence pipeline's "
            "evidence (`robustcalib/evaluation/check.py`; exit 0 / 1 / 3).", ""]

@@ -30,7 +30,11 @@ simulated seed 42008, its gains large but one fold disagreeing; the gains of the
 deg tolerance) are kept as negative results (``benchmarks/results/check_drives_rule1.md``,
 ``check_drives_rule2.md``). The constants were chosen on the simulated tuning seeds 500-519 only
 (``benchmarks/check_drives.py --seeds 500-519 --name check_drives_tune5``: each seed at its truth and decalibrated
-by 5 cm / 0.5 deg; ``--gains`` prints the choice): GAIN_TUNING_NOTE. They are checked on other seeds and on
+by 5 cm / 0.5 deg; ``--gains`` prints the choice): at the truth every held-back gain was at most 1.29e-3, so ``GAIN_YES`` is 1.3e-3;
+``GAIN_OFF`` is twice that, a margin against false alarms (the smallest decalibrated gain above ``GAIN_YES`` was
+3.0e-3, two decalibrated drives gained nothing: -8.5e-4 and -7.6e-4, their best fits beyond the tolerance). The
+margin of 2 was picked knowing the seen runs of rule 2 (seeds 42000-42009, kitti_raw draws 1-3), not the held-out
+ones. They are checked on other seeds and on
 kitti_raw by ``benchmarks/check_drives.py`` (docs/RESULTS.md, "robustcalib check").
 
 Exit codes of ``robustcalib check`` (:data:`EXIT_CODES`): 0 yes, 1 off, 2 bad input (the CLI's convention for
@@ -44,9 +48,9 @@ import numpy as np
 #: Held-back gain (cost per view, the joint cost's units) above which the views prefer a correction by more than a
 #: right rig's views do: evidence that the rig is off. The gain is the median over the folds of the mean per-view
 #: improvement ``c_f(T_init) - c_f(T_fold)`` on the views each fold's fit never saw.
-GAIN_OFF = 15e-4
+GAIN_OFF = 26e-4
 #: Held-back gain at most this (and nothing else missing): the views do not prefer a correction: ``yes``.
-GAIN_YES = 15e-4
+GAIN_YES = 13e-4
 #: The off answer also needs the mean held-back improvement this many standard errors above zero (the paired ``t``).
 T_MIN = 1.0
 #: A confirmed correction below both of these (the calibrate check's floor) leaves the rig within tolerance.
