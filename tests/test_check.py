@@ -33,9 +33,11 @@ def corr(t_cm, r_deg):
     return {"translation_cm": [t_cm, 0.0, 0.0], "rotation_deg": [0.0, r_deg, 0.0]}
 
 
-def held(gain, t, others=(2e-3, -1e-4)):
-    """A held-back test whose median fold gain is ``gain`` (the other two folds above and below it)."""
-    return {"t": t, "fold_means": [others[0], gain, others[1]] if others[0] > gain > others[1] else [gain, *others]}
+def held(gain, t, others=None):
+    """A held-back test whose median fold gain is ``gain``: one fold above it, one below (``others``)."""
+    hi, lo = others or (gain + 1e-3, min(gain, 0.0) - 1e-4)
+    assert hi > gain > lo
+    return {"t": t, "fold_means": [hi, gain, lo]}
 
 
 OFF, YES = GAIN_OFF, GAIN_YES
@@ -48,6 +50,8 @@ OFF, YES = GAIN_OFF, GAIN_YES
     ({"heldout": held(0.9 * YES, 2.5, (2e-3, 4e-4)), "candidate_correction": corr(4.0, 0.5)}, "cannot_tell"),  # beyond
     # the rotation tolerance, unbacked (simulated seed 42007 at the truth, seed 503 decalibrated)
     ({"candidate_correction": corr(9.0, 0.1)}, "cannot_tell"),                             # 9 cm beyond 2 sigma (6.2)
+    ({"heldout": held(1.1 * YES, 2.0)}, "cannot_tell"),                                    # just above GAIN_YES
+    ({"heldout": held(0.9 * OFF, 2.0), "candidate_correction": corr(4.0, 0.3)}, "cannot_tell"),  # just below GAIN_OFF
     ({"heldout": held(1.2 * OFF, 0.8), "candidate_correction": corr(4.0, 0.5)}, "cannot_tell"),  # t not above T_MIN
     ({"heldout": held(1.2 * OFF, 1.2), "candidate_correction": corr(4.0, 0.5)}, "off"),          # t above T_MIN
     ({"heldout": held(1.2 * OFF, 2.0), "candidate_correction": corr(1.0, 0.1)}, "yes"),          # below the floor
