@@ -8,14 +8,15 @@ Each simulated seed is one drive of a new randomized rig (``SimulatedSource(seed
   direction and rotation axis uniform on the sphere; the right answer is ``off``).
 
 ``--kitti-raw N``: the same on the kitti_raw drive (39 frames of /work/shared/data/kitti_raw): once at its
-calibration and N times decalibrated by 5 cm / 0.5 deg. The rule's constants (``T_OFF``, the tolerance) were
-chosen on the tuning seeds 500-519; the default seeds here (41000-41009) were never used to choose anything.
+calibration and N times decalibrated by 5 cm / 0.5 deg. The rule's constants (the gain thresholds, the
+tolerance) were chosen on the tuning seeds 500-519 (``--seeds 500-519 --name check_drives_tune5``, then ``--gains``);
+the held-out seeds are 43000-43009 (``check_drives``); 41000-41009 and 42000-42009 were seen by earlier rules.
 
 Each run is exactly ``robustcalib check``'s: :func:`~robustcalib.evaluation.calibrate.calibrate_camera` with
 ``learned+joint`` and :func:`~robustcalib.evaluation.check.judge`. Time-boxed (``--max-minutes``: no new run
 starts after it); writes ``<out>/<name>.json`` after every run and ``<out>/<name>.md`` at the end.
 
-    nice -n 5 python benchmarks/check_drives.py --seeds 41000-41009 --kitti-raw 3 --max-minutes 60
+    nice -n 5 python benchmarks/check_drives.py --seeds 43000-43009 --kitti-raw 5 --max-minutes 60
 """
 
 from __future__ import annotations
@@ -65,7 +66,8 @@ def run_one(label, frames, cam, T_gt, kind, T_init, ctx) -> dict:
                                                               "sigma_jackknife_deg", "positive_definite")
                             if k in e["uncertainty"]} if "uncertainty" in e else {})
     row = {"set": label, "kind": kind, "answer": j["answer"], "right": j["answer"] == RIGHT[kind],
-           "status": e["status"], "views": j["views"], "t": j["t"], "gain": j["gain"], "move": j["move"], "sigma": j["sigma"],
+           "status": e["status"], "views": j["views"], "t": j["t"], "gain": j["gain"], "move": j["move"],
+           "sigma": j["sigma"],
            "sentence": j["sentence"], "initial": signed_error(T_init, T_gt),
            "candidate": signed_error(e["T_cam_lidar_candidate"], T_gt), "time_s": time.perf_counter() - t0,
            "frames": len(frames), "entry": kept}
@@ -170,7 +172,7 @@ def table(rows: list, meta: dict) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--seeds", default="41000-41009", help="simulated drives (held-out; not 500-519)")
+    p.add_argument("--seeds", default="43000-43009", help="simulated drives (held-out: 43000-43009; tuning: 500-519)")
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--kitti-raw", type=int, default=0, help="also kitti_raw: at the truth and N decalibrations")
     p.add_argument("--kinds", default="good,bad", help="which checks per simulated drive (good, bad or both)")

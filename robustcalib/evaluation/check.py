@@ -10,8 +10,8 @@ much better views that no fit saw line up after a correction. :func:`judge` turn
 
 * ``off`` -- the held-back gain exceeds :data:`GAIN_OFF`, the mean improvement is more than :data:`T_MIN`
   standard errors above zero (the paired ``t``) and the best fit moves the extrinsic beyond the calibrate check's
-  floor (2 cm or 0.2 deg): recalibrate (``robustcalib calibrate``). The cost of a flat direction does not matter
-  here: the views gain, whatever the fit's shape;
+  floor (2 cm or 0.2 deg): recalibrate (``robustcalib calibrate``). A flat or saddle-shaped cost does not block it:
+  the unseen views gain, whatever the fit's shape;
 * ``yes`` -- enough views, a well-posed fit (finite 1-sigma on every axis), a held-back gain at most
   :data:`GAIN_YES` (the views do not prefer a correction) and the best fit within the tolerance: rotation angle at
   most :data:`TOLERANCE_DEG`, translation at most :data:`TOLERANCE_CM` or twice the fit's translation 1-sigma (a
@@ -19,23 +19,24 @@ much better views that no fit saw line up after a correction. :func:`judge` turn
 * ``cannot_tell`` -- otherwise: too few views, a flat or saddle-shaped cost (a misalignment along the flat direction
   would not show), a gain between :data:`GAIN_YES` and :data:`GAIN_OFF`, a large gain whose mean is not above its
   noise, or a best fit beyond the tolerance that the held-back views do not back (a biased cost at the truth and a
-  decalibration the held-back fits miss look alike there). The answer says what would settle it (a longer drive with more views, a second drive:
-  ``calibrate --confirm``).
+  decalibration the held-back fits miss look alike there). The answer says what would settle it (a longer drive
+  with more views, a second drive: ``calibrate --confirm``).
 
 Why the gain and not the held-back ``t``: ``t`` measures how *sure* the improvement is, not how *large*. On drives at
 the truth whose cost is slightly biased every fold gains a little and ``t`` reached 2.5-2.9 (simulated seeds 514 and
 42007, kitti_raw 2.0), while a rig decalibrated by 5 cm / 0.5 deg reached only 1.8-2.9 on kitti_raw (7 views) and
-simulated seed 42008, its gains large but one fold disagreeing; the gains of the two kinds did not overlap. Rules on
+simulated seed 42008, its gains large but one fold disagreeing; on those runs the gains of the two kinds did not
+overlap. Rules on
 ``t`` (rule 1: ``off`` above 3 with every fold agreeing; rule 2: also above 1 with a best fit beyond a 6 cm / 0.4
 deg tolerance) are kept as negative results (``benchmarks/results/check_drives_rule1.md``,
 ``check_drives_rule2.md``). The constants were chosen on the simulated tuning seeds 500-519 only
 (``benchmarks/check_drives.py --seeds 500-519 --name check_drives_tune5``: each seed at its truth and decalibrated
-by 5 cm / 0.5 deg; ``--gains`` prints the choice): at the truth every held-back gain was at most 1.29e-3, so ``GAIN_YES`` is 1.3e-3;
-``GAIN_OFF`` is twice that, a margin against false alarms (the smallest decalibrated gain above ``GAIN_YES`` was
-3.0e-3, two decalibrated drives gained nothing: -8.5e-4 and -7.6e-4, their best fits beyond the tolerance). The
+by 5 cm / 0.5 deg; ``--gains`` prints the choice): at the truth every held-back gain was at most 1.29e-3, so
+``GAIN_YES`` is 1.3e-3; ``GAIN_OFF`` is twice that, a margin against false alarms (the smallest decalibrated gain
+above ``GAIN_YES`` was 3.0e-3, two decalibrated drives gained nothing: -8.5e-4 and -7.6e-4, their best fits beyond the tolerance). The
 margin of 2 was picked knowing the seen runs of rule 2 (seeds 42000-42009, kitti_raw draws 1-3), not the held-out
-ones. They are checked on other seeds and on
-kitti_raw by ``benchmarks/check_drives.py`` (docs/RESULTS.md, "robustcalib check").
+ones. They are checked on new held-out seeds (43000-43009) and on kitti_raw, the one real drive, by
+``benchmarks/check_drives.py`` (docs/RESULTS.md, "robustcalib check").
 
 Exit codes of ``robustcalib check`` (:data:`EXIT_CODES`): 0 yes, 1 off, 2 bad input (the CLI's convention for
 every command), 3 cannot tell. Over several cameras the worst answer wins (off > cannot tell > yes).
