@@ -76,6 +76,11 @@ CONFIGS = {
     "edge_0.02": dict(cost=dict(edge_weight=0.02), what="edge weight 0.02 (4x the library's)"),
     "frames_4": dict(frames=4, what="the first 4 frames of the drive (noise falls with frames, a bias does not)"),
     "frames_24": dict(frames=24, what="24 frames (the drive continued)"),
+    "local_2x2": dict(cost=dict(tiles=(2, 2), bins=16), what="local NID: one 16-bin histogram per tile of a 2 x 2 grid"),
+    "local_4x4": dict(cost=dict(tiles=(4, 4), bins=16), what="local NID: one 16-bin histogram per tile of a 4 x 4 grid"),
+    "local_4x4_b8": dict(cost=dict(tiles=(4, 4), bins=8), what="local NID: one 8-bin histogram per tile of a 4 x 4 grid"),
+    "local_4x4_b32": dict(cost=dict(tiles=(4, 4)), what="local NID: one 32-bin histogram per tile of a 4 x 4 grid"),
+    "local_8x4_b8": dict(cost=dict(tiles=(8, 4), bins=8), what="local NID: one 8-bin histogram per tile of an 8 x 4 grid"),
 }
 
 

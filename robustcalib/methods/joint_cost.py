@@ -52,6 +52,14 @@ EDGE_MODE = "point"
 #: The NID's entropy estimate (``JointCost(estimator=None)`` reads it): ``"plugin"`` (the library's) or
 #: ``"miller_madow"`` (bias-corrected; opt-in, as :data:`EDGE_MODE`).
 ESTIMATOR = "plugin"
+#: Local NID (``JointCost(tiles=None)`` reads it): ``(columns, rows)`` of image tiles, each frame's NID the mean of
+#: one joint histogram per tile; a point belongs to the tile its pixel at ``T_ref`` falls in, for every candidate (a
+#: fixed set per histogram, as :func:`prepare_frame`'s margin keeps the frame's). ``(1, 1)``: one histogram per frame
+#: (the library's objective). Opt-in, as :data:`EDGE_MODE` (docs/methods.md, "Is the objective's minimum the truth?").
+TILES = (1, 1)
+#: A tile with fewer prepared points than this has no histogram of its own: its points join one remainder histogram
+#: per frame (which counts as a tile when it reaches this size itself).
+TILE_MIN_POINTS = 100
 
 
 @dataclass
@@ -71,6 +79,7 @@ class FrameData:
     ego_pose: np.ndarray | None = None
     edge_partner: np.ndarray | None = None  # (n,) int: each edge point's farther image neighbour (-1: not an edge)
     model: int = 0            # camera model code (robustcalib.geometry.camera_models: 0 pinhole, 1 fisheye, 2 mei)
+    uv: np.ndarray | None = None  # (n, 2) float32 the points' pixels at T_ref (the tiles of the local NID)
 
 
 def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max_depth: float = 80.0,
@@ -125,7 +134,7 @@ def prepare_frame(frame, camera: str, T_ref, max_points: int | None = 10000, max
                      edges, grey, gradient, np.asarray(cam.K, dtype=np.float64),
                      np.asarray(cam.params, dtype=np.float64), (H, W), features,
                      None if frame.ego_pose is None else np.asarray(frame.ego_pose, dtype=np.float64), partner,
-                     cam.model_code)
+                     cam.model_code, uv[idx].astype(np.float32))
 
 
 def _edge_partners(uv: np.ndarray, depth: np.ndarray, edges: np.ndarray, neighbours: int = 8,
@@ -155,7 +164,8 @@ class JointCost:
     over frames for one ``(4, 4)`` extrinsic. ``evaluations`` counts candidate extrinsics evaluated."""
 
     def __init__(self, frames: list, bins: int = 32, edge_weight: float = 0.005, max_depth: float = 80.0,
-                 nid_weight: float = 1.0, edge_mode: str | None = None, estimator: str | None = None):
+                 nid_weight: float = 1.0, edge_mode: str | None = None, estimator: str | None = None,
+                 tiles: tuple | None = None):
         if not frames:
             raise fail("joint cost", "needs at least one prepared frame")
         sizes = {f.image_size for f in frames}
@@ -181,6 +191,11 @@ class JointCost:
         if estimator not in ("plugin", "miller_madow"):
             raise fail("joint cost", f"estimator must be 'plugin' or 'miller_madow', got {estimator!r}")
         self.estimator = estimator  # the NID's entropies: plug-in (default) or Miller-Madow bias-corrected
+        tiles = TILES if tiles is None else tiles
+        if len(tiles) != 2 or min(int(t) for t in tiles) < 1 or any(int(t) != t for t in tiles):
+            raise fail("joint cost", f"tiles must be two positive integers (columns, rows), got {tiles!r}")
+        self.tiles = (int(tiles[0]), int(tiles[1]))
+        self.tile, self.n_tiles = self._tile_index(frames, self.tiles, N)
         if edge_mode == "midpoint":  # the gradient between each silhouette point and the background beside it
             E = max(int(f.edges.sum()) for f in frames)
             self.fg, self.bg = np.zeros((F_, 3, E)), np.zeros((F_, 3, E))
@@ -209,7 +224,28 @@ class JointCost:
     def subset(self, index) -> "JointCost":
         """The same cost over the frames ``index``."""
         return JointCost([self.frames[i] for i in index], self.bins, self.edge_weight, self.max_depth, self.nid_weight,
-                         self.edge_mode, self.estimator)
+                         self.edge_mode, self.estimator, self.tiles)
+
+    @staticmethod
+    def _tile_index(frames, tiles, N):
+        """``(F, N) int32`` each point's histogram (its tile at ``T_ref``; the frame's remainder ``gx * gy`` for a tile
+        under :data:`TILE_MIN_POINTS`; -1: no histogram) and ``(F,)`` the histograms per frame (remainder included)."""
+        gx, gy = tiles
+        out = np.zeros((len(frames), N), np.int32)
+        if gx * gy == 1:
+            return out, np.ones(len(frames), np.int64)
+        for i, f in enumerate(frames):
+            if f.uv is None:
+                raise fail(f.name, "local NID (tiles) needs the frame prepared by this version of prepare_frame (uv)")
+            H, W = f.image_size
+            t = (np.clip((f.uv[:, 0] / W * gx).astype(np.int64), 0, gx - 1)
+                 + gx * np.clip((f.uv[:, 1] / H * gy).astype(np.int64), 0, gy - 1))
+            sizes = np.bincount(t, minlength=gx * gy)
+            t = np.where(sizes[t] >= TILE_MIN_POINTS, t, gx * gy)
+            if (t == gx * gy).sum() < TILE_MIN_POINTS:
+                t = np.where(t == gx * gy, -1, t)
+            out[i, :len(t)] = t
+        return out, np.full(len(frames), gx * gy + 1, np.int64)
 
     def __call__(self, T, sigma: float = 1.0) -> float:
         return float(self.per_frame(np.asarray(T)[None], sigma)[0].mean())
@@ -222,7 +258,7 @@ class JointCost:
         nidc, count, esum, ecount = _accumulate(
             R, t, self.points, self.n_points, self.ia, self.wa, self.edges_off if midpoint else self.edges, self.K,
             self.dist, self.grey[sigma], self.gradient[sigma], float(self.max_depth), MIN_DEPTH, self.bins,
-            self.estimator == "miller_madow")
+            self.estimator == "miller_madow", self.tile, int(self.n_tiles.max()))
         if midpoint and self.edge_weight:
             esum, ecount = _edge_midpoints(R, t, self.fg, self.bg, self.n_edges, self.K, self.dist,
                                            self.gradient[sigma], float(self.max_depth), MIN_DEPTH)
@@ -236,12 +272,14 @@ class JointCost:
 
 @njit(cache=True, fastmath=True)
 def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, max_depth, min_depth, bins,
-                corrected=False):
+                corrected, tile, n_tiles):
     """The fused per-point loop: transform, project (pinhole + OpenCV distortion, fisheye or Mei: :func:`_lens`),
     bilinear grey sample
     (``grid_sample`` with zeros padding), soft joint histogram and its NID, edge-gradient sum.
 
     ``points (F, 3, N)`` float64 (coordinates in separate rows: three streaming reads per point).
+    ``tile (F, N)`` int32: each point's histogram (-1: none; :meth:`JointCost._tile_index`), ``n_tiles`` histograms
+    per frame; the frame's ``nid_complement`` is the mean over its histograms holding at least 10 points.
     Returns ``nid_complement (P, F)`` (``MI / H_joint``), ``count (P, F)`` points inside, ``esum, ecount (P, F)``.
 
     Why this shape (measured in ``benchmarks/bench_joint_cost.py``): frames outer, poses inner, so one frame's
@@ -256,7 +294,8 @@ def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, 
     count = np.zeros((P, F_), np.int64)
     esum = np.zeros((P, F_))
     ecount = np.zeros((P, F_), np.int64)
-    h = np.zeros((bins, bins))
+    h = np.zeros((n_tiles, bins, bins))
+    tcount = np.zeros(n_tiles, np.int64)
     M = np.zeros((3, 4))
     for f in range(F_):
         fx, s_, cx, fy, cy = K[f, 0, 0], K[f, 0, 1], K[f, 0, 2], K[f, 1, 1], K[f, 1, 2]
@@ -276,6 +315,7 @@ def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, 
             m10, m11, m12, m13 = M[1, 0], M[1, 1], M[1, 2], M[1, 3]
             m20, m21, m22, m23 = M[2, 0], M[2, 1], M[2, 2], M[2, 3]
             h[:] = 0.0
+            tcount[:] = 0
             c, es, ec = 0, 0.0, 0
             for n in range(n_points[f]):
                 X, Y, Z = px[n], py[n], pz[n]
@@ -304,21 +344,32 @@ def _accumulate(R, t, points, n_points, ia, wa, edges, K, dist, grey, gradient, 
                     u, v = x, y
                 if u < -0.5 or u >= W - 0.5 or v < -0.5 or v >= H - 0.5:
                     continue
-                g = _bilinear(img, u, v, H, W)
-                fb = min(max(g, 0.0), 1.0) * (bins - 1)
-                ib = min(int(fb), bins - 2)
-                wb = fb - ib
-                a, w = ia[f, n], wa[f, n]
-                w1 = 1.0 - w
-                h[a, ib] += w1 * (1.0 - wb)
-                h[a, ib + 1] += w1 * wb
-                h[a + 1, ib] += w * (1.0 - wb)
-                h[a + 1, ib + 1] += w * wb
+                k = tile[f, n]
+                if k >= 0:
+                    g = _bilinear(img, u, v, H, W)
+                    fb = min(max(g, 0.0), 1.0) * (bins - 1)
+                    ib = min(int(fb), bins - 2)
+                    wb = fb - ib
+                    a, w = ia[f, n], wa[f, n]
+                    w1 = 1.0 - w
+                    h[k, a, ib] += w1 * (1.0 - wb)
+                    h[k, a, ib + 1] += w1 * wb
+                    h[k, a + 1, ib] += w * (1.0 - wb)
+                    h[k, a + 1, ib + 1] += w * wb
+                    tcount[k] += 1
                 c += 1
                 if edges[f, n]:
                     es += _bilinear(grd, u, v, H, W)
                     ec += 1
-            nidc[p, f] = _nid_complement_one(h, bins, corrected)
+            if n_tiles == 1:
+                nidc[p, f] = _nid_complement_one(h[0], bins, corrected)
+            else:
+                acc, used = 0.0, 0
+                for k in range(n_tiles):
+                    if tcount[k] >= 10:
+                        acc += _nid_complement_one(h[k], bins, corrected)
+                        used += 1
+                nidc[p, f] = acc / used if used else 0.0
             count[p, f], esum[p, f], ecount[p, f] = c, es, ec
     return nidc, count, esum, ecount
 
