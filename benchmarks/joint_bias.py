@@ -76,6 +76,11 @@ CONFIGS = {
     "edge_0.02": dict(cost=dict(edge_weight=0.02), what="edge weight 0.02 (4x the library's)"),
     "frames_4": dict(frames=4, what="the first 4 frames of the drive (noise falls with frames, a bias does not)"),
     "frames_24": dict(frames=24, what="24 frames (the drive continued)"),
+    "oracle_intensity": dict(oracle=True, what="diagnostic: each point's intensity replaced by the raw image's grey "
+                             "at its true pixel (a perfectly matched modality: what is left is geometry, estimator "
+                             "and optimiser)"),
+    "oracle_local_4x4_b8": dict(oracle=True, cost=dict(tiles=(4, 4), bins=8),
+                                what="diagnostic: local_4x4_b8 on the oracle intensity"),
     "local_2x2": dict(cost=dict(tiles=(2, 2), bins=16), what="local NID: one 16-bin histogram per tile of a 2 x 2 grid"),
     "local_4x4": dict(cost=dict(tiles=(4, 4), bins=16), what="local NID: one 16-bin histogram per tile of a 4 x 4 grid"),
     "local_4x4_b8": dict(cost=dict(tiles=(4, 4), bins=8), what="local NID: one 8-bin histogram per tile of a 4 x 4 grid"),
@@ -115,6 +120,22 @@ def profile_minimum(cost, T, sigma: float, half: float, step: float) -> tuple[np
     return out, grid, C
 
 
+def oracle_intensity(p, frame, camera: str):
+    """``p`` (a prepared frame) with each point's intensity replaced by the grey value of ``frame``'s raw image
+    (channel mean, bilinear) at the point's pixel at ``T_ref`` (the truth here), rank-equalised as the library does:
+    a LiDAR whose intensity IS the camera's grey. The cost's minimum then shows what geometry, estimator and
+    optimiser alone give, without the cross-modal relation."""
+    import dataclasses
+
+    from scipy import ndimage
+
+    from robustcalib.methods.classical import equalize
+
+    grey = np.asarray(frame.image(camera), np.float64).mean(axis=2)
+    v = ndimage.map_coordinates(grey, [p.uv[:, 1], p.uv[:, 0]], order=1, mode="nearest")
+    return dataclasses.replace(p, intensity=equalize(v).astype(np.float32))
+
+
 def measure(seed: int, name: str, args, frames_cache: dict) -> dict:
     from robustcalib.methods.joint import minimise
     from robustcalib.methods.joint_cost import SIGMAS, JointCost, prepare_frame
@@ -146,12 +167,15 @@ def measure(seed: int, name: str, args, frames_cache: dict) -> dict:
     blur = float(cfg.get("blur", SIGMAS[-1]))
     sigmas = tuple(dict.fromkeys(SIGMAS[:-1] + (blur,)))
     t0 = time.perf_counter()
-    prepared = []
+    prepared, keep = [], []
     for i, f in enumerate(frames):
         try:
             prepared.append(prepare_frame(f, cam, T_gt, sigmas=sigmas, seed=i, **cfg.get("prepare", {})))
+            keep.append(i)
         except Exception as e:  # a frame with too few points: skipped, as calibrate does
             print(f"  seed {seed} {f.name}: skipped ({e})", flush=True)
+    if cfg.get("oracle"):
+        prepared = [oracle_intensity(p, frames[i], cam) for i, p in zip(keep, prepared)]
     cost = JointCost(prepared, **cfg.get("cost", {}))
     t_prep = time.perf_counter() - t0
     prof, grid, C = profile_minimum(cost, T_gt, blur, args.profile_half, args.profile_step)

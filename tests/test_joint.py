@@ -324,3 +324,67 @@ def test_miller_madow_nid_equals_its_formula():
     assert _nid_complement_one(h, 8, True) == pytest.approx((ha + ca + hb + cb - hj - cj) / (hj + cj))
     with pytest.raises(RobustCalibError, match="estimator"):
         JointCost([prepare_frame(toy_frame(0, width=160, height=112, n_points=4000), "cam", T_GT)], estimator="kde")
+
+
+def _tile_reference(p, tiles, poses, sigma):
+    """Local NID by hand: one ordinary one-histogram cost per tile (points split by their pixel at ``T_ref``, tiles
+    under ``TILE_MIN_POINTS`` pooled into one remainder), the frame's NID complement the mean over the tiles."""
+    from robustcalib.methods.joint_cost import TILE_MIN_POINTS
+
+    gx, gy = tiles
+    H, W = p.image_size
+    t = np.clip((p.uv[:, 0] / W * gx).astype(int), 0, gx - 1) + gx * np.clip((p.uv[:, 1] / H * gy).astype(int), 0, gy - 1)
+    sizes = np.bincount(t, minlength=gx * gy)
+    t = np.where(sizes[t] >= TILE_MIN_POINTS, t, -1)
+    groups = [np.flatnonzero(t == k) for k in range(gx * gy) if sizes[k] >= TILE_MIN_POINTS]
+    if (t == -1).sum() >= TILE_MIN_POINTS:
+        groups.append(np.flatnonzero(t == -1))
+    parts = [dataclasses.replace(p, points=p.points[g], intensity=p.intensity[g], edges=p.edges[g], uv=p.uv[g],
+                                 edge_partner=None) for g in groups]
+    return np.mean([1.0 - JointCost([q], edge_weight=0.0).per_frame(poses, sigma)[:, 0] for q in parts], 0), len(parts)
+
+
+@pytest.mark.parametrize("tiles", [(2, 2), (3, 2), (8, 8)])
+def test_local_nid_is_the_mean_of_one_histogram_per_tile(tiles):
+    """``tiles=(cols, rows)``: the frame's NID complement is the mean over its tiles of each tile's own histogram,
+    the points assigned by their pixel at ``T_ref`` for every candidate; at 8 x 8 most tiles are too small and pool
+    into the remainder. ``(1, 1)`` is the library's cost bit for bit (catches a wrong tile, pooling or mean)."""
+    f = toy_frame(0, width=160, height=112, n_points=6000)
+    p = prepare_frame(f, "cam", T_GT, max_points=None)
+    poses = np.stack([apply_perturbation(T_GT, np.array(PERT) * s) for s in (0.0, 0.4, -1.0)])
+    ref, n = _tile_reference(p, tiles, poses, 1.0)
+    assert n >= 2
+    local = JointCost([p], edge_weight=0.0, tiles=tiles)
+    np.testing.assert_allclose(1.0 - local.per_frame(poses, 1.0)[:, 0], ref, atol=1e-9)
+    np.testing.assert_array_equal(JointCost([p], tiles=(1, 1)).per_frame(poses, 1.0), JointCost([p]).per_frame(poses, 1.0))
+    assert local.subset([0]).tiles == tiles
+
+
+def test_local_nid_follows_a_relation_that_changes_across_the_image():
+    """Where LiDAR intensity relates to the grey value one way in the left half of the image and the opposite way
+    in the right half (as lighting and materials change across a street), one global histogram sees a weak relation
+    and two tiles see each half's strong one: the local cost at the truth is far lower, and it rises more away from it."""
+    f = toy_frame(0, width=160, height=112, n_points=6000)
+    p = prepare_frame(f, "cam", T_GT, max_points=None)
+    H, W = p.image_size
+    import torch
+
+    from robustcalib.geometry.projection import sample_at_pixels
+
+    g = sample_at_pixels(torch.as_tensor(p.grey[1.0], dtype=torch.float64)[None, None],
+                         torch.as_tensor(p.uv, dtype=torch.float64)[None])[0, :, 0].numpy()
+    q = dataclasses.replace(p, intensity=np.where(p.uv[:, 0] < W / 2, g, 1.0 - g).astype(np.float32))
+    glob, local = JointCost([q], edge_weight=0.0), JointCost([q], edge_weight=0.0, tiles=(2, 1))
+    T0, T1 = T_GT[None], apply_perturbation(T_GT, np.array(PERT))[None]
+    assert local(T_GT) < glob(T_GT) - 0.2
+    assert local(T1[0]) - local(T_GT) > glob(T1[0]) - glob(T_GT) > 0
+    assert local.per_frame(T0, 1.0)[0, 0] < local.per_frame(T1, 1.0)[0, 0]
+
+
+def test_local_nid_refuses_bad_tiles():
+    p = prepare_frame(toy_frame(0, width=160, height=112, n_points=4000), "cam", T_GT)
+    for bad in [(0, 2), (2,), (1.5, 2), "4x4"]:
+        with pytest.raises(RobustCalibError, match="tiles"):
+            JointCost([p], tiles=bad)
+    with pytest.raises(RobustCalibError, match="uv"):
+        JointCost([dataclasses.replace(p, uv=None)], tiles=(2, 2))

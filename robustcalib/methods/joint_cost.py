@@ -192,7 +192,8 @@ class JointCost:
             raise fail("joint cost", f"estimator must be 'plugin' or 'miller_madow', got {estimator!r}")
         self.estimator = estimator  # the NID's entropies: plug-in (default) or Miller-Madow bias-corrected
         tiles = TILES if tiles is None else tiles
-        if len(tiles) != 2 or min(int(t) for t in tiles) < 1 or any(int(t) != t for t in tiles):
+        if (isinstance(tiles, str) or len(tiles) != 2
+                or not all(isinstance(t, (int, np.integer)) and t >= 1 for t in tiles)):
             raise fail("joint cost", f"tiles must be two positive integers (columns, rows), got {tiles!r}")
         self.tiles = (int(tiles[0]), int(tiles[1]))
         self.tile, self.n_tiles = self._tile_index(frames, self.tiles, N)
