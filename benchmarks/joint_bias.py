@@ -81,6 +81,9 @@ CONFIGS = {
                              "and optimiser)"),
     "oracle_local_4x4_b8": dict(oracle=True, cost=dict(tiles=(4, 4), bins=8),
                                 what="diagnostic: local_4x4_b8 on the oracle intensity"),
+    "inorm_range": dict(inorm="range", what="intensity rank-equalised within each of 8 range bands (not over the frame)"),
+    "inorm_beam_range": dict(inorm="beam_range", what="intensity divided by the median of its beam (0.4 deg elevation "
+                             "band) and range band, then equalised"),
     "local_2x2": dict(cost=dict(tiles=(2, 2), bins=16), what="local NID: one 16-bin histogram per tile of a 2 x 2 grid"),
     "local_4x4": dict(cost=dict(tiles=(4, 4), bins=16), what="local NID: one 16-bin histogram per tile of a 4 x 4 grid"),
     "local_4x4_b8": dict(cost=dict(tiles=(4, 4), bins=8), what="local NID: one 8-bin histogram per tile of a 4 x 4 grid"),
@@ -136,6 +139,43 @@ def oracle_intensity(p, frame, camera: str):
     return dataclasses.replace(p, intensity=equalize(v).astype(np.float32))
 
 
+def normalised_intensity(p, frame, mode: str, bands: int = 8, beam_deg: float = 0.4):
+    """``p`` with its intensity normalised for range and beam (LiDAR remission falls with range and incidence, and
+    beams differ in gain): ``"range"``, rank-equalised within each of ``bands`` range quantile bands;
+    ``"beam_range"``, divided by the median of its (beam, range band) group (the beam: the point's elevation in
+    the LiDAR frame, in ``beam_deg`` bands; groups under 20 points use their range band's median), then equalised
+    over the frame. The raw intensities are looked up in ``frame`` (the prepared points are its points, float32)."""
+    import dataclasses
+
+    from scipy.spatial import cKDTree
+
+    from robustcalib.methods.classical import equalize
+
+    x = p.points.astype(np.float64)
+    raw = np.asarray(frame.points, np.float64)
+    dist, j = cKDTree(raw[:, :3]).query(x, k=1)
+    if dist.max() > 1e-4:
+        raise SystemExit(f"{frame.name}: prepared points not found among the frame's points")
+    v = raw[j, 3]
+    r = np.linalg.norm(x, axis=1)
+    band = np.searchsorted(np.quantile(r, np.linspace(0, 1, bands + 1)[1:-1]), r)
+    out = np.empty_like(v)
+    if mode == "range":
+        for b in np.unique(band):
+            m = band == b
+            out[m] = equalize(v[m]) if m.sum() > 1 else 0.5
+    else:
+        v = np.maximum(v, 1e-3)  # a zero return would divide to 0 whatever its group
+        beam = np.floor(np.degrees(np.arctan2(x[:, 2], np.hypot(x[:, 0], x[:, 1]))) / beam_deg).astype(np.int64)
+        key = beam * (bands + 1) + band
+        med_band = {b: np.median(v[band == b]) for b in np.unique(band)}
+        for k in np.unique(key):
+            m = key == k
+            out[m] = v[m] / (np.median(v[m]) if m.sum() >= 20 else med_band[band[m][0]])
+        out = equalize(out)
+    return dataclasses.replace(p, intensity=out.astype(np.float32))
+
+
 def measure(seed: int, name: str, args, frames_cache: dict) -> dict:
     from robustcalib.methods.joint import minimise
     from robustcalib.methods.joint_cost import SIGMAS, JointCost, prepare_frame
@@ -174,6 +214,8 @@ def measure(seed: int, name: str, args, frames_cache: dict) -> dict:
             keep.append(i)
         except Exception as e:  # a frame with too few points: skipped, as calibrate does
             print(f"  seed {seed} {f.name}: skipped ({e})", flush=True)
+    if cfg.get("inorm"):
+        prepared = [normalised_intensity(p, frames[i], cfg["inorm"]) for i, p in zip(keep, prepared)]
     if cfg.get("oracle"):
         prepared = [oracle_intensity(p, frames[i], cam) for i, p in zip(keep, prepared)]
     cost = JointCost(prepared, **cfg.get("cost", {}))

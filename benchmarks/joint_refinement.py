@@ -118,6 +118,9 @@ def main(argv=None):
                    "EDGE_MODE, default point)")
     p.add_argument("--estimator", choices=("plugin", "miller_madow"), help="the joint cost's NID estimate (the "
                    "library's ESTIMATOR, default plugin)")
+    p.add_argument("--tiles", help="COLS,ROWS: local NID, one histogram per image tile (the library's TILES, "
+                   "default 1,1)")
+    p.add_argument("--bins", type=int, help="the joint cost's histogram bins (the library's BINS, default 32)")
     p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
     p.add_argument("--rescore", action="store_true", help="with --tables-only: re-derive each verdict, sigma and "
                    "recommendation from the stored held-back test and sigmas with the library's current VERDICT_Z and "
@@ -189,7 +192,8 @@ def main(argv=None):
 
 def variants(args) -> str:
     """Set the opt-in variants of the joint stage that ``args`` names (``--hold-limit``, ``--edge-mode``,
-    ``--estimator``: module constants the library reads per call); returns them as one line ('' for none)."""
+    ``--estimator``, ``--tiles``, ``--bins``: module constants the library reads per call); returns them as one line
+    ('' for none)."""
     import robustcalib.methods.joint as joint
     import robustcalib.methods.joint_cost as joint_cost
 
@@ -203,6 +207,12 @@ def variants(args) -> str:
     if getattr(args, "estimator", None):
         joint_cost.ESTIMATOR = args.estimator
         out.append(f"NID estimator {args.estimator}")
+    if getattr(args, "tiles", None):
+        joint_cost.TILES = tuple(int(v) for v in args.tiles.split(","))
+        out.append(f"local NID tiles {args.tiles}")
+    if getattr(args, "bins", None):
+        joint_cost.BINS = int(args.bins)
+        out.append(f"{args.bins} bins")
     return "; ".join(out)
 
 

@@ -1396,7 +1396,9 @@ def joint_bias_section() -> list:
     out = ["", "## 13. Is the joint cost's minimum the truth?", "",
            "The joint refinement's cost (NID + edge term) minimised from the exact truth of simulated drives, and its "
            "1-D profiles through the truth, for the library's cost and each candidate change (docs/methods.md, "
-           "\"Is the objective's minimum the truth?\"). None of the changes was adopted: each is opt-in.", ""]
+           "\"Is the objective's minimum the truth?\"). `oracle_*` rows are a diagnostic (the LiDAR intensity replaced by "
+           "the camera's grey at the true pixel: what geometry, estimator and optimiser give alone), `local_*` rows "
+           "the local NID (one histogram per image tile). None of the changes was adopted: each is opt-in.", ""]
     for n in names:
         out += [f"**{intro[n]}**", "", *_stored_md(n)]
     return out

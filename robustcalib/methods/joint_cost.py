@@ -21,7 +21,10 @@ Opt-in variants, measured at the exact truth by ``benchmarks/joint_bias.py`` and
 "Is the objective's minimum the truth?"): ``estimator="miller_madow"`` (bias-corrected entropies: the NID no longer
 depends on the point count, but is no closer to the truth at the default margin), ``edge_mode="midpoint"`` (the edge
 term between each silhouette point and its background neighbour: farther from the truth), ``nid_weight=0`` (the
-edge term alone) and ``prepare_frame(equalise=False)``.
+edge term alone), ``prepare_frame(equalise=False)`` and ``tiles=(cols, rows)`` with ``bins=8`` (local NID: one joint
+histogram per image tile, for a relation between intensity and grey that changes across the image; closer to the
+truth when started there on the tuning drives and on kitti_raw, not on the held-out drives, and worse from
++-10 cm / +-1 deg on kitti_raw, where its basin is narrower).
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ ESTIMATOR = "plugin"
 #: fixed set per histogram, as :func:`prepare_frame`'s margin keeps the frame's). ``(1, 1)``: one histogram per frame
 #: (the library's objective). Opt-in, as :data:`EDGE_MODE` (docs/methods.md, "Is the objective's minimum the truth?").
 TILES = (1, 1)
+#: Histogram bins per axis (``JointCost(bins=None)`` reads it): the library's 32; the local NID was measured with 8.
+BINS = 32
 #: A tile with fewer prepared points than this has no histogram of its own: its points join one remainder histogram
 #: per frame (which counts as a tile when it reaches this size itself).
 TILE_MIN_POINTS = 100
@@ -163,7 +168,7 @@ class JointCost:
     extrinsics over the ``F`` prepared frames (see the module docstring); ``cost(T, sigma)`` is their mean
     over frames for one ``(4, 4)`` extrinsic. ``evaluations`` counts candidate extrinsics evaluated."""
 
-    def __init__(self, frames: list, bins: int = 32, edge_weight: float = 0.005, max_depth: float = 80.0,
+    def __init__(self, frames: list, bins: int | None = None, edge_weight: float = 0.005, max_depth: float = 80.0,
                  nid_weight: float = 1.0, edge_mode: str | None = None, estimator: str | None = None,
                  tiles: tuple | None = None):
         if not frames:
@@ -171,6 +176,9 @@ class JointCost:
         sizes = {f.image_size for f in frames}
         if len(sizes) != 1:
             raise fail("joint cost", f"frames of one camera must share one image size, got {sorted(sizes)}")
+        bins = BINS if bins is None else int(bins)
+        if bins < 2:
+            raise fail("joint cost", f"bins must be at least 2, got {bins}")
         self.frames, self.bins, self.edge_weight, self.max_depth = frames, bins, float(edge_weight), max_depth
         self.nid_weight = float(nid_weight)  # 0: the edge term alone (benchmarks/joint_bias.py)
         F_, N = len(frames), max(len(f.points) for f in frames)
