@@ -84,6 +84,9 @@ CONFIGS = {
     "inorm_range": dict(inorm="range", what="intensity rank-equalised within each of 8 range bands (not over the frame)"),
     "inorm_beam_range": dict(inorm="beam_range", what="intensity divided by the median of its beam (0.4 deg elevation "
                              "band) and range band, then equalised"),
+    "local_8x4_b8_fine": dict(cost=dict(tiles=(8, 4), bins=8, tile_sigma=1.0),
+                              what="local_8x4_b8 at the finest blur level only (the coarser levels: one 8-bin "
+                              "histogram per frame)"),
     "local_2x2": dict(cost=dict(tiles=(2, 2), bins=16), what="local NID: one 16-bin histogram per tile of a 2 x 2 grid"),
     "local_4x4": dict(cost=dict(tiles=(4, 4), bins=16), what="local NID: one 16-bin histogram per tile of a 4 x 4 grid"),
     "local_4x4_b8": dict(cost=dict(tiles=(4, 4), bins=8), what="local NID: one 8-bin histogram per tile of a 4 x 4 grid"),

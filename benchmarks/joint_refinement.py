@@ -120,6 +120,8 @@ def main(argv=None):
                    "library's ESTIMATOR, default plugin)")
     p.add_argument("--tiles", help="COLS,ROWS: local NID, one histogram per image tile (the library's TILES, "
                    "default 1,1)")
+    p.add_argument("--tile-sigma", type=float, help="the local NID's tiles at blur levels up to this only (the "
+                   "library's TILE_SIGMA, default inf: every level)")
     p.add_argument("--bins", type=int, help="the joint cost's histogram bins (the library's BINS, default 32)")
     p.add_argument("--tables-only", action="store_true", help="rewrite <out>/<name>.md from the stored .json")
     p.add_argument("--rescore", action="store_true", help="with --tables-only: re-derive each verdict, sigma and "
@@ -210,6 +212,9 @@ def variants(args) -> str:
     if getattr(args, "tiles", None):
         joint_cost.TILES = tuple(int(v) for v in args.tiles.split(","))
         out.append(f"local NID tiles {args.tiles}")
+    if getattr(args, "tile_sigma", None) is not None:
+        joint_cost.TILE_SIGMA = float(args.tile_sigma)
+        out.append(f"tiles at blur <= {args.tile_sigma:g} px only")
     if getattr(args, "bins", None):
         joint_cost.BINS = int(args.bins)
         out.append(f"{args.bins} bins")

@@ -388,3 +388,16 @@ def test_local_nid_refuses_bad_tiles():
             JointCost([p], tiles=bad)
     with pytest.raises(RobustCalibError, match="uv"):
         JointCost([dataclasses.replace(p, uv=None)], tiles=(2, 2))
+
+
+def test_local_nid_only_at_the_fine_levels_when_asked():
+    """``tile_sigma``: blur levels above it score one histogram per frame (as ``tiles=(1, 1)`` with the same bins),
+    levels at or below it the tiles; the default tiles every level."""
+    p = prepare_frame(toy_frame(0, width=160, height=112, n_points=6000), "cam", T_GT, max_points=None)
+    poses = np.stack([apply_perturbation(T_GT, np.array(PERT) * s) for s in (0.0, 0.7)])
+    hybrid = JointCost([p], tiles=(2, 2), bins=8, tile_sigma=1.0)
+    tiled, one = JointCost([p], tiles=(2, 2), bins=8), JointCost([p], bins=8)
+    np.testing.assert_array_equal(hybrid.per_frame(poses, 2.0), one.per_frame(poses, 2.0))
+    np.testing.assert_array_equal(hybrid.per_frame(poses, 1.0), tiled.per_frame(poses, 1.0))
+    assert not np.allclose(tiled.per_frame(poses, 2.0), one.per_frame(poses, 2.0))
+    assert hybrid.subset([0]).tile_sigma == 1.0

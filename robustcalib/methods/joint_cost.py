@@ -60,6 +60,9 @@ ESTIMATOR = "plugin"
 #: fixed set per histogram, as :func:`prepare_frame`'s margin keeps the frame's). ``(1, 1)``: one histogram per frame
 #: (the library's objective). Opt-in, as :data:`EDGE_MODE` (docs/methods.md, "Is the objective's minimum the truth?").
 TILES = (1, 1)
+#: The local NID's tiles apply at blur levels at or below this (px; ``JointCost(tile_sigma=None)`` reads it); a coarser
+#: level scores one histogram per frame (``inf``: every level tiled). Opt-in, as :data:`TILES`.
+TILE_SIGMA = np.inf
 #: Histogram bins per axis (``JointCost(bins=None)`` reads it): the library's 32; the local NID was measured with 8.
 BINS = 32
 #: A tile with fewer prepared points than this has no histogram of its own: its points join one remainder histogram
@@ -170,7 +173,7 @@ class JointCost:
 
     def __init__(self, frames: list, bins: int | None = None, edge_weight: float = 0.005, max_depth: float = 80.0,
                  nid_weight: float = 1.0, edge_mode: str | None = None, estimator: str | None = None,
-                 tiles: tuple | None = None):
+                 tiles: tuple | None = None, tile_sigma: float | None = None):
         if not frames:
             raise fail("joint cost", "needs at least one prepared frame")
         sizes = {f.image_size for f in frames}
@@ -205,6 +208,8 @@ class JointCost:
             raise fail("joint cost", f"tiles must be two positive integers (columns, rows), got {tiles!r}")
         self.tiles = (int(tiles[0]), int(tiles[1]))
         self.tile, self.n_tiles = self._tile_index(frames, self.tiles, N)
+        self.tile_sigma = float(TILE_SIGMA if tile_sigma is None else tile_sigma)
+        self.untiled = np.zeros_like(self.tile)   # one histogram per frame, for blur levels above tile_sigma
         if edge_mode == "midpoint":  # the gradient between each silhouette point and the background beside it
             E = max(int(f.edges.sum()) for f in frames)
             self.fg, self.bg = np.zeros((F_, 3, E)), np.zeros((F_, 3, E))
@@ -233,7 +238,7 @@ class JointCost:
     def subset(self, index) -> "JointCost":
         """The same cost over the frames ``index``."""
         return JointCost([self.frames[i] for i in index], self.bins, self.edge_weight, self.max_depth, self.nid_weight,
-                         self.edge_mode, self.estimator, self.tiles)
+                         self.edge_mode, self.estimator, self.tiles, self.tile_sigma)
 
     @staticmethod
     def _tile_index(frames, tiles, N):
@@ -267,7 +272,8 @@ class JointCost:
         nidc, count, esum, ecount = _accumulate(
             R, t, self.points, self.n_points, self.ia, self.wa, self.edges_off if midpoint else self.edges, self.K,
             self.dist, self.grey[sigma], self.gradient[sigma], float(self.max_depth), MIN_DEPTH, self.bins,
-            self.estimator == "miller_madow", self.tile, int(self.n_tiles.max()))
+            self.estimator == "miller_madow", *((self.tile, int(self.n_tiles.max())) if sigma <= self.tile_sigma
+                                                else (self.untiled, 1)))
         if midpoint and self.edge_weight:
             esum, ecount = _edge_midpoints(R, t, self.fg, self.bg, self.n_edges, self.K, self.dist,
                                            self.gradient[sigma], float(self.max_depth), MIN_DEPTH)
