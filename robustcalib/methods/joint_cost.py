@@ -22,9 +22,9 @@ Opt-in variants, measured at the exact truth by ``benchmarks/joint_bias.py`` and
 depends on the point count, but is no closer to the truth at the default margin), ``edge_mode="midpoint"`` (the edge
 term between each silhouette point and its background neighbour: farther from the truth), ``nid_weight=0`` (the
 edge term alone), ``prepare_frame(equalise=False)`` and ``tiles=(cols, rows)`` with ``bins=8`` (local NID: one joint
-histogram per image tile, for a relation between intensity and grey that changes across the image; closer to the
-truth when started there on the tuning drives and on kitti_raw, not on the held-out drives, and worse from
-+-10 cm / +-1 deg on kitti_raw, where its basin is narrower).
+histogram per image tile, for a relation between intensity and grey that changes across the image; ``tile_sigma``:
+at the fine blur levels only). Started at the truth it lands nearer on the tuning drives and on kitti_raw (at the
+finest level only also on 4 of 5 held-out drives); from +-10 cm / +-1 deg on kitti_raw its candidate is no better.
 """
 
 from __future__ import annotations
