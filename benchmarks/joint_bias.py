@@ -76,6 +76,22 @@ CONFIGS = {
     "edge_0.02": dict(cost=dict(edge_weight=0.02), what="edge weight 0.02 (4x the library's)"),
     "frames_4": dict(frames=4, what="the first 4 frames of the drive (noise falls with frames, a bias does not)"),
     "frames_24": dict(frames=24, what="24 frames (the drive continued)"),
+    "oracle_intensity": dict(oracle=True, what="diagnostic: each point's intensity replaced by the raw image's grey "
+                             "at its true pixel (a perfectly matched modality: what is left is geometry, estimator "
+                             "and optimiser)"),
+    "oracle_local_4x4_b8": dict(oracle=True, cost=dict(tiles=(4, 4), bins=8),
+                                what="diagnostic: local_4x4_b8 on the oracle intensity"),
+    "inorm_range": dict(inorm="range", what="intensity rank-equalised within each of 8 range bands (not over the frame)"),
+    "inorm_beam_range": dict(inorm="beam_range", what="intensity divided by the median of its beam (0.4 deg elevation "
+                             "band) and range band, then equalised"),
+    "local_8x4_b8_fine": dict(cost=dict(tiles=(8, 4), bins=8, tile_sigma=1.0),
+                              what="local_8x4_b8 at the finest blur level only (the coarser levels: one 8-bin "
+                              "histogram per frame)"),
+    "local_2x2": dict(cost=dict(tiles=(2, 2), bins=16), what="local NID: one 16-bin histogram per tile of a 2 x 2 grid"),
+    "local_4x4": dict(cost=dict(tiles=(4, 4), bins=16), what="local NID: one 16-bin histogram per tile of a 4 x 4 grid"),
+    "local_4x4_b8": dict(cost=dict(tiles=(4, 4), bins=8), what="local NID: one 8-bin histogram per tile of a 4 x 4 grid"),
+    "local_4x4_b32": dict(cost=dict(tiles=(4, 4)), what="local NID: one 32-bin histogram per tile of a 4 x 4 grid"),
+    "local_8x4_b8": dict(cost=dict(tiles=(8, 4), bins=8), what="local NID: one 8-bin histogram per tile of an 8 x 4 grid"),
 }
 
 
@@ -110,6 +126,59 @@ def profile_minimum(cost, T, sigma: float, half: float, step: float) -> tuple[np
     return out, grid, C
 
 
+def oracle_intensity(p, frame, camera: str):
+    """``p`` (a prepared frame) with each point's intensity replaced by the grey value of ``frame``'s raw image
+    (channel mean, bilinear) at the point's pixel at ``T_ref`` (the truth here), rank-equalised as the library does:
+    a LiDAR whose intensity IS the camera's grey. The cost's minimum then shows what geometry, estimator and
+    optimiser alone give, without the cross-modal relation."""
+    import dataclasses
+
+    from scipy import ndimage
+
+    from robustcalib.methods.classical import equalize
+
+    grey = np.asarray(frame.image(camera), np.float64).mean(axis=2)
+    v = ndimage.map_coordinates(grey, [p.uv[:, 1], p.uv[:, 0]], order=1, mode="nearest")
+    return dataclasses.replace(p, intensity=equalize(v).astype(np.float32))
+
+
+def normalised_intensity(p, frame, mode: str, bands: int = 8, beam_deg: float = 0.4):
+    """``p`` with its intensity normalised for range and beam (LiDAR remission falls with range and incidence, and
+    beams differ in gain): ``"range"``, rank-equalised within each of ``bands`` range quantile bands;
+    ``"beam_range"``, divided by the median of its (beam, range band) group (the beam: the point's elevation in
+    the LiDAR frame, in ``beam_deg`` bands; groups under 20 points use their range band's median), then equalised
+    over the frame. The raw intensities are looked up in ``frame`` (the prepared points are its points, float32)."""
+    import dataclasses
+
+    from scipy.spatial import cKDTree
+
+    from robustcalib.methods.classical import equalize
+
+    x = p.points.astype(np.float64)
+    raw = np.asarray(frame.points, np.float64)
+    dist, j = cKDTree(raw[:, :3]).query(x, k=1)
+    if dist.max() > 1e-4:
+        raise SystemExit(f"{frame.name}: prepared points not found among the frame's points")
+    v = raw[j, 3]
+    r = np.linalg.norm(x, axis=1)
+    band = np.searchsorted(np.quantile(r, np.linspace(0, 1, bands + 1)[1:-1]), r)
+    out = np.empty_like(v)
+    if mode == "range":
+        for b in np.unique(band):
+            m = band == b
+            out[m] = equalize(v[m]) if m.sum() > 1 else 0.5
+    else:
+        v = np.maximum(v, 1e-3)  # a zero return would divide to 0 whatever its group
+        beam = np.floor(np.degrees(np.arctan2(x[:, 2], np.hypot(x[:, 0], x[:, 1]))) / beam_deg).astype(np.int64)
+        key = beam * (bands + 1) + band
+        med_band = {b: np.median(v[band == b]) for b in np.unique(band)}
+        for k in np.unique(key):
+            m = key == k
+            out[m] = v[m] / (np.median(v[m]) if m.sum() >= 20 else med_band[band[m][0]])
+        out = equalize(out)
+    return dataclasses.replace(p, intensity=out.astype(np.float32))
+
+
 def measure(seed: int, name: str, args, frames_cache: dict) -> dict:
     from robustcalib.methods.joint import minimise
     from robustcalib.methods.joint_cost import SIGMAS, JointCost, prepare_frame
@@ -141,12 +210,17 @@ def measure(seed: int, name: str, args, frames_cache: dict) -> dict:
     blur = float(cfg.get("blur", SIGMAS[-1]))
     sigmas = tuple(dict.fromkeys(SIGMAS[:-1] + (blur,)))
     t0 = time.perf_counter()
-    prepared = []
+    prepared, keep = [], []
     for i, f in enumerate(frames):
         try:
             prepared.append(prepare_frame(f, cam, T_gt, sigmas=sigmas, seed=i, **cfg.get("prepare", {})))
+            keep.append(i)
         except Exception as e:  # a frame with too few points: skipped, as calibrate does
             print(f"  seed {seed} {f.name}: skipped ({e})", flush=True)
+    if cfg.get("inorm"):
+        prepared = [normalised_intensity(p, frames[i], cfg["inorm"]) for i, p in zip(keep, prepared)]
+    if cfg.get("oracle"):
+        prepared = [oracle_intensity(p, frames[i], cam) for i, p in zip(keep, prepared)]
     cost = JointCost(prepared, **cfg.get("cost", {}))
     t_prep = time.perf_counter() - t0
     prof, grid, C = profile_minimum(cost, T_gt, blur, args.profile_half, args.profile_step)
