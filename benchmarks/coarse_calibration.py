@@ -128,7 +128,8 @@ def main(argv=None):
                                                                           "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
             "threads": args.threads, "perturbations": os.path.relpath(args.perturbations, REPO), "null": args.null,
             "coarse": args.coarse, "set": args.set,
-            "note": "machine shared with 4 other agents during the run: timings are inflated, not a speed claim"}
+            "note": "2-core machine, load average {:.1f} at the start (other jobs ran beside it): timings are "
+                    "inflated, not a speed claim".format(os.getloadavg()[0])}
     for label, frames, draw_of_seed in drives(args):
         method = args.method or default_method(len(frames))
         for cam in frames[0].images:

@@ -49,13 +49,35 @@ def errors(T, T_gt) -> np.ndarray:
     return np.r_[p[:3] * 100.0, np.degrees(p[3:])]
 
 
+def facing_guess(T_gt) -> np.ndarray:
+    """The guess of a user who knows only which way the camera faces: the simulator's nominal heading nearest the
+    camera's (0, +-55, +-110, 180 deg; forward for a forward camera), looking level, its centre at the LiDAR's."""
+    from robustcalib.geometry.transforms import invert_np
+    from robustcalib.sim.rigs import RANDOM_RIG_RANGES, _camera_on_ring
+
+    z = invert_np(T_gt)[:3, 2]  # the optical axis in the LiDAR frame
+    heading = np.degrees(np.arctan2(z[1], z[0]))
+    choices = np.unique(RANDOM_RIG_RANGES["yaw_deg"])
+    nominal = choices[np.argmin(np.abs((choices - heading + 180) % 360 - 180))]
+    T = _camera_on_ring("cam", float(nominal), np.zeros(3), np.eye(3), 1, 1).T_cam_lidar.copy()
+    T[:3, 3] = 0.0
+    return T
+
+
 def drives(args):
     """``[(set, label, frames, camera)]`` in the order measured."""
     from robustcalib.data.sources import open_source
     from robustcalib.sim.source import SimulatedSource
 
     out = []
-    if "sim" in args.sets:
+    if "sim" in args.sets and args.sim_dt:  # the drives of coarse_calibration.py (render scale 0.5, cached)
+        sys.path.insert(0, str(REPO / "benchmarks"))
+        from coarse_basin import sim_drive
+
+        for seed in args.sim_seeds:
+            out.append(("sim", f"sim seed {seed}", lambda seed=seed: sim_drive(seed, args.sim_frames, args.sim_dt),
+                        "cam"))
+    elif "sim" in args.sets:
         for seed in args.sim_seeds:
             src = SimulatedSource(seed=seed, n_frames=args.sim_frames, rig="random", route="turn",
                                   frames_per_scene=args.sim_frames, shadows=False)
@@ -80,6 +102,11 @@ def main(argv=None):
     p.add_argument("--sim-seeds", type=lambda s: [int(x) for x in s.split(",")], default=[700, 701, 702, 703, 704])
     p.add_argument("--sim-frames", type=int, default=40)
     p.add_argument("--draws", type=int, default=10, help="kitti_raw draws of the +-30 cm / +-3 deg file")
+    p.add_argument("--sim-dt", type=float, help="sim: the drives of coarse_calibration.py with this frame interval "
+                                                "(render scale 0.5) instead of full-resolution ones")
+    p.add_argument("--start", default="draws", choices=("draws", "facing"),
+                   help="draws: the perturbation files; facing: no guess but the camera's heading (the nominal "
+                        "heading of the simulator's rig choices, or forward on kitti_raw), level, at the LiDAR origin")
     p.add_argument("--stages", default="motion", help="coarse stages, comma separated (default: the motion stage)")
     p.add_argument("--name", default="coarse_motion")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
@@ -94,8 +121,10 @@ def main(argv=None):
         T_gt = frames[0].cameras[camera].T_cam_lidar
         disagreement += direction_disagreement(frames, camera, set_name)
         draws = [sim_draws[k % len(sim_draws)]] if set_name == "sim" else kitti_draws[:args.draws]
+        if args.start == "facing":
+            draws = [None]
         for d, pert in enumerate(draws):
-            T_init = apply_perturbation(T_gt, pert)
+            T_init = facing_guess(T_gt) if pert is None else apply_perturbation(T_gt, pert)
             t0 = time.perf_counter()
             T, records = run_stages(args.stages.split(","), frames, camera, T_init, None)
             done = [r for r in records if "skipped" not in r]

@@ -741,13 +741,17 @@ def headline_coarse() -> list:
     import numpy as np
 
     rows = []
-    for fname, what in (("coarse_motion", "motion coarse stage alone (hand-eye)"),
-                        ("coarse_chain_alone", "coarse chain motion,appearance alone")):
+    drawn = (("sim", "simulated turn drives (held out), +-50 cm / +-10 deg"), ("kitti_raw", "kitti_raw, +-30 cm / +-3 deg"))
+    facing = (("sim", "simulated 10 Hz turn drives (held out, seeds 730-735), no guess but the camera's heading"),
+              ("kitti_raw", "kitti_raw, no guess but the camera's heading"))
+    for fname, what, sets in (("coarse_motion", "motion coarse stage alone (hand-eye)", drawn),
+                              ("coarse_chain_alone", "coarse chain motion,appearance alone", drawn),
+                              ("coarse_facing_motion", "motion coarse stage alone (hand-eye)", facing),
+                              ("coarse_facing_chain", "coarse chain motion,appearance alone", facing)):
         if not (RESULTS / f"{fname}.json").is_file():
             continue
         d = json.loads((RESULTS / f"{fname}.json").read_text())
-        for set_name, label in (("sim", "simulated turn drives (held out), +-50 cm / +-10 deg"),
-                                ("kitti_raw", "kitti_raw, +-30 cm / +-3 deg")):
+        for set_name, label in sets:
             rs = [r for r in d["rows"] if r["set"] == set_name and "result" in r]
             if not rs:
                 continue
@@ -771,8 +775,10 @@ def headline_coarse() -> list:
         applied = sum(bool(r["applied"]) for r in rs)
         worse = sum(bool(r["applied"]) and (r["recommended"]["t_norm_cm"] > r["initial"]["t_norm_cm"] or
                                             r["recommended"]["angle_deg"] > r["initial"]["angle_deg"]) for r in rs)
+        within = sum(r["recommended"]["t_norm_cm"] <= 2.0 and r["recommended"]["angle_deg"] <= 0.2 for r in rs)
         rows.append(headline_row(f"learned+joint, --coarse {stages}", label, f"{len(rs)}",
-                                 _sr(i[:, :3].mean(), i[:, 3:].mean(), c[:, :3].mean(), c[:, 3:].mean()),
+                                 _sr(i[:, :3].mean(), i[:, 3:].mean(), c[:, :3].mean(), c[:, 3:].mean())
+                                 + ("" if null else f" (within 2 cm / 0.2 deg: {within} of {len(rs)})"),
                                  "-" if null else f"{applied} of {len(rs)} ({worse} worse)",
                                  f"{applied} of {len(rs)}" if null else "-",
                                  f"{np.median([r['time_per_frame_s'] for r in rs]):.2f} s", f"`{name}.json`"))
@@ -1448,13 +1454,15 @@ def camera_models_section() -> list:
 
 def coarse_section() -> list:
     """Issue 26: calibrating from a rough guess: the coarse stages (benchmarks/coarse_*.py)."""
-    names = (["coarse_motion", "coarse_chain_alone", "coarse_basin", "coarse_basin_kitti_raw", "coarse_folds"]
+    names = (["coarse_motion", "coarse_chain_alone", "coarse_facing_motion", "coarse_facing_chain", "coarse_basin", "coarse_basin_kitti_raw", "coarse_folds"]
              + [n for n, _, _ in COARSE_RUNS + COARSE_HISTORY])
     names = [n for n in names if (RESULTS / f"{n}.md").is_file()]
     if not names:
         return []
     intro = {"coarse_motion": "The motion stage (hand-eye) alone:",
              "coarse_chain_alone": "The coarse chain motion,appearance alone (no joint refinement):",
+             "coarse_facing_motion": "The motion stage alone from no guess but the camera's heading:",
+             "coarse_facing_chain": "The coarse chain motion,appearance alone from no guess but the camera's heading:",
              "coarse_basin": "The basin of each cost along each axis through the truth (simulated tuning seeds):",
              "coarse_basin_kitti_raw": "The same on kitti_raw:",
              "coarse_folds": "The appearance stage's out-of-view charge on the tuning seeds:"}
