@@ -115,6 +115,7 @@ def main(argv=None):
     from joint_refinement import write_outputs
 
     from robustcalib.evaluation.calibrate import calibrate_camera, load_context
+    from robustcalib.errors import RobustCalibError
     from robustcalib.geometry.perturbation import apply_perturbation, read_perturbations
     from robustcalib.methods.registry import default_method
 
@@ -143,7 +144,10 @@ def main(argv=None):
                     return finish(rows, meta, args, started, write_outputs)
                 T_init = T_gt if args.null else apply_perturbation(T_gt, perts[d])
                 t0 = time.perf_counter()
-                e = calibrate_camera(decalibrate(frames, cam, T_init), cam, method, ctx, coarse=args.coarse)
+                try:
+                    e = calibrate_camera(decalibrate(frames, cam, T_init), cam, method, ctx, coarse=args.coarse)
+                except RobustCalibError as exc:  # the command's one-line error: nothing applied, a result too
+                    e = {"status": "refused", "applied": False, "reason": str(exc), "T_cam_lidar": T_init}
                 dt = time.perf_counter() - t0
                 row = {"set": label, "camera": cam, "draw": d, "method": method, "status": e["status"],
                        "applied": bool(e.get("applied")), "reason": e.get("reason", ""), "frames": len(frames),

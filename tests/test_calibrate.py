@@ -132,6 +132,7 @@ def test_failures_are_per_camera(tmp_path):
     assert cams_out["bad"]["status"] == "failed" and "not orthonormal" in cams_out["bad"]["error"]
     assert cams_out["blind"]["status"] == "failed" and "camera blind: no usable frame out of 2" in cams_out["blind"]["error"]
     assert "no point in front of camera blind" in cams_out["blind"]["error"]
+    assert "give a guess that looks where the camera looks" in cams_out["blind"]["error"]  # says what to do
     assert "\n" not in cams_out["blind"]["error"]
     text = format_summary(result)
     assert "bad: FAILED" in text and "good:" in text

@@ -216,3 +216,21 @@ def test_the_learned_coarse_config_loads_and_the_simulator_source_takes_route_an
     src = build_source(spec, "val")  # builds the source; nothing is rendered until a frame is read
     inner = getattr(src, "source", src)
     assert inner.route == "turn" and inner.dt == 0.5
+
+
+@pytest.mark.slow
+def test_the_chain_brings_a_rough_guess_on_a_turn_drive_within_the_joint_refinement_s_reach():
+    from robustcalib.geometry.transforms import pose_to_matrix_np
+    from robustcalib.sim.source import SimulatedSource
+
+    src = SimulatedSource(seed=500, n_frames=80, rig="random", render_scale=0.5, route="turn", frames_per_scene=80,
+                          dt=0.1, shadows=False)
+    frames = [src[i] for i in range(len(src))]
+    cam = src.camera_names[0]
+    T_gt = frames[0].cameras[cam].T_cam_lidar
+    T_init = pose_to_matrix_np([0.3, -0.25, 0.35, *np.radians([8.0, -7.0, 6.0])]) @ T_gt
+    T, rec = C.run_stages(("motion", "appearance"), frames, cam, T_init, None)
+    assert [r["stage"] for r in rec] == ["motion", "appearance"] and "skipped" not in rec[0]
+    assert all(rec[0]["observable"][a] for a in ("rx", "ry", "rz"))    # the turn shows the whole rotation
+    assert rec[1]["details"]["grid"].startswith("translation")        # so the appearance stage grids the lever arm
+    assert not C.within_reach(T_init, T_gt) and C.within_reach(T, T_gt), C.correction_vector(T, T_gt)

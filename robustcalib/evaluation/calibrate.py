@@ -199,7 +199,12 @@ class CameraCalibration:
         if self.pipeline.estimate_frame is not None:
             if not self.estimates:
                 reasons = "; ".join(sorted(set(self.skipped.values())))[:300]
-                raise fail(f"camera {camera}", f"no usable frame out of {self.seen} ({reasons})")
+                hint = ""
+                if self.skipped and all("no point in front of camera" in r for r in self.skipped.values()):
+                    hint = ("; T_init puts no LiDAR point in or near the image, so no stage can start from it: give a "
+                            "guess that looks where the camera looks (its heading, level, is enough on a drive that "
+                            "turns, with --coarse motion,appearance)")
+                raise fail(f"camera {camera}", f"no usable frame out of {self.seen} ({reasons}){hint}")
             entry.update(self._single_shot(check))
         if self.pipeline.joint:
             entry.update(self._joint(entry.get("T_cam_lidar_candidate")))
