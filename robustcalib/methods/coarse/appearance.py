@@ -28,7 +28,10 @@ guess"); the search runs on the one with the wider basin, :data:`COST`:
 its best :data:`KEEP` well-separated cells kept; (2) from each, a batched pattern search over all six axes, level
 by level (each iteration tries the 73-point central-composite design of :data:`~robustcalib.methods.joint.DESIGN`
 scaled per axis, moves to the best, halves the step when the centre wins), within the grid's range (plus a step)
-and +-:data:`MAX_TRANSLATION`; the lowest finest-level cost wins. Units: metres and radians inside; corrections
+and +-:data:`MAX_TRANSLATION`; the lowest finest-level cost wins. **After a stage that determined axes** (the
+chain's ``sigma``, :mod:`robustcalib.evaluation.coarse`): a known angle is not gridded and stays within
++-max(3 sigma, :data:`KNOWN_ROTATION_DEG`); when the whole rotation is known (the motion stage on a drive that
+turns), step (1) is a grid over the unknown translation axes instead (+-:data:`TRANSLATION_RANGE_M`, rotation held). Units: metres and radians inside; corrections
 left-multiplied in the camera frame, ``T = pose_to_matrix(x) @ T_init`` (docs/conventions.md). The grid's range
 is the stage's reach in rotation: a guess off by more (the issue's +-30 deg case) is for the motion stage.
 
@@ -378,7 +381,7 @@ def _known(sigma) -> np.ndarray:
 
 def search(cost: EdgeCost, T_init, range_deg: float = ROTATION_RANGE_DEG, step_deg: float = ROTATION_STEP_DEG,
            keep: int = KEEP, sigma=None) -> dict:
-    """Coarse-to-fine search (module docstring) -> ``{"x" (6,) m/rad, "cost", "starts" [(6,)], "grid", "evaluations"}``.
+    """Coarse-to-fine search (module docstring) -> ``{"x" (6,) m/rad, "cost", "starts" [(6,)], "grid_size", "grid"}``.
 
     ``sigma (6,)`` (cm, deg): the incoming extrinsic's 1-sigma per axis from an earlier stage (``inf``: not known).
     A known rotation angle is not gridded and is searched within +-max(3 sigma, :data:`KNOWN_ROTATION_DEG`); when
@@ -461,6 +464,7 @@ def run(frames, camera: str, T_init, ctx=None, cost: str = COST, range_deg: floa
         if len(prepared) < 2:
             raise fail(f"camera {camera}", f"appearance coarse stage: {len(prepared)} usable frame(s) of {len(frames)}")
         fn = EdgeCost(prepared)
+    known_in = _known(sigma)
     res = search(fn, T_init, range_deg=range_deg, sigma=sigma)
     x = res["x"]
     sigma = sandwich_sigma(fn, T_init, x)
@@ -470,7 +474,7 @@ def run(frames, camera: str, T_init, ctx=None, cost: str = COST, range_deg: floa
     details = {"cost_function": cost, "frames": len(fn), "frames_given": len(frames),
                "cost_initial": float(fn.per_frame(T_init[None], fine).mean()), "cost": float(res["cost"]),
                "correction_cm_deg": np.r_[x[:3] * 100, np.degrees(x[3:])].tolist(),
-               "grid": res["grid"], "known_axes": _known(sigma).tolist(),
+               "grid": res["grid"], "known_axes": known_in.tolist(),
                "time_s": time.perf_counter() - t0}
     return CoarseEstimate(T, "appearance", sigma=sigma, observable=np.isfinite(sigma) & (sigma <= lim),
                           details=details)
