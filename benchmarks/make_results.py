@@ -709,12 +709,13 @@ COARSE_RUNS = (
     ("coarse_sim_turn10hz_t0.5_r10_chain", "motion,appearance",
      "simulated 10 Hz turn drives, 80 frames (held out, seeds 730-739), +-50 cm / +-10 deg"),
     ("coarse_sim_turn10hz_t0.5_r30_chain", "motion,appearance",
-     "simulated 10 Hz turn drives, 80 frames (held out, seeds 740-744), +-50 cm / +-30 deg"),
+     "simulated 10 Hz turn drives, 80 frames (held out, seeds 740-749 in order, as many as measured), +-50 cm / +-30 deg"),
     ("coarse_tune_sim_turn10hz_t0.5_r10_chain", "motion,appearance",
      "TUNING seeds 500-503, simulated 10 Hz turn drives, 80 frames, +-50 cm / +-10 deg"),
     ("coarse_null_tri_dgp", "appearance", "tri_dgp, started at the truth"),
     ("coarse_null_radiate_fog", "appearance", "radiate_fog, started at the truth"),
     ("coarse_null_radiate_fog_motion", "auto (motion)", "radiate_fog, started at the truth"),
+    ("coarse_null_radiate_fog_chain", "motion,appearance", "radiate_fog, started at the truth"),
 )
 #: Earlier runs, in the appendix only (not the headline): the appearance stage alone on 2 Hz drives, and the motion
 #: stage before its closed-form rotation start (session 13's code).
