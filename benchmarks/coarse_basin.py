@@ -39,6 +39,17 @@ CACHE = Path.home() / ".cache" / "robustcalib" / "coarse_sim"
 AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), for the result files of the coarse-stage scripts."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def sim_drive(seed: int, frames: int = 12, dt: float = 0.5):
     """A simulated drive with a turn on a randomized rig, the same for every script of issue 26 (cached)."""
     from robustcalib.sim.source import SimulatedSource

@@ -23,8 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -33,6 +31,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
+from coarse_basin import cpu_model  # noqa: E402
 from joint_refinement import decalibrate, sets_of  # noqa: E402
 
 AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
@@ -177,15 +176,6 @@ def main(argv=None):
                       flush=True)
                 finish(rows, meta, args, started, write_outputs)
     print(finish(rows, meta, args, started, write_outputs))
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-        return next((ln.split(":", 1)[1].strip() for ln in out.splitlines() if ln.startswith("Model name")),
-                    platform.processor())
-    except OSError:
-        return platform.processor() or platform.machine()
 
 
 def finish(rows, meta, args, started, write_outputs) -> str:

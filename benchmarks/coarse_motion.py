@@ -36,6 +36,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+from coarse_basin import cpu_model  # noqa: E402
+
 SHARED = Path(os.environ.get("ROBUSTCALIB_SHARED_DATA", REPO.parent / "shared" / "data"))
 PERTURBATIONS = REPO / "benchmarks" / "perturbations"
 AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
@@ -71,7 +74,6 @@ def drives(args):
 
     out = []
     if "sim" in args.sets and args.sim_dt:  # the drives of coarse_calibration.py (render scale 0.5, cached)
-        sys.path.insert(0, str(REPO / "benchmarks"))
         from coarse_basin import sim_drive
 
         for seed in args.sim_seeds:
@@ -149,7 +151,7 @@ def main(argv=None):
             print(label, d, "start", np.round(row["start"], 2), "result", np.round(row["result"], 2),
                   "observable", observable.astype(int), flush=True)
     meta = {"command": " ".join(["python", os.path.relpath(__file__, REPO), *(argv or sys.argv[1:])]),
-            "cpu": platform.processor() or platform.machine(), "cpu_model": _cpu_model(),
+            "cpu": platform.processor() or platform.machine(), "cpu_model": cpu_model(),
             "blas_env": {k: v for k, v in os.environ.items() if "BLAS" in k},
             "date": time.strftime("%Y-%m-%d"), "minutes": (time.time() - started) / 60, "stages": args.stages,
             "load_average": os.getloadavg()}
@@ -200,16 +202,6 @@ def disagreement_table(rows: list) -> str:
             cells.append(f"{np.median(v):+.2f} ({len(v)})" if v else "-")
         lines.append(f"| {set_name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def table(rows: list, meta: dict) -> str:

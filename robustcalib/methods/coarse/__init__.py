@@ -1,7 +1,9 @@
 """Coarse stages for calibrating from a rough guess (:mod:`robustcalib.methods.coarse.base` says what they return).
 
 A stage is a module with ``run(frames, camera, T_init, ctx) -> CoarseEstimate``, named in :data:`STAGES`; a stage
-whose module is not installed is left out of ``auto`` and is a one-line error when asked for by name.
+whose ``run`` also takes a ``sigma`` keyword gets what the earlier stages of the chain determined, per axis
+(:func:`robustcalib.evaluation.coarse.run_stages`). A stage whose module is not installed is left out of ``auto`` and
+is a one-line error when asked for by name.
 :mod:`robustcalib.evaluation.coarse` chains them and judges their answer on held-back frames.
 """
 
