@@ -184,6 +184,11 @@ def select_pairs(poses: np.ndarray) -> list[tuple[int, int]]:
 AXIS_TURN_DEG = 5.0
 #: Weight of each of the guess's three axes in :func:`align_rotation` against 1 per pair's direction of travel.
 GUESS_WEIGHT = 1e-3
+#: :func:`align_rotation` is iteratively reweighted (Cauchy weights ``1 / (1 + (r / (ALIGN_CAUCHY * s))^2)`` of each
+#: correspondence's angle ``r``, ``s`` the residuals' robust spread, 1.4826 x median, at least
+#: ``ALIGN_SCALE_MIN_DEG``), :data:`ALIGN_ITERATIONS` times: on the simulated tuning drives 11-19 % of the pairs'
+#: directions of travel were off by more than 5 deg (up to 160 deg), and a plain weighted Wahba fit followed them.
+ALIGN_ITERATIONS, ALIGN_CAUCHY, ALIGN_SCALE_MIN_DEG = 5, 2.0, 0.5
 
 
 def align_rotation(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarray],
@@ -195,7 +200,8 @@ def align_rotation(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarr
     direction of travel (``t_B / |t_B|`` to ``u_A``; the lever arm's share ``(R_A - I) t_X`` is small against a
     baseline of metres) and, for a pair that turned, the rotation axis (``rotvec(R_B)`` to ``rotvec(R_A)``, weighted
     by :data:`AXIS_TURN_DEG`). Their weighted least-squares rotation is Wahba's problem, solved in closed form by
-    ``scipy.spatial.transform.Rotation.align_vectors`` (Kabsch/SVD): no basin, whatever the start. A straight drive
+    ``scipy.spatial.transform.Rotation.align_vectors`` (Kabsch/SVD): no basin, whatever the start; it is reweighted
+    (:data:`ALIGN_ITERATIONS`) so that pairs whose visual odometry failed do not pull it. A straight drive
     leaves the roll about its direction of travel free (one direction only); a planar drive with a turn pins all three
     angles. ``R_guess (3, 3)``: the guess's rotation, added as three weak correspondences (weight
     :data:`GUESS_WEIGHT` each) so that an angle the drive leaves free stays at the guess instead of an arbitrary one.
@@ -221,9 +227,41 @@ def align_rotation(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarr
         for k in range(3):
             a.append(np.asarray(R_guess)[:, k]), b.append(np.eye(3)[k]), w.append(GUESS_WEIGHT)
     a, b, w = np.array(a), np.array(b), np.array(w)
-    rot, _ = Rotation.align_vectors(a, b, weights=w)
-    res = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a[:n], rot.apply(b[:n])), -1, 1)))
-    return rot.as_matrix(), float(np.sqrt(np.average(res ** 2, weights=w[:n])))
+    robust = np.ones(len(w))
+    for _ in range(ALIGN_ITERATIONS + 1):  # iteratively reweighted: a pair whose direction VO got wrong fades out
+        rot, _ = Rotation.align_vectors(a, b, weights=w * robust)
+        res = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a[:n], rot.apply(b[:n])), -1, 1)))
+        scale = max(1.4826 * float(np.median(res)), ALIGN_SCALE_MIN_DEG)
+        robust[:n] = 1.0 / (1.0 + (res / (ALIGN_CAUCHY * scale)) ** 2)
+    return rot.as_matrix(), float(np.sqrt(np.average(res ** 2, weights=w[:n] * robust[:n])))
+
+
+#: Soft-L1 scale of the hand-eye fit, in units of the residuals' robust spread.
+_F_SCALE = 3.0
+#: The reported 1-sigma is this times the fit's Gauss-Newton one: pairs share frames (each frame is in up to
+#: 2 x PAIR_NEXT pairs) and visual odometry's errors are not independent, so the fit's own sigma is too small.
+#: Chosen on the simulated tuning drives 500-515 (80 frames at 10 Hz, +-50 cm with +-10 or +-30 deg): the rotation
+#: errors were up to 7.5 times the fit's sigma, and 3 is the smallest whole factor whose 2-sigma covers at least
+#: 90 % of them (46 of 48 axes), and every observable translation axis (docs/methods.md).
+SIGMA_SCALE = 3.0
+
+
+def residual_variance(r: np.ndarray, n_params: int, f_scale: float = _F_SCALE) -> float:
+    """Variance factor of a soft-L1 fit's residuals ``r``, for its Gauss-Newton covariance (Huber's M-estimator
+    formula): ``sum(psi(r)^2) / (n - n_params) / mean(psi'(r))^2`` with ``psi(r) = r / sqrt(1 + (r / f_scale)^2)``.
+
+    Why not the mean square: the fit's Jacobian (``least_squares``'s) is the loss-weighted one, in which a failed
+    visual-odometry pair (a residual 100 times the others) hardly counts; the plain mean square let a few such pairs
+    inflate every sigma, and the motion stage then declared well-seen angles unobservable.
+
+    >>> r = np.r_[np.ones(98), 100.0, -100.0]
+    >>> round(residual_variance(r, 0), 2), round(float(np.mean(r ** 2)), 1)
+    (1.52, 201.0)
+    """
+    r = np.asarray(r, np.float64)
+    z = 1.0 + (r / f_scale) ** 2
+    psi, dpsi = r / np.sqrt(z), z ** -1.5
+    return float(np.sum(psi ** 2) / max(len(r) - n_params, 1) / max(np.mean(dpsi), 1e-12) ** 2)
 
 
 def solve_hand_eye(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarray], T_init: np.ndarray,
@@ -234,7 +272,7 @@ def solve_hand_eye(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarr
 
     ``hold (6,) bool``: axes of ``x`` kept at 0 (at ``T_init``); ``x0 (6,)``: the fit's start (default 0, ``T_init``;
     :func:`run` starts at :func:`align_rotation`'s answer). Returns ``{"x": (6,) correction in (m, rad),
-    "sigma": (6,) 1-sigma in (cm, deg) (``inf`` for a held axis), "T": (4, 4), "scales": (P,), "rms": {"rotation_deg",
+    "sigma": (6,) 1-sigma in (cm, deg) (``inf`` for a held axis; :data:`SIGMA_SCALE` times the fit's own), "T": (4, 4), "scales": (P,), "rms": {"rotation_deg",
     "direction_deg"}}``.
 
     >>> rng = np.random.default_rng(0)
@@ -278,22 +316,22 @@ def solve_hand_eye(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarr
     p = np.zeros(int(free.sum())) if x0 is None else np.asarray(x0, np.float64)[free].copy()
     n_data = 6 * n
     for _ in range(3):  # passes 2 and 3 weigh rotation and translation by their own robust spread (MAD)
-        sol = least_squares(residuals, np.clip(p, *bounds), loss="soft_l1", f_scale=3.0, x_scale="jac", args=(units,),
+        sol = least_squares(residuals, np.clip(p, *bounds), loss="soft_l1", f_scale=_F_SCALE, x_scale="jac", args=(units,),
                             bounds=bounds)
         r_rot, r_t, _ = parts(sol.x)
         units = (max(1.4826 * np.median(np.abs(r_rot)), 1e-7), max(1.4826 * np.median(np.abs(r_t)), 1e-7))
         p = sol.x
-    sol = least_squares(residuals, np.clip(p, *bounds), loss="soft_l1", f_scale=3.0, x_scale="jac", args=(units,),
+    sol = least_squares(residuals, np.clip(p, *bounds), loss="soft_l1", f_scale=_F_SCALE, x_scale="jac", args=(units,),
                             bounds=bounds)
     x = np.zeros(6)
     x[free] = sol.x
     Jd, rd = sol.jac[:n_data], sol.fun[:n_data]
-    var = float(np.sum(rd ** 2) / max(n_data - len(sol.x), 1))
+    var = residual_variance(rd, len(sol.x), _F_SCALE)
     # posterior covariance: the data's Gauss-Newton information plus the guess's prior (PRIOR_SIGMA); an axis the
     # drive does not excite keeps about its prior sigma and so is reported as not observable
     cov = np.linalg.inv(Jd.T @ Jd / var + np.diag(1.0 / prior ** 2))
     sigma = np.full(6, np.inf)
-    sigma[free] = np.sqrt(np.clip(np.diag(cov), 0, None))
+    sigma[free] = SIGMA_SCALE * np.sqrt(np.clip(np.diag(cov), 0, None))
     sigma_units = sigma * np.r_[[100.0] * 3, [np.degrees(1.0)] * 3]
     return {"x": x, "sigma": sigma_units, "T": pose_to_matrix_np(x) @ T_init, "scales": parts(sol.x)[2],
             "rms": {"rotation_deg": float(np.degrees(units[0])), "translation_m": float(units[1])}}
