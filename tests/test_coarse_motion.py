@@ -3,6 +3,7 @@ unobservable and kept, a simulated turn drive brings a +-10 deg guess's rotation
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from robustcalib.errors import RobustCalibError
 from robustcalib.geometry.transforms import invert_np, matrix_to_pose_np, pose_to_matrix_np
@@ -104,7 +105,9 @@ def test_a_straight_drive_keeps_the_guess_s_roll_about_the_travel_direction():
 def test_a_simulated_turn_drive_corrects_a_ten_degree_guess():
     from robustcalib.sim.source import SimulatedSource
 
-    src = SimulatedSource(seed=3, n_frames=24, rig="random", render_scale=0.6, route="turn", frames_per_scene=24,
+    # 32 frames: at 24 the roll about the direction of travel is seen to about 1 deg only (3 x the fit's sigma), and
+    # the stage rightly keeps it at the guess
+    src = SimulatedSource(seed=3, n_frames=32, rig="random", render_scale=0.6, route="turn", frames_per_scene=32,
                           shadows=False)
     frames = [src[i] for i in range(len(src))]
     cam = src.camera_names[0]
@@ -118,6 +121,21 @@ def test_a_simulated_turn_drive_corrects_a_ten_degree_guess():
     x = matrix_to_pose_np(est.T @ invert_np(T_init))
     assert np.all(np.abs(x[~est.observable]) < 1e-9)
     assert set(est.to_dict()) == {"stage", "observable", "sigma", "details"}
+
+
+def test_pairs_whose_visual_odometry_failed_do_not_pull_the_closed_form_rotation():
+    rng = np.random.default_rng(1)
+    R = Rotation.from_euler("xyz", [20, -35, 80], degrees=True).as_matrix()
+    B = [pose_to_matrix_np(np.r_[rng.normal([2.0, 0, 0], 0.3), rng.normal(0, 0.05, 3)]) for _ in range(40)]
+    A = [{"R": R @ b[:3, :3] @ R.T, "u": R @ b[:3, 3] / np.linalg.norm(b[:3, 3])} for b in B]
+    for k in range(0, 40, 5):  # one pair in five: a direction of travel that VO got wrong (a random one)
+        v = rng.normal(size=3)
+        A[k] = {**A[k], "u": v / np.linalg.norm(v)}
+    R_fit, rms = motion.align_rotation(A, B)
+    assert np.degrees(Rotation.from_matrix(R_fit @ R.T).magnitude()) < 0.1
+    # the variance factor of the fit's sigma is not inflated by a few such outliers
+    r = np.r_[rng.normal(0, 1, 95), 80 * np.sign(rng.normal(size=5))]
+    assert motion.residual_variance(r, 6) < 2.0 < float(np.mean(r ** 2)) / 100
 
 
 def test_bad_input_is_a_one_line_error():
