@@ -186,7 +186,7 @@ def main(argv=None) -> int:
     p.add_argument("--rescore", action="store_true", help="with --tables-only: re-judge the stored runs with the "
                                                           "library's current rule")
     p.add_argument("--gains", action="store_true", help="print the gain thresholds that <out>/<name>.json's runs "
-                   "choose (run it on the tuning runs: --name check_drives_tune5)")
+                   "choose (run it on the tuning runs: --name check_drives_tune5,check_drives_tune7)")
     p.add_argument("--replay-tuning", action="store_true", help="replay the rule on the verdict's tuning runs "
                    "(seeds 500-519, joint_verdict_tune.json) -> <out>/check_drives_tuning.md")
     args = p.parse_args(argv)
@@ -194,8 +194,9 @@ def main(argv=None) -> int:
     if args.replay_tuning:
         print(replay_tuning(Path(args.out)))
         return 0
-    if args.gains:
-        c = choose_gains(json.loads(path.read_text())["rows"])
+    if args.gains:  # --name may list several stored sets (the tuning sets: check_drives_tune5,check_drives_tune7)
+        c = choose_gains([r for n in args.name.split(",") for r in
+                          json.loads((Path(args.out) / f"{n}.json").read_text())["rows"]])
         print(f"GAIN_YES {c['gain_yes']:.1e} (largest good gain {c['good_max']:.2e}); GAIN_OFF {c['gain_off']:.1e} "
               f"(smallest bad gain above it {c['bad_min_above']}); {len(c['bad_below_yes'])} bad run(s) at or below "
               f"GAIN_YES: {['%.2e' % g for g in c['bad_below_yes']]}")

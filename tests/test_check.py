@@ -41,6 +41,7 @@ def held(gain, t, others=None):
 
 
 OFF, YES = GAIN_OFF, GAIN_YES
+LOW, HIGH = YES + 0.25 * (OFF - YES), OFF - 0.25 * (OFF - YES)  # in the band between the two thresholds
 
 
 @pytest.mark.parametrize("changes, answer", [
@@ -50,8 +51,11 @@ OFF, YES = GAIN_OFF, GAIN_YES
     ({"heldout": held(0.9 * YES, 2.5, (2e-3, 4e-4)), "candidate_correction": corr(4.0, 0.5)}, "cannot_tell"),  # beyond
     # the rotation tolerance, unbacked (simulated seed 42007 at the truth, seed 503 decalibrated)
     ({"candidate_correction": corr(9.0, 0.1)}, "cannot_tell"),                             # 9 cm beyond 2 sigma (6.2)
-    ({"heldout": held(1.1 * YES, 2.0)}, "cannot_tell"),                                    # just above GAIN_YES
-    ({"heldout": held(0.9 * OFF, 2.0), "candidate_correction": corr(4.0, 0.3)}, "cannot_tell"),  # just below GAIN_OFF
+    ({"heldout": held(LOW, 2.0)}, "cannot_tell"),                                          # just above GAIN_YES
+    ({"heldout": held(HIGH, 2.0), "candidate_correction": corr(4.0, 0.3)}, "cannot_tell"),  # just below GAIN_OFF
+    ({"heldout": held(HIGH, 2.1), "candidate_correction": corr(5.6, 0.53)}, "cannot_tell"),  # below, even far moved
+    ({"heldout": held(1.1 * OFF, 2.1), "candidate_correction": corr(5.6, 0.53)}, "off"),  # just above it (7 views:
+    # kitti_raw's decalibrated gains were 2.3e-3 to 6.6e-3, the 7-frame tuning drives' from 1.5e-3)
     ({"heldout": held(1.2 * OFF, 0.8), "candidate_correction": corr(4.0, 0.5)}, "cannot_tell"),  # t not above T_MIN
     ({"heldout": held(1.2 * OFF, 1.2), "candidate_correction": corr(4.0, 0.5)}, "off"),          # t above T_MIN
     ({"heldout": held(1.2 * OFF, 2.0), "candidate_correction": corr(1.0, 0.1)}, "yes"),          # below the floor

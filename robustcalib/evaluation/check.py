@@ -29,14 +29,20 @@ simulated seed 42008, its gains large but one fold disagreeing; on those runs th
 overlap. Rules on
 ``t`` (rule 1: ``off`` above 3 with every fold agreeing; rule 2: also above 1 with a best fit beyond a 6 cm / 0.4
 deg tolerance) are kept as negative results (``benchmarks/results/check_drives_rule1.md``,
-``check_drives_rule2.md``). The constants were chosen on the simulated tuning seeds 500-519 only
-(``benchmarks/check_drives.py --seeds 500-519 --name check_drives_tune5``: each seed at its truth and decalibrated
-by 5 cm / 0.5 deg; ``--gains`` prints the choice): at the truth every held-back gain was at most 1.29e-3, so
-``GAIN_YES`` is 1.3e-3; ``GAIN_OFF`` is twice that, a margin against false alarms (the smallest decalibrated gain
-above ``GAIN_YES`` was 3.0e-3, two decalibrated drives gained nothing: -8.5e-4 and -7.6e-4, their best fits beyond the tolerance). The
-margin of 2 was picked knowing the seen runs of rule 2 (seeds 42000-42009, kitti_raw draws 1-3), not the held-out
-ones. They are checked on new held-out seeds (43000-43009) and on kitti_raw, the one real drive, by
-``benchmarks/check_drives.py`` (docs/RESULTS.md, "robustcalib check").
+``check_drives_rule2.md``). The constants were chosen on the simulated tuning seeds 500-519 only, each seed at its truth and decalibrated by
+5 cm / 0.5 deg, on drives of 12 frames (``benchmarks/check_drives.py --seeds 500-519 --name check_drives_tune5``)
+and of 7 frames, as many independent views as kitti_raw has (``--frames 7 --name check_drives_tune7``);
+``--gains --name check_drives_tune5,check_drives_tune7`` prints the choice: ``GAIN_YES`` is the largest gain at the
+truth (1.29e-3), rounded up; ``GAIN_OFF`` twice that, lowered to the smallest decalibrated gain above ``GAIN_YES``
+(1.46e-3, a 7-frame drive), rounded down: 1.4e-3. Three decalibrated drives gained nothing (-8.5e-4, -7.6e-4,
+-2.5e-4: their held-back fits missed). On 12 frames alone the procedure gave 2.6e-3 (the margin factor 2), which left
+two kitti_raw decalibrations (gains 2.3e-3 and 2.5e-3) at cannot tell; the 7-frame tuning runs were added for that
+reason and the rules compared were written down before they were read (``benchmarks/results/check_drives_plan.md``,
+scored by ``benchmarks/check_rules.py``: a held-back / in-sample gain ratio did not separate the tuning runs, so it
+is not used). The off answer's ``t > T_MIN`` keeps a large gain of one fold from calling a right rig off (held-out
+seed 43000 at its truth: gain 1.9e-3, t -0.03). The rule is checked on held-out seeds (43000-43009, 12 and 7 frames)
+and on kitti_raw, the one real drive, whose draws 1-10 were seen before the choice and 11-20 were not
+(``benchmarks/check_drives.py``, docs/RESULTS.md, "robustcalib check").
 
 Exit codes of ``robustcalib check`` (:data:`EXIT_CODES`): 0 yes, 1 off, 2 bad input (the CLI's convention for
 every command), 3 cannot tell. Over several cameras the worst answer wins (off > cannot tell > yes).
@@ -49,7 +55,7 @@ import numpy as np
 #: Held-back gain (cost per view, the joint cost's units) above which the views prefer a correction by more than a
 #: right rig's views do: evidence that the rig is off. The gain is the median over the folds of the mean per-view
 #: improvement ``c_f(T_init) - c_f(T_fold)`` on the views each fold's fit never saw.
-GAIN_OFF = 26e-4
+GAIN_OFF = 14e-4
 #: Held-back gain at most this (and nothing else missing): the views do not prefer a correction: ``yes``.
 GAIN_YES = 13e-4
 #: The off answer also needs the mean held-back improvement this many standard errors above zero (the paired ``t``).
