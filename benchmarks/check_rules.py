@@ -42,6 +42,7 @@ def ratio(entry: dict) -> float:
 def rules(tuning: list) -> dict:
     """``{name: (description, answer(entry))}`` with each rule's constants chosen on the ``tuning`` rows."""
     from robustcalib.evaluation import check
+    from robustcalib.methods.joint import MIN_FRAMES
 
     def base(e, gains=R0_GAINS):
         return check.judge(e, **gains)
@@ -53,8 +54,8 @@ def rules(tuning: list) -> dict:
 
     def r1(e):
         j = base(e)
-        if (j["answer"] == "cannot_tell" and j["views"] >= 6 and R0_GAINS["gain_yes"] < j["gain"] <= R0_GAINS["gain_off"]
-                and j["t"] > check.T_MIN and beyond(j)):
+        in_band = R0_GAINS["gain_yes"] < j["gain"] <= R0_GAINS["gain_off"]
+        if j["answer"] == "cannot_tell" and j["views"] >= MIN_FRAMES and in_band and j["t"] > check.T_MIN and beyond(j):
             return "off"
         return j["answer"]
 
@@ -131,6 +132,7 @@ def main(argv=None) -> int:
                 s = score(rule, rs)
                 lines.append(f"| {n}: {label} | {purpose} | {name} | {s['good_right']}/{s['good']} | "
                              f"{s['bad_right']}/{s['bad']} | {s['bad_yes']} | {s['good_off']} |")
+    head = len(lines)
     lines += ["", "Held-back / in-sample gain ratio per run (R2's statistic) and the gain, 1e-4 per view:", "",
               "| set | drive | kind | gain | in-sample gain | ratio | t |", "|---|---|---|---|---|---|---|"]
     for n, rows in load.items():
@@ -141,7 +143,7 @@ def main(argv=None) -> int:
             lines.append(f"| {n} | {r['set']} | {r['kind']} | {np.median(fm) * 1e4:.1f} | {g_in * 1e4:.1f} | "
                          f"{ratio(e):.2f} | {e['heldout'].get('t', np.nan):.2f} |")
     (out / "check_drives_rules.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines[:20 + 4 * len(cands) * len(load)]))
+    print("\n".join(lines[:head]))
     return 0
 
 

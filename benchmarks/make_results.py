@@ -597,6 +597,7 @@ def headline_check() -> list:
 
     rows = []
     for name, sim_label in (("check_drives", "simulated held-out drives"),
+                            ("check_drives_held7", "simulated held-out 7-frame drives"),
                             ("check_drives_seen", "simulated drives seen before the rule")):
         if not (RESULTS / f"{name}.json").is_file():
             continue
@@ -822,11 +823,18 @@ def headline_table() -> list:
 def check_section() -> list:
     """``robustcalib check`` on drives known good and bad (benchmarks/check_drives.py), its tuning replay and the
     first rule's runs."""
-    intro = {"check_drives": "Held-out simulated drives (never looked at before the rule was fixed) and kitti_raw, the "
-                             "library's rule:",
+    intro = {"check_drives": "Held-out simulated drives and kitti_raw (draws 1-10 seen before GAIN_OFF 1.4e-3 was "
+                             "chosen, 11-20 not), the library's rule:",
+             "check_drives_held7": "Held-out simulated drives with 7 frames (7 views, as kitti_raw), run after the rule "
+                                   "was committed:",
              "check_drives_seen": "Drives seen before the rule was chosen (rule 2's held-out runs), re-judged by it:",
              "check_drives_tune5": "The tuning seeds the rule's constants were chosen on (at the truth and decalibrated "
-                                   "by 5 cm / 0.5 deg):",
+                                   "by 5 cm / 0.5 deg), 12 frames:",
+             "check_drives_tune7": "The same tuning seeds with 7 frames:",
+             "check_drives_plan": "The plan written before the 7-frame runs were read (kept as committed):",
+             "check_drives_rules": "The planned rules on the stored runs: R1 (a far move in the band is off) and R2 (a "
+                                   "scale-free held-back / in-sample gain ratio) lost on the tuning runs (a negative "
+                                   "result); the ratio of right rigs (up to 0.83) overlaps decalibrated ones (from 0.28):",
              "check_drives_tuning": "The rule replayed on the joint verdict's tuning runs (the same seeds, +-10 cm / "
                                     "+-1 deg draws):",
              "check_drives_rule2": "Rule 2 (on the held-back t), dropped after these runs (a negative result):",
@@ -838,7 +846,10 @@ def check_section() -> list:
            "`robustcalib check RIG` answers yes / off / cannot tell for one drive from the sequence pipeline's "
            "evidence (`robustcalib/evaluation/check.py`; exit 0 / 1 / 3).", ""]
     for n in names:
-        out += [f"**{intro[n]}**", "", (RESULTS / f"{n}.md").read_text().strip(), ""]
+        text = (RESULTS / f"{n}.md").read_text().strip()
+        if text.startswith("# "):  # a page of its own (the plan): its title is the intro's
+            text = text.split("\n", 1)[1].strip()
+        out += [f"**{intro[n]}**", "", text, ""]
     return out
 
 

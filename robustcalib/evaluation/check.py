@@ -26,10 +26,11 @@ Why the gain and not the held-back ``t``: ``t`` measures how *sure* the improvem
 the truth whose cost is slightly biased every fold gains a little and ``t`` reached 2.5-2.9 (simulated seeds 514 and
 42007, kitti_raw 2.0), while a rig decalibrated by 5 cm / 0.5 deg reached only 1.8-2.9 on kitti_raw (7 views) and
 simulated seed 42008, its gains large but one fold disagreeing; on those runs the gains of the two kinds did not
-overlap. Rules on
-``t`` (rule 1: ``off`` above 3 with every fold agreeing; rule 2: also above 1 with a best fit beyond a 6 cm / 0.4
-deg tolerance) are kept as negative results (``benchmarks/results/check_drives_rule1.md``,
-``check_drives_rule2.md``). The constants were chosen on the simulated tuning seeds 500-519 only, each seed at its truth and decalibrated by
+overlap. Rules on ``t`` (rule 1: ``off`` above 3 with every fold agreeing; rule 2: also above 1 with a best fit
+beyond a 6 cm / 0.4 deg tolerance) are kept as negative results (``benchmarks/results/check_drives_rule1.md``,
+``check_drives_rule2.md``).
+
+The constants were chosen on the simulated tuning seeds 500-519 only, each seed at its truth and decalibrated by
 5 cm / 0.5 deg, on drives of 12 frames (``benchmarks/check_drives.py --seeds 500-519 --name check_drives_tune5``)
 and of 7 frames, as many independent views as kitti_raw has (``--frames 7 --name check_drives_tune7``);
 ``--gains --name check_drives_tune5,check_drives_tune7`` prints the choice: ``GAIN_YES`` is the largest gain at the
@@ -39,8 +40,10 @@ truth (1.29e-3), rounded up; ``GAIN_OFF`` twice that, lowered to the smallest de
 two kitti_raw decalibrations (gains 2.3e-3 and 2.5e-3) at cannot tell; the 7-frame tuning runs were added for that
 reason and the rules compared were written down before they were read (``benchmarks/results/check_drives_plan.md``,
 scored by ``benchmarks/check_rules.py``: a held-back / in-sample gain ratio did not separate the tuning runs, so it
-is not used). The off answer's ``t > T_MIN`` keeps a large gain of one fold from calling a right rig off (held-out
-seed 43000 at its truth: gain 1.9e-3, t -0.03). The rule is checked on held-out seeds (43000-43009, 12 and 7 frames)
+is not used). The off answer's ``t > T_MIN`` keeps a large gain of one fold from calling a right rig off (as on
+held-out seed 43000 at its truth, 12 frames: gain 1.9e-3, t -0.03). The margin between the thresholds is small: a
+right rig whose cost is biased can read off (held-out seed 43000 at 7 frames: gain 2.2e-3, t 3.6), where ``calibrate``
+still applies nothing unless its own held-back test passes. The rule is checked on held-out seeds (43000-43009, 12 and 7 frames)
 and on kitti_raw, the one real drive, whose draws 1-10 were seen before the choice and 11-20 were not
 (``benchmarks/check_drives.py``, docs/RESULTS.md, "robustcalib check").
 
