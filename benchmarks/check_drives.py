@@ -9,8 +9,11 @@ Each simulated seed is one drive of a new randomized rig (``SimulatedSource(seed
 
 ``--kitti-raw N``: the same on the kitti_raw drive (39 frames of /work/shared/data/kitti_raw): once at its
 calibration and N times decalibrated by 5 cm / 0.5 deg. The rule's constants (the gain thresholds, the
-tolerance) were chosen on the tuning seeds 500-519 (``--seeds 500-519 --name check_drives_tune5``, then ``--gains``);
-the held-out seeds are 43000-43009 (``check_drives``); 41000-41009 and 42000-42009 were seen by earlier rules.
+tolerance) were chosen on the tuning seeds 500-519 with 12 and 7 frames (``--seeds 500-519 --name
+check_drives_tune5``, ``--seeds 500-519 --frames 7 --name check_drives_tune7``, then ``--gains --name
+check_drives_tune5,check_drives_tune7``); the held-out seeds are 43000-43009 (``check_drives``, and with
+``--frames 7`` ``check_drives_held7``); 41000-41009 and 42000-42009 were seen by earlier rules.
+``benchmarks/check_rules.py`` compares candidate rules on the stored runs.
 
 Each run is exactly ``robustcalib check``'s: :func:`~robustcalib.evaluation.calibrate.calibrate_camera` with
 ``learned+joint`` and :func:`~robustcalib.evaluation.check.judge`. Time-boxed (``--max-minutes``: no new run
@@ -141,6 +144,18 @@ def replay_tuning(out: Path) -> str:
     return text
 
 
+def kitti_group(row: dict, meta: dict) -> str | None:
+    """The table group of a kitti_raw run (None for a simulated one): ``meta["kitti_new_from"]`` (a draw number), when
+    set, splits the draws seen before the rule from the draws run after it."""
+    if not row["set"].startswith("kitti_raw"):
+        return None
+    new = meta.get("kitti_new_from")
+    draw = int(row["set"].split()[-1]) if " draw " in row["set"] else 0
+    if new is None:
+        return "kitti_raw"
+    return f"kitti_raw (draws {new}+, run after the rule)" if draw >= new else f"kitti_raw (seen: truth, draws 1-{new - 1})"
+
+
 def table(rows: list, meta: dict) -> str:
     note = f" {meta['note']}" if meta.get("note") else ""
     timing = (f"{meta['total_s']:.0f} s, {meta['threads']} thread(s); the machine was shared" if meta["total_s"]
@@ -155,7 +170,7 @@ def table(rows: list, meta: dict) -> str:
            "| data | kind | runs | right | yes | off | cannot tell |", "|---|---|---|---|---|---|---|"]
     groups = {}
     for r in rows:
-        groups.setdefault(("kitti_raw" if r["set"].startswith("kitti_raw") else meta.get("sim_label", "simulated (held-out seeds)"), r["kind"]),
+        groups.setdefault((kitti_group(r, meta) or meta.get("sim_label", "simulated (held-out seeds)"), r["kind"]),
                           []).append(r)
     for (data, kind), rs in groups.items():
         n = {a: sum(r["answer"] == a for r in rs) for a in ("yes", "off", "cannot_tell")}
@@ -229,6 +244,8 @@ def main(argv=None) -> int:
     meta = {"command": command,
             "machine": platform.machine(), "threads": args.threads, **rule_of(check),
             "checkpoint": os.path.relpath(Path(ctx.checkpoint).resolve(), REPO), "stopped_early": False}
+    if earlier:  # what the earlier run's tables said about its sets (which served which purpose)
+        meta.update({k: earlier["meta"][k] for k in ("note", "sim_label") if k in earlier["meta"]})
 
     def save():
         meta["total_s"] = time.perf_counter() - started

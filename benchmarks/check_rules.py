@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from check_drives import RIGHT, choose_gains  # noqa: E402
+from check_drives import RIGHT, choose_gains, kitti_group  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 R0_GAINS = {"gain_yes": 13e-4, "gain_off": 26e-4}  # today's rule (check_drives_tune5, margin 2)
@@ -108,26 +108,27 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     args = p.parse_args(argv)
     out = Path(args.out)
-    load = {n: json.loads((out / f"{n}.json").read_text())["rows"] for n in args.tuning.split(",") + args.report.split(",")
-            if (out / f"{n}.json").is_file()}
+    stored = {n: json.loads((out / f"{n}.json").read_text()) for n in args.tuning.split(",") + args.report.split(",")
+              if (out / f"{n}.json").is_file()}
+    load = {n: d["rows"] for n, d in stored.items()}
     tuning = [r for n in args.tuning.split(",") for r in load.get(n, [])]
     cands = rules(tuning)
     chosen = choose(cands, tuning)
     lines = [f"Command: `python benchmarks/check_rules.py --tuning {args.tuning} --report {args.report}` (stored runs "
              "re-judged, no new runs). The choice reads the TUNING sets only (simulated seeds 500-519): the most right "
              "answers with no bad run answered yes and no good run answered off, ties to the simpler rule. The "
-             "report sets were scored after it. kitti_raw's draws 2 and 5 (cannot tell under R0) were seen before "
-             f"the candidates were written down (`check_drives_plan.md`). **Chosen: {chosen}.**", "",
+             "report sets were scored after it. kitti_raw's draws 1-10 (2 and 5: cannot tell under R0) were seen "
+             "before the candidates were written down (`check_drives_plan.md`), draws 11-20 were run after R3 was "
+             f"committed. **Chosen: {chosen}.**", "",
              *[f"* {n}: {d}" for n, (d, _) in cands.items()], "",
              "| set | purpose | rule | good right | bad right | bad answered yes | good answered off |",
              "|---|---|---|---|---|---|---|"]
     for n, rows in load.items():
         purpose = "tuning" if n in args.tuning.split(",") else "report"
-        for label, pick in (("simulated", lambda r: r["set"].startswith("sim")),
-                            ("kitti_raw (draws seen)", lambda r: r["set"].startswith("kitti_raw"))):
-            rs = [r for r in rows if pick(r)]
-            if not rs:
-                continue
+        groups = {}
+        for r in rows:
+            groups.setdefault(kitti_group(r, stored[n]["meta"]) or "simulated", []).append(r)
+        for label, rs in groups.items():
             for name, (_, rule) in cands.items():
                 s = score(rule, rs)
                 lines.append(f"| {n}: {label} | {purpose} | {name} | {s['good_right']}/{s['good']} | "

@@ -602,9 +602,17 @@ def headline_check() -> list:
         if not (RESULTS / f"{name}.json").is_file():
             continue
         data = json.loads((RESULTS / f"{name}.json").read_text())
-        for label, pick in ((sim_label, lambda r: r["set"].startswith("sim")),
-                            (f"kitti_raw ({'seen' if name.endswith('seen') else 'the real drive'})",
-                             lambda r: r["set"].startswith("kitti_raw"))):
+        new = data["meta"].get("kitti_new_from")  # kitti_raw draws from this one on were run after the rule
+
+        def draw(r):
+            return int(r["set"].split()[-1]) if " draw " in r["set"] else 0
+
+        kitti = ([(f"kitti_raw ({'seen' if name.endswith('seen') else 'the real drive'})",
+                   lambda r: r["set"].startswith("kitti_raw"))] if new is None else
+                 [(f"kitti_raw (seen: truth, draws 1-{new - 1})", lambda r: r["set"].startswith("kitti_raw") and draw(r) < new),
+                  (f"kitti_raw (draws {new}+, run after the rule)",
+                   lambda r: r["set"].startswith("kitti_raw") and draw(r) >= new)])
+        for label, pick in ((sim_label, lambda r: r["set"].startswith("sim")), *kitti):
             rs = [r for r in data["rows"] if pick(r)]
             if not rs:
                 continue

@@ -42,10 +42,13 @@ reason and the rules compared were written down before they were read (``benchma
 scored by ``benchmarks/check_rules.py``: a held-back / in-sample gain ratio did not separate the tuning runs, so it
 is not used). The off answer's ``t > T_MIN`` keeps a large gain of one fold from calling a right rig off (as on
 held-out seed 43000 at its truth, 12 frames: gain 1.9e-3, t -0.03). The margin between the thresholds is small: a
-right rig whose cost is biased can read off (held-out seed 43000 at 7 frames: gain 2.2e-3, t 3.6), where ``calibrate``
-still applies nothing unless its own held-back test passes. The rule is checked on held-out seeds (43000-43009, 12 and 7 frames)
-and on kitti_raw, the one real drive, whose draws 1-10 were seen before the choice and 11-20 were not
-(``benchmarks/check_drives.py``, docs/RESULTS.md, "robustcalib check").
+right rig whose cost is biased can read off (held-out seed 43000 at 7 frames: gain 2.2e-3, t 3.6), where
+``calibrate`` still applies nothing unless its own held-back test passes. The rule is checked on held-out seeds
+(43000-43009, 12 and 7 frames) and on kitti_raw, the one real drive, whose draws 1-10 were seen before the choice
+and 11-20 were not (``benchmarks/check_drives.py``, docs/RESULTS.md, "robustcalib check"). Of those ten, draw 19
+reads yes on a rig 5 cm / 0.5 deg off, under the old thresholds too: its error lies mostly along tz, which
+kitti_raw's 7 views constrain only to about 10 cm (1-sigma), and its gain (1.29e-3) is a right rig's (kitti_raw at
+its truth: 1.09e-3); the answer then says how loosely the translation is constrained.
 
 Exit codes of ``robustcalib check`` (:data:`EXIT_CODES`): 0 yes, 1 off, 2 bad input (the CLI's convention for
 every command), 3 cannot tell. Over several cameras the worst answer wins (off > cannot tell > yes).
