@@ -7,7 +7,8 @@ bad run ``yes`` and no good run ``off``; a tie keeps the simpler (listed first).
 are scored after the choice and never change it. Writes ``<out>/check_drives_rules.md``.
 
 * ``R0`` today's constants (GAIN_YES 13e-4, GAIN_OFF 26e-4: chosen on ``check_drives_tune5`` alone);
-* ``R1`` R0, and a gain between the thresholds with ``t > T_MIN`` and a best fit beyond the tolerance is off;
+* ``R1`` R0, and a gain between the thresholds with ``t > T_MIN`` and a best fit beyond the tolerance is off (the
+  tolerance as the yes answer reads it: 0.4 deg, 6 cm or twice the translation 1-sigma);
 * ``R2`` R0, and a gain above GAIN_YES with ``t > T_MIN``, a move beyond the floor and a held-back / in-sample
   gain ratio (median fold gain over the full fit's ``cost.initial - cost.candidate``) of at least ``R_MIN`` is
   off; ``R_MIN`` above every right tuning rig's ratio (those with a gain above GAIN_YES; if none, all of them);
@@ -82,6 +83,20 @@ def rules(tuning: list) -> dict:
                    lambda e: base(e, g3)["answer"])}
 
 
+def group(rows: list, meta: dict) -> dict:
+    """Rows by data set: simulated, kitti_raw's seen runs, kitti_raw's new draws (``check_drives.kitti_group``)."""
+    out = {}
+    for r in rows:
+        out.setdefault(kitti_group(r, meta) or "simulated", []).append(r)
+    return out
+
+
+def check_judge(e: dict, **gains) -> str:
+    from robustcalib.evaluation import check
+
+    return check.judge(e, **gains)["answer"]
+
+
 def score(rule, rows: list) -> dict:
     a = [(r["kind"], rule(r["entry"])) for r in rows]
     return {"good": sum(k == "good" for k, _ in a), "bad": sum(k == "bad" for k, _ in a),
@@ -125,14 +140,26 @@ def main(argv=None) -> int:
              "|---|---|---|---|---|---|---|"]
     for n, rows in load.items():
         purpose = "tuning" if n in args.tuning.split(",") else "report"
-        groups = {}
-        for r in rows:
-            groups.setdefault(kitti_group(r, stored[n]["meta"]) or "simulated", []).append(r)
-        for label, rs in groups.items():
+        for label, rs in group(rows, stored[n]["meta"]).items():
             for name, (_, rule) in cands.items():
                 s = score(rule, rs)
                 lines.append(f"| {n}: {label} | {purpose} | {name} | {s['good_right']}/{s['good']} | "
                              f"{s['bad_right']}/{s['bad']} | {s['bad_yes']} | {s['good_off']} |")
+    # how much the chosen thresholds rest on single tuning drives: R3's procedure without each tuning seed
+    seeds = sorted({r["set"] for r in tuning})
+    loo = {}
+    for sd in seeds:
+        c = choose_gains([r for r in tuning if r["set"] != sd])
+        loo.setdefault((c["gain_yes"], c["gain_off"]), []).append(sd.split()[-1])
+    report = {f"{n}: {g}": rs for n, rows in load.items() if n not in args.tuning.split(",")
+              for g, rs in group(rows, stored[n]["meta"]).items()}
+    lines += ["", "R3's thresholds with one tuning seed left out (both of its drives, 12 and 7 frames), and the report "
+              "sets under them (right answers, good / bad):", "",
+              "| GAIN_YES | GAIN_OFF | seeds left out | " + " | ".join(report) + " |", "|---|---|---|" + "---|" * len(report)]
+    for (g_yes, g_off), left in sorted(loo.items()):
+        cells = [score(lambda e: check_judge(e, gain_yes=g_yes, gain_off=g_off), rs) for rs in report.values()]
+        lines.append(f"| {g_yes:.1e} | {g_off:.1e} | {', '.join(left) if len(left) < 6 else f'any of the {len(left)} others'} | "
+                     + " | ".join(f"{c['good_right']}/{c['good']} / {c['bad_right']}/{c['bad']}" for c in cells) + " |")
     head = len(lines)
     lines += ["", "Held-back / in-sample gain ratio per run (R2's statistic) and the gain, 1e-4 per view:", "",
               "| set | drive | kind | gain | in-sample gain | ratio | t |", "|---|---|---|---|---|---|---|"]
