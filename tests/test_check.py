@@ -55,7 +55,7 @@ LOW, HIGH = YES + 0.25 * (OFF - YES), OFF - 0.25 * (OFF - YES)  # in the band be
     ({"heldout": held(HIGH, 2.0), "candidate_correction": corr(4.0, 0.3)}, "cannot_tell"),  # just below GAIN_OFF
     ({"heldout": held(HIGH, 2.1), "candidate_correction": corr(5.6, 0.53)}, "cannot_tell"),  # below, even far moved
     ({"heldout": held(1.1 * OFF, 2.1), "candidate_correction": corr(5.6, 0.53)}, "off"),  # just above it (7 views:
-    # kitti_raw's decalibrated gains were 2.3e-3 to 6.6e-3, the 7-frame tuning drives' from 1.5e-3)
+    # most kitti_raw decalibrations gained 2.3e-3 to 6.6e-3, the 7-frame tuning drives from 1.5e-3)
     ({"heldout": held(1.2 * OFF, 0.8), "candidate_correction": corr(4.0, 0.5)}, "cannot_tell"),  # t not above T_MIN
     ({"heldout": held(1.2 * OFF, 1.2), "candidate_correction": corr(4.0, 0.5)}, "off"),          # t above T_MIN
     ({"heldout": held(1.2 * OFF, 2.0), "candidate_correction": corr(1.0, 0.1)}, "yes"),          # below the floor

@@ -36,12 +36,12 @@ and of 7 frames, as many independent views as kitti_raw has (``--frames 7 --name
 ``--gains --name check_drives_tune5,check_drives_tune7`` prints the choice: ``GAIN_YES`` is the largest gain at the
 truth (1.29e-3), rounded up; ``GAIN_OFF`` twice that, lowered to the smallest decalibrated gain above ``GAIN_YES``
 (1.46e-3, seed 516 at 7 frames), rounded down: 1.4e-3. That value rests on this one drive: without seed 516 the
-procedure gives 2.5e-3 (``check_drives_rules.md``, seeds left out one at a time). Three decalibrated drives gained nothing (-8.5e-4, -7.6e-4,
--2.5e-4: their held-back fits missed). On 12 frames alone the procedure gave 2.6e-3 (the margin factor 2), which left
-two kitti_raw decalibrations (gains 2.3e-3 and 2.5e-3) at cannot tell; the 7-frame tuning runs were added for that
-reason and the rules compared were written down before they were read (``benchmarks/results/check_drives_plan.md``,
-scored by ``benchmarks/check_rules.py``: a held-back / in-sample gain ratio did not separate the tuning runs, so it
-is not used). The off answer's ``t > T_MIN`` keeps a large gain of one fold from calling a right rig off (as on
+procedure gives 2.5e-3 (``check_drives_rules.md``, seeds left out one at a time). Three decalibrated drives gained
+nothing (-8.5e-4, -7.6e-4, -2.5e-4: their held-back fits missed). On 12 frames alone the procedure gave 2.6e-3 (the
+margin factor 2), which left two kitti_raw decalibrations (gains 2.3e-3 and 2.5e-3) at cannot tell; the 7-frame
+tuning runs were added for that reason and the rules compared were written down before they were read
+(``benchmarks/results/check_drives_plan.md``, scored by ``benchmarks/check_rules.py``: a held-back / in-sample gain
+ratio did not separate the tuning runs, so it is not used). The off answer's ``t > T_MIN`` keeps a large gain of one fold from calling a right rig off (as on
 held-out seed 43000 at its truth, 12 frames: gain 1.9e-3, t -0.03). The margin between the thresholds is small: a
 right rig whose cost is biased can read off (held-out seed 43000 at 7 frames: gain 2.2e-3, t 3.6), where
 ``calibrate`` still applies nothing unless its own held-back test passes. The rule is checked on held-out seeds
