@@ -621,12 +621,14 @@ def headline_check() -> list:
                 label += f" (seeds {seeds[0]}-{seeds[-1]})"
             good = [r for r in rs if r["kind"] == "good"]
             bad = [r for r in rs if r["kind"] == "bad"]
-            right = (f"right on {sum(r['right'] for r in good)} of {len(good)} good, {sum(r['right'] for r in bad)} of "
-                     f"{len(bad)} bad (5 cm / 0.5 deg); {sum(r['answer'] == 'yes' for r in bad)} bad answered yes")
+            right = ((f"right on {sum(r['right'] for r in good)} of {len(good)} good, " if good else "right on ")
+                     + f"{sum(r['right'] for r in bad)} of {len(bad)} bad (5 cm / 0.5 deg); "
+                     f"{sum(r['answer'] == 'yes' for r in bad)} bad answered yes")
             false_off = sum(r["answer"] == "off" for r in good)
             tpf = np.mean([r["time_s"] / r["frames"] for r in rs])
             rows.append(headline_row("check (yes / off / cannot tell)", label, f"{len(good)} + {len(bad)}", right,
-                                     "nothing applied", f"{false_off} of {len(good)} 'off' on good", f"{tpf:.2f} s",
+                                     "nothing applied", f"{false_off} of {len(good)} 'off' on good" if good else "-",
+                                     f"{tpf:.2f} s",
                                      f"`{name}.json`"))
     return rows
 
