@@ -190,6 +190,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="43000-43009", help="simulated drives (held-out: 43000-43009; tuning: 500-519)")
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--kitti-raw", type=int, default=0, help="also kitti_raw: at the truth and N decalibrations")
+    p.add_argument("--kitti-draws", default="", help="with --kitti-raw: run only these draws (a list: 2,5 or a "
+                   "range; 0 is the truth), to rerun them")
     p.add_argument("--kinds", default="good,bad", help="which checks per simulated drive (good, bad or both)")
     p.add_argument("--max-minutes", type=float, default=60.0)
     p.add_argument("--threads", type=int, default=1)
@@ -288,6 +290,8 @@ def main(argv=None) -> int:
             tag = label if n_bad == 1 or kind == "good" else f"{label} draw {k}"
             if (tag, kind) in done or (seed is not None and kind not in args.kinds.split(",")):
                 continue
+            if seed is None and args.kitti_draws and k not in {d for part in args.kitti_draws.split(',') for d in seeds_of(part)}:
+                continue  # --kitti-draws: only these (0: the truth); the generator still draws every one in order
             if not time_left():
                 break
             rows.append(run_one(tag, frames, cam, T_gt, kind, T_init, ctx))

@@ -837,6 +837,7 @@ def check_section() -> list:
                              "chosen, 11-20 not), the library's rule:",
              "check_drives_held7": "Held-out simulated drives with 7 frames (7 views, as kitti_raw), run after the rule "
                                    "was committed:",
+             "check_drives_kitti_rerun": "kitti_raw's runs nearest the thresholds, repeated:",
              "check_drives_seen": "Drives seen before the rule was chosen (rule 2's held-out runs), re-judged by it:",
              "check_drives_tune5": "The tuning seeds the rule's constants were chosen on (at the truth and decalibrated "
                                    "by 5 cm / 0.5 deg), 12 frames:",
