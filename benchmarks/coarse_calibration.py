@@ -60,7 +60,8 @@ def drives(args):
     if args.set == "sim_turn":
         from coarse_basin import sim_drive
 
-        return [(f"sim_turn/{s}", sim_drive(s, args.frames or 12, args.dt), k) for k, s in enumerate(seeds_of(args.seeds))]
+        return [(f"sim_turn/{s}", sim_drive(s, args.frames or 12, args.dt), k + args.first_draw)
+                for k, s in enumerate(seeds_of(args.seeds))]
     out = []
     for label, frames in sets_of(args.set, 12):
         out.append((label, frames[: args.frames] if args.frames else frames, None))
@@ -81,6 +82,10 @@ def main(argv=None):
     p.add_argument("--perturbations", default=str(PERT / "kitti_raw_t0.3_r3.csv"))
     p.add_argument("--draws", type=int, default=10, help="draws per drive (sim_turn: one per seed)")
     p.add_argument("--seeds", default="700-709", help="sim_turn: first-last seed (held-out range 700+)")
+    p.add_argument("--first-draw", type=int, default=0, help="sim_turn: the draw of the first seed (the k-th seed "
+                   "takes draw first + k), so that a range split over two processes keeps each seed's draw")
+    p.add_argument("--merge", default="", help="with --tables-only: add the rows of these stored runs (comma "
+                   "separated names under --out) to <name>'s, e.g. the second half of a range run beside it")
     p.add_argument("--dt", type=float, default=0.5, help="sim_turn: seconds between frames (0.1: a 10 Hz drive)")
     p.add_argument("--frames", type=int, help="first N frames of each drive (sim_turn: frames per drive, 12)")
     p.add_argument("--coarse", default="appearance", help="coarse stages (default appearance; auto runs only the "
@@ -104,6 +109,14 @@ def main(argv=None):
         return appendix(out)
     if args.tables_only:
         data = json.loads(path.read_text())
+        for other in filter(None, args.merge.split(",")):
+            more = json.loads((out / f"{other}.json").read_text())
+            have = {(r["set"], r["camera"], r["draw"]) for r in data["rows"]}
+            data["rows"] += [r for r in more["rows"] if (r["set"], r["camera"], r["draw"]) not in have]
+            data["meta"]["command"] += f" + `{more['meta']['command']}` (merged by --tables-only --merge {other})"
+            data["meta"]["total_s"] = data["meta"].get("total_s", 0) + more["meta"].get("total_s", 0)
+        if args.merge:
+            path.write_text(json.dumps(data, indent=1))
         (out / f"{args.name}.md").write_text(tables(data["rows"], data["meta"]))
         return
     import numba
