@@ -141,15 +141,12 @@ def test_the_appearance_search_grids_only_what_is_not_known():
     assert A.search(Flat(), T_GT)["grid_size"] == m ** 3                  # nothing known: the full rotation grid
 
 
-def test_outside_views_never_holds_a_held_back_view_or_its_neighbours():
+def test_outside_stretch_never_holds_a_held_back_frame():
     selected = [0, 3, 7, 12, 15, 20]
-    for held in C.interleaved_folds(len(selected)):
-        others = C.outside_views(held, selected, 24)
-        kept = [p for p in range(len(selected)) if p not in held]
-        assert {selected[p] for p in kept} <= set(others)           # the training views stay
-        for i in others:                                            # every frame kept is nearer to a training view
-            assert min(abs(i - selected[p]) for p in kept) < min(abs(i - selected[h]) for h in held)
-    assert C.interleaved_folds(12) == [[0, 3, 6, 9], [1, 4, 7, 10], [2, 5, 8, 11]]
+    for held in ([0, 1], [2, 3], [4, 5]):
+        others = C.outside_stretch(held, selected, 24)
+        assert not set(others) & {selected[h] for h in held}
+        assert all(selected[h] not in others for h in held)
 
 
 def test_a_far_guess_is_calibrated_from_the_coarse_answer_and_judged_on_unseen_frames(toy_frames, monkeypatch,
@@ -165,7 +162,7 @@ def test_a_far_guess_is_calibrated_from_the_coarse_answer_and_judged_on_unseen_f
     # the all-frame call saw every frame; each fold's call none of its held-back frames
     assert len(oracle.calls) == 4 and len(oracle.calls[0]) == 6
     for seen, fold in zip(oracle.calls[1:], e["folds"]):
-        held = {toy_frames[i].name for i in fold["frames"]}
+        held = {toy_frames[i].name for i in range(fold["frames"][0], fold["frames"][1] + 1)}
         assert not held & set(seen) and seen
     # the verdict is against the user's T_init: the held-back frames improve on it
     assert e["heldout"]["improvement"] > 0

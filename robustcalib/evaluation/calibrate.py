@@ -341,14 +341,14 @@ class CameraCalibration:
             return None, block
 
         def fold_coarse(held):
-            others = C.outside_views(held, keep, len(self.raw))
+            others = C.outside_stretch(held, keep, len(self.raw))
             return C.run_stages(self.coarse, [self.raw[i] for i in others], self.camera, T_init, self.ctx)[0]
 
         res = C.refine_from_coarse(JointCost(frames), T_init, T_c, fold_coarse)
         res["from_coarse"] = True
         block.update(mode="from_coarse", reason="beyond the joint refinement's reach of T_init: it starts from the "
-                     "coarse answer; each held-back fold (every third view) is scored against T_init with the "
-                     "coarse stages rerun without its views' neighbourhoods", fold_coarse=res["fold_coarse"],
+                     "coarse answer; each held-back fold is scored against T_init with the coarse stages rerun "
+                     "without its stretch of the drive", fold_coarse=res["fold_coarse"],
                      time_s=time.perf_counter() - t0)
         self._coarse_selected = [self.prepared[i].name for i in keep]
         return res, block

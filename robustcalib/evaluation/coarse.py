@@ -13,14 +13,11 @@ is one more start of the all-frame fit, like the learned single shot, and the ve
 own (its folds start from ``T_init`` only). Beyond it (``mode: from_coarse``), :func:`refine_from_coarse`.
 
 **Held-back frames confirm** (:func:`refine_from_coarse`). The coarse stage must not see the frames its
-correction is judged on. The selected frames (one per independent view, in time order) are split into
-:func:`interleaved_folds`: fold ``k`` holds back every third view, so that each fold's other views span the whole
-drive and keep its turns (the motion stage's excitation: contiguous folds took a third of the drive, and with it
-the one turn of a short drive, and the fold's rerun then landed elsewhere). For each fold, the coarse chain is run
-again on the drive's frames *outside* the held-back views' neighbourhoods (:func:`outside_views`: every frame
-nearer to a held-back view than to any other selected view, so no repeat of a held-back view), the joint
-refinement is fitted from that answer on the other views, and the held-back views score it against the user's
-``T_init``: ``d_f = c_f(T_init) - c_f(T_fold)``. The verdict is then the joint refinement's rule
+correction is judged on. The selected frames are split into the joint refinement's contiguous folds; for each
+fold, the coarse chain is run again on the drive's frames *outside* the fold's stretch of the drive (the held-back
+frames and every frame between them and the neighbouring training frames, so no repeat of a held-back view), the
+joint refinement is fitted from that answer on the other folds, and the held-back frames score it against the
+user's ``T_init``: ``d_f = c_f(T_init) - c_f(T_fold)``. The verdict is then the joint refinement's rule
 (:func:`~robustcalib.methods.joint.verdict`: every fold improves, the paired ``t`` above ``VERDICT_Z``), plus one
 check of its own: each fold's answer must land within :data:`REACH` of the all-frame answer (else
 ``inconsistent_frames``: the folds fell into different basins). The sigma is the joint refinement's
@@ -92,14 +89,14 @@ def refine_from_coarse(cost, T_init, T_coarse, fold_coarse, k_folds: int = 3, ma
             around ``T_coarse``.
         T_init: ``(4, 4)`` the user's extrinsic (kept unless the verdict is ``ok``).
         T_coarse: ``(4, 4)`` the coarse chain's answer from all frames.
-        fold_coarse: ``fold_coarse(held) -> (4, 4)``: the coarse chain's answer without the neighbourhoods of the
-            selected frames ``held`` (a list of positions in ``cost``, one of :func:`interleaved_folds`).
+        fold_coarse: ``fold_coarse(held) -> (4, 4)``: the coarse chain's answer without the drive's stretch of the
+            selected frames ``held`` (a list of positions in ``cost``).
 
     Returns:
         the keys of :func:`~robustcalib.methods.joint.refine_joint` (``T``, ``T_candidate``, ``status``,
         ``reason``, ``applied``, ``uncertainty``, ``heldout``, ``folds``, ``cost_initial``, ``cost_candidate``,
         ``start``, ``frames``, ``evaluations``, ``time_s``) plus ``fold_coarse`` (each fold's coarse correction
-        from ``T_init``, cm / deg). Each fold's ``frames`` lists its held-back positions in ``cost``.
+        from ``T_init``, cm / deg).
     """
     t0 = time.perf_counter()
     F_ = len(cost)
@@ -113,7 +110,7 @@ def refine_from_coarse(cost, T_init, T_coarse, fold_coarse, k_folds: int = 3, ma
     out = {"T_candidate": T_cand, "cost_initial": float(base[0].mean()), "cost_candidate": float(base[1].mean()),
            "start": 0, "frames": F_}
     fold_x, d, coarse_corr, far = [], np.full(F_, np.nan), [], []
-    parts = interleaved_folds(F_, k_folds) if F_ >= J.MIN_FRAMES else []
+    parts = J.folds(F_, k_folds) if F_ >= J.MIN_FRAMES else []
     for k, held in enumerate(parts):
         T_cf = fold_coarse(held)
         train = cost.subset([i for i in range(F_) if i not in held])
@@ -129,7 +126,7 @@ def refine_from_coarse(cost, T_init, T_coarse, fold_coarse, k_folds: int = 3, ma
             far.append(k)
     heldout = J.heldout_test(d, parts)
     out["heldout"] = heldout
-    out["folds"] = [{"frames": list(held), "translation_cm": (fx[:3] * J.UNITS[:3] * 100).tolist(),
+    out["folds"] = [{"frames": [held[0], held[-1]], "translation_cm": (fx[:3] * J.UNITS[:3] * 100).tolist(),
                      "rotation_deg": np.degrees(fx[3:] * J.UNITS[3:]).tolist()} for fx, held in zip(fold_x, parts)]
     out["fold_coarse"] = coarse_corr
     unc["sigma_sandwich_cm"], unc["sigma_sandwich_deg"] = unc["sigma_cm"], unc["sigma_deg"]
@@ -155,32 +152,15 @@ def refine_from_coarse(cost, T_init, T_coarse, fold_coarse, k_folds: int = 3, ma
     return out
 
 
-def interleaved_folds(n: int, k: int = 3) -> list:
-    """``k`` interleaved folds of ``range(n)`` (selected views in time order): fold ``j`` holds every ``k``-th view
-    from ``j``, so each fold's other views span the whole drive.
-
-    >>> interleaved_folds(7)
-    [[0, 3, 6], [1, 4], [2, 5]]
-    """
-    k = min(k, n)
-    return [list(range(j, n, k)) for j in range(k)]
-
-
-def outside_views(held, selected, n_prepared: int) -> list:
-    """Prepared-frame indices outside the neighbourhoods of the held-back selected frames: the frames nearer (in
-    time order) to a selected frame that is not held back than to any held-back one (a tie counts as held back).
+def outside_stretch(held, selected, n_prepared: int) -> list:
+    """Prepared-frame indices outside the drive's stretch of the held-back selected frames: the frames before the
+    last training frame preceding them and after the first one following them.
 
     ``held``: positions in ``selected``; ``selected``: prepared indices of the selected frames (time order).
 
-    >>> outside_views([1, 3], [0, 4, 9, 14, 20], 24)
-    [0, 1, 7, 8, 9, 10, 11, 18, 19, 20, 21, 22, 23]
+    >>> outside_stretch([2, 3], [0, 4, 9, 14, 20, 25], 30)
+    [0, 1, 2, 3, 4, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29]
     """
-    sel = np.asarray(selected)
-    is_held = np.zeros(len(sel), bool)
-    is_held[list(held)] = True
-    out = []
-    for i in range(n_prepared):
-        dist = np.abs(sel - i)
-        if dist[~is_held].size and dist[~is_held].min() < dist[is_held].min():
-            out.append(i)
-    return out
+    lo = selected[held[0] - 1] if held[0] > 0 else -1
+    hi = selected[held[-1] + 1] if held[-1] + 1 < len(selected) else n_prepared
+    return [i for i in range(n_prepared) if i <= lo or i >= hi]
