@@ -712,25 +712,47 @@ def headline_joint_bias() -> list:
     return rows
 
 
-#: The coarse-stage runs of benchmarks/coarse_calibration.py in the headline: (result name, stages, data set).
+#: The coarse-stage runs of benchmarks/coarse_calibration.py in the headline (today's code, session 15): (result
+#: name, stages, data set). The appearance stage alone and tri_dgp are unchanged by session 15 (it changed only the
+#: motion stage), so their session-14 runs stand.
 COARSE_RUNS = (
-    ("coarse_kitti_raw_t0.3_r3_motion", "auto (motion)", "kitti_raw, +-30 cm / +-3 deg"),
-    ("coarse_kitti_raw_t0.3_r3_chain", "motion,appearance", "kitti_raw, +-30 cm / +-3 deg"),
-    ("coarse_kitti_raw_t0.1_r1_motion", "auto (motion)", "kitti_raw, +-10 cm / +-1 deg"),
-    ("coarse_sim_turn10hz_t0.5_r10_chain", "motion,appearance",
-     "simulated 10 Hz turn drives, 80 frames (held out, seeds 730-739), +-50 cm / +-10 deg"),
-    ("coarse_sim_turn10hz_t0.5_r30_chain", "motion,appearance",
-     "simulated 10 Hz turn drives, 80 frames (held out, seeds 740-749 in order, as many as measured), +-50 cm / +-30 deg"),
-    ("coarse_tune_sim_turn10hz_t0.5_r10_chain", "motion,appearance",
-     "TUNING seeds 500-503, simulated 10 Hz turn drives, 80 frames, +-50 cm / +-10 deg"),
+    ("coarse_kitti_raw_t0.3_r3_motion_s15", "auto (motion)", "kitti_raw, +-30 cm / +-3 deg"),
+    ("coarse_kitti_raw_t0.1_r1_motion_s15", "auto (motion)", "kitti_raw, +-10 cm / +-1 deg"),
+    ("coarse_sim_turn10hz_t0.5_r10_chain_s15", "motion,appearance",
+     "simulated 10 Hz turn drives, 80 frames (held out, new seeds 770-779), +-50 cm / +-10 deg"),
     ("coarse_null_tri_dgp", "appearance", "tri_dgp, started at the truth"),
     ("coarse_null_radiate_fog", "appearance", "radiate_fog, started at the truth"),
-    ("coarse_null_radiate_fog_motion", "auto (motion)", "radiate_fog, started at the truth"),
-    ("coarse_null_radiate_fog_chain", "motion,appearance", "radiate_fog, started at the truth"),
+    ("coarse_null_radiate_fog_motion_s15", "auto (motion)", "radiate_fog, started at the truth"),
+    ("coarse_null_radiate_fog_chain_s15", "motion,appearance", "radiate_fog, started at the truth"),
 )
-#: Earlier runs, in the appendix only (not the headline): the appearance stage alone on 2 Hz drives, and the motion
-#: stage before its closed-form rotation start (session 13's code).
+#: Earlier runs, in the appendix only (not the headline): the appearance stage alone on 2 Hz drives, the motion
+#: stage before its closed-form rotation start (session 13), the motion stage before its reweighting (session 14),
+#: and the interleaved held-back folds (session 15, reverted).
 COARSE_HISTORY = (
+    ("coarse_kitti_raw_t0.3_r3_motion", "auto (motion, session 14)", "kitti_raw, +-30 cm / +-3 deg"),
+    ("coarse_kitti_raw_t0.3_r3_chain", "motion,appearance (session 14)", "kitti_raw, +-30 cm / +-3 deg"),
+    ("coarse_kitti_raw_t0.1_r1_motion", "auto (motion, session 14)", "kitti_raw, +-10 cm / +-1 deg"),
+    ("coarse_sim_turn10hz_t0.5_r10_chain", "motion,appearance (session 14)",
+     "simulated 10 Hz turn drives, 80 frames (held out then, seeds 730-739), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn10hz_t0.5_r30_chain", "motion,appearance (session 14)",
+     "simulated 10 Hz turn drives, 80 frames (held out then, seeds 740-749 in order, as many as measured), "
+     "+-50 cm / +-30 deg"),
+    ("coarse_tune_sim_turn10hz_t0.5_r10_chain", "motion,appearance (session 14)",
+     "TUNING seeds 500-503, simulated 10 Hz turn drives, 80 frames, +-50 cm / +-10 deg"),
+    ("coarse_null_radiate_fog_motion", "auto (motion, session 14)", "radiate_fog, started at the truth"),
+    ("coarse_null_radiate_fog_chain", "motion,appearance (session 14)", "radiate_fog, started at the truth"),
+    ("coarse_tune_sim_turn10hz_t0.5_r10_chain_interleaved", "motion,appearance (interleaved folds, session-14 "
+     "motion stage; reverted)", "TUNING seeds 500-505, +-50 cm / +-10 deg"),
+    ("coarse_kitti_raw_t0.3_r3_chain_interleaved", "motion,appearance (interleaved folds, session-14 motion stage; "
+     "reverted)", "kitti_raw, +-30 cm / +-3 deg, draws 0-5"),
+    ("coarse_tune_sim_turn10hz_t0.5_r10_chain_interleaved_s15", "motion,appearance (interleaved folds; reverted)",
+     "TUNING seeds 500-502, +-50 cm / +-10 deg"),
+    ("coarse_sim_turn10hz_t0.5_r10_chain_interleaved_s15_seen730", "motion,appearance (interleaved folds; reverted)",
+     "seeds 730-734 (seen in session 14), +-50 cm / +-10 deg"),
+    ("coarse_kitti_raw_t0.1_r1_motion_interleaved_s15", "auto (motion; interleaved folds, reverted)",
+     "kitti_raw, +-10 cm / +-1 deg"),
+    ("coarse_kitti_raw_t0.3_r3_motion_interleaved_s15", "auto (motion; interleaved folds, reverted)",
+     "kitti_raw, +-30 cm / +-3 deg"),
     ("coarse_kitti_raw_t0.3_r3", "appearance", "kitti_raw, +-30 cm / +-3 deg"),
     ("coarse_sim_turn_t0.5_r10", "appearance", "simulated 2 Hz turn drives (held out), +-50 cm / +-10 deg"),
     ("coarse_sim_turn_t0.5_r30", "appearance", "simulated 2 Hz turn drives (held out), +-50 cm / +-30 deg"),
@@ -753,13 +775,10 @@ def headline_coarse() -> list:
     import numpy as np
 
     rows = []
-    drawn = (("sim", "simulated turn drives (held out), +-50 cm / +-10 deg"), ("kitti_raw", "kitti_raw, +-30 cm / +-3 deg"))
-    facing = (("sim", "simulated 10 Hz turn drives (held out, seeds 730-735), no guess but the camera's heading"),
-              ("kitti_raw", "kitti_raw, no guess but the camera's heading"))
-    for fname, what, sets in (("coarse_motion", "motion coarse stage alone (hand-eye)", drawn),
-                              ("coarse_chain_alone", "coarse chain motion,appearance alone", drawn),
-                              ("coarse_facing_motion", "motion coarse stage alone (hand-eye)", facing),
-                              ("coarse_facing_chain", "coarse chain motion,appearance alone", facing)):
+    drawn = (("sim", "simulated 10 Hz turn drives, 80 frames (held out, new seeds 760-769), +-50 cm / +-10 deg"),
+             ("kitti_raw", "kitti_raw, +-30 cm / +-3 deg"))
+    # the chain alone and the facing-only starts were measured with session 14's motion stage: appendix only
+    for fname, what, sets in (("coarse_motion_s15", "motion coarse stage alone (hand-eye)", drawn),):
         if not (RESULTS / f"{fname}.json").is_file():
             continue
         d = json.loads((RESULTS / f"{fname}.json").read_text())
@@ -1477,15 +1496,20 @@ def camera_models_section() -> list:
 
 def coarse_section() -> list:
     """Issue 26: calibrating from a rough guess: the coarse stages (benchmarks/coarse_*.py)."""
-    names = (["coarse_motion", "coarse_chain_alone", "coarse_facing_motion", "coarse_facing_chain", "coarse_basin", "coarse_basin_kitti_raw", "coarse_folds"]
+    names = (["coarse_motion_s15", "coarse_motion", "coarse_chain_alone", "coarse_facing_motion", "coarse_facing_chain", "coarse_basin", "coarse_basin_kitti_raw", "coarse_folds"]
              + [n for n, _, _ in COARSE_RUNS + COARSE_HISTORY])
     names = [n for n in names if (RESULTS / f"{n}.md").is_file()]
     if not names:
         return []
-    intro = {"coarse_motion": "The motion stage (hand-eye) alone:",
-             "coarse_chain_alone": "The coarse chain motion,appearance alone (no joint refinement):",
-             "coarse_facing_motion": "The motion stage alone from no guess but the camera's heading:",
-             "coarse_facing_chain": "The coarse chain motion,appearance alone from no guess but the camera's heading:",
+    intro = {"coarse_motion_s15": "The motion stage (hand-eye) alone, today's (session 15: reweighted closed form, "
+                                  "Huber variance, sigma x 3):",
+             "coarse_motion": "Earlier: the motion stage alone, session 14's (held-out seeds 700-704, 40 frames):",
+             "coarse_chain_alone": "Earlier: the coarse chain motion,appearance alone (no joint refinement; session "
+                                   "14's motion stage):",
+             "coarse_facing_motion": "Earlier: the motion stage alone from no guess but the camera's heading "
+                                     "(session 14's):",
+             "coarse_facing_chain": "Earlier: the coarse chain motion,appearance alone from no guess but the camera's "
+                                    "heading (session 14's motion stage):",
              "coarse_basin": "The basin of each cost along each axis through the truth (simulated tuning seeds):",
              "coarse_basin_kitti_raw": "The same on kitti_raw:",
              "coarse_folds": "The appearance stage's out-of-view charge on the tuning seeds:"}
@@ -1493,7 +1517,16 @@ def coarse_section() -> list:
     intro.update({n: f"Earlier run: calibrate with --coarse {st}, {label}:" for n, st, label in COARSE_HISTORY})
     out = ["", "## 15. Calibrating from a rough guess (coarse stages)", "",
            "Coarse stages run before the joint refinement (docs/methods.md, \"Calibrating from a rough guess\"); "
-           "`--coarse auto` (the command's default) runs the motion stage.", ""]
+           "`--coarse auto` (the command's default) runs the motion stage.", "",
+           "**Negative result (session 15): interleaved held-back folds.** The coarse path's folds were made "
+           "interleaved (every third view held back, the coarse chain rerun without those views' neighbourhoods), so "
+           "that each fold would keep a short drive's one turn. Reverted: on the tuning seeds 500-503 the same 3 of 4 "
+           "runs were applied as with contiguous folds and seed 504 was still refused "
+           "(`coarse_tune_sim_turn10hz_t0.5_r10_chain_interleaved`); on kitti_raw from +-10 cm / +-1 deg they gave the "
+           "same answers as contiguous folds, draw for draw (`coarse_kitti_raw_t0.1_r1_motion_interleaved_s15` against "
+           "`coarse_kitti_raw_t0.1_r1_motion_s15`). The revert's commit message blamed them for kitti_raw's one "
+           "fewer applied draw; that was wrong: the same draw is refused with contiguous folds, and the difference "
+           "from session 14 comes with the reweighted motion stage.", ""]
     for n in names:
         out += [f"**{intro[n]}**", "", *_stored_md(n)]
     return out

@@ -240,9 +240,10 @@ def align_rotation(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarr
 _F_SCALE = 3.0
 #: The reported 1-sigma is this times the fit's Gauss-Newton one: pairs share frames (each frame is in up to
 #: 2 x PAIR_NEXT pairs) and visual odometry's errors are not independent, so the fit's own sigma is too small.
-#: Chosen on the simulated tuning drives 500-515 (80 frames at 10 Hz, +-50 cm with +-10 or +-30 deg): the rotation
-#: errors were up to 7.5 times the fit's sigma, and 3 is the smallest whole factor whose 2-sigma covers at least
-#: 90 % of them (46 of 48 axes), and every observable translation axis (docs/methods.md).
+#: Chosen on the simulated tuning drives 500-515 (80 frames at 10 Hz, +-50 cm with +-10 or +-30 deg;
+#: ``benchmarks/motion_sigma.py``): the rotation errors were up to 7.5 times the fit's sigma, and 3 is the smallest
+#: whole factor whose 2-sigma covers at least 90 % of them (46 of 48 axes); of the axes still observable once
+#: scaled, 2-sigma covers 41 of 43 rotation and 6 of 6 translation axes.
 SIGMA_SCALE = 3.0
 
 
