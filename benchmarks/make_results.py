@@ -1518,15 +1518,17 @@ def coarse_section() -> list:
     out = ["", "## 15. Calibrating from a rough guess (coarse stages)", "",
            "Coarse stages run before the joint refinement (docs/methods.md, \"Calibrating from a rough guess\"); "
            "`--coarse auto` (the command's default) runs the motion stage.", "",
-           "**Negative result (session 15): interleaved held-back folds.** The coarse path's folds were made "
-           "interleaved (every third view held back, the coarse chain rerun without those views' neighbourhoods), so "
-           "that each fold would keep a short drive's one turn. Reverted: on the tuning seeds 500-503 the same 3 of 4 "
-           "runs were applied as with contiguous folds and seed 504 was still refused "
-           "(`coarse_tune_sim_turn10hz_t0.5_r10_chain_interleaved`); on kitti_raw from +-10 cm / +-1 deg they gave the "
-           "same answers as contiguous folds, draw for draw (`coarse_kitti_raw_t0.1_r1_motion_interleaved_s15` against "
-           "`coarse_kitti_raw_t0.1_r1_motion_s15`). The revert's commit message blamed them for kitti_raw's one "
-           "fewer applied draw; that was wrong: the same draw is refused with contiguous folds, and the difference "
-           "from session 14 comes with the reweighted motion stage.", ""]
+           "**Not adopted (session 15): interleaved held-back folds.** The coarse path's folds were made interleaved "
+           "(every third view held back, the coarse chain rerun without those views' neighbourhoods), so that each "
+           "fold would keep a short drive's one turn. Reverted on the tuning evidence: on the tuning seeds 500-503 "
+           "the same 3 of 4 runs were applied as with contiguous folds, and seed 504 was still refused "
+           "(`coarse_tune_sim_turn10hz_t0.5_r10_chain_interleaved`). On kitti_raw, measured before and after the "
+           "revert: from +-10 cm / +-1 deg the same answers draw for draw (6 of 10 applied: "
+           "`coarse_kitti_raw_t0.1_r1_motion_interleaved_s15` against `coarse_kitti_raw_t0.1_r1_motion_s15`); from "
+           "+-30 cm / +-3 deg interleaved folds applied 7 of 10 (7.97 / 0.529) and contiguous ones 5 of 10 (10.28 / "
+           "0.676), none worse either way. kitti_raw is a check set, so it did not decide; more tuning seeds should. "
+           "The revert's commit message blamed interleaving for kitti_raw's one fewer applied draw at +-10 / +-1; "
+           "that was wrong: the same draw is refused with contiguous folds.", ""]
     for n in names:
         out += [f"**{intro[n]}**", "", *_stored_md(n)]
     return out
