@@ -720,6 +720,8 @@ COARSE_RUNS = (
     ("coarse_kitti_raw_t0.1_r1_motion_s15", "auto (motion)", "kitti_raw, +-10 cm / +-1 deg"),
     ("coarse_sim_turn10hz_t0.5_r10_chain_s15", "motion,appearance",
      "simulated 10 Hz turn drives, 80 frames (held out, new seeds 770-779), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn10hz_t0.5_r30_chain_s15", "motion,appearance",
+     "simulated 10 Hz turn drives, 80 frames (held out, new seeds 780-789), +-50 cm / +-30 deg"),
     ("coarse_null_tri_dgp", "appearance", "tri_dgp, started at the truth"),
     ("coarse_null_radiate_fog", "appearance", "radiate_fog, started at the truth"),
     ("coarse_null_radiate_fog_motion_s15", "auto (motion)", "radiate_fog, started at the truth"),
