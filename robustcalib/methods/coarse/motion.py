@@ -273,8 +273,8 @@ def solve_hand_eye(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarr
 
     ``hold (6,) bool``: axes of ``x`` kept at 0 (at ``T_init``); ``x0 (6,)``: the fit's start (default 0, ``T_init``;
     :func:`run` starts at :func:`align_rotation`'s answer). Returns ``{"x": (6,) correction in (m, rad),
-    "sigma": (6,) 1-sigma in (cm, deg) (``inf`` for a held axis; :data:`SIGMA_SCALE` times the fit's own), "T": (4, 4), "scales": (P,), "rms": {"rotation_deg",
-    "direction_deg"}}``.
+    "sigma": (6,) 1-sigma in (cm, deg) (``inf`` for a held axis; :data:`SIGMA_SCALE` times the fit's own),
+    "T": (4, 4), "scales": (P,), "rms": {"rotation_deg", "translation_m"}}`` (the residuals' robust spreads).
 
     >>> rng = np.random.default_rng(0)
     >>> X = pose_to_matrix_np([0.3, -0.1, 0.2, 0.05, -0.03, 0.02]) @ np.diag([1, -1, -1, 1.0])
@@ -317,13 +317,13 @@ def solve_hand_eye(cam_motions: Sequence[dict], lidar_motions: Sequence[np.ndarr
     p = np.zeros(int(free.sum())) if x0 is None else np.asarray(x0, np.float64)[free].copy()
     n_data = 6 * n
     for _ in range(3):  # passes 2 and 3 weigh rotation and translation by their own robust spread (MAD)
-        sol = least_squares(residuals, np.clip(p, *bounds), loss="soft_l1", f_scale=_F_SCALE, x_scale="jac", args=(units,),
-                            bounds=bounds)
+        sol = least_squares(residuals, np.clip(p, *bounds), loss="soft_l1", f_scale=_F_SCALE, x_scale="jac",
+                            args=(units,), bounds=bounds)
         r_rot, r_t, _ = parts(sol.x)
         units = (max(1.4826 * np.median(np.abs(r_rot)), 1e-7), max(1.4826 * np.median(np.abs(r_t)), 1e-7))
         p = sol.x
-    sol = least_squares(residuals, np.clip(p, *bounds), loss="soft_l1", f_scale=_F_SCALE, x_scale="jac", args=(units,),
-                            bounds=bounds)
+    sol = least_squares(residuals, np.clip(p, *bounds), loss="soft_l1", f_scale=_F_SCALE, x_scale="jac",
+                        args=(units,), bounds=bounds)
     x = np.zeros(6)
     x[free] = sol.x
     Jd, rd = sol.jac[:n_data], sol.fun[:n_data]
