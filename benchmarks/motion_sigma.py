@@ -28,16 +28,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 from coarse_basin import cpu_model  # noqa: E402
+from coarse_calibration import PERT, seeds_of  # noqa: E402
 
 COVER = 0.90
-
-
-def seeds_of(spec: str) -> list:
-    out = []
-    for part in spec.split(","):
-        a, _, b = part.partition("-")
-        out += list(range(int(a), int(b or a) + 1))
-    return out
 
 
 def choose(rows: list, cover: float = COVER) -> int:
@@ -84,7 +77,8 @@ def table(rows: list, meta: dict) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", default="500-515", help="tuning seeds (500-509: the +-10 deg file, 510+: +-30 deg)")
+    p.add_argument("--seeds", default="500-515", help="first-last tuning seed (500-509: the +-10 deg file, 510+: "
+                   "+-30 deg)")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results"))
     p.add_argument("--tables-only", action="store_true")
     args = p.parse_args(argv)
@@ -106,7 +100,7 @@ def main(argv=None) -> int:
             "cpu": cpu_model(), "blas": {k: os.environ.get(k, "") for k in ("OPENBLAS_CORETYPE", "OMP_NUM_THREADS")}}
     for seed in seeds_of(args.seeds):
         name = "sim_turn_t0.5_r10.csv" if seed < 510 else "sim_turn_t0.5_r30.csv"
-        P = read_perturbations(REPO / "benchmarks" / "perturbations" / name)[1]
+        P = read_perturbations(PERT / name)[1]
         frames = sim_drive(seed, 80, 0.1)
         cam = list(frames[0].images)[0]
         T_gt = frames[0].cameras[cam].T_cam_lidar
