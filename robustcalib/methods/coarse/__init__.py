@@ -19,6 +19,7 @@ from robustcalib.methods.coarse.base import AXES, CoarseEstimate
 STAGES = {
     "motion": "robustcalib.methods.coarse.motion",          # camera VO vs LiDAR odometry, hand-eye (needs turns)
     "appearance": "robustcalib.methods.coarse.appearance",  # LiDAR depth edges vs image edges, distance transforms
+    "walk": "robustcalib.methods.coarse.walk",              # the joint refinement's fit, recentred while bounded
 }
 #: What ``--coarse auto`` runs, in this order (each from the previous one's answer), of the installed ones: motion
 #: needs no guess at all. The appearance stage is not in it: on the real drives it moved the answer further from the
