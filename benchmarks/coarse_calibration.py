@@ -196,6 +196,10 @@ def finish(rows, meta, args, started, write_outputs) -> str:
     return write_outputs(args.out, args.name, meta, rows, tables)
 
 
+#: The verdict's reason when only the folds' reach check refused (evaluation.coarse.refine_from_coarse).
+REACH_REFUSAL = "beyond the joint refinement's reach of the all-frame one"
+
+
 def worse(r) -> bool:
     """An applied correction that is worse than its start (translation norm or rotation angle)."""
     return r["applied"] and (r["recommended"]["t_norm_cm"] > r["initial"]["t_norm_cm"]
@@ -228,12 +232,17 @@ def tables(rows: list, meta: dict) -> str:
         status = {s: sum(r["status"] == s for r in rs) for s in dict.fromkeys(r["status"] for r in rs)}
         modes = {s: sum(r["coarse_mode"] == s for r in rs) for s in dict.fromkeys(r["coarse_mode"] for r in rs)}
         applied = sum(r["applied"] for r in rs)
+        reach = [r for r in rs if REACH_REFUSAL in r.get("reason", "")]
         lines += ["", "verdicts: " + ", ".join(f"{k} {v}" for k, v in status.items())
                   + f"; applied {applied} of {len(rs)}, of which worse than the start: {sum(map(worse, rs))}"
                   + (" (started at the truth: every applied correction is a false apply)" if meta.get("null") else "")
                   + "; coarse mode: " + ", ".join(f"{k} {v}" for k, v in modes.items())
                   + f"; time per frame and camera: median {np.median([r['time_per_frame_s'] for r in rs]):.2f} s, "
-                  f"max {max(r['time_per_frame_s'] for r in rs):.2f} s", ""]
+                  f"max {max(r['time_per_frame_s'] for r in rs):.2f} s"
+                  + (f"; refused only because a fold's answer landed beyond the joint refinement's reach of the "
+                     f"all-frame one (the held-back frames confirmed it otherwise): {len(reach)}, their candidates "
+                     + ", ".join(f"{r['candidate']['t_norm_cm']:.1f} cm / {r['candidate']['angle_deg']:.2f} deg "
+                                 f"(start {r['initial']['t_norm_cm']:.0f} cm)" for r in reach) if reach else ""), ""]
         with_sigma = [r for r in rs if "sigma" in r and np.all(np.isfinite(r["sigma"]))]
         if with_sigma and not meta.get("null"):
             ratio = np.array([np.array(r["candidate"]["axes"]) / np.maximum(r["sigma"], 1e-9) for r in with_sigma])

@@ -722,15 +722,30 @@ COARSE_RUNS = (
      "simulated 10 Hz turn drives, 80 frames (held out, new seeds 770-779), +-50 cm / +-10 deg"),
     ("coarse_sim_turn10hz_t0.5_r30_chain_s15", "motion,appearance",
      "simulated 10 Hz turn drives, 80 frames (held out, new seeds 780-789), +-50 cm / +-30 deg"),
+    ("coarse_sim_turn10hz_t0.5_r10_walk_s16", "motion,walk",
+     "simulated 10 Hz turn drives, 80 frames (held out, new seeds 790-799), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn10hz_t0.5_r30_walk_s16", "motion,walk",
+     "simulated 10 Hz turn drives, 80 frames (held out, new seeds 800-809), +-50 cm / +-30 deg"),
+    ("coarse_kitti_raw_t0.3_r3_walk_box_s16", "motion,walk", "kitti_raw, +-30 cm / +-3 deg"),
+    ("coarse_kitti_raw_t0.1_r1_walk_s16", "motion,walk", "kitti_raw, +-10 cm / +-1 deg"),
     ("coarse_null_tri_dgp", "appearance", "tri_dgp, started at the truth"),
+    ("coarse_null_tri_dgp_walk_s16", "motion,walk", "tri_dgp, started at the truth"),
     ("coarse_null_radiate_fog", "appearance", "radiate_fog, started at the truth"),
+    ("coarse_null_radiate_fog_walk_s16", "motion,walk", "radiate_fog, started at the truth"),
     ("coarse_null_radiate_fog_motion_s15", "auto (motion)", "radiate_fog, started at the truth"),
     ("coarse_null_radiate_fog_chain_s15", "motion,appearance", "radiate_fog, started at the truth"),
 )
-#: Earlier runs, in the appendix only (not the headline): the appearance stage alone on 2 Hz drives, the motion
-#: stage before its closed-form rotation start (session 13), the motion stage before its reweighting (session 14),
-#: and the interleaved held-back folds (session 15, reverted).
+#: Runs in the appendix only (not the headline): the tuning runs of session 16 (the walk against the appearance
+#: stage), the walk's first variant, the appearance stage alone on 2 Hz drives, the motion stage before its
+#: closed-form rotation start (session 13), before its reweighting (session 14), and the interleaved held-back folds
+#: (session 15, reverted).
 COARSE_HISTORY = (
+    ("coarse_tune_sim_turn10hz_t0.5_r10_walk_box_s16", "motion,walk", "TUNING seeds 500-509, +-50 cm / +-10 deg"),
+    ("coarse_tune_sim_turn10hz_t0.5_r10_chain_s16", "motion,appearance (today's)",
+     "TUNING seeds 500-509, +-50 cm / +-10 deg"),
+    ("coarse_tune_sim_turn10hz_t0.5_r10_walk_s16", "motion,walk (first variant, not in any commit: an axis an "
+     "earlier stage determined was held after the walk's first step)", "TUNING seeds 500-509, +-50 cm / +-10 deg"),
+    ("coarse_kitti_raw_t0.3_r3_walk_s16", "motion,walk (the same first variant)", "kitti_raw, +-30 cm / +-3 deg"),
     ("coarse_kitti_raw_t0.3_r3_motion", "auto (motion, session 14)", "kitti_raw, +-30 cm / +-3 deg"),
     ("coarse_kitti_raw_t0.3_r3_chain", "motion,appearance (session 14)", "kitti_raw, +-30 cm / +-3 deg"),
     ("coarse_kitti_raw_t0.1_r1_motion", "auto (motion, session 14)", "kitti_raw, +-10 cm / +-1 deg"),
@@ -1516,7 +1531,7 @@ def coarse_section() -> list:
              "coarse_basin_kitti_raw": "The same on kitti_raw:",
              "coarse_folds": "The appearance stage's out-of-view charge on the tuning seeds:"}
     intro.update({n: f"calibrate with --coarse {st}, {label}:" for n, st, label in COARSE_RUNS})
-    intro.update({n: f"Earlier run: calibrate with --coarse {st}, {label}:" for n, st, label in COARSE_HISTORY})
+    intro.update({n: f"Not in the headline: calibrate with --coarse {st}, {label}:" for n, st, label in COARSE_HISTORY})
     out = ["", "## 15. Calibrating from a rough guess (coarse stages)", "",
            "Coarse stages run before the joint refinement (docs/methods.md, \"Calibrating from a rough guess\"); "
            "`--coarse auto` (the command's default) runs the motion stage.", "",
@@ -1530,7 +1545,18 @@ def coarse_section() -> list:
            "+-30 cm / +-3 deg interleaved folds applied 7 of 10 (7.97 / 0.529) and contiguous ones 5 of 10 (10.28 / "
            "0.676), none worse either way. kitti_raw is a check set, so it did not decide; more tuning seeds should. "
            "The revert's commit message blamed interleaving for kitti_raw's one fewer applied draw at +-10 / +-1; "
-           "that was wrong: the same draw is refused with contiguous folds.", ""]
+           "that was wrong: the same draw is refused with contiguous folds.", "",
+           "**Session 16: the walk stage against the appearance stage.** `--coarse motion,walk` and "
+           "`--coarse motion,appearance` were run on the same tuning seeds 500-509 and draws "
+           "(`coarse_tune_sim_turn10hz_t0.5_r10_walk_box_s16`, `coarse_tune_sim_turn10hz_t0.5_r10_chain_s16`), "
+           "then the walk alone on never-used held-out seeds (790-809) and on the real sets (the headline). Each "
+           "table's verdict line counts the runs refused only by the folds' reach check, with their candidates: "
+           "that check is what keeps a far candidate out (in the appearance chain's tuning table, one candidate "
+           "farther from the truth than its start passed every other test), and it is also what refuses most of "
+           "the good ones. The walk's first variant held an axis the motion stage had determined after the "
+           "walk's first step; it was replaced before any held-out run by the box of the committed code (that axis "
+           "stays within max(3 sigma, 10 cm / 1 deg) of the motion answer over the whole walk). Its two runs are "
+           "below as history; they are not reproducible from any commit.", ""]
     for n in names:
         out += [f"**{intro[n]}**", "", *_stored_md(n)]
     return out

@@ -23,8 +23,8 @@ def add_arguments(p):
     p.add_argument("--coarse", default=COARSE_DEFAULT, metavar="auto|none|STAGE[,STAGE]",
                    help="coarse stages before the joint refinement, for a guess beyond its reach (+-10 cm / +-1 deg): "
                         f"{', '.join(STAGES)}, chained in order; auto (default): the installed ones of "
-                        f"{','.join(AUTO)}; none: the joint refinement alone; from a rough guess: motion,appearance "
-                        "(docs/methods.md)")
+                        f"{','.join(AUTO)}; none: the joint refinement alone; from a rough guess: motion,walk or "
+                        "motion,appearance (docs/methods.md)")
     p.add_argument("--joint-frames", type=int, default=12, help="joint refinement: at most N selected frames (default 12)")
     p.add_argument("--frames", type=int, help="use the first N frames (default: all)")
     p.add_argument("--cameras", nargs="+", help="calibrate only these cameras (default: all)")

@@ -26,6 +26,8 @@ STAGES = {
 #: truth than the start (kitti_raw from +-30 cm / +-3 deg; radiate_fog from the truth, 1.5 m / 15 deg away, the
 #: verdict keeping the start each time) at ~10x the time; it helps on the simulator only
 #: (benchmarks/results/coarse_appendix.md). Ask for it by name: ``--coarse appearance`` or ``motion,appearance``.
+#: Nor is the walk: on kitti_raw from +-30 cm / +-3 deg its candidates land far closer, but the verdict applied fewer
+#: of them than with the motion stage alone (docs/RESULTS.md's headline): ``--coarse motion,walk``.
 AUTO = ("motion",)
 
 

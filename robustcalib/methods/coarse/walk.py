@@ -3,13 +3,14 @@
 The joint refinement (:mod:`robustcalib.methods.joint`) is bounded to
 :data:`~robustcalib.methods.joint.MAX_CORRECTION` per axis (15 cm, 1.5 deg) of its start: a histogram cost has
 false minima far away. A guess 20-30 cm off along one axis then ends on the bound (measured on kitti_raw from
-+-30 cm / +-3 deg: the candidate's tz moved by the full 15 cm in six of ten runs and stopped there, 7-14 cm short).
++-30 cm / +-3 deg: the candidate's tz moved by the full 15 cm in six of ten runs and stopped there, 7-14 cm short:
+``benchmarks/results/coarse_kitti_raw_t0.3_r3_motion_s15.json``).
 Yet the cost's profile through the truth keeps falling much farther than the bound at its coarse blur levels
-(``benchmarks/coarse_basin.py``: 60-80 cm in translation, 3-7 deg in rotation on kitti_raw, NID + edge at blur
-4 px). So this stage walks: each step is the joint refinement's all-frame fit (the same cost, the same trust
+(``benchmarks/results/coarse_basin_kitti_raw.md``: 40-80 cm in translation, 2.7-6.7 deg in rotation on
+kitti_raw, NID + edge at blur 4 px). So this stage walks: each step is the joint refinement's all-frame fit (the same cost, the same trust
 region, the same bound), at its coarse levels (blur :data:`SCHEDULE`), started at the last step's answer, with the
 frames re-prepared around it (which points count as in view). The walk stops when a step's answer lies inside its
-bound on every axis (the minimum was found, not the bound), after :data:`MAX_STEPS` steps, or when a step no longer
+bound on every axis still unknown (the minimum was found, not the bound), after :data:`MAX_STEPS` steps, or when a step no longer
 lowers the cost. Its reach is ``MAX_STEPS x MAX_CORRECTION``: 60 cm and 6 deg per axis.
 
 Only a trust region's recentring; no constant here was tuned on a data set: the step bound is the joint
