@@ -6,12 +6,12 @@ false minima far away. A guess 20-30 cm off along one axis then ends on the boun
 +-30 cm / +-3 deg: the candidate's tz moved by the full 15 cm in six of ten runs and stopped there, 7-14 cm short:
 ``benchmarks/results/coarse_kitti_raw_t0.3_r3_motion_s15.json``).
 Yet the cost's profile through the truth keeps falling much farther than the bound at its coarse blur levels
-(``benchmarks/results/coarse_basin_kitti_raw.md``: 40-80 cm in translation, 2.7-6.7 deg in rotation on
-kitti_raw, NID + edge at blur 4 px). So this stage walks: each step is the joint refinement's all-frame fit (the same cost, the same trust
-region, the same bound), at its coarse levels (blur :data:`SCHEDULE`), started at the last step's answer, with the
-frames re-prepared around it (which points count as in view). The walk stops when a step's answer lies inside its
-bound on every axis still unknown (the minimum was found, not the bound), after :data:`MAX_STEPS` steps, or when a step no longer
-lowers the cost. Its reach is ``MAX_STEPS x MAX_CORRECTION``: 60 cm and 6 deg per axis.
+(``benchmarks/results/coarse_basin_kitti_raw.md``: 40-80 cm in translation, 2.7-6.7 deg in rotation on kitti_raw, NID
++ edge at blur 4 px). So this stage walks: each step is the joint refinement's all-frame fit (the same cost, the same
+trust region, the same bound), at its coarse levels (blur :data:`SCHEDULE`), started at the last step's answer, with
+the frames re-prepared around it (which points count as in view). The walk stops when a step's answer lies inside its
+bound on every axis still unknown (the minimum was found, not the bound), after :data:`MAX_STEPS` steps, or when a
+step no longer lowers the cost. Its reach is ``MAX_STEPS x MAX_CORRECTION``: 60 cm and 6 deg per axis.
 
 Only a trust region's recentring; no constant here was tuned on a data set: the step bound is the joint
 refinement's, :data:`MAX_STEPS` covers the +-50 cm protocol, and an answer is "on the bound" when it is within
@@ -78,8 +78,7 @@ def _known(sigma) -> np.ndarray:
     return np.zeros(6, bool) if sigma is None else np.isfinite(np.asarray(sigma, np.float64).reshape(6))
 
 
-def walk(frames, camera: str, T_init, sigma=None, seed: int = 0, max_steps: int = MAX_STEPS, schedule=None,
-         starts=None) -> dict:
+def walk(frames, camera: str, T_init, sigma=None, seed: int = 0, max_steps: int = MAX_STEPS) -> dict:
     """The walk (module docstring) -> ``{"T" (4, 4), "steps" [per step: correction (cm, deg), on_bound, cost],
     "stopped", "cost" (the last step's coarse-level cost)}``.
 
@@ -96,9 +95,8 @@ def walk(frames, camera: str, T_init, sigma=None, seed: int = 0, max_steps: int 
         moved = np.abs(matrix_to_pose_np(T @ invert_np(T_init)) / J.UNITS)
         bound = np.minimum(J.MAX_CORRECTION, np.maximum(box - moved, 0.0))
         free = bound >= 1.0
-        c0 = float(cost.per_frame(T[None], (SCHEDULE if schedule is None else schedule)[-1][0]).mean())
-        run = J.minimise(cost, T, STARTS if starts is None else starts, SCHEDULE if schedule is None else schedule,
-                         MAX_ITER, bound=bound, free=free)
+        c0 = float(cost.per_frame(T[None], SCHEDULE[-1][0]).mean())
+        run = J.minimise(cost, T, STARTS, SCHEDULE, MAX_ITER, bound=bound, free=free)
         x, c = run["x"], float(run["cost"])
         # on the step's bound along an unknown axis: the minimum lies beyond it (a known axis ends at its box)
         on_bound = bool(np.any(free & ~known & (np.abs(x) >= bound - ON_BOUND)))
