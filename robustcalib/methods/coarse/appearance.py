@@ -53,7 +53,7 @@ from numba import njit
 from robustcalib.errors import RobustCalibError, fail
 from robustcalib.evaluation.alignment import depth_edge_mask
 from robustcalib.geometry.transforms import check_rigid, pose_to_matrix_np
-from robustcalib.methods.coarse.base import CoarseEstimate
+from robustcalib.methods.coarse.base import KNOWN_ROTATION_DEG, KNOWN_TRANSLATION_M, CoarseEstimate, known_axes
 from robustcalib.methods.joint import DESIGN, fit_quadratic
 from robustcalib.methods.joint_cost import JointCost, _lens, prepare_frame
 
@@ -68,9 +68,6 @@ COST = "nid"
 KEEP = 4
 #: The translation grid when an earlier stage knows the rotation: +- range per axis (m) and step (m).
 TRANSLATION_RANGE_M, TRANSLATION_STEP_M = 0.6, 0.1
-#: Smallest search half-width (deg, m) about an angle / a translation axis an earlier stage determined: the joint
-#: refinement's reach (evaluation.coarse.REACH), so that the search can still fix what the joint refinement could.
-KNOWN_ROTATION_DEG, KNOWN_TRANSLATION_M = 1.0, 0.10
 #: Pattern-search start steps (m, rad) and the step below which a level ends (fraction of the start).
 START_STEP = np.array([0.20] * 3 + [np.radians(2.0)] * 3)
 MIN_STEP_FRACTION = 1 / 16
@@ -374,11 +371,6 @@ def translation_grid(range_m: float = TRANSLATION_RANGE_M, step_m: float = TRANS
     return np.concatenate([g, np.zeros((len(g), 3))], 1)
 
 
-def _known(sigma) -> np.ndarray:
-    """``(6,)`` bool: the axes an earlier stage determined (a finite 1-sigma, cm / deg)."""
-    return np.zeros(6, bool) if sigma is None else np.isfinite(np.asarray(sigma, np.float64).reshape(6))
-
-
 def search(cost: EdgeCost, T_init, range_deg: float = ROTATION_RANGE_DEG, step_deg: float = ROTATION_STEP_DEG,
            keep: int = KEEP, sigma=None) -> dict:
     """Coarse-to-fine search (module docstring) -> ``{"x" (6,) m/rad, "cost", "starts" [(6,)], "grid_size", "grid"}``.
@@ -389,7 +381,7 @@ def search(cost: EdgeCost, T_init, range_deg: float = ROTATION_RANGE_DEG, step_d
     step :data:`TRANSLATION_STEP_M`, rotation held), and a known translation axis is searched within
     +-max(3 sigma, :data:`KNOWN_TRANSLATION_M`).
     """
-    known = _known(sigma)
+    known = known_axes(sigma)
     sd = np.zeros(6) if sigma is None else np.where(known, np.asarray(sigma, np.float64).reshape(6), 0.0)
     sd = np.r_[sd[:3] / 100.0, np.radians(sd[3:])]
     r_bound = np.where(known[3:], np.maximum(3 * sd[3:], np.radians(KNOWN_ROTATION_DEG)), np.radians(range_deg + step_deg))
@@ -464,7 +456,7 @@ def run(frames, camera: str, T_init, ctx=None, cost: str = COST, range_deg: floa
         if len(prepared) < 2:
             raise fail(f"camera {camera}", f"appearance coarse stage: {len(prepared)} usable frame(s) of {len(frames)}")
         fn = EdgeCost(prepared)
-    known_in = _known(sigma)
+    known_in = known_axes(sigma)
     res = search(fn, T_init, range_deg=range_deg, sigma=sigma)
     x = res["x"]
     sigma = sandwich_sigma(fn, T_init, x)

@@ -20,6 +20,18 @@ import numpy as np
 
 #: Axis names of a correction 6-vector, in order.
 AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
+#: Smallest search half-width (m, deg) about an axis an earlier stage of the chain determined: the joint refinement's
+#: reach (evaluation.coarse.REACH), so that a stage can still fix what the joint refinement could.
+KNOWN_TRANSLATION_M, KNOWN_ROTATION_DEG = 0.10, 1.0
+
+
+def known_axes(sigma) -> np.ndarray:
+    """``(6,)`` bool: the axes an earlier stage determined, i.e. with a finite 1-sigma (cm / deg; ``None``: none).
+
+    >>> known_axes([1.0, np.inf, np.inf, 0.1, 0.1, 0.1]).tolist(), bool(known_axes(None).any())
+    ([True, False, False, True, True, True], False)
+    """
+    return np.zeros(6, bool) if sigma is None else np.isfinite(np.asarray(sigma, np.float64).reshape(6))
 
 
 @dataclass

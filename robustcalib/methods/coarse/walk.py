@@ -41,7 +41,7 @@ import numpy as np
 from robustcalib.errors import RobustCalibError, fail
 from robustcalib.geometry.transforms import check_rigid, invert_np, matrix_to_pose_np, pose_to_matrix_np
 from robustcalib.methods import joint as J
-from robustcalib.methods.coarse.base import CoarseEstimate
+from robustcalib.methods.coarse.base import KNOWN_ROTATION_DEG, KNOWN_TRANSLATION_M, CoarseEstimate, known_axes
 from robustcalib.methods.joint_cost import JointCost, prepare_frame
 
 #: The levels of each step: the joint refinement's coarse ones (blur 4 then 2 px); its finest level is left to the
@@ -74,19 +74,15 @@ def _prepare(frames, camera: str, T, seed: int) -> JointCost:
     return JointCost(prepared)
 
 
-def _known(sigma) -> np.ndarray:
-    return np.zeros(6, bool) if sigma is None else np.isfinite(np.asarray(sigma, np.float64).reshape(6))
-
-
 def walk(frames, camera: str, T_init, sigma=None, seed: int = 0, max_steps: int = MAX_STEPS) -> dict:
     """The walk (module docstring) -> ``{"T" (4, 4), "steps" [per step: correction (cm, deg), on_bound, cost],
     "stopped", "cost" (the last step's coarse-level cost)}``.
 
     ``sigma (6,)`` (cm, deg, ``inf`` where unknown): what an earlier stage knows of ``T_init``'s axes.
     """
-    known = _known(sigma)
+    known = known_axes(sigma)
     sd = np.where(known, np.asarray(sigma if sigma is not None else np.zeros(6), np.float64).reshape(6), 0.0)
-    reach_units = np.r_[[10.0] * 3, [10.0] * 3]                       # the joint refinement's reach: 10 cm, 1 deg
+    reach_units = np.r_[[KNOWN_TRANSLATION_M / J.UNITS[0]] * 3, [np.radians(KNOWN_ROTATION_DEG) / J.UNITS[3]] * 3]
     box = np.where(known, np.maximum(3 * np.r_[sd[:3], sd[3:] * 10.0], reach_units), np.inf)  # units, from T_init
     T_init = np.asarray(T_init, np.float64)
     T, steps, stopped, last_cost = T_init, [], "max_steps", np.inf
@@ -135,5 +131,5 @@ def run(frames, camera: str, T_init, ctx=None, sigma=None) -> CoarseEstimate:
     c = matrix_to_pose_np(T @ invert_np(T_init))
     details = {"frames": len(cost), "frames_given": len(frames), "steps": res["steps"], "stopped": res["stopped"],
                "correction_cm_deg": np.r_[c[:3] * 100, np.degrees(c[3:])].tolist(),
-               "known_axes": _known(sigma).tolist(), "time_s": time.perf_counter() - t0}
+               "known_axes": known_axes(sigma).tolist(), "time_s": time.perf_counter() - t0}
     return CoarseEstimate(T, "walk", sigma=sd, observable=np.isfinite(sd) & (sd <= lim), details=details)
