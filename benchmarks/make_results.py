@@ -724,6 +724,8 @@ COARSE_RUNS = (
      "simulated 10 Hz turn drives, 80 frames (held out, new seeds 780-789), +-50 cm / +-30 deg"),
     ("coarse_sim_turn10hz_t0.5_r10_walk_s16", "motion,walk",
      "simulated 10 Hz turn drives, 80 frames (held out, new seeds 790-799), +-50 cm / +-10 deg"),
+    ("coarse_sim_turn10hz_t0.5_r10_chain_s16", "motion,appearance",
+     "simulated 10 Hz turn drives, 80 frames (held out: the walk's seeds 790-799 and draws), +-50 cm / +-10 deg"),
     ("coarse_sim_turn10hz_t0.5_r30_walk_s16", "motion,walk",
      "simulated 10 Hz turn drives, 80 frames (held out, new seeds 800-809), +-50 cm / +-30 deg"),
     ("coarse_kitti_raw_t0.3_r3_walk_box_s16", "motion,walk", "kitti_raw, +-30 cm / +-3 deg"),
