@@ -728,6 +728,8 @@ COARSE_RUNS = (
      "simulated 10 Hz turn drives, 80 frames (held out: the walk's seeds 790-799 and draws), +-50 cm / +-10 deg"),
     ("coarse_sim_turn10hz_t0.5_r30_walk_s16", "motion,walk",
      "simulated 10 Hz turn drives, 80 frames (held out, new seeds 800-809), +-50 cm / +-30 deg"),
+    ("coarse_sim_turn10hz_t0.5_r30_chain_s16", "motion,appearance",
+     "simulated 10 Hz turn drives, 80 frames (held out: the walk's seeds 800-809 and draws), +-50 cm / +-30 deg"),
     ("coarse_kitti_raw_t0.3_r3_walk_box_s16", "motion,walk", "kitti_raw, +-30 cm / +-3 deg"),
     ("coarse_kitti_raw_t0.1_r1_walk_s16", "motion,walk", "kitti_raw, +-10 cm / +-1 deg"),
     ("coarse_null_tri_dgp", "appearance", "tri_dgp, started at the truth"),
