@@ -50,10 +50,11 @@ import cv2
 import numpy as np
 from numba import njit
 
-from robustcalib.errors import RobustCalibError, fail
+from robustcalib.errors import fail
 from robustcalib.evaluation.alignment import depth_edge_mask
 from robustcalib.geometry.transforms import check_rigid, pose_to_matrix_np
-from robustcalib.methods.coarse.base import KNOWN_ROTATION_DEG, KNOWN_TRANSLATION_M, CoarseEstimate, known_axes
+from robustcalib.methods.coarse.base import (KNOWN_ROTATION_DEG, KNOWN_TRANSLATION_M, CoarseEstimate, known_axes,
+                                             prepare_usable, spread)
 from robustcalib.methods.joint import DESIGN, fit_quadratic
 from robustcalib.methods.joint_cost import JointCost, _lens, prepare_frame
 
@@ -273,14 +274,8 @@ class NIDCost:
     def __init__(self, frames, camera: str, T_init, margin: float = 0.0, max_points: int = 4000, seed: int = 0,
                  outside_weight: float | None = None):
         self.outside_weight = OUTSIDE_WEIGHT if outside_weight is None else float(outside_weight)
-        prepared = []
-        for k, fr in enumerate(frames):
-            try:
-                prepared.append(prepare_frame(fr, camera, T_init, max_points=max_points, margin=margin, seed=seed + k))
-            except RobustCalibError:  # a frame with too few points in view: skipped, as in the joint stage
-                continue
-        if len(prepared) < 2:
-            raise fail(f"camera {camera}", f"appearance coarse stage: {len(prepared)} usable frame(s)")
+        prepared = prepare_usable(prepare_frame, frames, camera, T_init, "appearance coarse stage", seed=seed,
+                                  max_points=max_points, margin=margin)
         self.cost = JointCost(prepared)
         self.frames = prepared
 
@@ -440,22 +435,12 @@ def run(frames, camera: str, T_init, ctx=None, cost: str = COST, range_deg: floa
     T_init = check_rigid(T_init, "appearance coarse stage T_init")
     if cost not in ("nid", "edges"):
         raise fail("appearance coarse stage", f"cost must be 'nid' or 'edges', got {cost!r}")
-    frames = list(frames)
-    if len(frames) > MAX_FRAMES:
-        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, MAX_FRAMES).round().astype(int)]
+    frames = spread(frames, MAX_FRAMES)
     seed = 0 if ctx is None else ctx.seed
     if cost == "nid":
         fn = NIDCost(frames, camera, T_init, seed=seed)
     else:
-        prepared = []
-        for k, fr in enumerate(frames):
-            try:
-                prepared.append(prepare(fr, camera, T_init, seed=seed + k))
-            except RobustCalibError:  # a frame without image or edges is skipped, as in the joint stage
-                continue
-        if len(prepared) < 2:
-            raise fail(f"camera {camera}", f"appearance coarse stage: {len(prepared)} usable frame(s) of {len(frames)}")
-        fn = EdgeCost(prepared)
+        fn = EdgeCost(prepare_usable(prepare, frames, camera, T_init, "appearance coarse stage", seed=seed))
     known_in = known_axes(sigma)
     res = search(fn, T_init, range_deg=range_deg, sigma=sigma)
     x = res["x"]

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from robustcalib.errors import RobustCalibError, fail
+
 #: Axis names of a correction 6-vector, in order.
 AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
 #: Smallest search half-width (m, deg) about an axis an earlier stage of the chain determined: the joint refinement's
@@ -68,3 +70,30 @@ class CoarseEstimate:
             out["sigma"] = {a: float(s) for a, s in zip(AXES, self.sigma)}
         out["details"] = self.details
         return out
+
+
+def spread(frames, cap: int) -> list:
+    """At most ``cap`` of ``frames``, evenly spread over the drive (first and last kept).
+
+    >>> spread(list(range(10)), 4), spread([1, 2], 4)
+    ([0, 3, 6, 9], [1, 2])
+    """
+    frames = list(frames)
+    if len(frames) <= cap:
+        return frames
+    return [frames[i] for i in np.linspace(0, len(frames) - 1, cap).round().astype(int)]
+
+
+def prepare_usable(prepare, frames, camera: str, T, what: str, seed: int = 0, need: int = 2, **kwargs) -> list:
+    """``prepare(frame, camera, T, seed=seed + k, **kwargs)`` for each frame ``k``; a frame it refuses (a one-line
+    :class:`~robustcalib.errors.RobustCalibError`: too few points in view, no image edges) is skipped, as in the
+    joint refinement. A one-line error naming the camera and ``what`` when fewer than ``need`` frames remain."""
+    prepared = []
+    for k, fr in enumerate(frames):
+        try:
+            prepared.append(prepare(fr, camera, T, seed=seed + k, **kwargs))
+        except RobustCalibError:
+            continue
+    if len(prepared) < need:
+        raise fail(f"camera {camera}", f"{what}: {len(prepared)} usable frame(s) of {len(frames)}")
+    return prepared

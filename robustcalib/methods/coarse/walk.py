@@ -38,10 +38,10 @@ import time
 
 import numpy as np
 
-from robustcalib.errors import RobustCalibError, fail
 from robustcalib.geometry.transforms import check_rigid, invert_np, matrix_to_pose_np, pose_to_matrix_np
 from robustcalib.methods import joint as J
-from robustcalib.methods.coarse.base import KNOWN_ROTATION_DEG, KNOWN_TRANSLATION_M, CoarseEstimate, known_axes
+from robustcalib.methods.coarse.base import (KNOWN_ROTATION_DEG, KNOWN_TRANSLATION_M, CoarseEstimate, known_axes,
+                                             prepare_usable, spread)
 from robustcalib.methods.joint_cost import JointCost, prepare_frame
 
 #: The levels of each step: the joint refinement's coarse ones (blur 4 then 2 px); its finest level is left to the
@@ -62,16 +62,7 @@ MAX_ITER = 10
 
 
 def _prepare(frames, camera: str, T, seed: int) -> JointCost:
-    prepared = []
-    for k, fr in enumerate(frames):
-        try:
-            prepared.append(prepare_frame(fr, camera, T, seed=seed + k))
-        except RobustCalibError:  # too few points in view at T: skipped, as in the joint refinement
-            continue
-    if len(prepared) < 2:
-        raise fail(f"camera {camera}", f"walk coarse stage: {len(prepared)} usable frame(s) of {len(frames)} at "
-                                       "its current extrinsic")
-    return JointCost(prepared)
+    return JointCost(prepare_usable(prepare_frame, frames, camera, T, "walk coarse stage", seed=seed))
 
 
 def walk(frames, camera: str, T_init, sigma=None, seed: int = 0, max_steps: int = MAX_STEPS) -> dict:
@@ -118,9 +109,7 @@ def run(frames, camera: str, T_init, ctx=None, sigma=None) -> CoarseEstimate:
     """
     t0 = time.perf_counter()
     T_init = check_rigid(T_init, "walk coarse stage T_init")
-    frames = list(frames)
-    if len(frames) > MAX_FRAMES:
-        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, MAX_FRAMES).round().astype(int)]
+    frames = spread(frames, MAX_FRAMES)
     seed = 0 if ctx is None else ctx.seed
     res = walk(frames, camera, T_init, sigma=sigma, seed=seed)
     T = res["T"]
